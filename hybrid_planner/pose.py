@@ -101,8 +101,12 @@ def transform_from_pose(pose: np.ndarray) -> np.ndarray:
 
 def quat_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """Rotation angle (rad) between unit quaternions (..., 4), sign-invariant."""
-    d = np.abs(np.sum(np.asarray(qa) * np.asarray(qb), axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    qa, qb = np.asarray(qa, dtype=np.float64), np.asarray(qb, dtype=np.float64)
+    # relative rotation qa^-1 * qb; atan2 form is accurate for tiny angles (arccos is not)
+    w = np.sum(qa * qb, axis=-1)
+    va, vb = qa[..., 1:], qb[..., 1:]
+    v = qa[..., :1] * vb - qb[..., :1] * va - np.cross(va, vb)
+    return 2.0 * np.arctan2(np.linalg.norm(v, axis=-1), np.abs(w))
 
 
 def pose_error(pose_a: np.ndarray, pose_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
