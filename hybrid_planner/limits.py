@@ -25,6 +25,8 @@ __all__ = [
     "STEPS_PER_PHASE",
     "N_JOINTS",
     "FINGER_OPENING",
+    "CUROBO_ACC",
+    "CUROBO_JERK",
 ]
 
 #: Duration of one trajectory step in seconds (thesis: 0.07-0.099 s).
@@ -113,12 +115,16 @@ DATASHEET_LIMITS = JointLimits(
     name="datasheet",
 )
 
-#: cuRobo's planning limits (acceleration 15, jerk 500, datasheet velocity): enforced by default.
+#: cuRobo's published planning limits (acceleration 15 rad/s^2, jerk 500 rad/s^3 for every joint).
+CUROBO_ACC, CUROBO_JERK = 15.0, 500.0
+
+#: What the planner enforces by default: cuRobo's acceleration and jerk, never looser than the
+#: datasheet (joint 2's datasheet acceleration, 7.5 rad/s^2, is stricter than cuRobo's 15).
 PLANNING_LIMITS = JointLimits(
     q_min=_Q_MIN,
     q_max=_Q_MAX,
     v_max=DATASHEET_LIMITS.v_max,
-    a_max=[15.0] * 7,
-    j_max=[500.0] * 7,
+    a_max=np.minimum(CUROBO_ACC, DATASHEET_LIMITS.a_max),
+    j_max=np.minimum(CUROBO_JERK, DATASHEET_LIMITS.j_max),
     name="curobo",
 )
