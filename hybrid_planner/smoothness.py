@@ -65,7 +65,7 @@ def difference_matrix(n_steps: int, order: int, dt: float = DT, *, rest_start: b
     P = sp.csr_matrix((np.ones(n_pad), (rows, cols)), shape=(n_pad, n_steps))
     coeff = {1: [-1, 1], 2: [1, -2, 1], 3: [-1, 3, -3, 1]}[order]
     m = n_pad - order
-    D1 = sp.diags([np.full(m, c) for c in coeff], offsets=list(range(order + 1)), shape=(m, n_pad))
+    D1 = sp.diags([np.full(m, float(c)) for c in coeff], offsets=list(range(order + 1)), shape=(m, n_pad))
     D = (D1 @ P) / dt**order
     return sp.kron(D, sp.identity(n_joints), format="csc")
 
