@@ -1,0 +1,37 @@
+"""The command line: help, the demo, and clear errors."""
+
+import json
+import subprocess
+import sys
+
+from hybrid_planner.cli import main
+
+
+def test_help_lists_subcommands(capsys):
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "demo" in out
+    proc = subprocess.run([sys.executable, "-m", "hybrid_planner.cli", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "usage: hybrid-planner" in proc.stdout
+
+
+def test_demo_reaches_targets_and_reports_clearances(tmp_path, capsys):
+    path = tmp_path / "demo.json"
+    assert main(["demo", "--seed", "3", "--json", str(path)]) == 0
+    res = json.loads(path.read_text())
+    assert set(res["phases"]) == {"pick", "place", "retract"}
+    for row in res["phases"].values():
+        assert row["ik_status"] == "converged"
+        assert row["ik_pos_error_mm"] <= 1.0 and row["ik_ang_error_deg"] <= 0.1
+        # spheres cover the meshes, so the sphere clearance can't exceed the exact mesh distance
+        assert row["sphere_clearance_m"] <= row["mesh_distance_m"] + 1e-3
+    # same seed, same result
+    assert main(["demo", "--seed", "3", "--json", str(tmp_path / "again.json")]) == 0
+    again = json.loads((tmp_path / "again.json").read_text())
+    assert [r["q"] for r in again["phases"].values()] == [r["q"] for r in res["phases"].values()]
+
+
+def test_unknown_scene_is_a_clear_error(capsys):
+    assert main(["demo", "--scene", "moon"]) == 2
+    err = capsys.readouterr().err
+    assert "moon" in err and "collision_avoidance" in err
