@@ -29,15 +29,18 @@ Frames: targets and the end-effector pose are in the world frame (the robot base
 from __future__ import annotations
 
 import math
+import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dposv as _dposv  # Cholesky solve of a 6x6 SPD system
 
 from ._validate import as_array, check_positive_int, check_range, rng_from
 from .errors import OutOfRangeError, ShapeError
-from .pose import pose_error, transform_from_pose, validate_pose
+from .pose import transform_from_pose, validate_pose
 
 __all__ = [
     "IKConfig",
@@ -197,6 +200,24 @@ def reach_radius(robot) -> float:
     return total
 
 
+class _RobotCache:
+    """Per-thread, per-robot scratch: Pinocchio data (creating one costs ~0.5 ms) and reach bounds."""
+
+    _local = threading.local()
+
+    @classmethod
+    def get(cls, robot) -> dict:
+        store = getattr(cls._local, "store", None)
+        if store is None:
+            store = cls._local.store = weakref.WeakKeyDictionary()
+        entry = store.get(robot)
+        if entry is None or entry["model"] is not robot.model:
+            entry = {"model": robot.model, "data": robot.model.createData(),
+                     "reach_radius": reach_radius(robot), "reach_origin": _reach_origin(robot)}
+            store[robot] = entry
+        return entry
+
+
 def _reach_origin(robot) -> np.ndarray:
     """World position (3,) m of joint 1's origin (the centre of the reach sphere)."""
     model = robot.model
@@ -252,27 +273,33 @@ class _Attempt:
 
 def _lm_attempt(model, data, fid: int, oMdes: pin.SE3, q_start: np.ndarray, q_pref: np.ndarray,
                 lo: np.ndarray, hi: np.ndarray, cfg: IKConfig) -> _Attempt:
-    """One projected LM descent from ``q_start``; returns the best iterate."""
+    """One projected LM descent from ``q_start``; returns the best iterate.
+
+    ``pos_err`` and ``ang_err`` of the result are exact: ``|iMd.translation| = |p - p_target|`` and
+    ``|log3(R^T R_target)|`` is the rotation angle.
+    """
     q = q_start.copy()
-    A = np.empty((2, 6, 6))
-    B = np.empty((2, 6, 1))
     best = _Attempt(q.copy(), math.inf, math.inf, 0, False)
     best_E = math.inf
     stall_ref_E, stall_ref_it = math.inf, 0
+    tol_p, tol_a = cfg.tolerance_pos, cfg.tolerance_ang
+    gain, fade = cfg.nullspace_gain, cfg.nullspace_fade
+    it = 0
     for it in range(cfg.max_iterations + 1):
         pin.computeJointJacobians(model, data, q)
         oMf = pin.updateFramePlacement(model, data, fid)
         iMd = oMf.actInv(oMdes)
         err = pin.log6(iMd).vector
-        pos_err = float(np.linalg.norm(iMd.translation))
-        ang_err = float(np.linalg.norm(err[3:]))
+        t = iMd.translation
+        pos_err = math.sqrt(float(t @ t))
+        w = err[3:]
+        ang_err = math.sqrt(float(w @ w))
         E = 0.5 * float(err @ err)
         if E < best_E:
             best_E = E
             best = _Attempt(q.copy(), pos_err, ang_err, it, False)
-        if pos_err <= cfg.tolerance_pos and ang_err <= cfg.tolerance_ang:
-            best = _Attempt(q.copy(), pos_err, ang_err, it, True)
-            return best
+        if pos_err <= tol_p and ang_err <= tol_a:
+            return _Attempt(q.copy(), pos_err, ang_err, it, True)
         if it == cfg.max_iterations:
             break
         if best_E < 0.25 * stall_ref_E:
@@ -282,25 +309,19 @@ def _lm_attempt(model, data, fid: int, oMdes: pin.SE3, q_start: np.ndarray, q_pr
         # oMf(q + dq) = oMf exp(J_local dq), so e(q + dq) ~ e - Jlog6(iMd^-1) J_local dq.
         J = pin.Jlog6(iMd.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
         JJt = J @ J.T
-        lam = cfg.error_damping * E + cfg.damping
-        if cfg.nullspace_gain > 0.0:
-            # Both solves in one call: the damped task step, and the (almost) exact null-space
-            # projection N z = z - J^T (J J^T)^-1 J z of the pull z towards q_pref.
+        M = JJt.copy()
+        M.flat[::7] += cfg.error_damping * E + cfg.damping
+        _, x, info = _dposv(M, err)
+        dq = J.T @ (x if info == 0 else np.linalg.solve(M, err))
+        # Null-space pull, faded out near convergence: the projection is exact only to first order,
+        # so a large null-space motion would otherwise keep a second-order pose drift alive.
+        g = gain * min(1.0, pos_err / fade)
+        if g > 1e-6:
             z = q_pref - q
-            A[0] = JJt
-            A[0].flat[::7] += lam
-            A[1] = JJt
-            A[1].flat[::7] += _NULL_EPS
-            B[0, :, 0] = err
-            B[1, :, 0] = J @ z
-            X = np.linalg.solve(A, B)
-            # Faded out near convergence: the projection is exact only to first order, so a large
-            # null-space motion would otherwise keep a second-order pose drift alive.
-            g = cfg.nullspace_gain * min(1.0, pos_err / cfg.nullspace_fade)
-            dq = J.T @ X[0, :, 0] + g * (z - J.T @ X[1, :, 0])
-        else:
-            JJt.flat[::7] += lam
-            dq = J.T @ np.linalg.solve(JJt, err)
+            JJt.flat[::7] += _NULL_EPS
+            _, y, info = _dposv(JJt, J @ z)
+            if info == 0:  # skipped at exact singularities
+                dq += g * (z - J.T @ y)
         step = float(np.max(np.abs(dq)))
         if step > cfg.max_step:
             dq *= cfg.max_step / step
@@ -333,11 +354,6 @@ def _validated_seed(robot, seed_q) -> np.ndarray:
     if q.shape != (robot.nq,):
         raise ShapeError("seed_q", f"expected shape ({robot.nq},) rad, got {q.shape}")
     return np.array(q, dtype=np.float64)
-
-
-def _pose_errors(robot, q: np.ndarray, target: np.ndarray) -> tuple[float, float]:
-    pe, ae = pose_error(robot.ee_pose(q, check_limits=False), target)
-    return float(pe), float(ae)
 
 
 # ---------------------------------------------------------------------------- public API
@@ -375,16 +391,19 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
     fid = robot.ee_frame_id if ee_frame is None else robot.frame_id(ee_frame)
     obstacles = _obstacle_spheres(obstacle_spheres)
     clearance_fn = _ClearanceFn(robot, sphere_model, obstacles) if obstacles is not None else None
-    rng = rng_from(seed)
+    if not (seed is None or isinstance(seed, (int, np.integer, np.random.Generator))) or isinstance(seed, bool):
+        rng_from(seed)  # raises the typed error naming ``seed``
+    rng = seed if isinstance(seed, np.random.Generator) else None  # else made on the first restart
 
-    model, data = robot.model, robot.model.createData()
+    cache = _RobotCache.get(robot)
+    model, data = robot.model, cache["data"]
     lo = robot.limits.q_min + cfg.limit_margin
     hi = robot.limits.q_max - cfg.limit_margin
     T = transform_from_pose(target)
     oMdes = pin.SE3(T[:3, :3], T[:3, 3])
 
-    dist = float(np.linalg.norm(target[:3] - _reach_origin(robot)))
-    radius = reach_radius(robot) if fid == robot.ee_frame_id else math.inf
+    dist = float(np.linalg.norm(target[:3] - cache["reach_origin"]))
+    radius = cache["reach_radius"] if fid == robot.ee_frame_id else math.inf
     out_of_reach = cfg.check_reach and dist > radius
     n_attempts = 1 if out_of_reach else cfg.max_restarts + 1
 
@@ -392,6 +411,8 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
     best_coll: tuple[_Attempt, float] | None = None  # largest clearance among converged, colliding ones
     iterations = 0
     for attempt in range(n_attempts):
+        if attempt == 1 and rng is None:
+            rng = rng_from(seed)
         q_start = _restart_start(attempt, q_seed, best_fail, lo, hi, rng, cfg)
         res = _lm_attempt(model, data, fid, oMdes, q_start, q_pref, lo, hi, cfg)
         iterations += res.iterations
@@ -404,10 +425,9 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
             if best_coll is None or clearance > best_coll[1]:
                 best_coll = (res, clearance)
             continue
-        pe, ae = _pose_errors(robot, res.q, target)
         return IKResult(res.q, True, "converged",
                         f"converged in {iterations} iterations after {attempt} restarts",
-                        pe, ae, iterations, attempt, time.perf_counter() - t0, clearance)
+                        res.pos_err, res.ang_err, iterations, attempt, time.perf_counter() - t0, clearance)
 
     restarts = n_attempts - 1
     if best_coll is not None:
@@ -427,8 +447,7 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
             message = (f"no solution within tolerance_pos={cfg.tolerance_pos} m and tolerance_ang="
                        f"{cfg.tolerance_ang} rad after {restarts} restarts ({iterations} iterations); "
                        f"the target may be unreachable within the joint limits")
-    pe, ae = _pose_errors(robot, res.q, target)
-    return IKResult(res.q, False, status, message, pe, ae, iterations, restarts,
+    return IKResult(res.q, False, status, message, res.pos_err, res.ang_err, iterations, restarts,
                     time.perf_counter() - t0, clearance)
 
 
