@@ -357,7 +357,7 @@ def _validated_seed(robot, seed_q) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- public API
-def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = None, seed=None,
+def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = None, seed=0,
              obstacle_spheres=None, sphere_model=None, ee_frame: str | None = None,
              q_preferred=None) -> IKResult:
     """Joint configuration that puts the end effector at ``target_pose``.
@@ -368,7 +368,8 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
             configuration (default :data:`~hybrid_planner.robot.HOME_Q`).
         robot: a :class:`~hybrid_planner.robot.RobotModel` (default :func:`~hybrid_planner.robot.load_panda`).
         config: :class:`IKConfig` (default ``IKConfig()``).
-        seed: int, numpy Generator or None: randomness of the restarts (same seed, same result).
+        seed: int, numpy Generator, or None for fresh entropy: randomness of the restarts (same seed,
+            same result; the default 0 makes every call reproducible).
         obstacle_spheres: (N, 4) world spheres (x, y, z, r), m, or None. Solutions closer than
             ``config.collision_margin`` to them are rejected.
         sphere_model: the robot's sphere model (default ``spheres.load_sphere_model("panda")``).
@@ -451,7 +452,7 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
                     time.perf_counter() - t0, clearance)
 
 
-def solve_ik_batch(target_poses, *, seed_q=None, seed=None, **kwargs) -> list[IKResult]:
+def solve_ik_batch(target_poses, *, seed_q=None, seed=0, **kwargs) -> list[IKResult]:
     """:func:`solve_ik` for each of ``target_poses: (N, 7)``, all from the same ``seed_q``.
 
     The restarts of all targets draw from one Generator made from ``seed`` (deterministic).
@@ -462,7 +463,7 @@ def solve_ik_batch(target_poses, *, seed_q=None, seed=None, **kwargs) -> list[IK
     return [solve_ik(t, seed_q=seed_q, seed=rng, **kwargs) for t in targets]
 
 
-def solve_ik_trajectory(poses, q0, *, seed=None, **kwargs) -> IKTrajectoryResult:
+def solve_ik_trajectory(poses, q0, *, seed=0, **kwargs) -> IKTrajectoryResult:
     """IK along a pose path, each step warm-started from the previous solution.
 
     Args:

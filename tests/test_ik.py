@@ -111,6 +111,11 @@ def test_seeded_restarts_are_deterministic(robot):
     assert a.restarts > 0
     np.testing.assert_array_equal(a.q, b.q)
     assert (a.status, a.restarts, a.iterations) == (b.status, b.restarts, b.iterations)
+    c, d = solve_ik(target, config=cfg), solve_ik(target, config=cfg)  # default seed: reproducible too
+    np.testing.assert_array_equal(c.q, d.q)
+    with pytest.raises(OutOfRangeError) as info:
+        solve_ik(target, seed="x")
+    assert info.value.field == "seed"
 
 
 def test_solution_stays_near_the_seed(robot):
