@@ -1,0 +1,48 @@
+"""Meshcat views of episodes and evaluation runs: live on 127.0.0.1, or one self-contained page.
+
+.. code-block:: python
+
+    from hybrid_planner.viz import demo_episode, write_html, serve
+    write_html(demo_episode(), "demo.html")        # animated, opens offline
+    viewer = serve(demo_episode(), port=7000)      # live Meshcat server on 127.0.0.1:7000
+    print(viewer.url); viewer.close()
+
+The pieces: :class:`EpisodeView` (an episode as plain arrays), :func:`build_scene` (the Meshcat
+commands), :func:`write_html` (the page), :func:`serve` (the live viewer), and the adapters
+:func:`from_dataset` / :func:`from_run`. Colours are in :data:`COLORS` (docs/viz.md). Meshcat
+is optional (``pip install 'hybrid-planner[viz]'``); without it the functions that need it raise
+:class:`~hybrid_planner.errors.OptionalDependencyError`.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__all__ = [
+    "COLORS", "PATH_KINDS",
+    "EpisodeView", "PathSegment", "Collision", "ee_points", "plan_segments", "demo_episode",
+    "SceneOptions", "Scene", "build_scene",
+    "write_html", "page_html", "HtmlReport",
+    "serve", "LiveViewer", "PortInUseError",
+    "from_dataset", "from_run",
+]
+
+_WHERE = {
+    "COLORS": "colors", "PATH_KINDS": "colors",
+    "EpisodeView": "episode", "PathSegment": "episode", "Collision": "episode", "ee_points": "episode",
+    "plan_segments": "episode", "demo_episode": "episode",
+    "SceneOptions": "scene", "Scene": "scene", "build_scene": "scene",
+    "write_html": "html", "page_html": "html", "HtmlReport": "html",
+    "serve": "live", "LiveViewer": "live", "PortInUseError": "live",
+    "from_dataset": "sources", "from_run": "sources",
+}
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)
