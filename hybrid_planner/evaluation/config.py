@@ -1,0 +1,160 @@
+"""The evaluation's settings: one frozen, validated :class:`EvalConfig`.
+
+Defaults reproduce the thesis's simulated evaluation (section 4.2): replan every 8 steps,
+blend the first two steps after a replan (1/3 new + 2/3 old, then 2/3 new + 1/3 old),
+20 PyBullet substeps per trajectory step of :data:`~hybrid_planner.limits.DT`, position
+control, the ghost placed as in :data:`~hybrid_planner.scenes.COLLISION_AVOIDANCE_SCENE`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from .._validate import check_choice, check_positive_int, check_range
+from ..errors import OutOfRangeError, ShapeError
+from ..limits import DT, N_JOINTS, STEPS_PER_PHASE
+from ..scenes import COLLISION_AVOIDANCE_SCENE
+
+__all__ = ["EvalConfig", "GHOST_DISPLAYS", "PANDA_MAX_TORQUES"]
+
+#: How the ghost is drawn in PyBullet: its 61 spheres, a second Panda (only where a real Panda can
+#: stand, i.e. ``rotate_180``), nothing, or ``"auto"`` (a Panda under ``rotate_180``, else spheres).
+GHOST_DISPLAYS = ("auto", "spheres", "panda", "none")
+
+#: The Panda URDF's joint efforts (N m), the datasheet's torque limits: the motors' force caps.
+PANDA_MAX_TORQUES = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Settings of the closed-loop evaluation (validated on construction; use ``dataclasses.replace``).
+
+    Attributes:
+        replan_every: steps executed between two plans (the thesis's action horizon, 8).
+        blend: blend the first steps after a replan between the old and the new plan (thesis 4.2.2);
+            ``False`` is the ablation (switch straight to the new plan).
+        blend_weights: weight of the *new* plan on the 1st, 2nd, ... step after a replan, each in
+            [0, 1] (thesis: (1/3, 2/3)); the old plan gets ``1 - w``.
+        substeps: physics steps per trajectory step (thesis: 20).
+        dt: s per trajectory step; the physics step is ``dt / substeps``.
+        position_gain, velocity_gain: PyBullet ``POSITION_CONTROL`` gains. 0.3 / 1.0 tracks a
+            planned step to ~1e-4 rad within the 20 substeps and stays stable at 2 rad/s; PyBullet's
+            default 0.1 lags by several mrad, 1.0 oscillates at speed.
+        max_forces: (7,) N m, the motors' force caps (the URDF's efforts, 87 / 12 N m).
+        finger_force: N, holding the fingers open at 0.04 m.
+        gravity: m/s^2 along z.
+        ghost_placement: ``"mirror_x"`` (thesis) or ``"rotate_180"``; the ghost's recorded joints are
+            placed by :func:`hybrid_planner.mesh_distance.apply_placement` with it.
+        ghost_x_offset: m, the placement's x shift (1 m).
+        ghost_display: one of :data:`GHOST_DISPLAYS`.
+        gui: open PyBullet's GUI instead of ``DIRECT``.
+        realtime: in the GUI, sleep so that one step takes ``dt`` of wall time.
+        collision_margin: m; a phase collides when a signed distance (spheres, or meshes) is below it.
+        mesh_check: also run the exact-mesh collision check (coal).
+        mesh_geometry: ``"convex"`` (signed distances on the links' convex hulls) or ``"mesh"``.
+        steps_per_phase: 34.
+        seed: seeds everything random in the evaluation (planner sampling gets it through the planner).
+    """
+
+    replan_every: int = 8
+    blend: bool = True
+    blend_weights: tuple[float, ...] = (1.0 / 3.0, 2.0 / 3.0)
+    substeps: int = 20
+    dt: float = DT
+    position_gain: float = 0.3
+    velocity_gain: float = 1.0
+    max_forces: tuple[float, ...] = PANDA_MAX_TORQUES
+    finger_force: float = 20.0
+    gravity: float = -9.81
+    ghost_placement: str = COLLISION_AVOIDANCE_SCENE.ghost_placement
+    ghost_x_offset: float = COLLISION_AVOIDANCE_SCENE.ghost_x_offset
+    ghost_display: str = "auto"
+    gui: bool = False
+    realtime: bool = False
+    collision_margin: float = 0.0
+    mesh_check: bool = True
+    mesh_geometry: str = "convex"
+    steps_per_phase: int = STEPS_PER_PHASE
+    seed: int = 0
+
+    def __post_init__(self):
+        check_positive_int("replan_every", self.replan_every)
+        if not isinstance(self.blend, (bool, np.bool_)):
+            raise OutOfRangeError("blend", f"expected True or False, got {self.blend!r}")
+        w = tuple(float(check_range(f"blend_weights[{k}]", v, 0.0, 1.0)) for k, v in enumerate(self.blend_weights))
+        if len(w) >= self.replan_every:
+            raise OutOfRangeError("blend_weights", f"at most replan_every - 1 = {self.replan_every - 1} weights, got {len(w)}")
+        object.__setattr__(self, "blend_weights", w)
+        check_positive_int("substeps", self.substeps)
+        check_range("dt", self.dt, 0.0, 10.0, lo_open=True)
+        check_range("position_gain", self.position_gain, 0.0, 10.0, lo_open=True)
+        check_range("velocity_gain", self.velocity_gain, 0.0, 10.0)
+        f = tuple(float(v) for v in self.max_forces)
+        if len(f) != N_JOINTS:
+            raise ShapeError("max_forces", f"expected {N_JOINTS} forces (N m), got {len(f)}")
+        for k, v in enumerate(f):
+            check_range(f"max_forces[{k}]", v, 0.0, lo_open=True)
+        object.__setattr__(self, "max_forces", f)
+        check_range("finger_force", self.finger_force, 0.0)
+        check_range("gravity", self.gravity, -100.0, 100.0)
+        check_choice("ghost_placement", self.ghost_placement, ("mirror_x", "rotate_180"))
+        check_range("ghost_x_offset", self.ghost_x_offset)
+        check_choice("ghost_display", self.ghost_display, GHOST_DISPLAYS)
+        if self.ghost_display == "panda" and self.ghost_placement != "rotate_180":
+            raise OutOfRangeError("ghost_display", "'panda' needs ghost_placement='rotate_180' "
+                                  "(a mirrored Panda cannot stand there; use 'spheres')")
+        for name in ("gui", "realtime", "mesh_check"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise OutOfRangeError(name, f"expected True or False, got {getattr(self, name)!r}")
+        check_range("collision_margin", self.collision_margin, -0.1, 0.5)
+        check_choice("mesh_geometry", self.mesh_geometry, ("convex", "mesh"))
+        check_positive_int("steps_per_phase", self.steps_per_phase)
+        if self.steps_per_phase < 2:
+            raise OutOfRangeError("steps_per_phase", f"must be >= 2, got {self.steps_per_phase}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise OutOfRangeError("seed", f"expected an integer, got {self.seed!r}")
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def physics_dt(self) -> float:
+        """s per physics step (``dt / substeps``; 5 ms by default)."""
+        return self.dt / self.substeps
+
+    @property
+    def plan_steps(self) -> tuple[int, ...]:
+        """Phase steps at which a plan is made: 0, 8, 16, 24, 32 by default."""
+        return tuple(range(0, self.steps_per_phase - 1, self.replan_every))
+
+    @property
+    def resolved_ghost_display(self) -> str:
+        if self.ghost_display != "auto":
+            return self.ghost_display
+        return "panda" if self.ghost_placement == "rotate_180" else "spheres"
+
+    def with_(self, **changes) -> "EvalConfig":
+        """A validated copy with ``changes`` (``dataclasses.replace``)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["blend_weights"] = list(self.blend_weights)
+        d["max_forces"] = list(self.max_forces)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EvalConfig":
+        d = dict(d)
+        for k in ("blend_weights", "max_forces"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+    def fingerprint(self) -> str:
+        """Short hash of the settings that change results (not ``gui`` / ``realtime``)."""
+        d = self.to_dict()
+        d.pop("gui"), d.pop("realtime")
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]

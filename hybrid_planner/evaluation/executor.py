@@ -1,0 +1,274 @@
+"""The closed-loop executor: plan, execute 8 steps in PyBullet, re-observe, replan, blend.
+
+Per phase (34 steps, rows 0..33; row 0 is where the arm stands when the phase begins):
+
+1. at step ``t = 0`` the planner sees the observation (rows 0..t of what was executed and seen)
+   and returns a whole-phase plan ``q (34, 7)``;
+2. the arm is commanded to rows ``t+1 .. t+8`` of the plan, one per trajectory step, each step
+   ``substeps`` physics steps (:class:`~hybrid_planner.evaluation.sim.PandaSim`);
+3. at ``t = 8`` it re-observes (the measured joints, the ghost as it now stands) and replans;
+   likewise at 16, 24 and 32 (that plan runs the last step, 33) — 5 plans per phase, exactly 34 rows.
+
+**Blending** (thesis 4.2.2). After a replan the first ``len(blend_weights)`` commands mix the new
+plan with the old one at the same step: ``cmd_s = w_k new_s + (1 - w_k) old_s`` with
+``w = (1/3, 2/3)`` — 1/3 new + 2/3 old on the first step, 2/3 new + 1/3 old on the second. The
+first plan of a phase has nothing to blend with. ``EvalConfig(blend=False)`` is the ablation.
+
+A **planner** is anything with ``plan(observation) -> result`` where ``result.q`` is (34, 7) rad;
+optional attributes of the result that the executor records: ``timings`` (dict of seconds or
+milliseconds, see :func:`_timings_ms`), ``proposal`` (34, 7) (the raw proposal before refinement),
+``status`` (str), ``certified`` (bool). A planner may define ``begin_phase(episode, phase)``,
+called before each phase (the expert reference uses it to pick its recorded trajectory).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from .._validate import as_array
+from ..errors import InputError, ShapeError
+from ..limits import N_JOINTS
+from .config import EvalConfig
+from .episodes import EvalEpisode
+
+__all__ = ["ExecutorObservation", "PlanCall", "PhaseRecord", "EpisodeRecord", "Executor", "PlannerLike", "blend_command"]
+
+
+@dataclass(frozen=True, eq=False)
+class ExecutorObservation:
+    """What the planner may see at step ``t`` of a phase.
+
+    Attributes:
+        t: current step (0..33); rows ``0..t`` below were executed and seen.
+        phase: 0 pick, 1 place, 2 retract.  episode_id: the episode's id.
+        joints: (t+1, 7) rad, measured joint positions (row t = now).
+        velocity: (7,) rad/s, PyBullet's measured joint velocities now.
+        ee_pose: (t+1, 7) end-effector poses (FK of ``joints``).
+        target: (7,) the phase's target pose.
+        ghost_spheres: (t+1, 61, 4) m, the ghost as it was seen at each step.
+        panda_spheres: (t+1, 61, 4) m, the actuated Panda's spheres.
+        ghost_future: (34, 61, 4) m, the ghost over the whole phase — for the ``oracle`` forecast
+            only; an honest planner ignores rows after ``t``.
+        dt: s per step.
+    """
+
+    t: int
+    phase: int
+    episode_id: int
+    joints: np.ndarray
+    velocity: np.ndarray
+    ee_pose: np.ndarray
+    target: np.ndarray
+    ghost_spheres: np.ndarray
+    panda_spheres: np.ndarray
+    ghost_future: np.ndarray
+    dt: float
+
+    @property
+    def q_current(self) -> np.ndarray:
+        """(7,) rad, the joints now."""
+        return self.joints[-1]
+
+    @property
+    def history(self) -> np.ndarray:
+        """The (34, 509) masked history (:func:`hybrid_planner.observation.make_history`)."""
+        from ..observation import make_history
+
+        return make_history(self.t, self.joints, self.ee_pose, self.target, self.ghost_spheres, self.panda_spheres)
+
+
+class PlannerLike(Protocol):
+    def plan(self, observation: Any) -> Any: ...
+
+
+@dataclass(frozen=True, eq=False)
+class PlanCall:
+    """One call of the planner.
+
+    Attributes:
+        step: phase step ``t`` at which it planned.
+        q: (34, 7) rad, the plan executed (refined where refinement ran).
+        proposal: (34, 7) rad, the raw proposal before refinement, or None.
+        wall_ms: wall time of ``plan()`` measured by the executor, ms.
+        timings_ms: the planner's own timings, ms (keys as the planner names them).
+        status: the planner's status string ("" if none).  certified: the planner's claim, or None.
+    """
+
+    step: int
+    q: np.ndarray
+    proposal: np.ndarray | None
+    wall_ms: float
+    timings_ms: dict
+    status: str = ""
+    certified: bool | None = None
+
+
+@dataclass(eq=False)
+class PhaseRecord:
+    """One executed phase.
+
+    Attributes:
+        q: (34, 7) rad, measured joints at the end of each step (row 0: at the phase's start).
+        qd: (34, 7) rad/s, measured joint velocities.
+        q_cmd: (34, 7) rad, the command sent for each step (row 0: the start, not commanded).
+        plans: the planner calls, in order.
+    """
+
+    q: np.ndarray
+    qd: np.ndarray
+    q_cmd: np.ndarray
+    plans: list = field(default_factory=list)
+
+
+@dataclass(eq=False)
+class EpisodeRecord:
+    """An executed episode: its :class:`EvalEpisode` and the three :class:`PhaseRecord` s."""
+
+    episode: EvalEpisode
+    phases: list
+    wall_s: float = 0.0
+
+    @property
+    def q(self) -> np.ndarray:
+        """(3, 34, 7) rad, measured joints per phase."""
+        return np.stack([p.q for p in self.phases])
+
+
+def blend_command(new: np.ndarray, old: np.ndarray | None, k: int, weights) -> np.ndarray:
+    """The command ``k`` steps (1-based) after a replan: ``w new + (1 - w) old`` for the
+    ``k``-th weight, ``new`` once the weights are used up or without an old plan."""
+    if old is None or k < 1 or k > len(weights):
+        return np.array(new, dtype=float)
+    w = float(weights[k - 1])
+    return w * np.asarray(new, dtype=float) + (1.0 - w) * np.asarray(old, dtype=float)
+
+
+def _timings_ms(timings) -> dict:
+    """A planner's timings as a flat dict of milliseconds. Keys ending in ``_s`` are seconds
+    (renamed ``*_ms``), keys ending in ``_ms`` are kept; other numeric keys are taken as seconds."""
+    out = {}
+    if timings is None:
+        return out
+    if not isinstance(timings, dict):
+        timings = getattr(timings, "__dict__", {}) or {}
+    for k, v in timings.items():
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            continue
+        if k.endswith("_ms"):
+            out[k] = float(v)
+        elif k.endswith("_s"):
+            out[k[:-2] + "_ms"] = 1e3 * float(v)
+        else:
+            out[k + "_ms"] = 1e3 * float(v)
+    return out
+
+
+class Executor:
+    """Runs episodes in PyBullet with a planner in the loop.
+
+    Args:
+        config: :class:`EvalConfig`.
+        sim: an existing :class:`PandaSim` (default: one is created and owned).
+    """
+
+    def __init__(self, config: EvalConfig | None = None, sim=None):
+        from ..robot import load_panda
+        from ..spheres import load_sphere_model
+        from .sim import PandaSim
+
+        self.config = config or EvalConfig()
+        if not isinstance(self.config, EvalConfig):
+            raise InputError("config", f"expected an EvalConfig, got {type(self.config).__name__}")
+        self._own_sim = sim is None
+        self.sim = sim if sim is not None else PandaSim(self.config)
+        self.robot = load_panda()
+        self.spheres = load_sphere_model("panda")
+
+    def close(self) -> None:
+        if self._own_sim:
+            self.sim.close()
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ one episode
+    def run_episode(self, planner: PlannerLike, episode: EvalEpisode, progress=None) -> EpisodeRecord:
+        """Execute the three phases of ``episode`` with ``planner`` in the loop."""
+        from ..spheres import sphere_positions
+
+        if not isinstance(episode, EvalEpisode):
+            raise InputError("episode", f"expected an EvalEpisode, got {type(episode).__name__}")
+        cfg = self.config
+        T = cfg.steps_per_phase
+        if episode.steps_per_phase != T:
+            raise ShapeError("episode", f"has {episode.steps_per_phase} steps per phase, the config {T}")
+        t_start = time.perf_counter()
+        sim = self.sim
+        q_now = sim.reset(episode.q_start)
+        phases = []
+        for ph in range(3):
+            if hasattr(planner, "begin_phase"):
+                planner.begin_phase(episode, ph)
+            q = np.empty((T, N_JOINTS))
+            qd = np.zeros((T, N_JOINTS))
+            q_cmd = np.empty((T, N_JOINTS))
+            q[0], qd[0], q_cmd[0] = q_now, sim.joint_velocities(), q_now
+            ghost = episode.ghost_spheres[ph]
+            sim.set_ghost(ghost[0], episode.ghost_q[ph, 0])
+            ee = np.empty((T, 7))
+            panda = np.empty((T,) + ghost.shape[1:])
+            ee[0] = self.robot.ee_pose(q[0], check_limits=False)
+            panda[0] = sphere_positions(self.robot, self.spheres, q[0], check_limits=False)
+            plans: list[PlanCall] = []
+            old = None
+            t = 0
+            while t < T - 1:
+                obs = ExecutorObservation(t=t, phase=ph, episode_id=episode.episode_id, joints=q[:t + 1].copy(),
+                                          velocity=qd[t].copy(), ee_pose=ee[:t + 1].copy(),
+                                          target=episode.targets[ph].copy(), ghost_spheres=ghost[:t + 1].copy(),
+                                          panda_spheres=panda[:t + 1].copy(), ghost_future=ghost.copy(), dt=cfg.dt)
+                call = self._plan(planner, obs, T)
+                plans.append(call)
+                n_exec = min(cfg.replan_every, T - 1 - t)
+                for k in range(1, n_exec + 1):
+                    s = t + k
+                    cmd = blend_command(call.q[s], old[s] if (old is not None and cfg.blend) else None, k,
+                                        cfg.blend_weights)
+                    sim.set_ghost(ghost[s], episode.ghost_q[ph, s])
+                    q_cmd[s] = cmd
+                    q[s] = sim.step(cmd)
+                    qd[s] = sim.joint_velocities()
+                    ee[s] = self.robot.ee_pose(q[s], check_limits=False)
+                    panda[s] = sphere_positions(self.robot, self.spheres, q[s], check_limits=False)
+                old = call.q
+                t += n_exec
+            q_now = q[T - 1]
+            phases.append(PhaseRecord(q=q, qd=qd, q_cmd=q_cmd, plans=plans))
+            if progress is not None:
+                progress(ph)
+        return EpisodeRecord(episode=episode, phases=phases, wall_s=time.perf_counter() - t_start)
+
+    def _plan(self, planner: PlannerLike, obs: ExecutorObservation, T: int) -> PlanCall:
+        t0 = time.perf_counter()
+        res = planner.plan(obs)
+        wall = (time.perf_counter() - t0) * 1e3
+        qp = getattr(res, "q", None)
+        if qp is None:
+            raise InputError("plan", f"the planner's result has no 'q' (got {type(res).__name__})")
+        qp = as_array("plan.q", qp, (T, N_JOINTS))
+        prop = getattr(res, "proposal", None)
+        if prop is not None:
+            prop = np.asarray(prop, dtype=float)
+            if prop.shape != (T, N_JOINTS):
+                prop = None
+        cert = getattr(res, "certified", None)
+        return PlanCall(step=obs.t, q=qp.copy(), proposal=None if prop is None else prop.copy(), wall_ms=wall,
+                        timings_ms=_timings_ms(getattr(res, "timings", None)),
+                        status=str(getattr(res, "status", "") or ""), certified=None if cert is None else bool(cert))
