@@ -15,6 +15,7 @@ __all__ = ["main", "build_parser"]
 # subcommand -> (module, one-line help). Each module defines add_arguments(parser) and run(args) -> int.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hybrid_planner.demo", "show the scene, sampled targets, an IK solution and sphere clearances"),
+    "viz": ("hybrid_planner.viz.cli", "show a dataset episode or an evaluation run in Meshcat"),
 }
 
 
