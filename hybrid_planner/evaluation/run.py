@@ -1,0 +1,257 @@
+"""Run one configuration over episodes and write its run file (JSON + compressed npz).
+
+A **run file** is two files in one folder, ``<name>.json`` and ``<name>.npz``; the format is
+documented in ``docs/evaluation.md`` (the Meshcat viewer reads it). Writes are atomic. A run
+whose JSON already exists with the same name, settings fingerprint and episode ids is loaded
+instead of re-run (``resume=True``), so an interrupted comparison picks up where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, ShapeError
+from ..limits import N_JOINTS
+from .config import EvalConfig
+from .episodes import EvalEpisode
+from .metrics import EpisodeMetrics, episode_metrics, summarize
+
+__all__ = ["RUN_FORMAT", "RunResult", "run_config", "save_run", "load_run", "run_arrays", "safe_name"]
+
+RUN_FORMAT = "hybrid_planner.evaluation.run/1"
+
+
+@dataclass(eq=False)
+class RunResult:
+    """One configuration's evaluation.
+
+    Attributes:
+        name: file stem / label (e.g. ``"joint-transformer+refine(static)"``).
+        model, refine, forecast: what ran (``forecast`` None for raw or the reference).
+        config: the :class:`EvalConfig`.
+        summary: :func:`~hybrid_planner.evaluation.metrics.summarize` row plus the labels.
+        episodes: per-episode metric dicts (:meth:`EpisodeMetrics.to_dict`).
+        arrays: the npz arrays (see ``docs/evaluation.md``).
+        source: where the episodes came from.
+        wall_s: wall time of the run.
+        paths: (json, npz) written, or None.
+    """
+
+    name: str
+    model: str
+    refine: bool
+    forecast: str | None
+    config: EvalConfig
+    summary: dict
+    episodes: list
+    arrays: dict
+    source: str = ""
+    wall_s: float = 0.0
+    paths: tuple | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def safe_name(name: str) -> str:
+    """A file-system-safe stem for a configuration label."""
+    keep = "".join(c if (c.isalnum() or c in "-_.") else "_" for c in name)
+    return keep.strip("_") or "run"
+
+
+def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> dict:
+    """The npz arrays of a run from its episode records and metrics."""
+    E, T = len(records), config.steps_per_phase
+    K = len(config.plan_steps)
+    nan = np.float32(np.nan)
+    plans = np.full((E, 3, K, T, N_JOINTS), nan, dtype=np.float32)
+    props = np.full_like(plans, nan)
+    plan_ms = np.full((E, 3, K), np.nan)
+    steps = np.array(config.plan_steps, dtype=np.int64)
+    for e, rec in enumerate(records):
+        for ph, prec in enumerate(rec.phases):
+            for call in prec.plans:
+                k = int(np.searchsorted(steps, call.step))
+                plans[e, ph, k] = call.q
+                if call.proposal is not None:
+                    props[e, ph, k] = call.proposal
+                plan_ms[e, ph, k] = call.wall_ms
+    eps = [r.episode for r in records]
+    ref = np.stack([ep.reference_q if ep.reference_q is not None else np.full((3, T, N_JOINTS), np.nan) for ep in eps])
+    mesh_ok = all(m.mesh is not None for m in metrics)
+    from ..robot import load_panda
+
+    robot = load_panda()
+    q = np.stack([r.q for r in records])
+    return {
+        "episode_ids": np.array([ep.episode_id for ep in eps], dtype=np.int64),
+        "q": q,
+        "qd": np.stack([np.stack([p.qd for p in r.phases]) for r in records]).astype(np.float32),
+        "q_cmd": np.stack([np.stack([p.q_cmd for p in r.phases]) for r in records]),
+        "ee_pose": robot.ee_pose(q.reshape(-1, N_JOINTS), check_limits=False).reshape(q.shape[:3] + (7,)),
+        "targets": np.stack([ep.targets for ep in eps]),
+        "ghost_q": np.stack([ep.ghost_q for ep in eps]).astype(np.float32),
+        "ghost_spheres": np.stack([ep.ghost_spheres for ep in eps]).astype(np.float32),
+        "reference_q": ref.astype(np.float32),
+        "pick_area": np.stack([ep.pick_area for ep in eps]),
+        "place_area": np.stack([ep.place_area for ep in eps]),
+        "ghost_episode": np.array([ep.ghost_episode for ep in eps], dtype=np.int64),
+        "ghost_offset": np.array([ep.ghost_offset for ep in eps], dtype=np.int64),
+        "plan_steps": steps,
+        "plans": plans,
+        "proposals": props,
+        "plan_ms": plan_ms,
+        "pos_err_m": np.stack([m.pos_err_m for m in metrics]),
+        "ang_err_rad": np.stack([m.ang_err_rad for m in metrics]),
+        "sphere_collides": np.array([[c.collides for c in m.sphere] for m in metrics]),
+        "sphere_first_step": np.array([[c.first_step for c in m.sphere] for m in metrics], dtype=np.int64),
+        "sphere_min_dist": np.stack([np.stack([c.min_distance for c in m.sphere]) for m in metrics]),
+        "mesh_collides": (np.array([[c.collides for c in m.mesh] for m in metrics]) if mesh_ok
+                          else np.zeros((E, 3), dtype=bool)),
+        "mesh_first_step": (np.array([[c.first_step for c in m.mesh] for m in metrics], dtype=np.int64) if mesh_ok
+                            else np.full((E, 3), -1, dtype=np.int64)),
+        "mesh_min_dist": (np.stack([np.stack([c.min_distance for c in m.mesh]) for m in metrics]) if mesh_ok
+                          else np.full((E, 3, T), np.nan)),
+    }
+
+
+def _meta(result: RunResult, npz_name: str) -> dict:
+    cfg = result.config
+    return {
+        "format": RUN_FORMAT,
+        "name": result.name,
+        "model": result.model,
+        "refine": result.refine,
+        "forecast": result.forecast,
+        "summary": result.summary,
+        "config": cfg.to_dict(),
+        "config_fingerprint": cfg.fingerprint(),
+        "placement": cfg.ghost_placement,
+        "x_offset": cfg.ghost_x_offset,
+        "dt": cfg.dt,
+        "steps_per_phase": cfg.steps_per_phase,
+        "phases": ["pick", "place", "retract"],
+        "source": result.source,
+        "episode_ids": [int(v) for v in result.arrays["episode_ids"]],
+        "episodes": result.episodes,
+        "wall_s": result.wall_s,
+        "created_unix": time.time(),
+        "arrays": npz_name,
+        "extra": result.extra,
+    }
+
+
+def save_run(result: RunResult, out_dir) -> tuple[Path, Path]:
+    """Write ``<out_dir>/<safe name>.json`` and ``.npz`` atomically; returns the two paths."""
+    from ..datasets.storage import save_npz_atomic, write_json_atomic
+
+    out = Path(out_dir)
+    stem = safe_name(result.name)
+    npz, js = out / f"{stem}.npz", out / f"{stem}.json"
+    save_npz_atomic(npz, **result.arrays)
+    write_json_atomic(js, _meta(result, npz.name))
+    result.paths = (js, npz)
+    return js, npz
+
+
+def load_run(path, *, arrays: bool = True) -> RunResult:
+    """Load a run file (the ``.json``, or its stem / the ``.npz`` beside it)."""
+    p = Path(path)
+    if p.suffix != ".json":
+        p = p.with_suffix(".json")
+    if not p.is_file():
+        raise InputError("path", f"no run file {str(p)!r}")
+    meta = json.loads(p.read_text())
+    if meta.get("format") != RUN_FORMAT:
+        raise InputError("path", f"{str(p)!r} is not a {RUN_FORMAT} file (format {meta.get('format')!r})")
+    data = {}
+    if arrays:
+        with np.load(p.parent / meta["arrays"], allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    return RunResult(name=meta["name"], model=meta["model"], refine=meta["refine"], forecast=meta["forecast"],
+                     config=EvalConfig.from_dict(meta["config"]), summary=meta["summary"], episodes=meta["episodes"],
+                     arrays=data, source=meta.get("source", ""), wall_s=meta.get("wall_s", 0.0),
+                     paths=(p, p.parent / meta["arrays"]), extra=meta.get("extra", {}))
+
+
+def _progress(name: str, i: int, n: int, t0: float, stream=sys.stderr) -> None:
+    el = time.perf_counter() - t0
+    eta = el / max(i, 1) * (n - i)
+    stream.write(f"\r  {name}: episode {i}/{n}  {el:6.1f} s elapsed, ~{eta:5.0f} s left ")
+    if i == n:
+        stream.write("\n")
+    stream.flush()
+
+
+def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConfig | None = None, *,
+               model: str | None = None, refine: bool | None = None, forecast: str | None = None,
+               out_dir=None, resume: bool = True, progress: bool = True, source: str = "",
+               executor=None) -> RunResult:
+    """Execute ``episodes`` with ``planner`` in PyBullet, compute the metrics, write the run file.
+
+    Args:
+        name: the configuration's label (file stem after :func:`safe_name`).
+        planner: anything with ``plan(observation)`` (see :mod:`hybrid_planner.evaluation.executor`).
+        episodes: :class:`EvalEpisode` list.
+        config: :class:`EvalConfig`.
+        model, refine, forecast: labels (default: the planner's ``name`` / ``refine`` / ``forecast``).
+        out_dir: where to write the run file (None: nothing written).
+        resume: load an existing run file with the same name, settings and episodes instead of running.
+        progress: print progress to stderr.
+        executor: reuse an :class:`~hybrid_planner.evaluation.executor.Executor` (its config must be ``config``).
+    """
+    from ..mesh_distance import MeshDistanceChecker
+    from ..robot import load_panda
+    from .executor import Executor
+
+    cfg = config or EvalConfig()
+    if not episodes:
+        raise ShapeError("episodes", "need at least one episode")
+    model = model if model is not None else getattr(planner, "name", type(planner).__name__)
+    refine = bool(refine if refine is not None else getattr(planner, "refine", False))
+    forecast = forecast if forecast is not None else getattr(planner, "forecast", None)
+    ids = [int(ep.episode_id) for ep in episodes]
+    if out_dir is not None and resume:
+        js = Path(out_dir) / f"{safe_name(name)}.json"
+        if js.is_file():
+            try:
+                old = load_run(js)
+                meta = json.loads(js.read_text())
+                if meta.get("config_fingerprint") == cfg.fingerprint() and meta.get("episode_ids") == ids:
+                    if progress:
+                        print(f"  {name}: loaded {js} (same settings and episodes)", file=sys.stderr)
+                    return old
+            except (InputError, KeyError, ValueError, OSError):
+                pass
+    t0 = time.perf_counter()
+    own = executor is None
+    ex = executor or Executor(cfg)
+    robot = load_panda()
+    placements = {ep.placement for ep in episodes} | {cfg.ghost_placement}
+    if len(placements) != 1:
+        raise InputError("episodes", f"episodes placed with {sorted(placements)} but the config says {cfg.ghost_placement!r}")
+    checker = (MeshDistanceChecker(robot, placement=cfg.ghost_placement, x_offset=cfg.ghost_x_offset,
+                                   geometry=cfg.mesh_geometry, check_limits=False) if cfg.mesh_check else None)
+    records, metrics = [], []
+    try:
+        for i, ep in enumerate(episodes):
+            rec = ex.run_episode(planner, ep)
+            records.append(rec)
+            metrics.append(episode_metrics(rec, config=cfg, robot=robot, mesh_checker=checker))
+            if progress:
+                _progress(name, i + 1, len(episodes), t0)
+    finally:
+        if own:
+            ex.close()
+    summary = {"name": name, "model": model, "refine": refine, "forecast": forecast, **summarize(metrics)}
+    result = RunResult(name=name, model=model, refine=refine, forecast=forecast, config=cfg, summary=summary,
+                       episodes=[m.to_dict() for m in metrics], arrays=run_arrays(records, metrics, cfg),
+                       source=source, wall_s=time.perf_counter() - t0)
+    if out_dir is not None:
+        save_run(result, out_dir)
+    return result

@@ -1,0 +1,178 @@
+"""Closed-loop evaluation: PyBullet world, executor (replanning, blending), run files, figures.
+
+Two synthetic episodes (scenes + IK + expert, built once) run end to end.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from hybrid_planner.errors import InputError, OutOfRangeError
+from hybrid_planner.evaluation import (EvalConfig, Executor, ReferencePlanner, SimplePlan, load_run, run_config,
+                                       synthetic_episodes)
+from hybrid_planner.evaluation.sim import PandaSim
+from hybrid_planner.mesh_distance import apply_placement
+from hybrid_planner.robot import HOME_Q, load_panda
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return synthetic_episodes(2, seed=0)
+
+
+class RecordingPlanner:
+    """Returns the reference plan plus ``0.01 * k`` rad on every joint at its k-th call of the
+    phase, and records what it saw."""
+
+    def __init__(self):
+        self.seen = []
+
+    def begin_phase(self, episode, phase):
+        self.ref = episode.reference_q[phase]
+        self.k = 0
+
+    def plan(self, obs):
+        self.seen.append((obs.phase, obs.t, obs.joints.shape, obs.ghost_spheres.shape, obs.history.shape))
+        q = self.ref + 0.01 * self.k
+        q[: obs.t + 1] = obs.joints  # the past is what was executed
+        self.k += 1
+        return SimplePlan(q=q, timings={"total_s": 0.001})
+
+
+def test_two_episodes_end_to_end(episodes, tmp_path):
+    res = run_config("expert", ReferencePlanner(), episodes, EvalConfig(), out_dir=tmp_path, progress=False)
+    s = res.summary
+    assert s["episodes"] == 2
+    # the expert's plans, executed under position control, stay collision-free and accurate
+    assert s["success_rate"] == 1.0 and s["success_rate_mesh"] == 1.0
+    assert s["collisions_sphere"] == 0 and s["collisions_mesh"] == 0
+    assert s["pos_err_cm"]["avg"] < 0.5 and s["ang_err_deg"]["avg"] < 0.5
+    assert s["limit_violations"] == {"vel": 0, "acc": 0, "jerk": 0}
+    assert s["plan_ms"]["calls"] == 2 * 3 * 5
+    # run file round trip
+    js = tmp_path / "expert.json"
+    meta = json.loads(js.read_text())
+    assert meta["format"] == "hybrid_planner.evaluation.run/1" and meta["placement"] == "mirror_x"
+    loaded = load_run(js)
+    A = loaded.arrays
+    assert A["q"].shape == (2, 3, 34, 7) and A["ghost_spheres"].shape == (2, 3, 34, 61, 4)
+    assert A["plans"].shape == (2, 3, 5, 34, 7) and list(A["plan_steps"]) == [0, 8, 16, 24, 32]
+    assert loaded.summary == s
+    # the metrics come from the simulated joints: close to the plan, but not equal to it
+    dev = np.abs(A["q"] - A["reference_q"]).max()
+    assert 1e-7 < dev < 5e-3
+    # each phase starts where the previous one ended
+    np.testing.assert_array_equal(A["q"][:, 1, 0], A["q"][:, 0, -1])
+    # resume: same settings and episodes load instead of re-running
+    again = run_config("expert", ReferencePlanner(), episodes, EvalConfig(), out_dir=tmp_path, progress=False)
+    assert again.paths[0] == js and again.summary == s
+    # figures render from the run file
+    from hybrid_planner.evaluation import figures
+
+    paths = [figures.accuracy_maps([loaded], tmp_path / "acc.png"),
+             figures.smoothness_profiles([loaded, loaded], tmp_path / "smooth.png"),
+             figures.joint_smoothness(loaded, tmp_path / "j4.png"),
+             figures.collision_heatmap([loaded], tmp_path / "coll.png"),
+             figures.log_distance([loaded], tmp_path / "logd.png")]
+    assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_replanning_schedule_and_blending(episodes):
+    ep = episodes[0]
+    pl = RecordingPlanner()
+    with Executor(EvalConfig(mesh_check=False)) as ex:
+        rec = ex.run_episode(pl, ep)
+    # plans at t = 0, 8, 16, 24, 32 of each phase, with rows 0..t observed
+    assert [(p, t) for p, t, *_ in pl.seen] == [(p, t) for p in range(3) for t in (0, 8, 16, 24, 32)]
+    for p, t, jshape, gshape, hshape in pl.seen:
+        assert jshape == (t + 1, 7) and gshape == (t + 1, 61, 4) and hshape == (34, 509)
+    ph = rec.phases[1]
+    assert [c.step for c in ph.plans] == [0, 8, 16, 24, 32]
+    new, old = ph.plans[1].q, ph.plans[0].q
+    # thesis 4.2.2: 1/3 new + 2/3 old, then 2/3 new + 1/3 old, then the new plan
+    np.testing.assert_allclose(ph.q_cmd[9], new[9] / 3 + 2 * old[9] / 3, atol=1e-12)
+    np.testing.assert_allclose(ph.q_cmd[10], 2 * new[10] / 3 + old[10] / 3, atol=1e-12)
+    np.testing.assert_allclose(ph.q_cmd[11], new[11], atol=1e-12)
+    np.testing.assert_allclose(ph.q_cmd[1:9], old[1:9], atol=1e-12)  # nothing to blend with at t = 0
+    # blending off (the ablation): straight to the new plan
+    pl2 = RecordingPlanner()
+    with Executor(EvalConfig(blend=False, mesh_check=False)) as ex:
+        rec2 = ex.run_episode(pl2, ep)
+    ph2 = rec2.phases[1]
+    np.testing.assert_allclose(ph2.q_cmd[9], ph2.plans[1].q[9], atol=1e-12)
+
+
+def test_sim_position_control_and_fk_match_pinocchio():
+    robot = load_panda()
+    cfg = EvalConfig()
+    with PandaSim(cfg) as sim:
+        assert sim._p.getConnectionInfo(sim.client)["connectionMethod"] == sim._p.DIRECT
+        q0 = sim.reset(HOME_Q)
+        np.testing.assert_allclose(q0, HOME_Q, atol=1e-12)
+        goal = np.array(HOME_Q) + np.array([0.05, -0.04, 0.03, 0.05, -0.05, 0.04, 0.05])
+        q1 = sim.step(goal)  # one trajectory step = 20 physics steps of 5 ms
+        assert sim.physics_steps == 20
+        assert np.abs(q1 - goal).max() < 2e-3
+        assert np.abs(q1 - HOME_Q).min() > 0.02  # it moved
+        for _ in range(5):
+            q1 = sim.step(goal)
+        assert np.abs(q1 - goal).max() < 1e-4
+        pos, _ = sim.link_pose("panda_grasptarget")
+        np.testing.assert_allclose(pos, robot.ee_pose(q1)[:3], atol=1e-6)
+
+
+def test_ghost_display_spheres_and_rotated_panda(episodes):
+    ep = episodes[0]
+    with PandaSim(EvalConfig()) as sim:
+        sim.set_ghost(ep.ghost_spheres[0, 5], ep.ghost_q[0, 5])
+        np.testing.assert_allclose(sim.ghost_sphere_positions(), ep.ghost_spheres[0, 5, :, :3], atol=1e-9)
+    robot = load_panda()
+    cfg = EvalConfig(ghost_placement="rotate_180")
+    assert cfg.resolved_ghost_display == "panda"
+    with PandaSim(cfg) as sim:
+        q = ep.ghost_q[1, 10]
+        sim.set_ghost(None, q)
+        expect = apply_placement(robot.ee_pose(q)[:3], "rotate_180", 1.0)
+        np.testing.assert_allclose(sim.ghost_panda_link_position(), expect, atol=1e-6)
+
+
+def test_config_validation():
+    with pytest.raises(OutOfRangeError, match="replan_every"):
+        EvalConfig(replan_every=0)
+    with pytest.raises(OutOfRangeError, match="blend_weights"):
+        EvalConfig(blend_weights=(0.5, 1.5))
+    with pytest.raises(OutOfRangeError, match="ghost_display"):
+        EvalConfig(ghost_display="panda")  # a mirrored Panda cannot stand there
+    with pytest.raises(InputError, match="ghost_placement"):
+        EvalConfig(ghost_placement="upside_down")
+    cfg = EvalConfig()
+    assert cfg.plan_steps == (0, 8, 16, 24, 32) and cfg.physics_dt == pytest.approx(0.005)
+    assert EvalConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.fingerprint() == EvalConfig(gui=False, realtime=True).fingerprint() != EvalConfig(blend=False).fingerprint()
+
+
+def test_bad_plan_shape_raises(episodes):
+    class Bad:
+        def plan(self, obs):
+            return SimplePlan(q=np.zeros((10, 7)))
+
+    with Executor(EvalConfig(mesh_check=False)) as ex:
+        with pytest.raises(InputError, match="plan.q"):
+            ex.run_episode(Bad(), episodes[0])
+
+
+def test_dataset_episodes_match_the_dataset_ghost():
+    from hybrid_planner.evaluation import episodes_from_dataset
+
+    try:
+        from hybrid_planner.datasets.storage import load_dataset
+
+        ds = load_dataset("collision_avoidance")
+    except (ImportError, InputError):
+        pytest.skip("no collision_avoidance dataset installed")
+    ep = episodes_from_dataset(ds, limit=1)[0]
+    p = ds.phase(ep.episode_id, 1)
+    np.testing.assert_allclose(ep.ghost_spheres[1], p.ghost_spheres, atol=1e-9)
+    np.testing.assert_allclose(ep.reference_q[1], p.q, atol=1e-12)
+    np.testing.assert_allclose(ep.targets[1], p.target)

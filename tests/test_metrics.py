@@ -1,0 +1,186 @@
+"""Evaluation metrics on hand-made trajectories with known answers."""
+
+import numpy as np
+import pytest
+
+from hybrid_planner.evaluation.executor import blend_command
+from hybrid_planner.evaluation.metrics import (EpisodeMetrics, PhaseCollision, count_violations, final_pose_errors,
+                                               join_phases, max_abs_profiles, mesh_phase_collision,
+                                               sphere_phase_collision, step_profiles, summarize,
+                                               target_distance_profile)
+from hybrid_planner.limits import DATASHEET_LIMITS, PLANNING_LIMITS
+from hybrid_planner.pose import pose_from_transform, transform_from_pose
+from hybrid_planner.robot import HOME_Q, load_panda
+
+DT = 0.1
+T = 34
+
+
+def _cubic(jerk: float, joint: int = 0, T: int = T, centred: bool = True) -> np.ndarray:
+    """q_j(t) = jerk (t - tc)^3 / 6 on one joint (the others at home): constant jerk ``jerk``;
+    ``tc`` is the middle of the trajectory (keeps the joint in range)."""
+    t = np.arange(T) * DT
+    tc = t[-1] / 2 if centred else 0.0
+    q = np.tile(HOME_Q, (T, 1))
+    q[:, joint] += jerk * (t - tc) ** 3 / 6.0
+    return q
+
+
+def test_constant_jerk_profile_and_violation_counts():
+    q = _cubic(600.0, joint=0, T=6)  # joint 1 within +-1.6 rad
+    prof = step_profiles(q, DT)
+    np.testing.assert_allclose(prof["jerk"][:, 0], 600.0, rtol=1e-7)
+    np.testing.assert_allclose(prof["jerk"][:, 1:], 0.0, atol=1e-7)
+    t = np.arange(6) * DT - 0.25
+    v_exact = 600.0 * (t[1:] ** 3 - t[:-1] ** 3) / 6.0 / DT
+    np.testing.assert_allclose(prof["vel"][:, 0], v_exact, rtol=1e-9)
+    a_exact = 600.0 * (t[2:] ** 3 - 2 * t[1:-1] ** 3 + t[:-2] ** 3) / 6.0 / DT**2
+    np.testing.assert_allclose(prof["acc"][:, 0], a_exact, rtol=1e-9)
+    # 3 jerk entries of 600 > 500 (cuRobo) on joint 1; none against the datasheet (7500)
+    c = count_violations(q, PLANNING_LIMITS, DT, rest_start=False, rest_end=False)
+    assert c["jerk"] == 3 and c["position"] == 0
+    assert c["max_ratio_jerk"] == pytest.approx(600.0 / 500.0, rel=1e-7)
+    assert count_violations(q, DATASHEET_LIMITS, DT, rest_start=False, rest_end=False)["jerk"] == 0
+    assert c["acc"] == int(np.sum(np.abs(a_exact) > 15.0))  # |a| = 60 |t| reaches 15 rad/s^2 only at the ends
+    assert c["vel"] == int(np.sum(np.abs(v_exact) > 2.175))
+    np.testing.assert_allclose(max_abs_profiles(q, DT)["jerk"], 600.0, rtol=1e-7)
+
+
+def test_position_violations_are_counted():
+    q = np.tile(HOME_Q, (5, 1))
+    q[2:4, 3] = -0.01  # joint 4 above its -0.0698 rad limit at two steps
+    assert count_violations(q, PLANNING_LIMITS, DT)["position"] == 2
+
+
+def test_jerk_below_limit_has_no_violation_and_rest_padding_counts_the_stop():
+    q = _cubic(100.0, T=8)
+    assert count_violations(q, PLANNING_LIMITS, DT, rest_start=False, rest_end=False)["jerk"] == 0
+    # stopping dead at the end of a moving trajectory is a huge jerk: rest_end counts it
+    c = count_violations(q, PLANNING_LIMITS, DT, rest_start=True, rest_end=True)
+    assert c["jerk"] > 0
+
+
+def test_join_phases_drops_the_shared_rows():
+    Q = np.zeros((3, 34, 7))
+    for p in range(3):
+        Q[p] = p + np.linspace(0, 1, 34)[:, None]
+    Q[1, 0], Q[2, 0] = Q[0, -1], Q[1, -1]
+    J = join_phases(Q)
+    assert J.shape == (1 + 3 * 33, 7)
+    np.testing.assert_array_equal(J[:34], Q[0])
+    np.testing.assert_array_equal(J[34:67], Q[1, 1:])
+
+
+# ---------------------------------------------------------------- accuracy
+def test_final_pose_error_known_offset():
+    robot = load_panda()
+    q = np.array(HOME_Q)
+    Tee = robot.frame_transforms(q)
+    shift = np.eye(4)
+    ang = np.radians(10.0)
+    shift[:3, :3] = [[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]]
+    target_T = Tee @ shift
+    target_T[:3, 3] += [0.03, -0.04, 0.0]  # 5 cm
+    target = pose_from_transform(target_T)
+    pos, angle = final_pose_errors(q[None], target[None], robot)
+    assert pos[0] == pytest.approx(0.05, abs=1e-9)
+    assert np.degrees(angle[0]) == pytest.approx(10.0, abs=1e-7)
+    d, a = target_distance_profile(np.stack([q, q]), target, robot)
+    np.testing.assert_allclose(d, 0.05, atol=1e-9)
+    # the target's quaternion sign does not matter
+    flipped = target.copy()
+    flipped[3:] *= -1
+    assert final_pose_errors(q[None], flipped[None], robot)[1][0] == pytest.approx(angle[0], abs=1e-9)
+    assert np.allclose(transform_from_pose(target)[:3, 3], target_T[:3, 3])
+
+
+# ---------------------------------------------------------------- collisions
+def _two_sphere_phase(touch_steps):
+    """Arm: one sphere at the origin, r 0.1. Ghost: one sphere r 0.1 at x = 0.5, moved to x = 0.15
+    (overlap 5 cm) at ``touch_steps``."""
+    arm = np.zeros((T, 1, 4))
+    arm[..., 3] = 0.1
+    ghost = np.zeros((T, 1, 4))
+    ghost[..., 0], ghost[..., 3] = 0.5, 0.1
+    ghost[list(touch_steps), 0, 0] = 0.15
+    return arm, ghost
+
+
+def test_sphere_collision_at_one_step_counts_once():
+    arm, ghost = _two_sphere_phase([17])
+    c = sphere_phase_collision(arm, ghost)
+    assert c.collides and c.first_step == 17 and c.colliding_steps == 1
+    assert c.min_distance[17] == pytest.approx(-0.05)
+    assert c.min_distance[0] == pytest.approx(0.3)
+    arm, ghost = _two_sphere_phase(range(5, 12))
+    c = sphere_phase_collision(arm, ghost)
+    assert c.collides and c.first_step == 5 and c.colliding_steps == 7
+    arm, ghost = _two_sphere_phase([])
+    c = sphere_phase_collision(arm, ghost)
+    assert not c.collides and c.first_step == -1
+    # a margin turns clearance below it into a collision
+    assert sphere_phase_collision(arm, ghost, margin=0.35).collides
+
+
+def test_mesh_collision_at_one_step_and_spheres_agree():
+    from hybrid_planner.mesh_distance import MeshDistanceChecker
+    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+    from hybrid_planner.mesh_distance import apply_placement_spheres
+
+    robot = load_panda()
+    # the ghost stands 0.8 m away at home; at step 3 the arm reaches forward into it
+    reach = np.array(HOME_Q) + np.array([0.0, 1.0, 0.0, 1.3, 0.0, -0.3, 0.0])
+    q = np.tile(HOME_Q, (6, 1))
+    q[3] = reach
+    gq = np.tile(HOME_Q, (6, 1))
+    checker = MeshDistanceChecker(robot, placement="mirror_x", x_offset=0.8)
+    c = mesh_phase_collision(checker, q, gq)
+    assert c.collides and c.first_step == 3 and c.colliding_steps == 1
+    assert c.min_distance[0] > 0.05 and c.min_distance[3] <= 0.0
+    sm = load_sphere_model("panda")
+    own = sphere_positions(robot, sm, q)
+    ghost = apply_placement_spheres(sphere_positions(robot, sm, gq), "mirror_x", 0.8)
+    s = sphere_phase_collision(own, ghost)
+    assert s.collides and s.first_step == 3  # the spheres cover the meshes: they collide where the meshes do
+
+
+# ---------------------------------------------------------------- aggregation
+def _ep(i, pos, ang, sph, mesh, jerk=0, plan=(1.0, 2.0)):
+    pc = lambda b: PhaseCollision(bool(b), 3 if b else -1, np.full(T, -0.01 if b else 0.1), int(b))
+    v = {"vel": 0, "acc": 0, "jerk": jerk, "position": 0, "max_ratio_vel": 0.1, "max_ratio_acc": 0.1,
+         "max_ratio_jerk": 1.2 if jerk else 0.5}
+    return EpisodeMetrics(i, np.array(pos), np.array(ang), [pc(b) for b in sph], [pc(b) for b in mesh],
+                          {"curobo": v, "datasheet": dict(v, jerk=0)}, list(plan), [True, True])
+
+
+def test_summarize_known_rows():
+    ms = [_ep(0, [0.01, 0.02, 0.0], [0.1, 0.0, 0.0], [1, 1, 0], [1, 0, 0], jerk=3),
+          _ep(1, [0.03, 0.00, 0.0], [0.0, 0.0, 0.0], [0, 0, 0], [0, 0, 1]),
+          _ep(2, [0.02, 0.04, 0.0], [0.0, 0.2, 0.0], [0, 0, 0], [0, 0, 0], plan=(3.0, 100.0))]
+    row = summarize(ms)
+    assert row["episodes"] == 3
+    assert row["success_rate"] == pytest.approx(2 / 3)  # episode 0 collided (twice: still one failed episode)
+    assert row["success_rate_mesh"] == pytest.approx(1 / 3)
+    assert row["success_rate_both"] == pytest.approx(1 / 3)
+    assert row["collisions_sphere"] == 2 and row["collisions_mesh"] == 2
+    assert row["collisions_sphere_by_phase"] == {"pick": 1, "place": 1, "retract": 0}
+    assert row["pos_err_cm"]["pick"] == pytest.approx(2.0)
+    assert row["pos_err_cm"]["place"] == pytest.approx(2.0)
+    assert row["pos_err_cm"]["avg"] == pytest.approx(4.0 / 3.0)
+    assert row["ang_err_deg"]["pick"] == pytest.approx(np.degrees(0.1) / 3)
+    assert row["limit_violations"] == {"vel": 0, "acc": 0, "jerk": 3}
+    assert row["limit_violations_datasheet"]["jerk"] == 0
+    assert row["episodes_with_jerk_violation"] == 1
+    assert row["plan_ms"]["median"] == pytest.approx(2.0)  # of 1, 1, 2, 2, 3, 100
+    assert row["plan_ms"]["p95"] == pytest.approx(np.percentile([1, 2, 1, 2, 3, 100], 95))
+    assert row["certified_fraction"] == 1.0
+
+
+# ---------------------------------------------------------------- blending
+def test_blend_weights_thesis():
+    new, old = np.full(7, 3.0), np.zeros(7)
+    w = (1 / 3, 2 / 3)
+    np.testing.assert_allclose(blend_command(new, old, 1, w), 1.0)  # 1/3 new + 2/3 old
+    np.testing.assert_allclose(blend_command(new, old, 2, w), 2.0)  # 2/3 new + 1/3 old
+    np.testing.assert_allclose(blend_command(new, old, 3, w), 3.0)
+    np.testing.assert_allclose(blend_command(new, None, 1, w), 3.0)
