@@ -16,7 +16,25 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["SimplePlan", "ReferencePlanner", "PlannerAdapter"]
+__all__ = ["SimplePlan", "ReferencePlanner", "PlannerAdapter", "Unavailable", "make_planner", "config_name",
+           "MODELS", "MODEL_CHOICES", "FORECASTS"]
+
+#: The four diffusion policies (thesis names: joint-/Cartesian-space U-Net and transformer).
+MODELS = ("joint-unet", "joint-transformer", "cartesian-unet", "cartesian-transformer")
+#: What ``make_planner`` accepts: the expert reference, the non-learned baseline, the policies.
+MODEL_CHOICES = ("expert", "linear") + MODELS
+#: The refinement's forecasts of the ghost.
+FORECASTS = ("static", "constant_velocity", "oracle")
+
+
+class Unavailable(Exception):
+    """A configuration cannot run here (no shipped checkpoint, a module not installed yet)."""
+
+
+def config_name(model: str, refine: bool, forecast: str | None, *, blend: bool = True) -> str:
+    """The label of a configuration: ``model``, ``model+refine(forecast)``, ``...+noblend``."""
+    name = model if not refine else f"{model}+refine({forecast})"
+    return name if blend else name + "+noblend"
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,3 +99,52 @@ def to_planner_observation(obs):
     from ..planner import Observation
 
     return Observation.from_history(obs.history, ghost_future=obs.ghost_future, velocity=obs.velocity)
+
+
+def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed=0, refine_config=None):
+    """The planner of one configuration.
+
+    Args:
+        model: one of :data:`MODEL_CHOICES`.
+        refine: refine every proposal with the QP (:mod:`hybrid_planner.refine`).
+        forecast: one of :data:`FORECASTS` when refining.
+        seed: the policy's sampling seed.
+        refine_config: a :class:`~hybrid_planner.refine.RefineConfig` (default: the Planner's).
+
+    Raises:
+        Unavailable: the configuration cannot run here, with the reason (e.g. no shipped checkpoint).
+    """
+    from .._validate import check_choice
+
+    check_choice("model", model, MODEL_CHOICES)
+    if refine:
+        check_choice("forecast", forecast, FORECASTS)
+    if model == "expert":
+        if refine:
+            raise Unavailable("the expert reference plays recorded trajectories; it is not refined")
+        return ReferencePlanner()
+    try:
+        from .. import planner as planner_mod
+    except ImportError as exc:
+        raise Unavailable(f"hybrid_planner.planner is not installed ({exc})") from None
+    if model == "linear":
+        cls = getattr(planner_mod, "LinearInterpolationPolicy", None)
+        if cls is None:
+            raise Unavailable("hybrid_planner.planner has no LinearInterpolationPolicy")
+        policy = cls()
+    else:
+        try:
+            from ..policies import load_policy
+        except ImportError as exc:
+            raise Unavailable(f"hybrid_planner.policies is not installed ({exc})") from None
+        try:
+            policy = load_policy(model)
+        except (FileNotFoundError, InputError, OSError, KeyError) as exc:
+            raise Unavailable(f"no shipped checkpoint ({exc})") from None
+    kwargs = {"policy": policy, "refine": refine_config if (refine and refine_config is not None) else bool(refine),
+              "forecast": forecast or "static"}
+    try:
+        planner = planner_mod.Planner(**kwargs, seed=seed)
+    except TypeError:
+        planner = planner_mod.Planner(**kwargs)
+    return PlannerAdapter(planner, name=model, refine=refine, forecast=forecast if refine else None)
