@@ -6,7 +6,8 @@ network, no server, no CDN: it opens offline from ``file://``. Beside the 3-D vi
 legend, the step, phase, colliding pairs and least clearance, and takes keys:
 space (play / pause), left / right (one step), home (first step).
 
-A URL fragment ``#step=N`` opens the page paused at step ``N`` (used for screenshots).
+A URL fragment ``#step=N`` opens the page paused at step ``N``; ``panel=0`` hides the legend
+panel and ``controls=0`` Meshcat's controls (e.g. ``page.html#step=52&panel=0``, for screenshots).
 """
 
 from __future__ import annotations
@@ -128,6 +129,8 @@ var HP = {meta};
   }});
   var m = /step=(\\d+)/.exec(window.location.hash);
   if (m) seek(Math.min(HP.n_steps - 1, parseInt(m[1], 10)));
+  if (/panel=0/.test(window.location.hash)) document.getElementById("hp-panel").style.display = "none";
+  if (/controls=0/.test(window.location.hash)) viewer.gui.domElement.style.display = "none";
   document.body.dataset.ready = HP_ERRORS.length ? "errors" : "ok";
 }})();
 </script>
