@@ -208,12 +208,16 @@ def joint_smoothness(run, path, *, joint: int = 3, phase: int = 0) -> Path:
         ax.fill_between(x, P.min(0), P.max(0), alpha=0.25, color="tab:blue", linewidth=0, label="range")
         ax.plot(x, P.mean(0), color="tab:blue", lw=1.6, label="mean")
         ds, cu = lims[k]
+        top = 1.15 * max(float(np.abs(P).max()), float(cu[joint]))
         for sgn in (1, -1):
-            ax.axhline(sgn * ds[joint], color="tab:red", lw=1.0, label="datasheet" if sgn > 0 else None)
+            if ds[joint] <= top:
+                ax.axhline(sgn * ds[joint], color="tab:red", lw=1.0, label="datasheet" if sgn > 0 else None)
             if cu[joint] < ds[joint]:
                 ax.axhline(sgn * cu[joint], color="tab:orange", lw=1.0, ls="--", label="cuRobo" if sgn > 0 else None)
-        if k == "jerk":
-            ax.set_yscale("symlog", linthresh=50.0)
+        if ds[joint] > top:
+            ax.text(0.01, 0.95, f"datasheet ±{ds[joint]:g} {unit} off scale", transform=ax.transAxes, fontsize=7,
+                    va="top", color="tab:red")
+        ax.set_ylim(-top, top)
         ax.set_ylabel(f"{name} ({unit})")
         ax.grid(alpha=0.3, lw=0.4)
         ax.legend(fontsize=7, loc="upper right")
@@ -235,7 +239,7 @@ def collision_heatmap(runs, path) -> Path:
     E = np.array([r.arrays["q"].shape[0] for r in runs])
     vmax = max(1.0, float(np.nanmax(np.concatenate([S, M]))) if np.isfinite(np.nanmax(np.concatenate([S, M])))
                else 1.0)
-    fig, axes = plt.subplots(1, 2, figsize=(9.0, 0.5 * len(runs) + 1.8), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 0.42 * len(runs) + 2.2), sharey=True)
     for ax, D, title in ((axes[0], S, "sphere model"), (axes[1], M, "exact meshes (coal)")):
         im = ax.imshow(np.nan_to_num(D, nan=0.0), cmap="Reds", vmin=0, vmax=vmax, aspect="auto")
         for i in range(D.shape[0]):
@@ -247,7 +251,8 @@ def collision_heatmap(runs, path) -> Path:
         ax.set_title(title, fontsize=9)
     axes[0].set_yticks(range(len(runs)), [f"{l} (n={e})" for l, e in zip(labels, E)], fontsize=8)
     fig.colorbar(im, ax=axes, shrink=0.8, label="colliding phases")
-    fig.suptitle("Collisions during the simulated evaluation (at most one per phase; thesis fig. 4.9)", fontsize=10)
+    fig.suptitle("Collisions during the simulated evaluation (at most one per phase; thesis fig. 4.9)", fontsize=10,
+                 y=1.0 + 0.25 / (0.42 * len(runs) + 2.2))
     return _save(fig, path)
 
 
