@@ -53,9 +53,9 @@ _EXT_UINT32 = 0x16
 _INTERPOLATE_DISCRETE = 2300  # THREE.InterpolateDiscrete
 
 #: Orbit centre (m, world) of the default camera: between the two robots.
-CAMERA_TARGET = (0.5, 0.0, 0.4)
+CAMERA_TARGET = (0.5, 0.0, 0.32)
 #: Camera position relative to the orbit centre (m, world): in front (-y), a little above.
-CAMERA_OFFSET = (0.1, -1.45, 0.55)
+CAMERA_OFFSET = (0.1, -1.25, 0.5)
 
 
 @dataclass(frozen=True)
