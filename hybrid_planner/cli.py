@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hybrid_planner.demo", "show the scene, sampled targets, an IK solution and sphere clearances"),
     "viz": ("hybrid_planner.viz.cli", "show a dataset episode or an evaluation run in Meshcat"),
     "eval": ("hybrid_planner.evaluation.cli", "closed-loop evaluation in PyBullet"),
+    "data": ("hybrid_planner.datasets.cli", "generate, verify and export the datasets"),
 }
 
 

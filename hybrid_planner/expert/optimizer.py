@@ -64,7 +64,7 @@ __all__ = [
 OBSTACLE_MODES = ("static_initial", "time_indexed")
 
 #: QP solvers the SCP can use (through qpsolvers).
-QP_SOLVERS = ("piqp", "clarabel", "osqp", "proxqp")
+QP_SOLVERS = ("auto", "piqp", "clarabel", "osqp", "proxqp")
 
 #: Every status an :class:`ExpertResult` can carry (``success`` is True only for ``"converged"``).
 EXPERT_STATUSES = ("converged", "ik_failed", "start_in_collision", "collision", "limits", "goal_error",
@@ -97,7 +97,15 @@ class ExpertConfig:
         goal_tol_pos, goal_tol_ang: the final end-effector pose must be within these (m, rad) of the target.
         ik_config: an :class:`~hybrid_planner.ik.IKConfig` or None (default).
         ik_margin: m, the IK rejects goals closer than this to the goal-time obstacles.
-        qp_solver: one of :data:`QP_SOLVERS` (default PIQP; measured in ``benchmarks/bench_expert.py``).
+        via_seeds: extra initial guesses tried when the collision-free optimum penetrates the obstacles
+            by more than ``seed_violation_threshold`` (m, deepest pair): each is the smoothness optimum
+            forced through a via configuration at mid-phase (``"home"`` = :data:`~hybrid_planner.robot.HOME_Q`,
+            or a (7,) tuple of rad), like cuRobo's retract-configuration seed. The guess with the least
+            merit starts the SCP.
+        tol_cost: the SCP stops once the margin holds and an accepted step improves the merit by less
+            than this fraction.
+        qp_solver: one of :data:`QP_SOLVERS`; ``"auto"`` takes the first installed of PIQP, Clarabel,
+            OSQP (PIQP is ~60x faster than OSQP here; measured in ``benchmarks/bench_expert.py``).
     """
 
     n_steps: int = STEPS_PER_PHASE
@@ -107,11 +115,11 @@ class ExpertConfig:
     w_acc: float = 1.0
     w_jerk: float = 0.01
     margin: float = 0.01
-    activation_distance: float = 0.08
-    max_pairs_per_sphere: int = 4
+    activation_distance: float = 0.05
+    max_pairs_per_sphere: int = 2
     substeps: int = 2
     check_substeps: int = 4
-    max_iterations: int = 30
+    max_iterations: int = 25
     trust_radius: float = 0.5
     min_trust_radius: float = 1e-4
     penalty: float = 1e3
@@ -122,7 +130,10 @@ class ExpertConfig:
     goal_tol_ang: float = np.deg2rad(0.1)
     ik_config: object = None
     ik_margin: float = 0.015
-    qp_solver: str = "piqp"
+    qp_solver: str = "auto"
+    via_seeds: tuple = ("home",)
+    seed_violation_threshold: float = 0.02
+    tol_cost: float = 1e-3
 
     def __post_init__(self):
         check_positive_int("n_steps", self.n_steps)
@@ -153,6 +164,15 @@ class ExpertConfig:
         check_range("goal_tol_ang", self.goal_tol_ang, 0.0, np.pi, lo_open=True)
         check_range("ik_margin", self.ik_margin, -0.1, 0.5)
         check_choice("qp_solver", self.qp_solver, QP_SOLVERS)
+        seeds = tuple(self.via_seeds)
+        for k, v in enumerate(seeds):
+            if isinstance(v, str):
+                check_choice(f"via_seeds[{k}]", v, ("home",))
+            else:
+                PLANNING_LIMITS.check_positions(as_array(f"via_seeds[{k}]", v, (N_JOINTS,)), f"via_seeds[{k}]")
+        object.__setattr__(self, "via_seeds", tuple(v if isinstance(v, str) else tuple(float(x) for x in v) for v in seeds))
+        check_range("seed_violation_threshold", self.seed_violation_threshold, 0.0)
+        check_range("tol_cost", self.tol_cost, 0.0, 1.0)
 
     def to_dict(self) -> dict:
         out = {}
@@ -312,7 +332,7 @@ class _Problem:
     def cost(self, x: np.ndarray) -> float:
         return 0.5 * float(x @ (self.P @ x))
 
-    def var_bounds(self, x_ref: np.ndarray | None, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    def var_bounds(self, x_ref: np.ndarray | None, radius: float, via: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = self.qmin.copy(), self.qmax.copy()
         if x_ref is not None:
             lo = np.maximum(lo, x_ref - radius)
@@ -320,11 +340,25 @@ class _Problem:
         n = self.n
         lo[:n] = hi[:n] = self.q_start
         lo[-n:] = hi[-n:] = self.q_goal
+        if via is not None:
+            k = (self.T // 2) * n
+            lo[k:k + n] = hi[k:k + n] = via
         return lo, hi
 
 
+def _resolve_solver(name: str) -> str:
+    if name != "auto":
+        return name
+    import qpsolvers
+
+    for cand in ("piqp", "clarabel", "osqp"):
+        if cand in qpsolvers.available_solvers:
+            return cand
+    raise OutOfRangeError("qp_solver", f"none of piqp, clarabel, osqp is installed (available: {qpsolvers.available_solvers})")
+
+
 def _solve_qp(prob: _Problem, rows: sp.csc_matrix | None, rhs: np.ndarray | None, penalty: float,
-              x_ref: np.ndarray | None, radius: float, x_warm: np.ndarray | None):
+              x_ref: np.ndarray | None, radius: float, x_warm: np.ndarray | None, via: np.ndarray | None = None):
     """One QP; collision rows ``rows @ x + s >= rhs`` with slack s >= 0 penalised by ``penalty``.
 
     Solved by an interior-point method (PIQP by default, through qpsolvers): OSQP needed
@@ -333,13 +367,15 @@ def _solve_qp(prob: _Problem, rows: sp.csc_matrix | None, rhs: np.ndarray | None
 
     nx, n = prob.nx, prob.n
     m = 0 if rows is None else rows.shape[0]
-    lo, hi = prob.var_bounds(x_ref, radius)
-    # fixed start / goal: equality rows (interior-point solvers dislike lb == ub)
+    lo, hi = prob.var_bounds(x_ref, radius, via)
+    # fixed start / goal (/ via): equality rows (interior-point solvers dislike lb == ub)
     fixed = np.r_[np.arange(n), np.arange(nx - n, nx)]
+    if via is not None:
+        fixed = np.r_[fixed, (prob.T // 2) * n + np.arange(n)]
     free_lo, free_hi = lo.copy(), hi.copy()
     free_lo[fixed], free_hi[fixed] = -np.inf, np.inf
-    Aeq = sp.csc_matrix((np.ones(2 * n), (np.arange(2 * n), fixed)), shape=(2 * n, nx + m))
-    beq = np.r_[prob.q_start, prob.q_goal]
+    Aeq = sp.csc_matrix((np.ones(len(fixed)), (np.arange(len(fixed)), fixed)), shape=(len(fixed), nx + m))
+    beq = lo[fixed]
     if m:
         P = sp.block_diag([prob.P, sp.identity(m) * 1e-8], format="csc")
         G = sp.bmat([[prob.A_lim, None], [-prob.A_lim, None], [-rows, -sp.identity(m)]], format="csc")
@@ -352,8 +388,8 @@ def _solve_qp(prob: _Problem, rows: sp.csc_matrix | None, rhs: np.ndarray | None
         lb, ub = free_lo, free_hi
     qv = np.concatenate([np.zeros(nx), np.full(m, penalty)])
     problem = qpsolvers.Problem(P, qv, G, h, Aeq, beq, lb, ub)
-    solver = prob.cfg.qp_solver
-    kwargs = {"piqp": {"eps_abs": 1e-9, "eps_rel": 1e-9}, "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
+    solver = _resolve_solver(prob.cfg.qp_solver)
+    kwargs = {"piqp": {"eps_abs": 1e-8, "eps_rel": 1e-8}, "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
               "tol_feas": 1e-10}, "osqp": {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000, "polishing": True}}
     try:
         sol = qpsolvers.solve_problem(problem, solver=solver, **kwargs.get(solver, {}))
@@ -373,9 +409,18 @@ class _Collision:
         self.has = obstacles.shape[1] > 0
         if self.has:
             self.obs_s, self.idx, self.alpha = _interp(obstacles, cfg.substeps)
-        self.pairs: set = set()  # (sample, robot sphere, obstacle sphere)
+        self.pairs: set = set()  # (sample, robot sphere, obstacle sphere): this and the previous iterate's
+        self._prev: set = set()
 
     def _distances(self, X: np.ndarray):
+        key = X.tobytes()
+        if getattr(self, "_key", None) == key:
+            return self._val
+        self._val = self._distances_uncached(X)
+        self._key = key
+        return self._val
+
+    def _distances_uncached(self, X: np.ndarray):
         from ..spheres import sphere_positions
 
         qs = (1 - self.alpha)[:, None] * X[self.idx] + self.alpha[:, None] * X[np.minimum(self.idx + 1, X.shape[0] - 1)]
@@ -388,6 +433,10 @@ class _Collision:
             return 0.0
         _, _, d = self._distances(X)
         return float(np.maximum(0.0, self.cfg.margin - d).sum())
+
+    def max_penetration(self, X: np.ndarray) -> float:
+        """Deepest margin violation over all samples and pairs, m (0 when clear)."""
+        return self.max_violation(X)
 
     def max_violation(self, X: np.ndarray) -> float:
         if not self.has:
@@ -408,8 +457,9 @@ class _Collision:
             np.arange(d.shape[2]), d.shape).copy()
         dn = np.take_along_axis(d, near, axis=2)
         sel = np.argwhere(dn < cfg.activation_distance)
-        for m_, s_, j_ in sel:
-            self.pairs.add((int(m_), int(s_), int(near[m_, s_, j_])))
+        cur = {(int(m_), int(s_), int(near[m_, s_, j_])) for m_, s_, j_ in sel}
+        self.pairs = cur | self._prev
+        self._prev = cur
         if not self.pairs:
             return None, None
         pairs = np.array(sorted(self.pairs))
@@ -504,6 +554,17 @@ def plan_joint_goal(q_start, q_goal, obstacles=None, *, config: ExpertConfig | N
 
     penalty, radius = cfg.penalty, cfg.trust_radius
     merit = prob.cost(X.ravel()) + penalty * coll.violation(X)
+    if cfg.via_seeds and coll.max_violation(X) > cfg.seed_violation_threshold:
+        from ..robot import HOME_Q
+        for v in cfg.via_seeds:
+            via = np.array(HOME_Q if isinstance(v, str) else v, dtype=float)
+            xv, _ = _solve_qp(prob, None, None, cfg.penalty, None, 0.0, None, via=via)
+            if xv is None:
+                continue
+            Xv = xv.reshape(T, N_JOINTS)
+            mv = prob.cost(xv) + penalty * coll.violation(Xv)
+            if mv < merit:
+                X, merit = Xv, mv
     iters, nrows, increases = 1, 0, 0
     status, message = "collision", ""
     while iters < cfg.max_iterations:
@@ -512,7 +573,7 @@ def plan_joint_goal(q_start, q_goal, obstacles=None, *, config: ExpertConfig | N
             status, message = "converged", f"no sphere pair within {cfg.activation_distance} m"
             break
         nrows = rows.shape[0]
-        improved, step = False, np.inf
+        improved, step, actual = False, np.inf, np.inf
         while radius >= cfg.min_trust_radius and iters < cfg.max_iterations:
             iters += 1
             x, st = _solve_qp(prob, rows, rhs, penalty, X.ravel(), radius, X.ravel())
@@ -547,7 +608,7 @@ def plan_joint_goal(q_start, q_goal, obstacles=None, *, config: ExpertConfig | N
                 continue
             status, message = "collision", f"stuck with margin violation {viol:.4f} m after {iters} iterations"
             break
-        if viol <= cfg.tol_violation and step < cfg.tol_step:
+        if viol <= cfg.tol_violation and (step < cfg.tol_step or actual < cfg.tol_cost * max(abs(merit), 1e-12)):
             status, message = "converged", f"converged in {iters} iterations"
             break
     else:

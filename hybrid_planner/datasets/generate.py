@@ -1,0 +1,510 @@
+"""Generating the two datasets with the expert, in resumable, atomically written chunks.
+
+Work is split into *attempts* (one candidate episode each) grouped in chunks of
+``chunk_size`` attempts. Attempt ``a`` draws all its randomness from
+``SeedSequence([seed, dataset_code, a])``, so an attempt's outcome depends neither on the
+number of workers nor on interruptions. Each finished chunk is written atomically to
+``<work_dir>/<name>/chunk_XXXXX.npz`` (kept episodes + a JSON log of every phase attempt,
+failures included); a restart skips the chunks on disk, so an interruption loses at most
+the chunks in flight and never duplicates anything. The dataset is the first
+``n_episodes`` kept episodes in attempt order (:func:`assemble`).
+
+Episode (both datasets): start at ``HOME_Q``; pick (target in the pick area), place (target
+in the place area), retract (back to the home end-effector pose, IK seeded at ``HOME_Q``);
+each phase starts where the previous ended, at rest. A phase that fails (IK, optimiser,
+collision) is recorded in the log and its target resampled (``max_phase_attempts`` times;
+the retract target is fixed, so only its IK restarts differ); an episode whose phase
+cannot be planned is dropped and the next attempt starts afresh. Failed plans are never
+written as data.
+
+* **ghost** — :data:`~hybrid_planner.scenes.GHOST_RECORDING_SCENE`: the bar (as spheres of
+  ``bar_sphere_radius``) and the random sphere are static obstacles.
+* **collision_avoidance** — :data:`~hybrid_planner.scenes.COLLISION_AVOIDANCE_SCENE` (or a
+  scene passed in): a ghost episode drawn at random from the ghost dataset, placed opposite
+  (``placement``) and delayed by a random offset. Every phase is planned three ways from the
+  same start and target: ghost-unaware (no obstacles: the naive plan), ``static_initial`` and
+  ``time_indexed``; each is checked against the *moving* ghost at every step and
+  ``check_substeps`` interpolated sub-steps. The phase is kept when the plan of
+  ``obstacle_mode`` (default ``time_indexed``) succeeded and is collision-free.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .._validate import check_choice, check_positive_int, check_range
+from ..errors import InputError, OutOfRangeError
+from ..expert.optimizer import OBSTACLE_MODES, ExpertConfig, min_clearance_profile, obstacle_schedule, plan_phase
+from ..limits import N_JOINTS, STEPS_PER_PHASE
+from .storage import (DATASET_NAMES, FORMAT, N_PHASES, PHASES, dataset_path, load_dataset, save_npz_atomic,
+                      write_json_atomic)
+
+__all__ = ["GenerationConfig", "default_config", "run_attempt", "run_chunk", "generate", "assemble",
+           "chunk_dir", "FULL_SIZES"]
+
+#: Thesis sizes.
+FULL_SIZES = {"ghost": 2000, "collision_avoidance": 501}
+_CODES = {"ghost": 1, "collision_avoidance": 2}
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """What to generate (validated; stored with the dataset).
+
+    Attributes:
+        name: ``"ghost"`` or ``"collision_avoidance"``.
+        n_episodes: kept episodes wanted (>= 1).
+        seed: base seed.
+        scene: a :class:`~hybrid_planner.scenes.Scene` (default: the dataset's shipped scene).
+        expert: :class:`~hybrid_planner.expert.ExpertConfig`.
+        obstacle_mode: collision-avoidance: the expert's mode for the kept plan.
+        placement: collision-avoidance: ``"mirror_x"`` (thesis) or ``"rotate_180"``; None: the scene's.
+        max_phase_attempts: targets tried per phase before the episode is dropped.
+        chunk_size: attempts per chunk file.
+        check_substeps: samples per step interval of the collision check against the moving ghost.
+        check_margin: m, a phase collides when a sphere pair comes closer than this.
+        bar_sphere_radius: m, radius of the spheres that cover the bar.
+        diagnostics: collision-avoidance: also plan the other obstacle mode (for the statistics); the
+            naive (ghost-unaware) plan is always made.
+        diagnostics_every: the other mode is planned on attempts ``a % diagnostics_every == 0`` only
+            (it costs as much as the kept plan; a quarter of the attempts gives its rejection fraction).
+        n_eval: collision-avoidance: episodes in the evaluation split.
+        ghost_dir: folder of the ghost dataset that collision-avoidance episodes use (default shipped).
+    """
+
+    name: str
+    n_episodes: int
+    seed: int = 0
+    scene: object = None
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    obstacle_mode: str = "time_indexed"
+    placement: str | None = None
+    max_phase_attempts: int = 5
+    chunk_size: int = 10
+    check_substeps: int = 4
+    check_margin: float = 0.0
+    bar_sphere_radius: float = 0.04
+    diagnostics: bool = True
+    diagnostics_every: int = 4
+    n_eval: int = 101
+    ghost_dir: str | None = None
+
+    def __post_init__(self):
+        from ..scenes import COLLISION_AVOIDANCE_SCENE, GHOST_PLACEMENTS, GHOST_RECORDING_SCENE, Scene
+
+        check_choice("name", self.name, DATASET_NAMES)
+        check_positive_int("n_episodes", self.n_episodes)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise OutOfRangeError("seed", f"expected an integer >= 0, got {self.seed!r}")
+        scene = self.scene
+        if scene is None:
+            scene = GHOST_RECORDING_SCENE if self.name == "ghost" else COLLISION_AVOIDANCE_SCENE
+        if not isinstance(scene, Scene):
+            raise InputError("scene", f"expected a Scene, got {type(scene).__name__}")
+        if self.name == "collision_avoidance":
+            placement = self.placement or scene.ghost_placement or "mirror_x"
+            check_choice("placement", placement, GHOST_PLACEMENTS)
+            if scene.ghost_placement != placement:
+                scene = dataclasses.replace(scene, ghost_placement=placement)
+            object.__setattr__(self, "placement", placement)
+        object.__setattr__(self, "scene", scene)
+        if not isinstance(self.expert, ExpertConfig):
+            raise InputError("expert", f"expected an ExpertConfig, got {type(self.expert).__name__}")
+        check_choice("obstacle_mode", self.obstacle_mode, OBSTACLE_MODES)
+        check_positive_int("max_phase_attempts", self.max_phase_attempts)
+        check_positive_int("chunk_size", self.chunk_size)
+        check_positive_int("diagnostics_every", self.diagnostics_every)
+        check_positive_int("check_substeps", self.check_substeps)
+        check_range("check_margin", self.check_margin, -0.1, 0.5)
+        check_range("bar_sphere_radius", self.bar_sphere_radius, 0.005, 0.5)
+        if self.name == "collision_avoidance":
+            if isinstance(self.n_eval, bool) or not isinstance(self.n_eval, (int, np.integer)) or not 0 <= self.n_eval < self.n_episodes:
+                raise OutOfRangeError("n_eval", f"must be an integer in [0, n_episodes - 1 = {self.n_episodes - 1}], got {self.n_eval!r}")
+
+    def to_dict(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k not in ("scene", "expert")}
+        d["scene"] = self.scene.to_dict()
+        d["expert"] = self.expert.to_dict()
+        return d
+
+    def fingerprint(self) -> str:
+        """Hash of everything that changes an attempt's outcome (not n_episodes / n_eval)."""
+        d = self.to_dict()
+        for k in ("n_episodes", "n_eval", "ghost_dir"):
+            d.pop(k, None)
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def default_config(name: str, n_episodes: int | None = None, **kwargs) -> GenerationConfig:
+    """The shipped datasets' configuration (thesis sizes by default)."""
+    check_choice("name", name, DATASET_NAMES)
+    n = FULL_SIZES[name] if n_episodes is None else n_episodes
+    if name == "ghost":
+        kwargs.setdefault("chunk_size", 20)
+    return GenerationConfig(name=name, n_episodes=n, **kwargs)
+
+
+def chunk_dir(work_dir: str | os.PathLike, cfg: GenerationConfig) -> Path:
+    return Path(work_dir) / cfg.name
+
+
+# ============================================================================ one attempt
+class _Context:
+    """Per-process state: models, the ghost dataset, static obstacle spheres."""
+
+    def __init__(self, cfg: GenerationConfig):
+        from ..robot import HOME_Q, load_panda
+        from ..spheres import load_sphere_model
+
+        self.cfg = cfg
+        self.robot = load_panda()
+        self.spheres = load_sphere_model("panda")
+        self.home_q = np.array(cfg.scene.home_q)
+        self.HOME_Q = np.array(HOME_Q)
+        self.static = cfg.scene.static_obstacle_spheres(cfg.bar_sphere_radius)
+        self.ghost = None
+        self.ghost_q = None
+        if cfg.name == "collision_avoidance":
+            self.ghost = load_dataset("ghost", cfg.ghost_dir)
+            self.ghost_q = self.ghost.arrays["q"].astype(np.float64).reshape(self.ghost.episodes, -1, N_JOINTS)
+        self._ghost_cache: dict = {}
+
+    def ghost_spheres(self, ghost_episode: int, offset: int) -> np.ndarray:
+        """(102, 61, 4) placed ghost spheres seen at our global steps 0..101."""
+        from ..scenes import ghost_step_index, place_ghost_spheres
+        from ..spheres import sphere_positions
+
+        key = ghost_episode
+        if key not in self._ghost_cache:
+            if len(self._ghost_cache) > 64:
+                self._ghost_cache.clear()
+            rec = sphere_positions(self.robot, self.spheres, self.ghost_q[ghost_episode], check_limits=False)
+            self._ghost_cache[key] = place_ghost_spheres(self.cfg.scene, rec)
+        rec = self._ghost_cache[key]
+        n = self.cfg.scene.n_steps_total
+        return rec[ghost_step_index(np.arange(n), offset, rec.shape[0])]
+
+
+def _rng(cfg: GenerationConfig, attempt: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(cfg.seed), _CODES[cfg.name], int(attempt)]))
+
+
+def _plan_summary(res, collides: bool | None, clearance: float | None) -> dict:
+    return {"status": res.status, "success": bool(res.success), "collides_moving": collides,
+            "clearance_moving_m": clearance, "iterations": int(res.iterations),
+            "time_ik_s": round(res.time_ik_s, 5), "time_opt_s": round(res.time_opt_s, 5)}
+
+
+def run_attempt(ctx: _Context, attempt: int) -> dict:
+    """Plan one candidate episode. Returns ``{"kept": bool, "log": [...], ...arrays}``."""
+    from ..scenes import sample_ghost_offset, sample_static_sphere, sample_target, home_ee_pose
+
+    cfg = ctx.cfg
+    scene = cfg.scene
+    rng = _rng(cfg, attempt)
+    out = {"attempt": int(attempt), "kept": False, "log": []}
+    static = ctx.static
+    if cfg.name == "ghost":
+        sphere = sample_static_sphere(scene, rng) if scene.has_random_sphere else None
+        if sphere is not None:
+            static = np.concatenate([static, sphere[None]], axis=0)
+            out["static_sphere"] = sphere
+        ghost = None
+    else:
+        gep = int(rng.integers(ctx.ghost.episodes))
+        off = sample_ghost_offset(scene, rng)
+        out["ghost_episode"], out["ghost_offset"] = gep, off
+        ghost = ctx.ghost_spheres(gep, off)
+    retract_target = home_ee_pose(ctx.robot, ctx.home_q)
+    q_start = ctx.home_q.copy()
+    qs, targets = [], []
+    T = STEPS_PER_PHASE
+    for ph, phase_name in enumerate(PHASES):
+        area = scene.pick_area if ph == 0 else scene.place_area
+        moving = None if ghost is None else ghost[ph * T:(ph + 1) * T]
+        kept_q = None
+        for k in range(cfg.max_phase_attempts):
+            target = retract_target if ph == 2 else sample_target(area, rng, scene.yaw_range)
+            ik_seed = ctx.HOME_Q if ph == 2 else q_start
+            entry = {"phase": ph, "try": k}
+            if cfg.name == "ghost":
+                res = plan_phase(q_start, target, static_obstacles=static if len(static) else None,
+                                 config=cfg.expert, ik_seed_q=ik_seed, seed=rng, robot=ctx.robot,
+                                 sphere_model=ctx.spheres)
+                entry["plan"] = _plan_summary(res, None, None)
+                ok = res.success
+            else:
+                sub = np.random.default_rng(rng.integers(2**63))  # same IK restarts for every mode
+                seed_state = sub.bit_generator.state
+                plans = {}
+                modes = ["naive", cfg.obstacle_mode]
+                if cfg.diagnostics and attempt % cfg.diagnostics_every == 0:
+                    modes = ["naive"] + [m for m in OBSTACLE_MODES]
+                for mode in modes:
+                    g = np.random.default_rng()
+                    g.bit_generator.state = seed_state
+                    if mode == "naive":
+                        r = plan_phase(q_start, target, config=cfg.expert, ik_seed_q=ik_seed, seed=g,
+                                       robot=ctx.robot, sphere_model=ctx.spheres)
+                    else:
+                        r = plan_phase(q_start, target, moving_obstacles=moving, obstacle_mode=mode,
+                                       config=cfg.expert, ik_seed_q=ik_seed, seed=g, robot=ctx.robot,
+                                       sphere_model=ctx.spheres)
+                    coll, clear = None, None
+                    if r.q is not None:
+                        prof = min_clearance_profile(r.q, moving, substeps=cfg.check_substeps, robot=ctx.robot,
+                                                     sphere_model=ctx.spheres)
+                        clear = float(prof.min())
+                        coll = bool(clear < cfg.check_margin)
+                    plans[mode] = (r, coll, clear)
+                    entry[mode] = _plan_summary(r, coll, clear)
+                res, coll, _ = plans[cfg.obstacle_mode]
+                ok = bool(res.success and coll is False)
+            entry["kept"] = bool(ok)
+            out["log"].append(entry)
+            if ok:
+                kept_q = res.q
+                break
+            if res.status == "start_in_collision":
+                break  # no other target can help: the start itself is hit
+        if kept_q is None:
+            out["dropped_at_phase"] = ph
+            return out
+        qs.append(kept_q)
+        targets.append(target)
+        q_start = kept_q[-1].copy()
+    out["kept"] = True
+    out["q"] = np.stack(qs)
+    out["targets"] = np.stack(targets)
+    return out
+
+
+def run_chunk(cfg: GenerationConfig, work_dir: str | os.PathLike, chunk: int, ctx: _Context | None = None) -> dict:
+    """Run the attempts of one chunk and write ``chunk_XXXXX.npz`` atomically. Returns a summary."""
+    t0 = time.perf_counter()
+    ctx = ctx or _Context(cfg)
+    results = [run_attempt(ctx, a) for a in range(chunk * cfg.chunk_size, (chunk + 1) * cfg.chunk_size)]
+    kept = [r for r in results if r["kept"]]
+    E = len(kept)
+    arrays = {
+        "attempt": np.array([r["attempt"] for r in kept], dtype=np.int64),
+        "q": np.array([r["q"] for r in kept], dtype=np.float32).reshape(E, N_PHASES, STEPS_PER_PHASE, N_JOINTS),
+        "targets": np.array([r["targets"] for r in kept], dtype=np.float64).reshape(E, N_PHASES, 7),
+    }
+    if cfg.name == "ghost":
+        arrays["static_sphere"] = np.array([r.get("static_sphere", np.zeros(4)) for r in kept]).reshape(E, 4)
+    else:
+        arrays["ghost_episode"] = np.array([r["ghost_episode"] for r in kept], dtype=np.int64)
+        arrays["ghost_offset"] = np.array([r["ghost_offset"] for r in kept], dtype=np.int64)
+    wall = time.perf_counter() - t0
+    log = [{"attempt": r["attempt"], "kept": r["kept"], "dropped_at_phase": r.get("dropped_at_phase"),
+            **({"ghost_episode": r["ghost_episode"], "ghost_offset": r["ghost_offset"]} if "ghost_episode" in r else {}),
+            "phases": r["log"]} for r in results]
+    meta = {"chunk": chunk, "fingerprint": cfg.fingerprint(), "wall_s": wall, "pid": os.getpid(), "log": log}
+    path = chunk_dir(work_dir, cfg) / f"chunk_{chunk:05d}.npz"
+    save_npz_atomic(path, meta=np.array(json.dumps(meta)), **arrays)
+    return {"chunk": chunk, "kept": E, "attempts": len(results), "wall_s": wall,
+            "phases": sum(len(r["log"]) for r in results)}
+
+
+# ============================================================================ driver
+_WORKER_CTX: dict = {}
+
+
+def _worker_init(cfg_dict_bytes: bytes):
+    import pickle
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    cfg = pickle.loads(cfg_dict_bytes)
+    _WORKER_CTX["cfg"] = cfg
+    _WORKER_CTX["ctx"] = _Context(cfg)
+
+
+def _worker_run(args):
+    work_dir, chunk = args
+    return run_chunk(_WORKER_CTX["cfg"], work_dir, chunk, _WORKER_CTX["ctx"])
+
+
+def _done_chunks(cfg: GenerationConfig, work_dir) -> dict[int, dict]:
+    out = {}
+    d = chunk_dir(work_dir, cfg)
+    if not d.is_dir():
+        return out
+    for p in sorted(d.glob("chunk_*.npz")):
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                kept = int(z["attempt"].shape[0])
+        except Exception:  # a damaged chunk (cannot happen with atomic writes) is redone
+            continue
+        if meta.get("fingerprint") != cfg.fingerprint():
+            raise InputError("work_dir", f"{str(p)!r} was generated with another configuration "
+                             f"(fingerprint {meta.get('fingerprint')} != {cfg.fingerprint()}); use a fresh --work-dir")
+        out[int(meta["chunk"])] = {"kept": kept, "wall_s": meta.get("wall_s", 0.0),
+                                   "phases": sum(len(e["phases"]) for e in meta["log"]), "attempts": len(meta["log"])}
+    return out
+
+
+def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int = 1, progress: bool = True,
+             out_dir: str | os.PathLike | None = None, assemble_output: bool = True) -> dict:
+    """Generate (or resume) a dataset into ``work_dir`` chunks, then :func:`assemble` it into ``out_dir``.
+
+    Returns a summary dict (episodes kept, attempts, wall time, throughput of this run).
+    """
+    workers = check_positive_int("workers", workers)
+    work = chunk_dir(work_dir, cfg)
+    work.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(work / "config.json", {"fingerprint": cfg.fingerprint(), "config": cfg.to_dict()})
+    done = _done_chunks(cfg, work_dir)
+    t0 = time.perf_counter()
+
+    def kept_prefix(d):
+        total, k = 0, 0
+        while k in d:
+            total += d[k]["kept"]
+            k += 1
+        return total, k
+
+    have, _ = kept_prefix(done)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.n_episodes, initial=min(have, cfg.n_episodes), desc=f"{cfg.name} episodes", unit="ep",
+                   dynamic_ncols=True)
+    new_phases, new_chunks = 0, 0
+    try:
+        if have < cfg.n_episodes:
+            pending = set()
+            next_chunk = 0
+
+            def next_todo():
+                nonlocal next_chunk
+                while next_chunk in done or next_chunk in pending:
+                    next_chunk += 1
+                return next_chunk
+
+            def needed_more() -> bool:
+                h, _ = kept_prefix(done)
+                kept_rate = max(0.05, sum(v["kept"] for v in done.values()) / max(1, sum(v["attempts"] for v in done.values()))) if done else 0.5
+                expect = h + len(pending) * cfg.chunk_size * kept_rate
+                return expect < cfg.n_episodes
+
+            if workers == 1:
+                ctx = _Context(cfg)
+                while kept_prefix(done)[0] < cfg.n_episodes:
+                    c = next_todo()
+                    r = run_chunk(cfg, work_dir, c, ctx)
+                    done[c] = r
+                    new_phases += r["phases"]
+                    new_chunks += 1
+                    if bar is not None:
+                        bar.update(min(kept_prefix(done)[0], cfg.n_episodes) - bar.n)
+            else:
+                import pickle
+
+                mpctx = mp.get_context("spawn")
+                with mpctx.Pool(workers, initializer=_worker_init, initargs=(pickle.dumps(cfg),)) as pool:
+                    asyncs = {}
+                    while True:
+                        while len(pending) < 2 * workers and (needed_more() or kept_prefix(done)[0] < cfg.n_episodes and not pending):
+                            c = next_todo()
+                            pending.add(c)
+                            asyncs[c] = pool.apply_async(_worker_run, ((str(work_dir), c),))
+                        if not pending:
+                            break
+                        time.sleep(0.2)
+                        for c in [c for c in pending if asyncs[c].ready()]:
+                            r = asyncs.pop(c).get()
+                            pending.discard(c)
+                            done[c] = r
+                            new_phases += r["phases"]
+                            new_chunks += 1
+                            if bar is not None:
+                                bar.update(min(kept_prefix(done)[0], cfg.n_episodes) - bar.n)
+                        if kept_prefix(done)[0] >= cfg.n_episodes and not pending:
+                            break
+    finally:
+        if bar is not None:
+            bar.close()
+        wall = time.perf_counter() - t0
+        _append_run_log(work, {"workers": workers, "wall_s": wall, "new_chunks": new_chunks, "new_phase_attempts": new_phases,
+                               "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
+    summary = {"name": cfg.name, "wall_s": wall, "workers": workers, "new_chunks": new_chunks,
+               "new_phase_attempts": new_phases,
+               "phase_attempts_per_s": new_phases / wall if wall > 0 and new_phases else None}
+    if assemble_output:
+        path = assemble(cfg, work_dir, out_dir)
+        summary["path"] = str(path)
+    return summary
+
+
+def _append_run_log(work: Path, entry: dict) -> None:
+    p = work / "runs.json"
+    runs = []
+    if p.is_file():
+        try:
+            runs = json.loads(p.read_text())
+        except ValueError:
+            runs = []
+    runs.append(entry)
+    write_json_atomic(p, runs)
+
+
+def load_chunks(cfg: GenerationConfig, work_dir) -> tuple[dict, list]:
+    """Concatenate the chunks 0..K (in order) of ``work_dir``: (arrays, per-attempt log)."""
+    d = chunk_dir(work_dir, cfg)
+    done = _done_chunks(cfg, work_dir)
+    parts, logs = [], []
+    k = 0
+    while k in done:
+        with np.load(d / f"chunk_{k:05d}.npz", allow_pickle=False) as z:
+            parts.append({n: z[n] for n in z.files if n != "meta"})
+            logs.extend(json.loads(str(z["meta"]))["log"])
+        k += 1
+    if not parts:
+        return {}, []
+    arrays = {n: np.concatenate([p[n] for p in parts], axis=0) for n in parts[0]}
+    return arrays, logs
+
+
+def assemble(cfg: GenerationConfig, work_dir, out_dir=None) -> Path:
+    """Write the compact dataset file from the first ``n_episodes`` kept episodes of the chunks."""
+    arrays, logs = load_chunks(cfg, work_dir)
+    E = 0 if not arrays else arrays["q"].shape[0]
+    if E < cfg.n_episodes:
+        raise InputError("work_dir", f"only {E} of {cfg.n_episodes} episodes generated in {str(work_dir)!r}; "
+                         "run generate again to resume")
+    arrays = {k: v[: cfg.n_episodes] for k, v in arrays.items()}
+    last_attempt = int(arrays["attempt"][-1])
+    logs = [e for e in logs if e["attempt"] <= last_attempt]
+    scene = cfg.scene
+    arrays["pick_area"] = np.tile(scene.pick_area.as_array(), (cfg.n_episodes, 1))
+    arrays["place_area"] = np.tile(scene.place_area.as_array(), (cfg.n_episodes, 1))
+    extra = {}
+    if cfg.name == "collision_avoidance":
+        rng = np.random.default_rng(np.random.SeedSequence([int(cfg.seed), 77]))
+        perm = rng.permutation(cfg.n_episodes)
+        split = np.zeros(cfg.n_episodes, dtype=np.uint8)
+        split[perm[: cfg.n_eval]] = 1
+        arrays["split"] = split
+        ghost = load_dataset("ghost", cfg.ghost_dir)
+        extra["ghost_dataset_sha256"] = hashlib.sha256(ghost.arrays["q"].tobytes()).hexdigest()
+    from .verify import generation_stats
+
+    stats = generation_stats(cfg, logs)
+    runs_p = chunk_dir(work_dir, cfg) / "runs.json"
+    meta = {"format": FORMAT, "name": cfg.name, "config": cfg.to_dict(), "fingerprint": cfg.fingerprint(),
+            "stats": stats, "runs": json.loads(runs_p.read_text()) if runs_p.is_file() else [], **extra}
+    path = dataset_path(cfg.name, out_dir)
+    save_npz_atomic(path, meta=np.array(json.dumps(meta, default=str)), **arrays)
+    write_json_atomic(path.with_suffix(".log.json"), {"attempts": logs})
+    return path

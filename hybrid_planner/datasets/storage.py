@@ -1,0 +1,299 @@
+"""Compact dataset files and the :class:`Dataset` loader.
+
+A dataset file (``hybrid_planner/data/datasets/<name>.npz``, ``np.savez_compressed``) holds
+only what forward kinematics cannot recompute; everything else of the thesis's wide tables
+(end-effector poses, the Panda's and the ghost's spheres) is materialised on demand by
+:mod:`hybrid_planner.datasets.tables`.
+
+Arrays (E episodes, 3 phases, 34 steps, 7 joints):
+
+=================  ==================  =========================================================
+key                shape / dtype       meaning
+=================  ==================  =========================================================
+``q``              (E, 3, 34, 7) f4    joint trajectories, rad (float32: ~1e-7 rad rounding)
+``targets``        (E, 3, 7) f8        target pose per phase (x, y, z, w, i, j, k)
+``pick_area``      (E, 4) f8           (x_min, x_max, y_min, y_max), m
+``place_area``     (E, 4) f8           same
+``attempt``        (E,) i8             the generation attempt index (seeds derive from it)
+``static_sphere``  (E, 4) f8           ghost dataset only: the random sphere obstacle (x, y, z, r)
+``ghost_episode``  (E,) i8             collision-avoidance only: episode of the ghost dataset
+``ghost_offset``   (E,) i8             collision-avoidance only: the ghost's time offset, steps
+``split``          (E,) u1             collision-avoidance only: 0 train, 1 eval
+``meta``           () str              JSON: format, name, config, scene, statistics
+=================  ==================  =========================================================
+
+Writes are atomic (a temporary file in the same folder, then ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .._validate import check_choice
+from ..errors import InputError, OutOfRangeError, ShapeError
+from ..limits import N_JOINTS, STEPS_PER_PHASE
+
+__all__ = ["DATASET_NAMES", "FORMAT", "PHASES", "PhaseData", "Dataset", "load_dataset", "dataset_path",
+           "save_npz_atomic", "write_json_atomic", "default_dataset_dir"]
+
+FORMAT = "hybrid_planner.datasets/1"
+#: The two datasets (thesis tables 3.1 and 3.2).
+DATASET_NAMES = ("ghost", "collision_avoidance")
+#: Phase names, in order; the tables number them 1, 2, 3.
+PHASES = ("pick", "place", "retract")
+N_PHASES = len(PHASES)
+
+
+def default_dataset_dir() -> Path:
+    """``hybrid_planner/data/datasets`` inside the installed package."""
+    return Path(__file__).resolve().parent.parent / "data" / "datasets"
+
+
+def dataset_path(name: str, directory: str | os.PathLike | None = None) -> Path:
+    check_choice("name", name, DATASET_NAMES)
+    return Path(directory or default_dataset_dir()) / f"{name}.npz"
+
+
+def save_npz_atomic(path: str | os.PathLike, **arrays) -> None:
+    """``np.savez_compressed`` to a temporary file beside ``path``, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json_atomic(path: str | os.PathLike, obj) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(obj, fh, indent=2, default=_json_default)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+@dataclass(frozen=True)
+class PhaseData:
+    """One phase of one episode, everything a learner or an evaluator needs.
+
+    Attributes:
+        episode: episode index in the dataset.  phase: 0 pick, 1 place, 2 retract.
+        q: (34, 7) rad.
+        target: (7,) target pose.
+        ee_pose: (34, 7) end-effector poses (FK).
+        panda_spheres: (34, 61, 4) world spheres of the actuated Panda (FK).
+        ghost_spheres: (34, 61, 4) world spheres of the placed ghost (collision-avoidance), or
+            None for the ghost dataset (its obstacles are ``static_obstacles``).
+        static_obstacles: (N, 4) static obstacle spheres of the phase's scene ((0, 4) if none).
+        pick_area, place_area: (4,) (x_min, x_max, y_min, y_max).
+    """
+
+    episode: int
+    phase: int
+    q: np.ndarray
+    target: np.ndarray
+    ee_pose: np.ndarray
+    panda_spheres: np.ndarray
+    ghost_spheres: np.ndarray | None
+    static_obstacles: np.ndarray
+    pick_area: np.ndarray
+    place_area: np.ndarray
+
+
+class Dataset:
+    """A loaded compact dataset.
+
+    Attributes:
+        name: ``"ghost"`` or ``"collision_avoidance"``.
+        arrays: the stored arrays (see the module docstring).
+        meta: the decoded JSON metadata.
+        episodes: number of episodes.
+    """
+
+    def __init__(self, name: str, arrays: dict, meta: dict, *, path: Path | None = None,
+                 ghost_source: "Dataset | None" = None):
+        self.name = check_choice("name", name, DATASET_NAMES)
+        self.arrays = arrays
+        self.meta = meta
+        self.path = path
+        q = arrays["q"]
+        if q.ndim != 4 or q.shape[1:] != (N_PHASES, STEPS_PER_PHASE, N_JOINTS):
+            raise ShapeError("q", f"expected (E, 3, 34, 7), got {q.shape}")
+        self._ghost_source = ghost_source
+        self._cache: dict = {}
+
+    # ------------------------------------------------------------------ basics
+    @property
+    def episodes(self) -> int:
+        return int(self.arrays["q"].shape[0])
+
+    def __len__(self) -> int:
+        return self.episodes
+
+    def __repr__(self) -> str:
+        return f"Dataset({self.name!r}, episodes={self.episodes}, path={str(self.path) if self.path else None!r})"
+
+    @property
+    def q(self) -> np.ndarray:
+        """(E, 3, 34, 7) rad (float64 view of the stored float32)."""
+        return self.arrays["q"].astype(np.float64)
+
+    def split(self, which: str) -> np.ndarray:
+        """Episode indices of ``"train"`` or ``"eval"`` (the ghost dataset: every episode is train)."""
+        check_choice("which", which, ("train", "eval"))
+        if "split" not in self.arrays:
+            return np.arange(self.episodes) if which == "train" else np.zeros(0, dtype=int)
+        return np.flatnonzero(self.arrays["split"] == (0 if which == "train" else 1))
+
+    def _check_ep(self, episode: int, phase: int | None = None) -> tuple[int, int | None]:
+        if isinstance(episode, bool) or not isinstance(episode, (int, np.integer)) or not 0 <= episode < self.episodes:
+            raise OutOfRangeError("episode", f"must be an integer in [0, {self.episodes - 1}], got {episode!r}")
+        if phase is not None and (isinstance(phase, bool) or not isinstance(phase, (int, np.integer))
+                                  or not 0 <= phase < N_PHASES):
+            raise OutOfRangeError("phase", f"must be 0 (pick), 1 (place) or 2 (retract), got {phase!r}")
+        return int(episode), None if phase is None else int(phase)
+
+    # ------------------------------------------------------------------ the ghost
+    @property
+    def ghost_source(self) -> "Dataset":
+        """The ghost dataset whose recordings this collision-avoidance dataset moves against."""
+        if self.name != "collision_avoidance":
+            raise InputError("dataset", "only the collision-avoidance dataset has a ghost")
+        if self._ghost_source is None:
+            directory = self.path.parent if self.path is not None else None
+            self._ghost_source = load_dataset("ghost", directory)
+        return self._ghost_source
+
+    @property
+    def placement(self) -> str:
+        return self.meta.get("config", {}).get("placement", "mirror_x")
+
+    def ghost_spheres_episode(self, episode: int) -> np.ndarray:
+        """(102, 61, 4) world spheres of the placed ghost during collision-avoidance episode ``episode``."""
+        from .tables import ghost_spheres_for
+
+        ep, _ = self._check_ep(episode)
+        return ghost_spheres_for(self.ghost_source, int(self.arrays["ghost_episode"][ep]),
+                                 int(self.arrays["ghost_offset"][ep]), self.placement)
+
+    def static_obstacles(self, episode: int) -> np.ndarray:
+        """(N, 4) static obstacle spheres of the episode's scene (bar + random sphere for the ghost dataset)."""
+        from .tables import static_obstacles_for
+
+        ep, _ = self._check_ep(episode)
+        return static_obstacles_for(self, ep)
+
+    # ------------------------------------------------------------------ phases
+    def phase(self, episode: int, phase: int) -> PhaseData:
+        """Everything about one phase (FK computed on the fly)."""
+        from ..robot import load_panda
+        from ..spheres import load_sphere_model, sphere_positions
+
+        ep, ph = self._check_ep(episode, phase)
+        robot = load_panda()
+        q = self.arrays["q"][ep, ph].astype(np.float64)
+        ee = robot.ee_pose(q, check_limits=False)
+        spheres = sphere_positions(robot, load_sphere_model("panda"), q, check_limits=False)
+        ghost = None
+        if self.name == "collision_avoidance":
+            ghost = self.ghost_spheres_episode(ep)[ph * STEPS_PER_PHASE:(ph + 1) * STEPS_PER_PHASE]
+        return PhaseData(ep, ph, q, self.arrays["targets"][ep, ph].copy(), ee, spheres, ghost,
+                         self.static_obstacles(ep), self.arrays["pick_area"][ep].copy(),
+                         self.arrays["place_area"][ep].copy())
+
+    def history(self, episode: int, phase: int, t: int) -> np.ndarray:
+        """The (34, 509) masked observation history at step ``t`` of a phase
+        (:func:`hybrid_planner.observation.make_history`). The ghost dataset has no ghost:
+        its ghost-sphere columns are zero."""
+        from ..observation import make_history
+
+        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < STEPS_PER_PHASE:
+            raise OutOfRangeError("t", f"must be an integer step in [0, {STEPS_PER_PHASE - 1}], got {t!r}")
+        p = self.phase(episode, phase)
+        n = int(t) + 1
+        ghost = p.ghost_spheres[:n] if p.ghost_spheres is not None else np.zeros((n,) + p.panda_spheres.shape[1:])
+        return make_history(int(t), p.q[:n], p.ee_pose[:n], p.target, ghost, p.panda_spheres[:n])
+
+    def histories(self, episode: int, phase: int) -> np.ndarray:
+        """(34, 34, 509): the history at every step t = 0..33 of the phase (FK done once)."""
+        from ..observation import make_history
+
+        p = self.phase(episode, phase)
+        ghost = p.ghost_spheres if p.ghost_spheres is not None else np.zeros_like(p.panda_spheres)
+        return np.stack([make_history(t, p.q[:t + 1], p.ee_pose[:t + 1], p.target, ghost[:t + 1],
+                                      p.panda_spheres[:t + 1]) for t in range(STEPS_PER_PHASE)])
+
+    # ------------------------------------------------------------------ wide tables
+    def wide_table(self, episodes=None) -> np.ndarray:
+        """The thesis's wide table (rows = 102 per episode; 282 or 522 columns) as float64."""
+        from .tables import materialise
+
+        return materialise(self, episodes)
+
+    def to_dataframe(self, episodes=None):
+        from .tables import to_dataframe
+
+        return to_dataframe(self, episodes)
+
+    def to_csv(self, path: str | os.PathLike, episodes=None) -> Path:
+        from .tables import export
+
+        return export(self, path, "csv", episodes)
+
+    def to_parquet(self, path: str | os.PathLike, episodes=None) -> Path:
+        from .tables import export
+
+        return export(self, path, "parquet", episodes)
+
+
+def load_dataset(name: str, directory: str | os.PathLike | None = None, *, path: str | os.PathLike | None = None) -> Dataset:
+    """Load ``"ghost"`` or ``"collision_avoidance"`` from ``directory`` (default: the shipped
+    ``hybrid_planner/data/datasets``) or an explicit ``path``."""
+    check_choice("name", name, DATASET_NAMES)
+    p = Path(path) if path is not None else dataset_path(name, directory)
+    if not p.is_file():
+        raise InputError("path", f"no dataset file {str(p)!r}; generate it with `hybrid-planner data generate`")
+    with np.load(p, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "meta"}
+        meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
+    if meta.get("format") != FORMAT:
+        raise InputError("path", f"{str(p)!r} is not a {FORMAT} file (format {meta.get('format')!r})")
+    if meta.get("name") != name:
+        raise InputError("name", f"{str(p)!r} holds dataset {meta.get('name')!r}, not {name!r}")
+    return Dataset(name, arrays, meta, path=p)
