@@ -2,8 +2,8 @@
 
 A **run file** is two files in one folder, ``<name>.json`` and ``<name>.npz``; the format is
 documented in ``docs/evaluation.md`` (the Meshcat viewer reads it). Writes are atomic. A run
-whose JSON already exists with the same name, settings fingerprint and episode ids is loaded
-instead of re-run (``resume=True``), so an interrupted comparison picks up where it stopped.
+whose JSON already exists with the same name, settings, episodes and planner fingerprints is
+loaded instead of re-run (``resume=True``), so an interrupted comparison picks up where it stopped.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from .config import EvalConfig
 from .episodes import EvalEpisode
 from .metrics import EpisodeMetrics, episode_metrics, summarize
 
-__all__ = ["RUN_FORMAT", "RunResult", "run_config", "save_run", "load_run", "run_arrays", "safe_name"]
+__all__ = ["RUN_FORMAT", "RunResult", "run_config", "save_run", "load_run", "run_arrays", "safe_name",
+           "episodes_fingerprint", "planner_fingerprint"]
 
 RUN_FORMAT = "hybrid_planner.evaluation.run/1"
 
@@ -62,6 +63,43 @@ def safe_name(name: str) -> str:
     """A file-system-safe stem for a configuration label."""
     keep = "".join(c if (c.isalnum() or c in "-_.") else "_" for c in name)
     return keep.strip("_") or "run"
+
+
+def episodes_fingerprint(episodes) -> str:
+    """Short hash of what the episodes ask for (start, targets, ghost motion, reference)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for ep in episodes:
+        for a in (ep.q_start, ep.targets, ep.ghost_q, ep.reference_q if ep.reference_q is not None else np.zeros(0)):
+            h.update(np.ascontiguousarray(np.round(np.asarray(a, dtype=np.float64), 6)).tobytes())
+        h.update(f"{ep.episode_id}/{ep.ghost_offset}/{ep.placement}/{ep.x_offset}".encode())
+    return h.hexdigest()[:12]
+
+
+def planner_fingerprint(planner) -> str:
+    """Short hash identifying a planner's behaviour: its ``fingerprint`` attribute or method if it has
+    one, else its type, its config and its policy's checkpoint metadata (when found)."""
+    import hashlib
+
+    fp = getattr(planner, "fingerprint", None)
+    if callable(fp):
+        fp = fp()
+    if isinstance(fp, str):
+        return fp
+    parts = [type(planner).__name__, str(getattr(planner, "name", ""))]
+    inner = getattr(planner, "planner", None)
+    for obj in (planner, inner, getattr(inner, "policy", None)):
+        if obj is None:
+            continue
+        for attr in ("config", "meta"):
+            v = getattr(obj, attr, None)
+            if v is not None and not callable(v):
+                try:
+                    parts.append(json.dumps(v, sort_keys=True, default=str))
+                except (TypeError, ValueError):
+                    parts.append(repr(v))
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()[:12]
 
 
 def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> dict:
@@ -137,6 +175,8 @@ def _meta(result: RunResult, npz_name: str) -> dict:
         "steps_per_phase": cfg.steps_per_phase,
         "phases": ["pick", "place", "retract"],
         "source": result.source,
+        "episodes_fingerprint": result.extra.get("episodes_fingerprint"),
+        "planner_fingerprint": result.extra.get("planner_fingerprint"),
         "episode_ids": [int(v) for v in result.arrays["episode_ids"]],
         "episodes": result.episodes,
         "wall_s": result.wall_s,
@@ -216,13 +256,15 @@ def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConf
     refine = bool(refine if refine is not None else getattr(planner, "refine", False))
     forecast = forecast if forecast is not None else getattr(planner, "forecast", None)
     ids = [int(ep.episode_id) for ep in episodes]
+    keys = {"episodes_fingerprint": episodes_fingerprint(episodes), "planner_fingerprint": planner_fingerprint(planner)}
     if out_dir is not None and resume:
         js = Path(out_dir) / f"{safe_name(name)}.json"
         if js.is_file():
             try:
                 old = load_run(js)
                 meta = json.loads(js.read_text())
-                if meta.get("config_fingerprint") == cfg.fingerprint() and meta.get("episode_ids") == ids:
+                if (meta.get("config_fingerprint") == cfg.fingerprint() and meta.get("episode_ids") == ids
+                        and all(meta.get(k) == v for k, v in keys.items())):
                     if progress:
                         print(f"  {name}: loaded {js} (same settings and episodes)", file=sys.stderr)
                     return old
@@ -251,7 +293,7 @@ def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConf
     summary = {"name": name, "model": model, "refine": refine, "forecast": forecast, **summarize(metrics)}
     result = RunResult(name=name, model=model, refine=refine, forecast=forecast, config=cfg, summary=summary,
                        episodes=[m.to_dict() for m in metrics], arrays=run_arrays(records, metrics, cfg),
-                       source=source, wall_s=time.perf_counter() - t0)
+                       source=source, wall_s=time.perf_counter() - t0, extra=dict(keys))
     if out_dir is not None:
         save_run(result, out_dir)
     return result
