@@ -89,33 +89,61 @@ def screenshot(url: str, out_png: str | os.PathLike, *, size: tuple[int, int] = 
     return Shot(str(out), time.perf_counter() - t0)
 
 
+def _compact_png(path: str, colors: int = 256) -> None:
+    """Re-save a screenshot with an adaptive palette (about a third of the size; for the docs)."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        small = im.convert("RGB").quantize(colors=colors, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    small.save(path, optimize=True)
+
+
 def main(argv=None) -> int:
-    """Regenerate the screenshots of docs/viz.md (the demo episode; a dataset episode if present)."""
+    """Regenerate the screenshots of docs/viz.md: the demo episode (mirrored ghost; rotated ghost as a
+    Panda), a dataset episode and a run file when given, and the live viewer."""
+    import numpy as np
+
     from .episode import demo_episode
     from .html import write_html
-    from .scene import SceneOptions
+    from .live import serve
+    from .scene import SceneOptions, build_scene
 
     p = argparse.ArgumentParser(prog="python -m hybrid_planner.viz.screenshot", description=main.__doc__)
-    p.add_argument("--out", default="docs/img", help="folder for viz_*.png")
-    p.add_argument("--step", type=int, default=52, help="episode step to show (demo: 48-57 collide)")
+    p.add_argument("--out", default="docs/img", help="folder for viz_*.png (default docs/img)")
+    p.add_argument("--step", type=int, default=52, help="demo step to show (48-57 collide)")
+    p.add_argument("--dataset-dir", default=None, help="folder of the dataset files (default: the shipped ones)")
+    p.add_argument("--episode", type=int, default=0, help="dataset episode (default 0)")
+    p.add_argument("--run", default=None, help="a run file to show (its first episode)")
+    p.add_argument("--no-live", action="store_true", help="skip the live-viewer screenshot")
     args = p.parse_args(argv)
     out = Path(args.out)
-    with tempfile.TemporaryDirectory(prefix="hp-viz-") as tmp:
-        jobs = [("viz_demo", demo_episode(), SceneOptions()),
-                ("viz_rotate180", demo_episode(ghost_placement="rotate_180"), SceneOptions(spheres="robot"))]
-        try:
-            from .sources import from_dataset
+    jobs = [("viz_demo", demo_episode(), SceneOptions(), args.step),
+            ("viz_rotate180", demo_episode(ghost_placement="rotate_180"), SceneOptions(spheres="robot"), args.step)]
+    try:
+        from .sources import from_dataset
 
-            jobs.append(("viz_dataset", from_dataset("collision_avoidance", 0), SceneOptions()))
-        except Exception as exc:  # no dataset file on this machine
-            print(f"skipping the dataset screenshot: {exc}")
-        for name, view, opts in jobs:
+        v = from_dataset("collision_avoidance", args.episode, directory=args.dataset_dir)
+        jobs.append(("viz_dataset", v, SceneOptions(), int(np.argmin(v.min_clearance))))
+    except HybridPlannerError as exc:  # no dataset file on this machine
+        print(f"skipping the dataset screenshot: {exc}")
+    if args.run:
+        from .sources import from_run
+
+        v = from_run(args.run)
+        jobs.append(("viz_run", v, SceneOptions(), int(np.argmin(v.min_clearance))))
+    with tempfile.TemporaryDirectory(prefix="hp-viz-") as tmp:
+        for name, view, opts, step in jobs:
             page = Path(tmp) / f"{name}.html"
             rep = write_html(view, page, opts)
-            step = args.step if name != "viz_dataset" else int(max(range(view.n_steps), key=lambda t: len(view.collisions[t])))
             shot = screenshot(f"{page.resolve().as_uri()}#step={step}", out / f"{name}.png")
-            print(f"{out / (name + '.png')}: page {rep.n_bytes / 1e6:.2f} MB built in {rep.seconds:.2f} s, "
+            _compact_png(shot.path)
+            print(f"{out / (name + '.png')}: step {step}; page {rep.n_bytes / 1e6:.2f} MB built in {rep.seconds:.2f} s, "
                   f"rendered in {shot.seconds:.1f} s")
+    if not args.no_live:
+        with serve(build_scene(demo_episode())) as viewer:
+            shot = screenshot(viewer.url, out / "viz_live.png", budget_ms=1500)
+        _compact_png(shot.path)
+        print(f"{out / 'viz_live.png'}: live viewer at {viewer.url}, rendered in {shot.seconds:.1f} s")
     return 0
 
 
