@@ -49,7 +49,7 @@ from .storage import (DATASET_NAMES, FORMAT, N_PHASES, PHASES, dataset_path, loa
                       write_json_atomic)
 
 __all__ = ["GenerationConfig", "default_config", "run_attempt", "run_chunk", "generate", "assemble",
-           "chunk_dir", "FULL_SIZES"]
+           "chunk_dir", "FULL_SIZES", "GenerationError", "load_chunks"]
 
 #: Thesis sizes.
 FULL_SIZES = {"ghost": 2000, "collision_avoidance": 501}
@@ -77,6 +77,8 @@ class GenerationConfig:
             naive (ghost-unaware) plan is always made.
         diagnostics_every: the other mode is planned on attempts ``a % diagnostics_every == 0`` only
             (it costs as much as the kept plan; a quarter of the attempts gives its rejection fraction).
+        max_attempts_factor: generation stops with :class:`GenerationError` after
+            ``max(50, max_attempts_factor * n_episodes)`` attempts without enough kept episodes.
         n_eval: collision-avoidance: episodes in the evaluation split.
         ghost_dir: folder of the ghost dataset that collision-avoidance episodes use (default shipped).
     """
@@ -95,6 +97,7 @@ class GenerationConfig:
     bar_sphere_radius: float = 0.04
     diagnostics: bool = True
     diagnostics_every: int = 4
+    max_attempts_factor: int = 20
     n_eval: int = 101
     ghost_dir: str | None = None
 
@@ -123,6 +126,7 @@ class GenerationConfig:
         check_positive_int("max_phase_attempts", self.max_phase_attempts)
         check_positive_int("chunk_size", self.chunk_size)
         check_positive_int("diagnostics_every", self.diagnostics_every)
+        check_positive_int("max_attempts_factor", self.max_attempts_factor)
         check_positive_int("check_substeps", self.check_substeps)
         check_range("check_margin", self.check_margin, -0.1, 0.5)
         check_range("bar_sphere_radius", self.bar_sphere_radius, 0.005, 0.5)
@@ -139,7 +143,7 @@ class GenerationConfig:
     def fingerprint(self) -> str:
         """Hash of everything that changes an attempt's outcome (not n_episodes / n_eval)."""
         d = self.to_dict()
-        for k in ("n_episodes", "n_eval", "ghost_dir"):
+        for k in ("n_episodes", "n_eval", "ghost_dir", "max_attempts_factor"):
             d.pop(k, None)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -168,6 +172,7 @@ class _Context:
         self.cfg = cfg
         self.robot = load_panda()
         self.spheres = load_sphere_model("panda")
+        self.spheres_sha256 = spheres_sha256(self.spheres)
         self.home_q = np.array(cfg.scene.home_q)
         self.HOME_Q = np.array(HOME_Q)
         self.static = cfg.scene.static_obstacle_spheres(cfg.bar_sphere_radius)
@@ -192,6 +197,15 @@ class _Context:
         rec = self._ghost_cache[key]
         n = self.cfg.scene.n_steps_total
         return rec[ghost_step_index(np.arange(n), offset, rec.shape[0])]
+
+
+def spheres_sha256(model) -> str:
+    """Hash of a sphere model's links, centres and radii (what changes collision results)."""
+    h = hashlib.sha256()
+    h.update("|".join(model.links).encode())
+    h.update(np.ascontiguousarray(model.centers_link, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(model.radii, dtype=np.float64).tobytes())
+    return h.hexdigest()
 
 
 def _rng(cfg: GenerationConfig, attempt: int) -> np.random.Generator:
@@ -309,7 +323,8 @@ def run_chunk(cfg: GenerationConfig, work_dir: str | os.PathLike, chunk: int, ct
     log = [{"attempt": r["attempt"], "kept": r["kept"], "dropped_at_phase": r.get("dropped_at_phase"),
             **({"ghost_episode": r["ghost_episode"], "ghost_offset": r["ghost_offset"]} if "ghost_episode" in r else {}),
             "phases": r["log"]} for r in results]
-    meta = {"chunk": chunk, "fingerprint": cfg.fingerprint(), "wall_s": wall, "pid": os.getpid(), "log": log}
+    meta = {"chunk": chunk, "fingerprint": cfg.fingerprint(), "wall_s": wall, "pid": os.getpid(),
+            "spheres_sha256": ctx.spheres_sha256, "log": log}
     path = chunk_dir(work_dir, cfg) / f"chunk_{chunk:05d}.npz"
     save_npz_atomic(path, meta=np.array(json.dumps(meta)), **arrays)
     return {"chunk": chunk, "kept": E, "attempts": len(results), "wall_s": wall,
@@ -361,6 +376,7 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
     Returns a summary dict (episodes kept, attempts, wall time, throughput of this run).
     """
     workers = check_positive_int("workers", workers)
+    _check_reachable(cfg)
     work = chunk_dir(work_dir, cfg)
     work.mkdir(parents=True, exist_ok=True)
     write_json_atomic(work / "config.json", {"fingerprint": cfg.fingerprint(), "config": cfg.to_dict()})
@@ -401,6 +417,7 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
             if workers == 1:
                 ctx = _Context(cfg)
                 while kept_prefix(done)[0] < cfg.n_episodes:
+                    _check_progress(cfg, done)
                     c = next_todo()
                     r = run_chunk(cfg, work_dir, c, ctx)
                     done[c] = r
@@ -415,6 +432,7 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
                 with mpctx.Pool(workers, initializer=_worker_init, initargs=(pickle.dumps(cfg),)) as pool:
                     asyncs = {}
                     while True:
+                        _check_progress(cfg, done)
                         while len(pending) < 2 * workers and (needed_more() or kept_prefix(done)[0] < cfg.n_episodes and not pending):
                             c = next_todo()
                             pending.add(c)
@@ -447,6 +465,38 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
     return summary
 
 
+class GenerationError(InputError):
+    """Generation cannot produce the requested episodes (e.g. every target unreachable)."""
+
+
+def _check_reachable(cfg: GenerationConfig) -> None:
+    """Areas wholly beyond the arm's reach are rejected before any planning."""
+    from ..ik import reach_radius
+    from ..robot import load_panda
+
+    robot = load_panda()
+    R = reach_radius(robot)
+    origin = np.asarray(robot.model.jointPlacements[1].translation, dtype=float)  # joint 1 (fixed base)
+    for name in ("pick_area", "place_area"):
+        a = getattr(cfg.scene, name)
+        # nearest point of the rectangle to the reach origin
+        p = np.array([np.clip(origin[0], a.x_min, a.x_max), np.clip(origin[1], a.y_min, a.y_max), a.z])
+        d = float(np.linalg.norm(p - origin))
+        if d > R:
+            raise OutOfRangeError(name, f"every target of {a} is {d:.3f} m or more from the arm's base joint, beyond "
+                                  f"its reach of {R:.3f} m; use an area within that distance")
+
+
+def _check_progress(cfg: GenerationConfig, done: dict) -> None:
+    attempts = sum(v["attempts"] for v in done.values())
+    kept = sum(v["kept"] for v in done.values())
+    limit = max(50, cfg.max_attempts_factor * cfg.n_episodes)
+    if attempts >= limit and kept < cfg.n_episodes:
+        raise GenerationError("scene", f"only {kept} of {cfg.n_episodes} episodes kept after {attempts} attempts "
+                              f"(max_attempts_factor={cfg.max_attempts_factor}): targets unreachable or always in "
+                              "collision? see the chunk logs in the work folder")
+
+
 def _append_run_log(work: Path, entry: dict) -> None:
     p = work / "runs.json"
     runs = []
@@ -476,6 +526,16 @@ def load_chunks(cfg: GenerationConfig, work_dir) -> tuple[dict, list]:
     return arrays, logs
 
 
+def _chunk_metas(cfg: GenerationConfig, work_dir) -> list[dict]:
+    out = []
+    for p in sorted(chunk_dir(work_dir, cfg).glob("chunk_*.npz")):
+        with np.load(p, allow_pickle=False) as z:
+            m = json.loads(str(z["meta"]))
+        m.pop("log", None)
+        out.append(m)
+    return out
+
+
 def assemble(cfg: GenerationConfig, work_dir, out_dir=None) -> Path:
     """Write the compact dataset file from the first ``n_episodes`` kept episodes of the chunks."""
     arrays, logs = load_chunks(cfg, work_dir)
@@ -501,6 +561,15 @@ def assemble(cfg: GenerationConfig, work_dir, out_dir=None) -> Path:
     from .verify import generation_stats
 
     stats = generation_stats(cfg, logs)
+    from ..spheres import load_sphere_model
+
+    spheres = load_sphere_model("panda")
+    extra["sphere_model"] = spheres.to_dict()
+    extra["sphere_model_sha256"] = spheres_sha256(spheres)
+    chunk_shas = {e.get("spheres_sha256") for e in _chunk_metas(cfg, work_dir)} - {None}
+    if chunk_shas and chunk_shas != {extra["sphere_model_sha256"]}:
+        raise GenerationError("sphere_model", "the chunks were planned with another sphere model than the one "
+                              "installed now; regenerate in a fresh work folder")
     runs_p = chunk_dir(work_dir, cfg) / "runs.json"
     meta = {"format": FORMAT, "name": cfg.name, "config": cfg.to_dict(), "fingerprint": cfg.fingerprint(),
             "stats": stats, "runs": json.loads(runs_p.read_text()) if runs_p.is_file() else [], **extra}

@@ -201,6 +201,17 @@ class Dataset:
         return self._ghost_source
 
     @property
+    def sphere_model(self):
+        """The 61-sphere model the data was generated and checked with (stored in the file's metadata;
+        the shipped ``load_sphere_model("panda")`` for files without one)."""
+        if "sphere_model" not in self._cache:
+            from ..spheres import SphereModel, load_sphere_model
+
+            d = self.meta.get("sphere_model")
+            self._cache["sphere_model"] = SphereModel.from_dict(d) if d else load_sphere_model("panda")
+        return self._cache["sphere_model"]
+
+    @property
     def placement(self) -> str:
         return self.meta.get("config", {}).get("placement", "mirror_x")
 
@@ -210,7 +221,7 @@ class Dataset:
 
         ep, _ = self._check_ep(episode)
         return ghost_spheres_for(self.ghost_source, int(self.arrays["ghost_episode"][ep]),
-                                 int(self.arrays["ghost_offset"][ep]), self.placement)
+                                 int(self.arrays["ghost_offset"][ep]), self.placement, sphere_model=self.sphere_model)
 
     def static_obstacles(self, episode: int) -> np.ndarray:
         """(N, 4) static obstacle spheres of the episode's scene (bar + random sphere for the ghost dataset)."""
@@ -223,13 +234,13 @@ class Dataset:
     def phase(self, episode: int, phase: int) -> PhaseData:
         """Everything about one phase (FK computed on the fly)."""
         from ..robot import load_panda
-        from ..spheres import load_sphere_model, sphere_positions
+        from ..spheres import sphere_positions
 
         ep, ph = self._check_ep(episode, phase)
         robot = load_panda()
         q = self.arrays["q"][ep, ph].astype(np.float64)
         ee = robot.ee_pose(q, check_limits=False)
-        spheres = sphere_positions(robot, load_sphere_model("panda"), q, check_limits=False)
+        spheres = sphere_positions(robot, self.sphere_model, q, check_limits=False)
         ghost = None
         if self.name == "collision_avoidance":
             ghost = self.ghost_spheres_episode(ep)[ph * STEPS_PER_PHASE:(ph + 1) * STEPS_PER_PHASE]

@@ -29,18 +29,19 @@ def layout_of(name: str):
     return GHOST_TABLE if name == "ghost" else COLLISION_AVOIDANCE_TABLE
 
 
-def ghost_spheres_for(ghost_ds, ghost_episode: int, offset: int, placement: str, x_offset: float = 1.0) -> np.ndarray:
+def ghost_spheres_for(ghost_ds, ghost_episode: int, offset: int, placement: str, x_offset: float = 1.0,
+                      sphere_model=None) -> np.ndarray:
     """(102, 61, 4) world spheres of ghost episode ``ghost_episode`` placed by ``placement`` and
     shown at our global steps 0..101 with delay ``offset`` (:func:`~hybrid_planner.scenes.ghost_step_index`)."""
     from ..mesh_distance import apply_placement_spheres
     from ..robot import load_panda
     from ..scenes import ghost_step_index
-    from ..spheres import load_sphere_model, sphere_positions
+    from ..spheres import sphere_positions
 
     if not 0 <= ghost_episode < ghost_ds.episodes:
         raise OutOfRangeError("ghost_episode", f"must be in [0, {ghost_ds.episodes - 1}], got {ghost_episode}")
     gq = ghost_ds.arrays["q"][ghost_episode].astype(np.float64).reshape(-1, 7)
-    rec = sphere_positions(load_panda(), load_sphere_model("panda"), gq, check_limits=False)
+    rec = sphere_positions(load_panda(), sphere_model or ghost_ds.sphere_model, gq, check_limits=False)
     placed = apply_placement_spheres(rec, placement, x_offset)
     return placed[ghost_step_index(np.arange(gq.shape[0]), int(offset), gq.shape[0])]
 
@@ -69,11 +70,11 @@ def _episodes(ds, episodes) -> np.ndarray:
 def materialise(ds, episodes=None) -> np.ndarray:
     """The wide table: (len(episodes) * 102, 282) for the ghost dataset, (..., 522) for collision avoidance."""
     from ..robot import load_panda
-    from ..spheres import load_sphere_model, sphere_positions
+    from ..spheres import sphere_positions
 
     L = layout_of(ds.name)
     eps = _episodes(ds, episodes)
-    robot, spheres = load_panda(), load_sphere_model("panda")
+    robot, spheres = load_panda(), ds.sphere_model
     rows_per = 3 * _T
     out = np.zeros((len(eps) * rows_per, L.n_columns))
     for k, ep in enumerate(eps):

@@ -140,7 +140,8 @@ def verify_dataset(ds: Dataset, *, mesh_check: bool = True, max_mesh_episodes: i
             if ghost is not None:
                 parts.append(ghost[ph * STEPS_PER_PHASE:(ph + 1) * STEPS_PER_PHASE])
             obs = np.concatenate(parts, axis=1)
-            clear.append(float(min_clearance_profile(q[ep, ph], obs, substeps=substeps, robot=robot).min()))
+            clear.append(float(min_clearance_profile(q[ep, ph], obs, substeps=substeps, robot=robot,
+                                                     sphere_model=ds.sphere_model).min()))
     clear = np.array(clear)
     out["clearance_m"] = {"min": float(clear.min()), "p5": float(np.percentile(clear, 5)),
                           "median": float(np.median(clear)), "mean": float(clear.mean()),
