@@ -78,7 +78,7 @@ class GenerationConfig:
         diagnostics_every: the other mode is planned on attempts ``a % diagnostics_every == 0`` only
             (it costs as much as the kept plan; a quarter of the attempts gives its rejection fraction).
         max_attempts_factor: generation stops with :class:`GenerationError` after
-            ``max(50, max_attempts_factor * n_episodes)`` attempts without enough kept episodes.
+            ``max(chunk_size, max_attempts_factor * n_episodes)`` attempts without enough kept episodes.
         n_eval: collision-avoidance: episodes in the evaluation split.
         ghost_dir: folder of the ghost dataset that collision-avoidance episodes use (default shipped).
     """
@@ -490,7 +490,7 @@ def _check_reachable(cfg: GenerationConfig) -> None:
 def _check_progress(cfg: GenerationConfig, done: dict) -> None:
     attempts = sum(v["attempts"] for v in done.values())
     kept = sum(v["kept"] for v in done.values())
-    limit = max(50, cfg.max_attempts_factor * cfg.n_episodes)
+    limit = max(cfg.chunk_size, cfg.max_attempts_factor * cfg.n_episodes)
     if attempts >= limit and kept < cfg.n_episodes:
         raise GenerationError("scene", f"only {kept} of {cfg.n_episodes} episodes kept after {attempts} attempts "
                               f"(max_attempts_factor={cfg.max_attempts_factor}): targets unreachable or always in "
