@@ -28,11 +28,29 @@ def _bridge_class():
     return LoopbackBridge
 
 
+def _watch_parent(pid: int) -> None:
+    """Exit when the process that started the server is gone (killed without closing it)."""
+    import os
+    import threading
+    import time
+
+    def watch():
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != pid:
+                os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m hybrid_planner.viz._server")
     p.add_argument("--web-port", type=int, default=None)
     p.add_argument("--zmq-port", type=int, default=None)
+    p.add_argument("--parent", type=int, default=None, help="exit when this process is gone")
     args = p.parse_args(argv)
+    if args.parent:
+        _watch_parent(args.parent)
     try:
         import zmq
 

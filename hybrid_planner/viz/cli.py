@@ -112,10 +112,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         print(f"{summary}\nMeshcat viewer: {viewer.url}  (Open Controls -> Animations to play/scrub; Ctrl-C to stop)",
               flush=True)
-        viewer.wait()
-        if not viewer.running:
-            print("hybrid-planner viz: the Meshcat server stopped", file=sys.stderr)
-            return 1
-        return 0
+        try:
+            viewer.wait()
+        except KeyboardInterrupt:  # the way to stop a live viewer: not an error
+            print("stopped", flush=True)
+            return 0
+        print("hybrid-planner viz: the Meshcat server stopped unexpectedly", file=sys.stderr)
+        return 1
     finally:
         viewer.close()

@@ -70,7 +70,7 @@ class LiveViewer:
             raise OptionalDependencyError("meshcat", "viz") from None
         self._zmq = zmq
         self._reply_timeout_ms = int(reply_timeout * 1000)
-        cmd = [sys.executable, "-m", "hybrid_planner.viz._server"]
+        cmd = [sys.executable, "-m", "hybrid_planner.viz._server", "--parent", str(os.getpid())]
         if port is not None:
             cmd += ["--web-port", str(port)]
         if zmq_port is not None:
