@@ -19,7 +19,6 @@ pytest.importorskip("meshcat")
 umsgpack = pytest.importorskip("umsgpack")
 
 from hybrid_planner.cli import main as cli_main  # noqa: E402
-from hybrid_planner.collision import signed_distances  # noqa: E402
 from hybrid_planner.errors import InputError, OutOfRangeError, QuaternionError, ShapeError, UnknownNameError  # noqa: E402
 from hybrid_planner.limits import STEPS_PER_PHASE  # noqa: E402
 from hybrid_planner.mesh_distance import apply_placement_spheres  # noqa: E402

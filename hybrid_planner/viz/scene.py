@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validate import check_choice, check_range
-from ..errors import InputError
+from ..errors import InputError, OptionalDependencyError
 from ..pose import matrix_to_quat, transform_from_pose
 from .colors import COLORS, OPACITY, PATH_KINDS, hex_color
 from .episode import EpisodeView
@@ -340,6 +340,10 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
     """
     from ..robot import load_panda
 
+    try:
+        import umsgpack  # noqa: F401  (meshcat's msgpack; the commands carry its Ext arrays)
+    except ImportError:
+        raise OptionalDependencyError("meshcat", "viz") from None
     if not isinstance(view, EpisodeView):
         raise InputError("view", f"expected an EpisodeView, got {type(view).__name__}")
     opts = options or SceneOptions()
