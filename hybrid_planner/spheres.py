@@ -20,6 +20,7 @@ Refit (deterministic for a seed)::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import importlib.resources
 import json
@@ -50,6 +51,8 @@ __all__ = [
     "sphere_positions",
     "sphere_jacobians",
     "outside_distances",
+    "outside_mesh",
+    "winding_numbers",
     "sample_surface",
     "main_fit",
 ]
@@ -232,11 +235,11 @@ def _geometry_mesh(geom_obj):
     if isinstance(g, coal.Box):
         return trimesh.creation.box(extents=2.0 * np.asarray(g.halfSide))
     if isinstance(g, coal.Sphere):
-        return trimesh.creation.icosphere(subdivisions=3, radius=g.radius)
+        return trimesh.creation.icosphere(subdivisions=2, radius=g.radius)
     if isinstance(g, coal.Capsule):
         return trimesh.creation.capsule(height=2.0 * g.halfLength, radius=g.radius, count=[32, 16])
     if isinstance(g, coal.Cylinder):
-        return trimesh.creation.cylinder(radius=g.radius, height=2.0 * g.halfLength, sections=48)
+        return trimesh.creation.cylinder(radius=g.radius, height=2.0 * g.halfLength, sections=32)
     if path and os.path.isfile(path):
         m = trimesh.load(path, force="mesh")
         m.merge_vertices()
@@ -307,8 +310,12 @@ class FitConfig:
     """Parameters of :func:`fit_spheres`.
 
     Attributes:
-        surface_samples: surface points per link used by the fit (plus every vertex).
-        restarts: independent seeded initialisations per link; the smallest total volume wins.
+        surface_samples: surface points per link used by the optimisation (plus every vertex).
+        cover_samples: extra surface points per link that the final exact cover includes.
+        restarts: independent seeded initialisations per link; the least outside volume wins.
+        objective: ``"outside_volume"`` (minimise the sphere volume outside the mesh, after a
+            ``sum r^3`` warm start) or ``"sum_r3"`` (minimise ``sum r^3`` only; faster).
+        volume_points: Monte-Carlo points per link for the outside-volume objective.
         penalty_rounds: weights of the coverage penalty in successive L-BFGS rounds.
         max_iter: L-BFGS iterations per round.
         eval_samples: surface points per link for the coverage check of the report (fresh seed).
@@ -316,19 +323,60 @@ class FitConfig:
     """
 
     surface_samples: int = 4000
+    cover_samples: int = 40000
     restarts: int = 3
-    penalty_rounds: tuple[float, ...] = (1e2, 1e4, 1e6)
+    objective: str = "outside_volume"
+    volume_points: int = 30000
+    penalty_rounds: tuple[float, ...] = (1e4, 1e6)
     max_iter: int = 300
     eval_samples: int = 20000
     volume_samples: int = 200000
 
     def __post_init__(self):
-        for f in ("surface_samples", "restarts", "max_iter", "eval_samples", "volume_samples"):
+        for f in ("surface_samples", "cover_samples", "restarts", "volume_points", "max_iter", "eval_samples", "volume_samples"):
             check_positive_int(f, getattr(self, f))
+        if self.objective not in ("outside_volume", "sum_r3"):
+            raise UnknownNameError("objective", f"unknown value {self.objective!r}; valid choices: 'outside_volume', 'sum_r3'")
         rounds = tuple(float(check_range("penalty_rounds", w, 0.0, lo_open=True)) for w in self.penalty_rounds)
         if not rounds:
             raise OutOfRangeError("penalty_rounds", "needs at least one weight")
         object.__setattr__(self, "penalty_rounds", rounds)
+
+    def to_dict(self) -> dict:
+        return {f: (list(v) if isinstance(v, tuple) else v) for f, v in self.__dict__.items()}
+
+
+def winding_numbers(mesh, points: np.ndarray, chunk: int = 2000) -> np.ndarray:
+    """Generalised winding numbers (P,) of ``points (P, 3)`` w.r.t. a triangle mesh (same frame).
+
+    About 1 inside a closed, outward-oriented mesh and 0 outside (robust to small holes;
+    Van Oosterom-Strackee solid angles).
+    """
+    tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]  # (F, 3, 3)
+    out = np.empty(len(points))
+    for s in range(0, len(points), chunk):
+        x = points[s:s + chunk, None, None, :]
+        v = tri[None] - x  # (n, F, 3, 3)
+        a, b, c = v[:, :, 0], v[:, :, 1], v[:, :, 2]
+        la, lb, lc = (np.linalg.norm(w, axis=-1) for w in (a, b, c))
+        det = np.einsum("...i,...i", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("...i,...i", a, b) * lc + np.einsum("...i,...i", b, c) * la
+               + np.einsum("...i,...i", c, a) * lb)
+        out[s:s + chunk] = np.arctan2(det, den).sum(axis=1) / (2.0 * np.pi)
+    return out
+
+
+def outside_mesh(mesh, points: np.ndarray) -> np.ndarray:
+    """Bool (P,): points (P, 3) outside a link mesh (face half-spaces when the mesh is convex,
+    else generalised winding number < 1/2)."""
+    if mesh.is_watertight and mesh.is_convex:
+        n = np.asarray(mesh.face_normals)
+        d = np.einsum("fi,fi->f", n, np.asarray(mesh.vertices)[np.asarray(mesh.faces)[:, 0]])
+        out = np.zeros(len(points), dtype=bool)
+        for s in range(0, len(points), 20000):
+            out[s:s + 20000] = np.any(points[s:s + 20000] @ n.T - d > 0.0, axis=1)
+        return out
+    return winding_numbers(mesh, points) < 0.5
 
 
 def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, iters: int = 30) -> np.ndarray:
@@ -356,89 +404,196 @@ def _tight_radii(points: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> 
 
     Returns (radii (K,), labels (P,)); spheres without points get radius 0.
     """
-    D = np.linalg.norm(points[:, None, :] - centers[None, :, :], axis=-1)
-    lab = np.argmin(D - radii[None, :], axis=1)
     r = np.zeros(len(centers))
-    np.maximum.at(r, lab, D[np.arange(len(points)), lab])
+    lab = np.empty(len(points), dtype=np.int64)
+    for s in range(0, len(points), 20000):  # chunked: (P, K) distances
+        D = np.linalg.norm(points[s:s + 20000, None, :] - centers[None, :, :], axis=-1)
+        l = np.argmin(D - radii[None, :], axis=1)
+        np.maximum.at(r, l, D[np.arange(len(l)), l])
+        lab[s:s + 20000] = l
     return r, lab
 
 
-def _refine(points: np.ndarray, centers: np.ndarray, radii: np.ndarray, cfg: FitConfig, scale: float):
-    """Minimise total sphere volume subject to covering ``points`` (quadratic penalty, L-BFGS)."""
+def _coverage_penalty(P, c, r, w):
+    """Quadratic penalty on points (P, 3) outside every sphere, and its gradient (g_c (K, 3), g_r (K,))."""
+    diff = P[:, None, :] - c[None, :, :]
+    dist = np.sqrt(np.sum(diff * diff, axis=2)) + 1e-12
+    viol = dist - r[None, :]
+    j = np.argmin(viol, axis=1)
+    v = viol[np.arange(len(P)), j]
+    act = v > 0
+    g_r = np.zeros(len(c))
+    g_c = np.zeros_like(c)
+    if not np.any(act):
+        return 0.0, g_c, g_r
+    ja, va = j[act], v[act]
+    coef = 2.0 * w * va / len(P)
+    np.add.at(g_r, ja, -coef)
+    np.add.at(g_c, ja, -coef[:, None] * diff[act, ja] / dist[act, ja][:, None])
+    return w * float(np.sum(va * va)) / len(P), g_c, g_r
+
+
+def _outside_volume(X, c, r, tau):
+    """Smooth Monte-Carlo measure of the sphere union over points ``X`` (fraction covered), and gradient."""
+    diff = X[:, None, :] - c[None, :, :]
+    dist = np.sqrt(np.sum(diff * diff, axis=2)) + 1e-12
+    s = r[None, :] - dist
+    j = np.argmax(s, axis=1)
+    n = len(X)
+    z = np.clip(s[np.arange(n), j] / tau, -40.0, 40.0)
+    sig = 1.0 / (1.0 + np.exp(-z))
+    gs = sig * (1.0 - sig) / (tau * n)
+    g_r = np.zeros(len(c))
+    g_c = np.zeros_like(c)
+    np.add.at(g_r, j, gs)
+    np.add.at(g_c, j, gs[:, None] * diff[np.arange(n), j] / dist[np.arange(n), j][:, None])
+    return float(sig.sum()) / n, g_c, g_r
+
+
+@contextlib.contextmanager
+def _single_blas_thread():
+    """Run scipy's bundled OpenBLAS on one thread inside the block (restored after).
+
+    scipy's L-BFGS-B calls BLAS on tiny vectors; with several OpenBLAS threads on a busy
+    machine each iteration costs milliseconds of thread hand-off (10x slower fits). No-op
+    when the library or its symbols are not found.
+    """
+    lib = _scipy_openblas()
+    if lib is None:
+        yield
+        return
+    old = int(lib.scipy_openblas_get_num_threads())
+    lib.scipy_openblas_set_num_threads(1)
+    try:
+        yield
+    finally:
+        lib.scipy_openblas_set_num_threads(old)
+
+
+@functools.lru_cache(maxsize=1)
+def _scipy_openblas():
+    import ctypes
+    import glob
+
+    import scipy
+
+    folder = os.path.join(os.path.dirname(os.path.dirname(scipy.__file__)), "scipy.libs")
+    for path in sorted(glob.glob(os.path.join(folder, "*openblas*.so*"))):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        if hasattr(lib, "scipy_openblas_set_num_threads") and hasattr(lib, "scipy_openblas_get_num_threads"):
+            return lib
+    return None
+
+
+def _minimise(P, c, r, cfg: FitConfig, volume_term=None, bounds=None):
+    """L-BFGS over (centres, radii) in normalised units: volume term + coverage penalty rounds."""
     from scipy.optimize import minimize
 
-    k = len(centers)
-    P = points / scale
-    x = np.concatenate([centers.ravel() / scale, radii / scale])
+    k = len(c)
+    x = np.concatenate([c.ravel(), r])
 
     def fun(x, w):
-        c, r = x[: 3 * k].reshape(k, 3), x[3 * k:]
-        diff = P[:, None, :] - c[None, :, :]
-        dist = np.sqrt(np.sum(diff * diff, axis=2)) + 1e-12
-        viol = dist - r[None, :]
-        j = np.argmin(viol, axis=1)
-        v = viol[np.arange(len(P)), j]
-        act = v > 0
-        f_vol = np.sum(np.abs(r) ** 3)
-        f_pen = w * np.sum(v[act] ** 2) / len(P)
-        g_r = 3.0 * r * np.abs(r)
-        g_c = np.zeros((k, 3))
-        if np.any(act):
-            ja, va = j[act], v[act]
-            coef = 2.0 * w * va / len(P)
-            np.add.at(g_r, ja, -coef)
-            u = -diff[act, ja] / dist[act, ja][:, None]  # d dist / d c
-            np.add.at(g_c, ja, coef[:, None] * u)
-        return f_vol + f_pen, np.concatenate([g_c.ravel(), g_r])
+        cc, rr = x[: 3 * k].reshape(k, 3), x[3 * k:]
+        if volume_term is None:
+            f, gc, gr = float(np.sum(np.abs(rr) ** 3)), np.zeros((k, 3)), 3.0 * rr * np.abs(rr)
+        else:
+            f, gc, gr = volume_term(cc, rr)
+        fp, gcp, grp = _coverage_penalty(P, cc, rr, w)
+        return f + fp, np.concatenate([(gc + gcp).ravel(), gr + grp])
 
-    for w in cfg.penalty_rounds:
-        x = minimize(fun, x, args=(w,), jac=True, method="L-BFGS-B", options={"maxiter": cfg.max_iter}).x
-    return x[: 3 * k].reshape(k, 3) * scale, np.abs(x[3 * k:]) * scale
+    with _single_blas_thread():
+        for w in cfg.penalty_rounds:
+            x = minimize(fun, x, args=(w,), jac=True, method="L-BFGS-B", bounds=bounds,
+                         options={"maxiter": cfg.max_iter}).x
+    return x[: 3 * k].reshape(k, 3).copy(), np.abs(x[3 * k:])
 
 
-def _fit_link(points: np.ndarray, k: int, rng: np.random.Generator, cfg: FitConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Fit ``k`` spheres (centres (k, 3), radii (k,)) that cover every point of ``points`` (P, 3)."""
-    scale = float(np.max(np.ptp(points, axis=0))) or 1.0
+def _repair(P, c, r, rng, cfg, scale_free_r, volume_term=None, bounds=None):
+    """Exact cover of ``P``; spheres left without points are re-seeded at the worst-covered
+    points and the same objective is minimised again."""
+    for _ in range(3):
+        r, _ = _tight_radii(P, c, r)
+        empty = np.flatnonzero(r <= 0)
+        if len(empty) == 0:
+            return c, r
+        others = np.flatnonzero(r > 0)
+        # re-seed inside the largest spheres, halving their load
+        for e, big in zip(empty, others[np.argsort(-r[others])]):
+            c[e] = c[big] + 0.5 * r[big] * rng.normal(size=3) / np.sqrt(3.0)
+            r[e] = 0.5 * r[big]
+        c, r = _minimise(P, c, r, cfg, volume_term, bounds)
+    r, _ = _tight_radii(P, c, r)
+    for e in np.flatnonzero(r <= 0):  # still unused: park it on a point with a tiny radius
+        c[e], r[e] = P[rng.integers(len(P))], scale_free_r
+    return c, r
+
+
+def _fit_link(mesh, k: int, rng: np.random.Generator, cfg: FitConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Fit ``k`` spheres (centres (k, 3), radii (k,), link frame) covering a link's mesh."""
+    V = np.asarray(mesh.vertices, dtype=float)
+    pts = np.vstack([V, sample_surface(mesh, cfg.surface_samples, rng)])
+    cover = np.vstack([pts, sample_surface(mesh, cfg.cover_samples, rng)])
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    scale = float(np.max(hi - lo)) or 1.0
+    o = 0.5 * (lo + hi)
+    P = (pts - o) / scale  # normalised units: the optimisation is scale-free
     best = None
     for _ in range(cfg.restarts):
-        c = _kmeans(points, k, rng)
-        r, _ = _tight_radii(points, c, np.zeros(k))
-        c, r = _refine(points, c, r, cfg, scale)
-        for _ in range(3):  # exact cover; re-seed empty spheres at the worst-covered point
-            r, lab = _tight_radii(points, c, r)
-            empty = np.flatnonzero(r <= 0)
-            if len(empty) == 0:
-                break
-            for e in empty:
-                c[e] = points[rng.integers(len(points))]
-            r[empty] = 1e-3 * scale
-            c, r = _refine(points, c, r, cfg, scale)
-        r, _ = _tight_radii(points, c, r)
-        if np.any(r <= 0):  # a sphere still unused: park it on a point with a tiny radius
-            for e in np.flatnonzero(r <= 0):
-                c[e], r[e] = points[rng.integers(len(points))], 1e-4 * scale
-        vol = float(np.sum(r ** 3))
-        if best is None or vol < best[0]:
-            best = (vol, c.copy(), r.copy())
-    return best[1], best[2]
+        c = _kmeans(P, k, rng)
+        r, _ = _tight_radii(P, c, np.zeros(k))
+        c, r = _minimise(P, c, r, cfg)
+        c, r = _repair(P, c, r, rng, cfg, 1e-3)
+        score = float(np.sum(r ** 3))
+        if cfg.objective == "outside_volume":
+            rmax = 1.25 * float(r.max())
+            blo, bhi = (lo - o) / scale, (hi - o) / scale
+            X = blo - rmax + rng.random((cfg.volume_points, 3)) * (bhi - blo + 2 * rmax)
+            X = X[outside_mesh(mesh, X * scale + o)]  # outside the mesh only
+            tau = 0.002 / scale
+            bounds = [(blo[i % 3], bhi[i % 3]) for i in range(3 * k)] + [(0.0, rmax)] * k
+            vol = lambda cc, rr: _outside_volume(X, cc, rr, tau)  # noqa: E731
+            c, r = _minimise(P, c, r, cfg, vol, bounds)
+            c, r = _repair(P, c, r, rng, cfg, 1e-3, vol, bounds)
+            score = float(np.mean(outside_distances(X, c, r) <= 0.0))
+        if best is None or score < best[0]:
+            best = (score, c.copy(), r.copy())
+    c = best[1] * scale + o
+    r, _ = _tight_radii(cover, c, best[2] * scale)  # exact cover of vertices + dense samples
+    for e in np.flatnonzero(r <= 0):
+        r[e] = 1e-4 * scale
+    return c, r
+
+
+_METHOD = {
+    "sum_r3": "seeded k-means++ init; L-BFGS min sum r^3 s.t. covering surface samples (quadratic penalty); "
+              "exact cover of vertices + dense samples",
+    "outside_volume": "seeded k-means++ init; L-BFGS min sum r^3 s.t. cover, then min Monte-Carlo sphere volume "
+                      "outside the mesh s.t. cover (quadratic penalty); exact cover of vertices + dense samples",
+}
 
 
 def fit_spheres(robot: RobotModel, counts: Mapping[str, int], *, seed=0, surface_samples: int = 4000,
-                restarts: int = 3, config: FitConfig | None = None, name: str = "fitted",
-                report: bool = True) -> SphereModel:
+                restarts: int = 3, objective: str = "outside_volume", config: FitConfig | None = None,
+                name: str = "fitted", report: bool = True) -> SphereModel:
     """Fit spheres to each link's collision mesh of ``robot``.
 
-    For each link: the mesh vertices plus ``surface_samples`` area-weighted surface points are
-    clustered (seeded k-means++), then centres and radii are optimised to minimise the total
-    sphere volume ``sum r^3`` subject to covering every point (quadratic penalty, L-BFGS),
-    and finally every point is assigned to the sphere whose surface is nearest and the
-    radii are grown to cover their points exactly. The best of ``restarts`` initialisations wins.
+    For each link (meshes in link frames, normalised to unit size): the mesh vertices plus
+    ``surface_samples`` area-weighted surface points are clustered (seeded k-means++); centres
+    and radii are optimised (L-BFGS-B) to minimise ``sum r^3`` subject to covering every point
+    (quadratic penalty), then — ``objective="outside_volume"`` — to minimise a smoothed
+    Monte-Carlo estimate of the sphere volume *outside* the mesh, still subject to covering.
+    The best of ``restarts`` initialisations wins. Finally every vertex and a dense sample
+    (``cover_samples``) are assigned to the sphere whose surface is nearest and the radii grow
+    to cover their points exactly, so coverage never depends on the penalty.
 
     Args:
         robot: any :class:`~hybrid_planner.robot.RobotModel` (meshes from ``robot.collision_model``).
         counts: link frame name -> number of spheres (links with collision geometry only).
         seed: int or Generator; the same seed gives the same spheres.
-        surface_samples, restarts: shortcuts for the :class:`FitConfig` fields (ignored if ``config``).
+        surface_samples, restarts, objective: shortcuts for :class:`FitConfig` fields (ignored if ``config``).
         name: name of the returned model.
         report: attach :func:`fit_report` to ``metadata["report"]``.
 
@@ -446,7 +601,7 @@ def fit_spheres(robot: RobotModel, counts: Mapping[str, int], *, seed=0, surface
         A :class:`SphereModel`, spheres in the order of ``counts``; ``metadata`` records the URDF,
         counts, fit parameters and (with ``report``) per-link coverage and volume ratios.
     """
-    cfg = config or FitConfig(surface_samples=surface_samples, restarts=restarts)
+    cfg = config or FitConfig(surface_samples=surface_samples, restarts=restarts, objective=objective)
     if not isinstance(counts, Mapping) or not counts:
         raise InputError("counts", "expected a non-empty dict link name -> number of spheres")
     meshes = link_collision_meshes(robot)
@@ -458,9 +613,7 @@ def fit_spheres(robot: RobotModel, counts: Mapping[str, int], *, seed=0, surface
     t0 = time.perf_counter()
     links, centers, radii = [], [], []
     for link, n in counts.items():
-        mesh = meshes[link]
-        pts = np.vstack([np.asarray(mesh.vertices), sample_surface(mesh, cfg.surface_samples, rng)])
-        c, r = _fit_link(pts, int(n), rng, cfg)
+        c, r = _fit_link(meshes[link], int(n), rng, cfg)
         order = np.lexsort((c[:, 1], c[:, 0], c[:, 2]))  # stable, readable order (by z, x, y)
         links += [link] * int(n)
         centers.append(c[order])
@@ -470,11 +623,7 @@ def fit_spheres(robot: RobotModel, counts: Mapping[str, int], *, seed=0, surface
         "urdf_name": robot.model.name,
         "counts": {k: int(v) for k, v in counts.items()},
         "seed": seed if isinstance(seed, (int, np.integer)) else None,
-        "fit": {
-            "method": "k-means++ init, L-BFGS min sum r^3 s.t. cover (quadratic penalty), exact cover of fit points",
-            "surface_samples": cfg.surface_samples, "restarts": cfg.restarts,
-            "penalty_rounds": list(cfg.penalty_rounds), "max_iter": cfg.max_iter,
-        },
+        "fit": {"method": _METHOD[cfg.objective], **cfg.to_dict()},
         "fit_seconds": round(time.perf_counter() - t0, 2),
     }
     model = SphereModel(tuple(links), np.vstack(centers), np.concatenate(radii), name, meta)
