@@ -109,7 +109,6 @@ def _limit_stats(q: np.ndarray, limits) -> dict:
 def verify_dataset(ds: Dataset, *, mesh_check: bool = True, max_mesh_episodes: int | None = None,
                    substeps: int = 4) -> dict:
     """Recompute checks from the stored data of ``ds``."""
-    from ..expert.optimizer import min_clearance_profile
     from ..pose import pose_error
     from ..robot import load_panda
 
@@ -128,21 +127,8 @@ def verify_dataset(ds: Dataset, *, mesh_check: bool = True, max_mesh_episodes: i
     out["start_at_home"] = bool(np.allclose(q[:, 0, 0], np.array(ds.meta["config"]["scene"]["home_q"]), atol=1e-5))
     out["phases_continuous"] = bool(np.allclose(q[:, 1:, 0], q[:, :-1, -1], atol=1e-6))
     out["limits"] = {"datasheet": _limit_stats(q, DATASHEET_LIMITS), "curobo": _limit_stats(q, PLANNING_LIMITS)}
-    # clearance (spheres, interpolated)
-    clear = []
-    for ep in range(E):
-        obs_static = ds.static_obstacles(ep)
-        ghost = ds.ghost_spheres_episode(ep) if ds.name == "collision_avoidance" else None
-        for ph in range(3):
-            parts = []
-            if len(obs_static):
-                parts.append(np.broadcast_to(obs_static[None], (STEPS_PER_PHASE,) + obs_static.shape))
-            if ghost is not None:
-                parts.append(ghost[ph * STEPS_PER_PHASE:(ph + 1) * STEPS_PER_PHASE])
-            obs = np.concatenate(parts, axis=1)
-            clear.append(float(min_clearance_profile(q[ep, ph], obs, substeps=substeps, robot=robot,
-                                                     sphere_model=ds.sphere_model).min()))
-    clear = np.array(clear)
+    # clearance (spheres, interpolated), batched over episodes
+    clear = _phase_clearances(ds, q, substeps, robot)
     out["clearance_m"] = {"min": float(clear.min()), "p5": float(np.percentile(clear, 5)),
                           "median": float(np.median(clear)), "mean": float(clear.mean()),
                           "phases_below_0": int(np.sum(clear < 0.0)), "substeps": substeps,
@@ -151,6 +137,40 @@ def verify_dataset(ds: Dataset, *, mesh_check: bool = True, max_mesh_episodes: i
         out["mesh_check"] = _mesh_check(ds, max_mesh_episodes)
     out["verify_time_s"] = time.perf_counter() - t0
     return out
+
+
+def _phase_clearances(ds: Dataset, q: np.ndarray, substeps: int, robot, batch: int = 8) -> np.ndarray:
+    """(E * 3,) least robot-to-obstacle sphere distance per phase over steps and sub-steps."""
+    from ..spheres import sphere_positions
+
+    T = STEPS_PER_PHASE
+    idx = np.repeat(np.arange(T - 1), substeps)
+    al = np.tile(np.arange(substeps) / substeps, T - 1)
+    idx, al = np.r_[idx, T - 1], np.r_[al, 0.0]
+    nxt = np.minimum(idx + 1, T - 1)
+    M = len(idx)
+    E = q.shape[0]
+    out = np.empty((E, 3))
+    sm = ds.sphere_model
+    for e0 in range(0, E, batch):
+        eps = range(e0, min(E, e0 + batch))
+        qb = q[e0:e0 + batch]  # (B, 3, T, 7)
+        qs = (1 - al)[None, None, :, None] * qb[:, :, idx] + al[None, None, :, None] * qb[:, :, nxt]
+        B = qb.shape[0]
+        rs = sphere_positions(robot, sm, qs.reshape(-1, 7), check_limits=False).reshape(B, 3, M, -1, 4)
+        if ds.name == "collision_avoidance":
+            g = np.stack([ds.ghost_spheres_episode(ep) for ep in eps]).reshape(B, 3, T, -1, 4)
+            obs = (1 - al)[None, None, :, None, None] * g[:, :, idx] + al[None, None, :, None, None] * g[:, :, nxt]
+        else:
+            st = np.stack([ds.static_obstacles(ep) for ep in eps])  # (B, N, 4)
+            obs = np.broadcast_to(st[:, None, None], (B, 3, M) + st.shape[1:])
+        a = rs[..., :3].reshape(-1, rs.shape[-2], 3)
+        b = np.ascontiguousarray(obs[..., :3]).reshape(-1, obs.shape[-2], 3)
+        d2 = (a * a).sum(-1)[:, :, None] + (b * b).sum(-1)[:, None, :] - 2.0 * a @ b.transpose(0, 2, 1)
+        d = (np.sqrt(np.maximum(d2, 0.0)) - rs[..., 3].reshape(a.shape[0], -1)[:, :, None]
+             - obs[..., 3].reshape(b.shape[0], -1)[:, None, :]).reshape(B, 3, M, -1)
+        out[e0:e0 + B] = d.min(axis=(2, 3))
+    return out.ravel()
 
 
 def _mesh_check(ds: Dataset, max_episodes: int | None) -> dict:
