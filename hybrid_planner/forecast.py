@@ -1,0 +1,188 @@
+"""Forecasts of the other robot's spheres for the part of the phase not yet seen.
+
+A forecast takes the ghost spheres observed so far, ``observed: (t+1, N, 4)`` (x, y, z, r) m
+(rows 0..t of the phase, row t = now), and returns the whole phase ``(horizon, N, 4)``: rows
+0..t are the observations unchanged, rows t+1.. the prediction. The refinement keeps the
+robot clear of these spheres at every step, so a forecast's radius inflation is a safety margin
+that grows with look-ahead.
+
+* :class:`StaticForecast` (``"static"``): the last seen spheres stay where they are.
+* :class:`ConstantVelocityForecast` (``"constant_velocity"``): every sphere centre keeps its
+  velocity, estimated by least squares over the last ``window`` observations; radii grow by
+  ``radius_growth_m_per_s`` per second of look-ahead (plus ``speed_growth`` × the sphere's speed),
+  so a sphere set translating at constant velocity is predicted exactly (up to that inflation).
+* :class:`OracleForecast` (``"oracle"``): the true future — for evaluation only.
+
+Example::
+
+    from hybrid_planner.forecast import make_forecast
+    f = make_forecast("constant_velocity")
+    ghost_phase = f(observed_ghost, horizon=34)        # (34, 61, 4)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ._validate import as_array, check_choice, check_positive_int, check_range
+from .errors import InputError, OutOfRangeError, ShapeError
+from .limits import DT, STEPS_PER_PHASE
+
+__all__ = ["Forecast", "StaticForecast", "ConstantVelocityForecast", "OracleForecast", "FORECAST_NAMES",
+           "make_forecast", "check_observed"]
+
+#: Names accepted by :func:`make_forecast`.
+FORECAST_NAMES = ("static", "constant_velocity", "oracle")
+
+
+def check_observed(observed, horizon: int) -> np.ndarray:
+    """Validate ``observed (t+1, N, 4)`` spheres (finite, radii >= 0) against ``horizon`` steps."""
+    arr = as_array("observed", observed)
+    if arr.ndim != 3 or arr.shape[-1] != 4 or arr.shape[0] < 1:
+        raise ShapeError("observed", f"expected (t+1, N, 4) spheres (x, y, z, r) m with t+1 >= 1, got {arr.shape}")
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < arr.shape[0]:
+        raise OutOfRangeError("horizon", f"expected an integer >= {arr.shape[0]} (the observed steps), got {horizon!r}")
+    if arr.size and np.any(arr[..., 3] < 0):
+        raise OutOfRangeError("observed", f"radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
+    return arr
+
+
+@runtime_checkable
+class Forecast(Protocol):
+    """Anything that predicts the rest of the phase from the observed spheres."""
+
+    name: str
+
+    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+        """``observed (t+1, N, 4)`` -> ``(horizon, N, 4)``; rows 0..t are ``observed``."""
+
+
+@dataclass(frozen=True)
+class StaticForecast:
+    """The last seen spheres stay put."""
+
+    name: str = field(default="static", init=False)
+
+    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+        obs = check_observed(observed, horizon)
+        n = obs.shape[0]
+        out = np.empty((horizon,) + obs.shape[1:])
+        out[:n] = obs
+        out[n:] = obs[-1]
+        return out
+
+
+@dataclass(frozen=True)
+class ConstantVelocityForecast:
+    """Every sphere keeps its estimated velocity; radii grow with look-ahead.
+
+    Attributes:
+        window: observations (>= 2) the velocity is fitted to by least squares (fewer at the
+            phase start; with one observation the velocity is zero).
+        radius_growth_m_per_s: radius added per second of look-ahead (m/s, >= 0).
+        speed_growth: extra radius per metre the sphere is predicted to travel (>= 0): the
+            uncertainty of a faster sphere grows faster.
+        max_speed_m_per_s: estimated speeds are capped at this (m/s; None: no cap). The cap scales
+            the velocity down; it is reported, not hidden: see :meth:`velocity`.
+        dt: step duration, s.
+    """
+
+    window: int = 3
+    radius_growth_m_per_s: float = 0.02
+    speed_growth: float = 0.1
+    max_speed_m_per_s: float | None = 2.0
+    dt: float = DT
+    name: str = field(default="constant_velocity", init=False)
+
+    def __post_init__(self):
+        check_positive_int("window", self.window)
+        if self.window < 2:
+            raise OutOfRangeError("window", f"needs at least 2 observations to fit a velocity, got {self.window}")
+        check_range("radius_growth_m_per_s", self.radius_growth_m_per_s, 0.0)
+        check_range("speed_growth", self.speed_growth, 0.0)
+        if self.max_speed_m_per_s is not None:
+            check_range("max_speed_m_per_s", self.max_speed_m_per_s, 0.0, lo_open=True)
+        check_range("dt", self.dt, 0.0, lo_open=True)
+
+    def velocity(self, observed) -> np.ndarray:
+        """(N, 3) m/s: least-squares slope of each centre over the last ``window`` observations."""
+        obs = check_observed(observed, np.asarray(observed).shape[0])
+        k = min(self.window, obs.shape[0])
+        if k < 2:
+            return np.zeros((obs.shape[1], 3))
+        c = obs[-k:, :, :3]
+        s = (np.arange(k) - (k - 1) / 2.0) * self.dt  # centred times
+        v = np.einsum("k,knc->nc", s, c - c.mean(axis=0)) / float(s @ s)
+        if self.max_speed_m_per_s is not None:
+            speed = np.linalg.norm(v, axis=1, keepdims=True)
+            v = v * np.minimum(1.0, self.max_speed_m_per_s / np.maximum(speed, 1e-12))
+        return v
+
+    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+        obs = check_observed(observed, horizon)
+        n = obs.shape[0]
+        out = np.empty((horizon,) + obs.shape[1:])
+        out[:n] = obs
+        if horizon == n:
+            return out
+        v = self.velocity(obs)  # (N, 3)
+        ahead = np.arange(1, horizon - n + 1)[:, None] * self.dt  # (H, 1) s
+        out[n:, :, :3] = obs[-1, :, :3] + ahead[:, :, None] * v[None]
+        travel = ahead * np.linalg.norm(v, axis=1)[None]  # (H, N) m
+        out[n:, :, 3] = obs[-1, :, 3] + self.radius_growth_m_per_s * ahead + self.speed_growth * travel
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class OracleForecast:
+    """The true phase, for evaluation only: a planner that uses it knows the future.
+
+    Attributes:
+        truth: (horizon, N, 4) the spheres over the whole phase.
+    """
+
+    truth: np.ndarray
+    name: str = field(default="oracle", init=False)
+
+    def __post_init__(self):
+        arr = as_array("truth", self.truth)
+        if arr.ndim != 3 or arr.shape[-1] != 4:
+            raise ShapeError("truth", f"expected (horizon, N, 4) spheres, got {arr.shape}")
+        arr = arr.copy()
+        arr.setflags(write=False)
+        object.__setattr__(self, "truth", arr)
+
+    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+        obs = check_observed(observed, horizon)
+        if horizon != self.truth.shape[0] or obs.shape[1:] != self.truth.shape[1:]:
+            raise ShapeError("observed", f"the oracle holds {self.truth.shape}; asked for {horizon} steps of "
+                                         f"{obs.shape[1:]}")
+        out = np.array(self.truth, copy=True)
+        out[: obs.shape[0]] = obs
+        return out
+
+
+def make_forecast(name: str | Forecast, *, truth=None, **kwargs) -> Forecast:
+    """A forecast by name (one of :data:`FORECAST_NAMES`), or ``name`` itself if it is one already.
+
+    Args:
+        truth: (horizon, N, 4), required for ``"oracle"``.
+        kwargs: settings of :class:`ConstantVelocityForecast`.
+    """
+    if not isinstance(name, str):
+        if isinstance(name, Forecast):
+            return name
+        raise InputError("forecast", f"expected one of {FORECAST_NAMES} or a Forecast, got {type(name).__name__}")
+    check_choice("forecast", name, FORECAST_NAMES)
+    if name == "oracle":
+        if truth is None:
+            raise InputError("truth", "the oracle forecast needs the true future (e.g. Observation.ghost_future)")
+        return OracleForecast(truth)
+    if name == "constant_velocity":
+        return ConstantVelocityForecast(**kwargs)
+    if kwargs:
+        raise InputError("forecast", f"the static forecast takes no settings, got {sorted(kwargs)}")
+    return StaticForecast()

@@ -1,0 +1,123 @@
+"""The certificate: what a trajectory provably satisfies, computed without any solver.
+
+* **Collision** (under the sphere model): clearance >= ``margin_m`` between every robot sphere
+  and every obstacle sphere at every step after the fixed prefix and at every sample placed
+  between steps, and a proven lower bound >= ``path_margin_m`` on the clearance along the whole
+  joint-linear path (see :mod:`hybrid_planner.refinement.geometry`). Obstacles move linearly
+  between their per-step positions.
+* **Limits**: :func:`hybrid_planner.smoothness.check_limits` on every finite difference that
+  involves a planned step (the window from three steps before the first planned one), with the
+  rest padding at the phase start / end, against ``config.limits`` (and, reported,
+  ``config.outer_limits``).
+* **Target**: terminal position and orientation error by forward kinematics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..pose import pose_error
+from ..smoothness import LimitReport, check_limits
+from .config import RefineConfig
+from .geometry import PathEvaluation, SphereGeometry
+
+__all__ = ["Certificate", "certify_trajectory"]
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """What a trajectory satisfies (see the module docstring).
+
+    Attributes:
+        certified: collision_free and within_limits and (target_reached is not False).
+        collision_free, within_limits, within_outer_limits: the three checks.
+        target_reached: None when there is no target.
+        min_clearance_m, min_clearance_time: least sample clearance (m) and where (steps).
+        path_clearance_lb_m: proven bound along the whole path (m).
+        n_samples: collision samples used.
+        target_pos_err_m, target_ang_err_rad: terminal errors (NaN without a target).
+        limit_report, outer_limit_report: :class:`~hybrid_planner.smoothness.LimitReport`.
+        reasons: one line per failed check.
+        violation: a nonnegative score of how far from certified (0 when certified), to rank iterates.
+    """
+
+    certified: bool
+    collision_free: bool
+    within_limits: bool
+    within_outer_limits: bool
+    target_reached: bool | None
+    min_clearance_m: float
+    min_clearance_time: float
+    path_clearance_lb_m: float
+    n_samples: int
+    target_pos_err_m: float
+    target_ang_err_rad: float
+    limit_report: LimitReport
+    outer_limit_report: LimitReport
+    reasons: tuple[str, ...]
+    violation: float
+
+
+def limit_window(q: np.ndarray, n_fixed: int, cfg: RefineConfig) -> tuple[np.ndarray, bool]:
+    """Rows of ``q`` whose differences involve a planned step, and whether the start padding applies."""
+    start = max(0, n_fixed - 3)
+    return q[start:], bool(cfg.rest_start and start == 0)
+
+
+def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarray, n_fixed: int,
+                       target_pose: np.ndarray | None, cfg: RefineConfig,
+                       evaluation: PathEvaluation | None = None) -> tuple[Certificate, PathEvaluation]:
+    """Certificate of ``q (T, 7)`` (validated arrays; see :func:`hybrid_planner.refine.certify`)."""
+    if evaluation is None:
+        evaluation = geom.evaluate(q, obstacles, n_fixed, threshold=cfg.activation_distance_m,
+                                   resolve_lb=cfg.margin_m + cfg.plan_margin_extra_m, spacing=cfg.spacing_m,
+                                   min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections)
+    reasons = []
+    violation = 0.0
+    mc, plb = evaluation.min_clearance, evaluation.path_lb
+    sample_ok = mc >= cfg.margin_m
+    path_ok = plb >= cfg.path_margin_m
+    collision_free = bool(sample_ok and path_ok)
+    if not sample_ok:
+        reasons.append(f"clearance {mc:.4f} m at step {evaluation.min_time:.3f} is below the margin {cfg.margin_m} m")
+        violation += cfg.margin_m - mc
+    if not path_ok:
+        reasons.append(f"proven path clearance {plb:.4f} m is below {cfg.path_margin_m:.4f} m between samples"
+                       + ("" if evaluation.resolved else " (sampling not resolved: raise max_bisections)"))
+        violation += cfg.path_margin_m - plb
+
+    window, rest_start = limit_window(q, n_fixed, cfg)
+    rep = check_limits(window, cfg.limits, cfg.dt, rest_start=rest_start, rest_end=cfg.rest_end)
+    outer = check_limits(window, cfg.outer_limits, cfg.dt, rest_start=rest_start, rest_end=cfg.rest_end)
+    if not rep.within:
+        parts = []
+        for name, ratio, count in (("velocity", rep.ratio_v, rep.violations_v),
+                                   ("acceleration", rep.ratio_a, rep.violations_a),
+                                   ("jerk", rep.ratio_j, rep.violations_j)):
+            if count:
+                parts.append(f"{name} up to {ratio.max():.3f}x the limit ({count} entries)")
+                violation += float(ratio.max() - 1.0)
+        if not rep.position_ok:
+            parts.append("joint positions outside their limits")
+            lo = np.maximum(cfg.limits.q_min - window, 0).max()
+            hi = np.maximum(window - cfg.limits.q_max, 0).max()
+            violation += float(max(lo, hi))
+        reasons.append(f"breaks {rep.limits_name} limits: " + "; ".join(parts))
+
+    pe = ae = float("nan")
+    reached = None
+    if target_pose is not None:
+        p, a = pose_error(geom.robot.ee_pose(q[-1], check_limits=False), target_pose)
+        pe, ae = float(p), float(a)
+        reached = bool(pe <= cfg.target_tol_pos_m and ae <= cfg.target_tol_ang_rad)
+        if not reached:
+            reasons.append(f"target missed by {pe * 100:.2f} cm / {np.degrees(ae):.2f} deg "
+                           f"(tolerance {cfg.target_tol_pos_m * 100:.2f} cm / {np.degrees(cfg.target_tol_ang_rad):.2f} deg)")
+            violation += max(0.0, pe - cfg.target_tol_pos_m) + 0.1 * max(0.0, ae - cfg.target_tol_ang_rad)
+    certified = bool(collision_free and rep.within and reached is not False)
+    cert = Certificate(certified, collision_free, bool(rep.within), bool(outer.within), reached, float(mc),
+                       float(evaluation.min_time), float(plb), evaluation.n_samples, pe, ae, rep, outer,
+                       tuple(reasons), float(violation))
+    return cert, evaluation

@@ -1,0 +1,280 @@
+"""Settings and result of the QP refinement."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._validate import check_choice, check_positive_int, check_range
+from ..errors import OutOfRangeError
+from ..limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, JointLimits
+from ..smoothness import LimitReport
+from ..solvers.base import SOLVER_CHOICES
+
+__all__ = ["RefineConfig", "RefineResult", "REFINE_STATUSES", "TARGET_MODES", "ROW_GROUPINGS"]
+
+#: Every status a :class:`RefineResult` can carry; only ``"certified"`` has ``certified=True``.
+REFINE_STATUSES = (
+    "certified",               # collision-free with margin, within all limits, target reached
+    "uncertified_collision",   # best iterate closer than the margin to an obstacle (or contact between samples)
+    "uncertified_limits",      # best iterate breaks a joint, velocity, acceleration or jerk limit
+    "uncertified_target",      # safe and within limits, but the target pose is not reached within tolerance
+    "infeasible",              # the convex part (limits, fixed prefix, joint goal) admits no trajectory
+    "solver_failed",           # the QP solver failed on the first QP; the proposal is returned, flagged
+)
+
+#: Which sphere pairs compete for an interval's collision rows (see :class:`RefineConfig`).
+ROW_GROUPINGS = ("link", "sphere")
+
+#: How the target enters the QP: ``pose`` (terminal pose, linearised with the frame Jacobian, ℓ1-slack),
+#: ``joint`` (last step equal to a joint goal, e.g. from IK), ``none`` (free end).
+TARGET_MODES = ("pose", "joint", "none")
+
+
+def _bool(name, v):
+    if not isinstance(v, (bool, np.bool_)):
+        raise OutOfRangeError(name, f"expected a bool, got {v!r}")
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of :func:`~hybrid_planner.refine.refine` (validated on construction).
+
+    Cost (all terms in rad², differences taken at ``dt`` with the rest padding of
+    :mod:`hybrid_planner.smoothness`, unscaled by ``dt``)::
+
+        w_proposal |q - q_proposal|² + w_acceleration |Δ²q|² + w_jerk |Δ³q|²
+        + w_collision_slack Σ s_collision (m) + w_target_slack Σ |s_target| (m, rad)
+
+    Attributes:
+        w_proposal, w_acceleration, w_jerk: cost weights (>= 0; w_proposal > 0).
+        w_collision_slack: ℓ1 penalty per metre of collision-row slack (exact-penalty weight, > 0).
+        w_target_slack: ℓ1 penalty per metre / radian of target-row slack (> 0).
+        margin_m: clearance (m, surface to surface) the certificate demands at every step and
+            interpolated sample between steps.
+        plan_margin_extra_m: added to ``margin_m`` in the QP rows, so that linearisation error
+            and solver tolerance do not eat the certified margin.
+        activation_distance_m: a sphere pair becomes a QP row when its clearance is below this (m).
+        pairs_per_interval: fixed budget K of collision rows per interval between two steps
+            (the K closest active candidates; rows of unused slots are kept with zero coefficients).
+        row_grouping: what competes for the K rows of an interval: ``"link"`` (the worst sphere pair
+            of each robot link, then the K worst links: few near-parallel rows) or ``"sphere"`` (the
+            worst pair of each robot sphere). The merit's violation term sums over the same units.
+        sample_spacing_m: between two steps the path is bisected wherever a segment could hide a
+            clearance below the QP margin and the proven bound on the relative sphere motion over
+            the segment (robot: arc length; obstacle: straight path and radius change) exceeds this
+            (default: ``1.5 * margin_m``). Clearance >= margin at the samples then proves clearance
+            >= margin - spacing / 2 (a quarter of the margin by default) along the whole path
+            (see docs/refinement.md).
+        min_substeps: uniform samples per interval to start from (1: the steps only; 2: also midpoints).
+        max_bisections: a segment is halved at most this many times (finest sample spacing
+            ``dt / (min_substeps * 2**max_bisections)``); a path still unresolved is not certified
+            unless its proven bound clears anyway.
+        trust_region_rad: initial trust-box half-width on every joint (rad).
+        trust_region_min_rad, trust_region_max_rad: the box never leaves this range; below the
+            minimum the SCP stops.
+        trust_shrink, trust_grow: box factors after a poor (ratio < 0.25) / good (> 0.75) step.
+        accept_ratio: a step is accepted when the true merit decrease is at least this fraction
+            of the decrease the QP predicted.
+        max_iterations: SCP iterations (QP solves) at most.
+        limits: limits enforced in the QP and certified (default cuRobo's :data:`PLANNING_LIMITS`).
+        outer_limits: the outer bound also reported (default :data:`DATASHEET_LIMITS`); ``limits``
+            must not be looser than it.
+        limit_safety: the QP enforces ``limits * (1 - limit_safety)`` so solver tolerance cannot
+            push the result over the certified limits.
+        dt: step duration, s.
+        rest_start, rest_end: the phase starts / ends at rest (rest padding of the differences).
+        target_tol_pos_m, target_tol_ang_rad: the target counts as reached within these.
+        solver: one of :data:`~hybrid_planner.solvers.SOLVER_CHOICES`.
+        solver_tolerance: primal/dual tolerance handed to the solver (None: the solver's entry in
+            :data:`~hybrid_planner.solvers.DEFAULT_TOLERANCES` — 1e-4 for OSQP, which polishes, 1e-6
+            for the interior-point solvers). The certificate never relies on it: the QP keeps
+            ``limit_safety`` inside the limits and the result is checked afterwards.
+        solver_max_iter: solver iteration limit.
+        polish: OSQP polishing.
+        reset_rho: OSQP: reset rho to its initial value before every solve within a call (the
+            first solve of every call always starts from the initial rho, so calls do not depend
+            on earlier calls).
+        stop_when_certified: stop at the first certified iterate (the refinement is a safety
+            filter; set False to keep optimising the cost until the SCP converges).
+        step_tol_rad: the SCP has converged when no joint moves more than this.
+    """
+
+    w_proposal: float = 1.0
+    w_acceleration: float = 2.0
+    w_jerk: float = 2.0
+    w_collision_slack: float = 50.0
+    w_target_slack: float = 50.0
+    margin_m: float = 0.01
+    plan_margin_extra_m: float = 0.005
+    activation_distance_m: float = 0.08
+    pairs_per_interval: int = 6
+    row_grouping: str = "link"
+    sample_spacing_m: float | None = None
+    min_substeps: int = 2
+    max_bisections: int = 6
+    trust_region_rad: float = 0.3
+    trust_region_min_rad: float = 1e-3
+    trust_region_max_rad: float = 0.3
+    trust_shrink: float = 0.5
+    trust_grow: float = 2.0
+    accept_ratio: float = 0.1
+    max_iterations: int = 12
+    limits: JointLimits = PLANNING_LIMITS
+    outer_limits: JointLimits = DATASHEET_LIMITS
+    limit_safety: float = 2e-3
+    dt: float = DT
+    rest_start: bool = True
+    rest_end: bool = True
+    target_tol_pos_m: float = 0.005
+    target_tol_ang_rad: float = 0.05
+    solver: str = "osqp"
+    solver_tolerance: float | None = None
+    solver_max_iter: int = 4000
+    polish: bool = True
+    reset_rho: bool = True
+    stop_when_certified: bool = True
+    step_tol_rad: float = 1e-5
+
+    def __post_init__(self):
+        check_range("w_proposal", self.w_proposal, 0.0, lo_open=True)
+        for f in ("w_acceleration", "w_jerk"):
+            check_range(f, getattr(self, f), 0.0)
+        for f in ("w_collision_slack", "w_target_slack"):
+            check_range(f, getattr(self, f), 0.0, lo_open=True)
+        check_range("margin_m", self.margin_m, 0.0, 0.5)
+        check_range("plan_margin_extra_m", self.plan_margin_extra_m, 0.0, 0.5)
+        check_range("activation_distance_m", self.activation_distance_m, self.margin_m + self.plan_margin_extra_m, 2.0,
+                    lo_open=True)
+        check_positive_int("pairs_per_interval", self.pairs_per_interval)
+        check_choice("row_grouping", self.row_grouping, ROW_GROUPINGS)
+        if self.sample_spacing_m is not None:
+            check_range("sample_spacing_m", self.sample_spacing_m, 0.0, 1.0, lo_open=True)
+        elif self.margin_m == 0.0:
+            raise OutOfRangeError("sample_spacing_m", "must be given (> 0 m) when margin_m is 0")
+        check_positive_int("min_substeps", self.min_substeps)
+        if isinstance(self.max_bisections, bool) or not isinstance(self.max_bisections, (int, np.integer)) \
+                or not 0 <= self.max_bisections <= 12:
+            raise OutOfRangeError("max_bisections", f"expected an integer in [0, 12], got {self.max_bisections!r}")
+        check_range("trust_region_min_rad", self.trust_region_min_rad, 0.0, lo_open=True)
+        check_range("trust_region_max_rad", self.trust_region_max_rad, self.trust_region_min_rad, 2 * math.pi)
+        check_range("trust_region_rad", self.trust_region_rad, self.trust_region_min_rad, self.trust_region_max_rad)
+        check_range("trust_shrink", self.trust_shrink, 0.0, 1.0, lo_open=True, hi_open=True)
+        check_range("trust_grow", self.trust_grow, 1.0)
+        check_range("accept_ratio", self.accept_ratio, 0.0, 1.0, hi_open=True)
+        check_positive_int("max_iterations", self.max_iterations)
+        for f in ("limits", "outer_limits"):
+            if not isinstance(getattr(self, f), JointLimits):
+                raise OutOfRangeError(f, f"expected a JointLimits, got {type(getattr(self, f)).__name__}")
+        L, O = self.limits, self.outer_limits
+        for f in ("v_max", "a_max", "j_max"):
+            if np.any(getattr(L, f) > getattr(O, f) * (1 + 1e-12)):
+                raise OutOfRangeError(f"limits.{f}", f"must not exceed outer_limits ({O.name}) {f}")
+        if np.any(L.q_min < O.q_min - 1e-12) or np.any(L.q_max > O.q_max + 1e-12):
+            raise OutOfRangeError("limits.q_min/q_max", f"must lie within outer_limits ({O.name})")
+        check_range("limit_safety", self.limit_safety, 0.0, 0.5)
+        check_range("dt", self.dt, 0.0, 10.0, lo_open=True)
+        for f in ("rest_start", "rest_end", "polish", "reset_rho", "stop_when_certified"):
+            _bool(f, getattr(self, f))
+        check_range("target_tol_pos_m", self.target_tol_pos_m, 0.0, 1.0, lo_open=True)
+        check_range("target_tol_ang_rad", self.target_tol_ang_rad, 0.0, math.pi, lo_open=True)
+        check_choice("solver", self.solver, SOLVER_CHOICES)
+        if self.solver_tolerance is not None:
+            check_range("solver_tolerance", self.solver_tolerance, 0.0, 1e-2, lo_open=True)
+        check_positive_int("solver_max_iter", self.solver_max_iter)
+        check_range("step_tol_rad", self.step_tol_rad, 0.0, lo_open=True)
+
+    @property
+    def tolerance(self) -> float:
+        """The solver tolerance in effect."""
+        from ..solvers.base import DEFAULT_TOLERANCES
+
+        return DEFAULT_TOLERANCES[self.solver] if self.solver_tolerance is None else float(self.solver_tolerance)
+
+    @property
+    def spacing_m(self) -> float:
+        """Largest relative sphere motion between certificate samples near obstacles (m)."""
+        return 1.5 * self.margin_m if self.sample_spacing_m is None else float(self.sample_spacing_m)
+
+    @property
+    def path_margin_m(self) -> float:
+        """Clearance the certificate proves along the whole path between samples: margin - spacing / 2, >= 0."""
+        return max(0.0, self.margin_m - 0.5 * self.spacing_m)
+
+    def replace(self, **changes) -> "RefineConfig":
+        """A copy with some fields changed (validated)."""
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Outcome of :func:`~hybrid_planner.refine.refine`.
+
+    Every flag is computed from ``q`` by :func:`~hybrid_planner.refine.certify`, independently of
+    the solver (sphere distances, finite differences, forward kinematics).
+
+    Attributes:
+        q: (T, 7) rad, the refined trajectory — or the best iterate when not certified (flagged).
+        status: one of :data:`REFINE_STATUSES`.
+        message: why, in words.
+        certified: collision_free and within_limits and target reached (when there is a target).
+        collision_free: clearance >= margin at every step and interpolated sample after the fixed
+            prefix, and (proven by the sample spacing) no contact in between.
+        within_limits: positions, velocities, accelerations and jerks within ``config.limits``.
+        within_outer_limits: the same against ``config.outer_limits`` (the datasheet).
+        target_reached: position and angle errors within tolerance; None without a target.
+        min_clearance_m: least sphere-pair clearance over the samples (m); +inf without obstacles.
+        min_clearance_time: where it occurs, in steps (fractional between steps).
+        path_clearance_lb_m: proven lower bound on the clearance along the whole joint-linear path.
+        target_pos_err_m, target_ang_err_rad: terminal pose error (NaN without a target pose).
+        iterations: QP solves.
+        time_s: wall time of the whole call.
+        solve_times_s: wall time of each QP solve.
+        limit_report: :class:`~hybrid_planner.smoothness.LimitReport` against ``config.limits``.
+        outer_limit_report: against ``config.outer_limits``.
+        proposal_certified: whether the input itself already passed the certificate.
+        n_fixed: executed steps held fixed (rows 0..n_fixed-1).
+        solver: the backend used.
+        qp_statuses: the normalised status of each QP solve.
+        log: one dict per SCP iteration (trust region, merit, predicted/actual decrease, accepted).
+    """
+
+    q: np.ndarray
+    status: str
+    message: str
+    certified: bool
+    collision_free: bool
+    within_limits: bool
+    within_outer_limits: bool
+    target_reached: bool | None
+    min_clearance_m: float
+    min_clearance_time: float
+    path_clearance_lb_m: float
+    target_pos_err_m: float
+    target_ang_err_rad: float
+    iterations: int
+    time_s: float
+    solve_times_s: tuple[float, ...]
+    limit_report: LimitReport
+    outer_limit_report: LimitReport
+    proposal_certified: bool
+    n_fixed: int
+    solver: str
+    qp_statuses: tuple[str, ...] = ()
+    log: tuple[dict, ...] = field(default_factory=tuple)
+
+    def summary(self) -> dict:
+        """JSON-ready scalars (no arrays)."""
+        return {
+            "status": self.status, "message": self.message, "certified": self.certified,
+            "collision_free": self.collision_free, "within_limits": self.within_limits,
+            "within_outer_limits": self.within_outer_limits, "target_reached": self.target_reached,
+            "min_clearance_m": self.min_clearance_m, "path_clearance_lb_m": self.path_clearance_lb_m,
+            "target_pos_err_m": self.target_pos_err_m, "target_ang_err_rad": self.target_ang_err_rad,
+            "iterations": self.iterations, "time_s": self.time_s, "solve_times_s": list(self.solve_times_s),
+            "proposal_certified": self.proposal_certified, "n_fixed": self.n_fixed, "solver": self.solver,
+        }

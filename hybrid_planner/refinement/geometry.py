@@ -1,0 +1,320 @@
+"""Sphere geometry for the refinement: path samples, near pairs (with group culling), Jacobians.
+
+The path between two steps is joint-linear, ``q(α) = (1 - α) q_a + α q_b``, and the obstacles
+move linearly between their per-step positions (radii too, so forecast inflation is continuous).
+
+**Why samples prove a whole path clear.** The clearance of a sphere pair,
+``d = |c - o| - r_c - r_o``, is 1-Lipschitz in the relative motion, so along a segment between two
+samples ``d(τ) >= (d_a + d_b - Λ) / 2`` where ``Λ`` bounds the length of the relative motion:
+the robot sphere's arc length is at most ``Σ_j |Δq_j| L_j(s)`` (``L_j(s)``: a kinematic-chain
+bound on the distance of sphere ``s``'s centre from joint ``j``'s axis, see
+:func:`arc_length_coefficients`), the obstacle's path is a straight line plus its radius change.
+Each interval gets enough samples that ``Λ <= spacing`` on every segment, so clearance >=
+``margin`` at the samples implies clearance >= ``margin - spacing / 2`` everywhere between.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..robot import RobotModel
+from ..spheres import SphereModel, sphere_jacobians, sphere_positions
+
+__all__ = ["Samples", "NearPairs", "SphereGeometry", "arc_length_coefficients"]
+
+_GROUP = 4  # spheres per culling group (robot: within one link; obstacles: consecutive indices)
+
+
+def arc_length_coefficients(robot: RobotModel, spheres: SphereModel) -> np.ndarray:
+    """(S, nv) m/rad: ``L[s, j]`` bounds |c_s - o_j| for every configuration (0 if joint j does not move s).
+
+    ``|c_s - o_j| <= Σ |t_k| + |c_s^J|`` over the joint placements ``t_k`` on the chain from joint j
+    to the sphere's parent joint J, plus the centre's distance from J's origin (triangle inequality).
+    So a sphere centre moving along a joint-linear path ``Δq`` travels at most ``Σ_j |Δq_j| L[s, j]``.
+    """
+    model = robot.model
+    L = np.zeros((spheres.n_spheres, model.nv))
+    for s, (link, c) in enumerate(zip(spheres.links, spheres.centers_link)):
+        frame = model.frames[robot.frame_id(link)]
+        J = frame.parentJoint
+        cj = frame.placement.act(np.asarray(c, dtype=float))
+        acc = float(np.linalg.norm(cj))
+        k = J
+        while k > 0:
+            iv = model.joints[k].idx_v
+            L[s, iv] = acc
+            acc += float(np.linalg.norm(model.jointPlacements[k].translation))
+            k = model.parents[k]
+    return L
+
+
+def _groups(labels: list, size: int) -> np.ndarray:
+    """Padded index groups (G, size) (-1 = pad): consecutive runs of equal label, chunked."""
+    out = []
+    start = 0
+    n = len(labels)
+    while start < n:
+        end = start
+        while end < n and labels[end] == labels[start]:
+            end += 1
+        for a in range(start, end, size):
+            idx = list(range(a, min(a + size, end)))
+            out.append(idx + [-1] * (size - len(idx)))
+        start = end
+    return np.array(out, dtype=int).reshape(-1, size)
+
+
+@functools.lru_cache(maxsize=16)
+def _obstacle_groups(n: int) -> np.ndarray:
+    return _groups([i // _GROUP for i in range(n)], _GROUP) if n else np.zeros((0, _GROUP), dtype=int)
+
+
+def _pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Clearances (..., Na, Nb) between spheres ``a (..., Na, 4)`` and ``b (..., Nb, 4)`` (coordinate-wise: fast)."""
+    d2 = None
+    for k in range(3):
+        d = a[..., :, None, k] - b[..., None, :, k]
+        d2 = d * d if d2 is None else d2 + d * d
+    return np.sqrt(d2) - a[..., :, None, 3] - b[..., None, :, 3]
+
+
+
+@dataclass(frozen=True)
+class PathEvaluation:
+    """Sphere clearances along the path after the fixed prefix, at adaptively placed samples.
+
+    Interval ``k`` (0..nf-1) runs from step ``n_fixed - 1 + k`` to the next. Samples sit at every
+    step from ``n_fixed - 1`` on, and between steps where a segment could hide a clearance below
+    ``resolve_lb`` (bisection, down to ``2**-max_bisections`` of a step).
+
+    Attributes:
+        time: (M,) sample times in steps from the phase start, increasing.
+        interval: (M,) interval of each sample (the last step belongs to the last interval, α = 1).
+        alpha: (M,) position within the interval, [0, 1].
+        q: (M, 7) rad.  robot: (M, S, 4) and obstacles: (M, N, 4) world spheres.
+        seg_len: (M-1,) m, the bound Λ on relative sphere motion over each segment.
+        sample_lb: (M,) lower bound on each sample's least clearance (exact where < ``threshold``).
+        pair_sample, pair_robot, pair_obstacle: (P,) int: for every sample and robot sphere whose
+            nearest obstacle sphere is closer than ``threshold``, that nearest pair.
+        pair_clearance: (P,) m.
+        min_clearance: least clearance over samples and pairs, exact (m; +inf without obstacles).
+        min_time: where (steps; NaN without obstacles).
+        path_lb: proven lower bound on the clearance along the whole joint-linear path (m).
+        resolved: every segment either provably clears ``resolve_lb`` or is no longer than ``spacing``.
+        threshold: the pair threshold (m).
+    """
+
+    time: np.ndarray
+    interval: np.ndarray
+    alpha: np.ndarray
+    q: np.ndarray
+    robot: np.ndarray
+    obstacles: np.ndarray
+    seg_len: np.ndarray
+    sample_lb: np.ndarray
+    pair_sample: np.ndarray
+    pair_robot: np.ndarray
+    pair_obstacle: np.ndarray
+    pair_clearance: np.ndarray
+    min_clearance: float
+    min_time: float
+    path_lb: float
+    resolved: bool
+    threshold: float
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.time.size)
+
+
+def _bounding(spheres: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """Bounding spheres (..., G, 4) of index groups (G, k) (-1 = pad) of ``spheres (..., S, 4)``."""
+    valid = groups >= 0
+    g = np.where(valid, groups, 0)
+    members = spheres[..., g, :]  # (..., G, k, 4)
+    cnt = valid.sum(axis=1)
+    centre = (members[..., :3] * valid[..., None]).sum(axis=-2) / cnt[:, None]
+    reach = np.linalg.norm(members[..., :3] - centre[..., None, :], axis=-1) + members[..., 3]
+    reach = np.where(valid, reach, 0.0).max(axis=-1)
+    return np.concatenate([centre, reach[..., None]], axis=-1)
+
+
+class SphereGeometry:
+    """Robot spheres along joint-linear paths, against (moving) obstacle spheres.
+
+    Args:
+        robot: the robot model.
+        spheres: its sphere model.
+    """
+
+    def __init__(self, robot: RobotModel, spheres: SphereModel):
+        spheres.check_robot(robot)
+        self.robot = robot
+        self.spheres = spheres
+        self.n_spheres = spheres.n_spheres
+        self.arc = arc_length_coefficients(robot, spheres)  # (S, 7)
+        self.groups = _groups(list(spheres.links), _GROUP)  # (G, k)
+        names = list(spheres.link_names)
+        self.link_of_sphere = np.array([names.index(n) for n in spheres.links], dtype=np.int64)
+        self._groups_padded = np.where(self.groups >= 0, self.groups, self.n_spheres)
+        # group bounding spheres are rigid in their link: one FK call gives spheres and bounds
+        valid = self.groups >= 0
+        g = np.where(valid, self.groups, 0)
+        c = spheres.centers_link[g]
+        centre = (c * valid[..., None]).sum(axis=1) / valid.sum(axis=1)[:, None]
+        reach = np.where(valid, np.linalg.norm(c - centre[:, None], axis=-1) + spheres.radii[g], 0.0).max(axis=1)
+        links = tuple(spheres.links) + tuple(spheres.links[int(i[0])] for i in self.groups)
+        self._combined = SphereModel(links, np.vstack([spheres.centers_link, centre]),
+                                     np.concatenate([spheres.radii, reach]), name=f"{spheres.name}+bounds")
+
+    # ------------------------------------------------------------------ kinematics
+    def positions(self, q: np.ndarray) -> np.ndarray:
+        """(M, S, 4) world spheres of ``q (M, 7)`` (no limit check: certification must see any trajectory)."""
+        return sphere_positions(self.robot, self.spheres, q, check_limits=False)
+
+    def jacobians(self, q: np.ndarray) -> np.ndarray:
+        """(M, S, 3, 7) sphere-centre Jacobians (m/rad)."""
+        return sphere_jacobians(self.robot, self.spheres, q, check_limits=False)
+
+    def interval_motion(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int) -> np.ndarray:
+        """(nf,) m: bound Λ on any robot-obstacle relative motion over each interval after the prefix."""
+        a = np.arange(n_fixed - 1, q.shape[0] - 1)
+        rob = (np.abs(q[a + 1] - q[a]) @ self.arc.T).max(axis=1)
+        if obstacles.shape[1]:
+            do = obstacles[a + 1] - obstacles[a]
+            rob = rob + (np.linalg.norm(do[..., :3], axis=-1) + np.abs(do[..., 3])).max(axis=1)
+        return rob
+
+    # ------------------------------------------------------------------ evaluation
+    def _eval(self, q, obstacles, obs_bounds, t, threshold, s0):
+        T = q.shape[0]
+        step_a = np.clip(np.floor(t).astype(int), s0, T - 2)
+        alpha = t - step_a
+        w = alpha[:, None]
+        qs = (1 - w) * q[step_a] + w * q[step_a + 1]
+        allsph = sphere_positions(self.robot, self._combined, qs, check_limits=False)
+        S = self.n_spheres
+        rob, rbound = allsph[:, :S], allsph[:, S:]
+        w3 = alpha[:, None, None]
+        obst = (1 - w3) * obstacles[step_a] + w3 * obstacles[step_a + 1]
+        n = t.size
+        empty = np.zeros(0, dtype=int)
+        if obstacles.shape[1] == 0:
+            return qs, rob, obst, np.full(n, np.inf), (empty, empty, empty, np.zeros(0))
+        obound = (1 - w3) * obs_bounds[step_a] + w3 * obs_bounds[step_a + 1]
+        # robot-group bounds against obstacle-group bounds cull (sample, robot group) pairs; each
+        # remaining robot sphere is measured exactly against every obstacle sphere of its sample
+        gd = _pairwise(rbound, obound).min(axis=2)  # (n, Gr) lower bounds
+        close = gd < threshold
+        lb = np.where(close, np.inf, gd).min(axis=1)
+        sel = np.argwhere(close)
+        if sel.size == 0:
+            return qs, rob, obst, lb, (empty, empty, empty, np.zeros(0))
+        far = np.array([1e6, 1e6, 1e6, 0.0])
+        robp = np.concatenate([rob, np.broadcast_to(far, (n, 1, 4))], axis=1)
+        members = self._groups_padded[sel[:, 1]]  # (s, k), pad -> far dummy sphere
+        A = robp[sel[:, 0][:, None], members]  # (s, k, 4)
+        B = obst[sel[:, 0]]  # (s, N, 4)
+        d2 = np.matmul(A[..., :3], B[..., :3].transpose(0, 2, 1))
+        d2 *= -2.0
+        d2 += np.einsum("skc,skc->sk", A[..., :3], A[..., :3])[:, :, None]
+        d2 += np.einsum("snc,snc->sn", B[..., :3], B[..., :3])[:, None, :]
+        np.maximum(d2, 0.0, out=d2)
+        d = np.sqrt(d2, out=d2)
+        d -= A[..., 3][:, :, None]
+        d -= B[..., 3][:, None, :]
+        j = d.argmin(axis=2)  # (s, k)
+        dmin = np.take_along_axis(d, j[..., None], axis=2)[..., 0]
+        np.minimum.at(lb, sel[:, 0], dmin.min(axis=1))
+        hit = np.argwhere(dmin < threshold)
+        pairs = (sel[hit[:, 0], 0], members[hit[:, 0], hit[:, 1]], j[hit[:, 0], hit[:, 1]], dmin[hit[:, 0], hit[:, 1]])
+        return qs, rob, obst, lb, pairs
+
+    def evaluate(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int, *, threshold: float, resolve_lb: float,
+                 spacing: float, min_substeps: int = 1, max_bisections: int = 5,
+                 stop_below: float = -np.inf) -> PathEvaluation:
+        """Adaptive samples of ``q (T, 7)`` from step ``n_fixed - 1`` on, against ``obstacles (T, N, 4)``.
+
+        Args:
+            threshold: pairs with clearance below this are listed (m).
+            resolve_lb: a segment is bisected while its proven clearance bound is below this ...
+            spacing: ... and its motion bound Λ exceeds this (m).
+            min_substeps: uniform samples per interval to start from.
+            max_bisections: a segment is halved at most this many times.
+            stop_below: stop refining as soon as a sample's clearance is below this (the path then
+                fails a certificate anyway; the samples so far still serve the QP). ``resolved`` is False.
+        """
+        T = q.shape[0]
+        s0 = n_fixed - 1
+        lam = self.interval_motion(q, obstacles, n_fixed)
+        N = obstacles.shape[1]
+        obs_bounds = _bounding(obstacles, _obstacle_groups(N)) if N else None
+        t_new = s0 + np.arange((T - 1 - s0) * min_substeps + 1) / min_substeps
+        min_dt = 1.0 / (min_substeps * 2 ** max_bisections)
+        chunks = []
+        t_all = np.zeros(0)
+        lb_all = np.zeros(0)
+        while True:
+            ev = self._eval(q, obstacles, obs_bounds, t_new, threshold, s0)
+            chunks.append((t_new, ev))
+            t_all = np.concatenate([t_all, t_new])
+            lb_all = np.concatenate([lb_all, ev[3]])
+            order = np.argsort(t_all, kind="stable")
+            ts, lbs = t_all[order], lb_all[order]
+            dt = np.diff(ts)
+            length = lam[np.clip(np.floor(ts[:-1]).astype(int) - s0, 0, lam.size - 1)] * dt
+            seg_lb = 0.5 * (lbs[:-1] + lbs[1:] - length)
+            need = (seg_lb < resolve_lb) & (length > spacing)
+            resolved = not np.any(need)
+            if lbs.min() < min(stop_below, threshold):
+                resolved = False
+                break
+            need &= dt > 2 * min_dt - 1e-12
+            if not np.any(need):
+                break
+            # split each such segment into as many pieces as its end clearances suggest (at least 2):
+            # pieces of length <= max(spacing, 2 (min lb - resolve_lb)) would clear resolve_lb if the
+            # clearance does not dip in between; if it does, the next round splits again.
+            idx = np.flatnonzero(need)
+            room = np.maximum(spacing, 2.0 * (np.minimum(lbs[idx], lbs[idx + 1]) - resolve_lb))
+            pieces = np.clip(np.ceil(length[idx] / room - 1e-9), 2, np.floor(dt[idx] / min_dt + 1e-9)).astype(int)
+            seg = np.repeat(np.arange(idx.size), pieces - 1)
+            frac = (np.arange(seg.size) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1) / pieces[seg]
+            t_new = ts[idx][seg] + frac * dt[idx][seg]
+        # assemble in time order
+        qs = np.concatenate([c[1][0] for c in chunks])[order]
+        rob = np.concatenate([c[1][1] for c in chunks])[order]
+        obst = np.concatenate([c[1][2] for c in chunks])[order]
+        inv = np.empty_like(order)
+        inv[order] = np.arange(order.size)
+        offs = np.cumsum([0] + [c[0].size for c in chunks])
+        ps = np.concatenate([inv[c[1][4][0] + offs[n]] for n, c in enumerate(chunks)])
+        pr = np.concatenate([c[1][4][1] for c in chunks]).astype(int)
+        po = np.concatenate([c[1][4][2] for c in chunks]).astype(int)
+        pd = np.concatenate([c[1][4][3] for c in chunks])
+        interval = np.clip(np.floor(ts).astype(int) - s0, 0, T - 2 - s0)
+        alpha = ts - (s0 + interval)
+        if N == 0:
+            return PathEvaluation(ts, interval, alpha, qs, rob, obst, length, lbs, ps, pr, po, pd, float("inf"),
+                                  float("nan"), float("inf"), True, float(threshold))
+        # exact least clearance: already exact below the threshold, else scan samples by lower bound
+        lbs = lbs.copy()
+        if lbs.min() >= threshold:
+            best, where = np.inf, -1
+            for m in np.argsort(lbs):
+                if lbs[m] >= best:
+                    break
+                exact = float(_pairwise(rob[m], obst[m]).min())
+                lbs[m] = exact
+                if exact < best:
+                    best, where = exact, m
+        else:
+            where = int(np.argmin(lbs))
+            best = float(lbs[where])
+        seg_lb = 0.5 * (lbs[:-1] + lbs[1:] - length)
+        path_lb = float(min(seg_lb.min() if seg_lb.size else np.inf, best))
+        return PathEvaluation(ts, interval, alpha, qs, rob, obst, length, lbs, ps, pr, po, pd, float(best),
+                              float(ts[where]), path_lb, bool(resolved), float(threshold))

@@ -1,0 +1,360 @@
+"""The refinement QP: a fixed sparsity pattern per problem shape, values filled per SCP iterate.
+
+Variables ``z = [x, s, σ]``: ``x`` the joints of the planned steps ``n_fixed .. T-1`` (step-major,
+``nf * 7``), ``s >= 0`` one slack per collision row (``nf * K``), ``σ = [σ+, σ-] >= 0`` the target
+slacks (12, pose mode only). Rows, in order:
+
+* ``bounds`` — identity on every variable: joint limits intersected with the trust box around
+  the iterate (the joint goal as an equality in joint mode); ``[0, INF]`` for slacks;
+* ``velocity``, ``acceleration``, ``jerk`` — the rows of
+  :func:`hybrid_planner.smoothness.difference_matrix` (at dt = 1, i.e. raw differences in rad,
+  bounds ``limit * dt^k * (1 - limit_safety)``) that involve a planned step; the executed prefix
+  moves to the bounds;
+* ``collision`` — ``K`` rows per interval between two steps; a row linearises the clearance of one
+  sphere pair at one sample ``q(α) = (1-α) q_a + α q_b`` of the interval:
+  ``(1-α) g·x_a + α g·x_b + s >= m - d + g·q(α)``, ``g = J_s(q(α))^T n``, ``n`` the unit vector
+  from the obstacle to the robot sphere, ``m = margin_m + plan_margin_extra_m``. Unused rows get zero
+  coefficients and the bound ``-1`` (they stay finite, so OSQP never reclassifies them);
+* ``target`` (pose mode) — ``G x_T + σ+ - σ- = r + G x_T^k``, the terminal pose residual
+  ``r = [p* - p; log3(R* R^T)]`` linearised with ``G = [J_v; Jlog3 J_ω]``.
+
+Cost ``w_proposal |x - x_prop|² + w_acceleration |Δ²q|² + w_jerk |Δ³q|² + w_collision_slack Σ s
++ w_target_slack Σ σ`` (differences over the whole phase with its rest padding).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+import scipy.sparse as sp
+
+from ..limits import N_JOINTS
+from ..smoothness import difference_matrix
+from ..solvers.base import INF, QPData
+from .config import RefineConfig
+from .geometry import PathEvaluation, SphereGeometry
+
+__all__ = ["QPStructure", "Linearization", "RefinementQP", "linearize", "candidate_key", "target_residual"]
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Collision and target rows at one iterate.
+
+    Attributes:
+        interval, slot: (R,) where each active pair sits (interval k, row slot within K).
+        alpha, time: (R,) sample position within the interval / in steps.
+        robot, obstacle: (R,) sphere indices.  clearance: (R,) m at the iterate.
+        normal: (R, 3) unit vector obstacle -> robot sphere.  grad: (R, 7) m/rad, ``g = J^T n``.
+        target_residual: (6,) ``r`` at the iterate (pose mode) or None.
+        target_jacobian: (6, 7) ``G`` or None.
+    """
+
+    interval: np.ndarray
+    slot: np.ndarray
+    alpha: np.ndarray
+    time: np.ndarray
+    robot: np.ndarray
+    obstacle: np.ndarray
+    clearance: np.ndarray
+    normal: np.ndarray
+    grad: np.ndarray
+    target_residual: np.ndarray | None = None
+    target_jacobian: np.ndarray | None = None
+
+
+def target_residual(robot, q_last: np.ndarray, target_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Terminal pose residual r (6,) = [p* - p; log3(R* R^T)] and G (6, 7) with r(q + dq) ≈ r - G dq."""
+    from ..pose import quat_to_matrix
+
+    T = robot.frame_transforms(q_last, check_limits=False)
+    J = robot.frame_jacobian(q_last, check_limits=False)
+    R_star = quat_to_matrix(target_pose[3:7])
+    A = R_star @ T[:3, :3].T
+    r = np.concatenate([target_pose[:3] - T[:3, 3], pin.log3(A)])
+    G = np.vstack([J[:3], pin.Jlog3(A) @ J[3:]])
+    return r, G
+
+
+def candidate_key(geom: SphereGeometry, cfg: RefineConfig, interval: np.ndarray, robot: np.ndarray) -> np.ndarray:
+    """Integer key of the collision-row candidate (interval, robot link or sphere) of pairs."""
+    unit = geom.link_of_sphere[robot] if cfg.row_grouping == "link" else robot
+    return interval.astype(np.int64) * geom.n_spheres + unit
+
+
+def linearize(geom: SphereGeometry, ev: PathEvaluation, n_fixed: int, K: int, cfg: RefineConfig,
+              q: np.ndarray, target_pose: np.ndarray | None, mode: str) -> Linearization:
+    """Pick up to ``K`` closest active candidates per interval (each at its worst sample) and linearise.
+
+    A candidate is a robot link or a robot sphere (``cfg.row_grouping``); its row is the worst
+    sphere pair of that candidate over the interval's samples.
+    """
+    act = ev.pair_clearance < cfg.activation_distance_m
+    act &= ev.time[ev.pair_sample] > n_fixed - 1 + 1e-12  # the current state cannot move
+    ps, pr, po, pd = ev.pair_sample[act], ev.pair_robot[act], ev.pair_obstacle[act], ev.pair_clearance[act]
+    k = ev.interval[ps]
+    S, N = geom.n_spheres, ev.obstacles.shape[1]
+    key = candidate_key(geom, cfg, k, pr)  # worst sample per candidate (interval, robot link | sphere)
+    order = np.lexsort((pd, key))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    keep = order[first]
+    ps, pr, po, pd, k = ps[keep], pr[keep], po[keep], pd[keep], k[keep]
+    # K closest per interval
+    order = np.lexsort((pd, k))
+    ps, pr, po, pd, k = ps[order], pr[order], po[order], pd[order], k[order]
+    start = np.searchsorted(k, k, side="left")
+    slot = np.arange(k.size) - start
+    sel = slot < K
+    ps, pr, po, pd, k, slot = ps[sel], pr[sel], po[sel], pd[sel], k[sel], slot[sel]
+    if ps.size:
+        uniq, inv = np.unique(ps, return_inverse=True)
+        J = geom.jacobians(ev.q[uniq])  # (U, S, 3, 7)
+        Jp = J[inv, pr]  # (R, 3, 7)
+        v = ev.robot[ps, pr, :3] - ev.obstacles[ps, po, :3]
+        nv = np.linalg.norm(v, axis=1, keepdims=True)
+        normal = np.where(nv > 1e-12, v / np.where(nv > 1e-12, nv, 1.0), np.array([0.0, 0.0, 1.0]))
+        grad = np.einsum("rk,rkj->rj", normal, Jp)
+    else:
+        normal = np.zeros((0, 3))
+        grad = np.zeros((0, N_JOINTS))
+    r = G = None
+    if mode == "pose":
+        r, G = target_residual(geom.robot, q[-1], target_pose)
+    return Linearization(k, slot, ev.alpha[ps], ev.time[ps], pr, po, pd, normal, grad, r, G)
+
+
+class QPStructure:
+    """Sparsity pattern and constant parts of the QP for one shape ``(T, n_fixed, K, mode)``."""
+
+    def __init__(self, T: int, n_fixed: int, K: int, mode: str, cfg: RefineConfig):
+        self.T, self.n_fixed, self.K, self.mode, self.cfg = T, n_fixed, K, mode, cfg
+        nj = N_JOINTS
+        nf = T - n_fixed
+        self.nf = nf
+        self.nx = nx = nf * nj
+        self.ns = ns = nf * K
+        self.nt = nt = 12 if mode == "pose" else 0
+        self.n = n = nx + ns + nt
+        free = slice(n_fixed * nj, T * nj)
+        fixed = slice(0, n_fixed * nj)
+        self.var = {"q": slice(0, nx), "collision_slack": slice(nx, nx + ns), "target_slack": slice(nx + ns, n)}
+
+        # ---------------- cost
+        D = {k: difference_matrix(T, k, 1.0, rest_start=cfg.rest_start, rest_end=cfg.rest_end).tocsr() for k in (1, 2, 3)}
+        self.D_full = D
+        Hx = cfg.w_proposal * sp.identity(nx, format="csc")
+        self._lin = {}
+        for k, w in ((2, cfg.w_acceleration), (3, cfg.w_jerk)):
+            Df, Dc = D[k][:, free], D[k][:, fixed]
+            Hx = Hx + w * (Df.T @ Df)
+            self._lin[k] = (w, Df.T.tocsr(), Dc)
+        P = sp.block_diag([2.0 * Hx, sp.csc_matrix((ns + nt, ns + nt))], format="csc")
+        self.P = sp.triu(P, format="csc")
+        self.q_slack = np.concatenate([np.full(ns, cfg.w_collision_slack), np.full(nt, cfg.w_target_slack)])
+
+        # ---------------- constraint pattern (COO, then a fixed permutation to CSC)
+        rows, cols, vals = [], [], []
+        self.rows = {}
+        r0 = 0
+
+        def add(r, c, v):
+            rows.append(np.asarray(r, dtype=np.int64))
+            cols.append(np.asarray(c, dtype=np.int64))
+            vals.append(np.asarray(v, dtype=float))
+
+        add(np.arange(n), np.arange(n), np.ones(n))
+        self.rows["bounds"] = slice(0, n)
+        r0 = n
+        self._dyn = {}
+        lim = {1: cfg.limits.v_max, 2: cfg.limits.a_max, 3: cfg.limits.j_max}
+        for k, name in ((1, "velocity"), (2, "acceleration"), (3, "jerk")):
+            Df = D[k][:, free].tocsr()
+            keep = np.flatnonzero(np.diff(Df.indptr) > 0)
+            Dk = Df[keep].tocoo()
+            add(Dk.row + r0, Dk.col, Dk.data)
+            bound = (lim[k] * cfg.dt ** k * (1.0 - cfg.limit_safety))[keep % nj]
+            self._dyn[name] = (slice(r0, r0 + keep.size), D[k][keep][:, fixed].tocsr(), bound)
+            self.rows[name] = slice(r0, r0 + keep.size)
+            r0 += keep.size
+        # collision rows: interval k, slot m -> row r0 + k*K + m
+        self.rows["collision"] = slice(r0, r0 + ns)
+        base = sum(v.size for v in vals)
+        kk, mm = np.meshgrid(np.arange(nf), np.arange(K), indexing="ij")
+        crow = r0 + kk * K + mm  # (nf, K)
+        # left entries exist for k >= 1
+        left_rows = np.repeat(crow[1:, :, None], nj, axis=2)
+        left_cols = ((kk[1:] - 1) * nj)[:, :, None] + np.arange(nj)
+        add(left_rows.ravel(), left_cols.ravel(), np.zeros(left_rows.size))
+        self._idx_left = base + np.arange(left_rows.size).reshape(max(nf - 1, 0), K, nj)
+        base += left_rows.size
+        right_rows = np.repeat(crow[:, :, None], nj, axis=2)
+        right_cols = (kk * nj)[:, :, None] + np.arange(nj)
+        add(right_rows.ravel(), right_cols.ravel(), np.zeros(right_rows.size))
+        self._idx_right = base + np.arange(right_rows.size).reshape(nf, K, nj)
+        base += right_rows.size
+        add(crow.ravel(), nx + np.arange(ns), np.ones(ns))
+        base += ns
+        r0 += ns
+        if mode == "pose":
+            self.rows["target"] = slice(r0, r0 + 6)
+            tr = np.repeat(np.arange(6)[:, None], nj, axis=1) + r0
+            tc = np.tile((nf - 1) * nj + np.arange(nj), (6, 1))
+            add(tr.ravel(), tc.ravel(), np.zeros(tr.size))
+            self._idx_target = base + np.arange(tr.size).reshape(6, nj)
+            base += tr.size
+            add(np.arange(6) + r0, nx + ns + np.arange(6), np.ones(6))
+            add(np.arange(6) + r0, nx + ns + 6 + np.arange(6), -np.ones(6))
+            r0 += 6
+        self.m = r0
+        rows = np.concatenate(rows)
+        cols = np.concatenate(cols)
+        self._vals0 = np.concatenate(vals)
+        self._perm = np.lexsort((rows, cols))
+        indices = rows[self._perm].astype(np.int32)
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=n))]).astype(np.int32)
+        self._indices, self._indptr = indices, indptr
+        self.bound_rows = np.arange(n)
+        self.bound_vars = np.arange(n)
+
+    # ------------------------------------------------------------------ per call
+    def call_constants(self, x_prop: np.ndarray, q_fixed: np.ndarray) -> dict:
+        """Cost vector and difference-row bounds for one call (proposal and fixed prefix)."""
+        xc = q_fixed.ravel()
+        qx = -2.0 * self.cfg.w_proposal * x_prop[self.n_fixed:].ravel()
+        for k, (w, DfT, Dc) in self._lin.items():
+            qx = qx + 2.0 * w * (DfT @ (Dc @ xc))
+        dyn = {}
+        for name, (rows, Dc, bound) in self._dyn.items():
+            c = Dc @ xc
+            dyn[name] = (rows, -bound - c, bound - c)
+        return {"q": np.concatenate([qx, self.q_slack]), "dyn": dyn, "xc": xc}
+
+    def values(self, consts: dict, xk: np.ndarray, trust: float, lin: Linearization, goal_q: np.ndarray | None) -> tuple:
+        """(Ax, l, u) at iterate ``xk (T, 7)`` with trust-box half-width ``trust`` (rad; inf = none)."""
+        cfg, nj, nf, K = self.cfg, N_JOINTS, self.nf, self.K
+        vals = self._vals0.copy()
+        l = np.empty(self.m)
+        u = np.empty(self.m)
+        xf = xk[self.n_fixed:]
+        eps = 1e-6
+        lo = np.maximum(cfg.limits.q_min + eps, xf - trust)
+        hi = np.minimum(cfg.limits.q_max - eps, xf + trust)
+        if goal_q is not None:
+            lo[-1] = hi[-1] = goal_q
+        b = self.rows["bounds"]
+        l[b] = np.concatenate([lo.ravel(), np.zeros(self.ns + self.nt)])
+        u[b] = np.concatenate([hi.ravel(), np.full(self.ns + self.nt, INF)])
+        for name, (rows, lo_d, hi_d) in consts["dyn"].items():
+            l[rows], u[rows] = lo_d, hi_d
+        # collision
+        c = self.rows["collision"]
+        lc = np.full((nf, K), -1.0)
+        coefL = np.zeros((nf, K, nj))
+        coefR = np.zeros((nf, K, nj))
+        if lin.interval.size:
+            k, m, a = lin.interval, lin.slot, lin.alpha[:, None]
+            coefL[k, m] = (1.0 - a) * lin.grad
+            coefR[k, m] = a * lin.grad
+            step_a = self.n_fixed - 1 + k
+            q_lin = (1.0 - a) * xk[step_a] + a * xk[step_a + 1]
+            gq = np.einsum("rj,rj->r", lin.grad, q_lin)
+            # the fixed left end of interval 0 is a constant: move it to the bound
+            fixed_part = np.where(k == 0, np.einsum("rj,rj->r", coefL[k, m], xk[step_a]), 0.0)
+            lc[k, m] = cfg.margin_m + cfg.plan_margin_extra_m - lin.clearance + gq - fixed_part
+        if nf > 1:
+            vals[self._idx_left] = coefL[1:]
+        vals[self._idx_right] = coefR
+        l[c] = lc.ravel()
+        u[c] = INF
+        if self.mode == "pose":
+            t = self.rows["target"]
+            vals[self._idx_target] = lin.target_jacobian
+            rhs = lin.target_residual + lin.target_jacobian @ xk[-1]
+            l[t] = u[t] = rhs
+        return vals[self._perm], l, u
+
+    def A(self, Ax: np.ndarray) -> sp.csc_matrix:
+        """The constraint matrix with values ``Ax`` (CSC order), explicit zeros kept."""
+        return sp.csc_matrix((Ax, self._indices.copy(), self._indptr.copy()), shape=(self.m, self.n))
+
+    def qp(self, consts: dict, Ax, l, u) -> QPData:
+        return QPData(self.P.copy(), consts["q"].copy(), self.A(Ax), l.copy(), u.copy(), self.bound_rows.copy(),
+                      self.bound_vars.copy())
+
+    def trajectory(self, z: np.ndarray, q_fixed: np.ndarray) -> np.ndarray:
+        """(T, 7) from a solution vector and the fixed prefix."""
+        return np.vstack([q_fixed, z[: self.nx].reshape(self.nf, N_JOINTS)])
+
+    def warm_x(self, xk: np.ndarray) -> np.ndarray:
+        return np.concatenate([xk[self.n_fixed:].ravel(), np.zeros(self.ns + self.nt)])
+
+    def cost(self, q: np.ndarray, x_prop: np.ndarray) -> float:
+        """The smooth part of the cost (rad²) of a full trajectory ``q (T, 7)``."""
+        cfg = self.cfg
+        x = q.ravel()
+        d = q[self.n_fixed:] - x_prop[self.n_fixed:]
+        a = self.D_full[2] @ x
+        j = self.D_full[3] @ x
+        return float(cfg.w_proposal * np.sum(d * d) + cfg.w_acceleration * a @ a + cfg.w_jerk * j @ j)
+
+    def linear_feasible(self, consts: dict, q: np.ndarray, goal_q: np.ndarray | None, tol: float = 0.0) -> bool:
+        """Whether ``q`` satisfies the exactly linear rows (positions, differences, joint goal)."""
+        cfg = self.cfg
+        xf = q[self.n_fixed:]
+        if np.any(xf < cfg.limits.q_min) or np.any(xf > cfg.limits.q_max):
+            return False
+        if goal_q is not None and np.max(np.abs(xf[-1] - goal_q)) > 1e-9:
+            return False
+        x = xf.ravel()
+        for name, (rows, lo, hi) in consts["dyn"].items():
+            Df = self._dyn[name]
+            r = self._rows_matrix(name) @ x
+            if np.any(r < lo - tol) or np.any(r > hi + tol):
+                return False
+        return True
+
+    def _rows_matrix(self, name: str) -> sp.csr_matrix:
+        cache = self.__dict__.setdefault("_rows_cache", {})
+        if name not in cache:
+            A = self.A(self._vals0[self._perm]).tocsr()
+            cache[name] = A[self.rows[name]][:, : self.nx]
+        return cache[name]
+
+
+@dataclass
+class RefinementQP:
+    """One refinement QP, for inspection (from :func:`hybrid_planner.refine.build_refinement_qp`).
+
+    Attributes:
+        qp: the :class:`~hybrid_planner.solvers.QPData` (``P`` upper triangle, ``A`` CSC, ``l``, ``u``).
+        variables: name -> slice of the variable vector (``q``, ``collision_slack``, ``target_slack``).
+        rows: name -> slice of the rows (``bounds``, ``velocity``, ``acceleration``, ``jerk``,
+            ``collision``, ``target``).
+        n_fixed: executed steps held fixed.  K: collision rows per interval.  mode: target mode.
+        iterate: (T, 7) the linearisation point.  trust_region_rad: the trust box (inf = none).
+        linearization: the active collision rows and target rows (:class:`Linearization`).
+        q_fixed: (n_fixed, 7) the fixed prefix.
+    """
+
+    qp: QPData
+    variables: dict
+    rows: dict
+    n_fixed: int
+    K: int
+    mode: str
+    iterate: np.ndarray
+    trust_region_rad: float
+    linearization: Linearization
+    q_fixed: np.ndarray
+    structure: QPStructure = field(repr=False, default=None)
+
+    def trajectory(self, z: np.ndarray) -> np.ndarray:
+        """(T, 7) trajectory of a solution vector ``z``."""
+        return self.structure.trajectory(np.asarray(z, dtype=float), self.q_fixed)
+
+    def collision_row(self, interval: int, slot: int) -> int:
+        """Row index of collision slot ``slot`` of interval ``interval``."""
+        return self.rows["collision"].start + interval * self.K + slot

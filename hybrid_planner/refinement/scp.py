@@ -1,0 +1,414 @@
+"""Sequential convex programming around a proposal (TrajOpt-style ℓ1 penalties, trust box).
+
+Loop (one QP solve per iteration)::
+
+    x0 = executed prefix + proposal;  certify(x0)  -> done if certified (iterations = 0)
+    if x0 breaks an exactly linear row (limits, joint goal): restoration QP without trust box
+    repeat: linearise collision (+ target) rows at x_k; solve with box |x - x_k| <= Δ
+            certify the candidate; ratio = true merit decrease / predicted decrease
+            accept if ratio >= accept_ratio (or the candidate is certified and no worse);
+            Δ *= shrink if ratio < 0.25, Δ *= grow if ratio > 0.75
+    until certified (stop_when_certified), converged, Δ < Δ_min or max_iterations
+
+Merit: smooth cost + w_collision_slack Σ max(0, m - d) over the worst pair of every row candidate
+(robot link or sphere) in every interval — the units the QP's rows are made of — + w_target_slack |r|₁. The best iterate is kept (certified first, then the least
+violation) and returned with its certificate, which never comes from the solver.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+
+import numpy as np
+
+from .._validate import as_array
+from ..errors import OutOfRangeError, ShapeError
+from ..limits import N_JOINTS
+from ..pose import validate_pose
+from ..robot import RobotModel, load_panda
+from ..solvers.base import make_backend
+from ..spheres import SphereModel, load_sphere_model
+from .certificate import Certificate, certify_trajectory
+from .config import RefineConfig, RefineResult
+from .geometry import PathEvaluation, SphereGeometry
+from .qp import Linearization, QPStructure, RefinementQP, candidate_key, linearize
+
+__all__ = ["Refiner", "refine", "certify", "build_refinement_qp", "get_refiner"]
+
+
+# ---------------------------------------------------------------------------- input validation
+def _check_obstacles(obstacles, T: int) -> np.ndarray:
+    arr = as_array("obstacles", obstacles, ndim_options=(2, 3))
+    if arr.shape[-1] != 4:
+        raise ShapeError("obstacles", f"expected (T, N, 4) or (N, 4) spheres (x, y, z, r) m, got {arr.shape}")
+    if arr.ndim == 2:
+        arr = np.broadcast_to(arr, (T,) + arr.shape)
+    elif arr.shape[0] != T:
+        raise ShapeError("obstacles", f"expected {T} steps like the proposal, got shape {arr.shape}")
+    if arr.size and np.any(arr[..., 3] < 0):
+        raise OutOfRangeError("obstacles", f"radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
+    return np.ascontiguousarray(arr, dtype=float)
+
+
+def _check_problem(robot: RobotModel, proposal, obstacles, q_executed, target_pose, goal_q, *, name="proposal",
+                   check_position_limits=True):
+    prop = as_array(name, proposal, (None, N_JOINTS))
+    T = prop.shape[0]
+    if T < 2:
+        raise ShapeError(name, f"needs at least 2 steps, got shape {prop.shape}")
+    if check_position_limits:
+        robot.limits.check_positions(prop, name)
+    if q_executed is None:
+        qe = prop[:1].copy()
+    else:
+        qe = as_array("q_executed", q_executed, ndim_options=(1, 2))
+        if qe.ndim == 1:
+            qe = qe[None]
+        if qe.shape[1] != N_JOINTS or not 1 <= qe.shape[0] <= T - 1:
+            raise ShapeError("q_executed", f"expected (n, 7) rad with 1 <= n <= {T - 1} executed steps, got {qe.shape}")
+        robot.limits.check_positions(qe, "q_executed")
+    obs = _check_obstacles(obstacles, T)
+    tp = None if target_pose is None else validate_pose("target_pose", target_pose)
+    gq = None
+    if goal_q is not None:
+        gq = as_array("goal_q", goal_q, (N_JOINTS,))
+        robot.limits.check_positions(gq, "goal_q")
+    return prop, qe, obs, tp, gq
+
+
+def _config_key(cfg: RefineConfig) -> tuple:
+    out = []
+    for k, v in cfg.__dict__.items():
+        if hasattr(v, "to_dict"):
+            d = v.to_dict()
+            v = tuple((kk, tuple(vv) if isinstance(vv, list) else vv) for kk, vv in d.items())
+        out.append((k, v))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------------- the refiner
+class Refiner:
+    """Refines proposals with one configuration; keeps a QP workspace per problem shape.
+
+    The OSQP workspace for a shape ``(T, n_fixed, mode)`` is set up on first use and afterwards
+    only updated in place (same sparsity pattern), so repeated calls pay no setup. Each call
+    starts its solves from its own data only (warm start from the proposal, zero duals, rho
+    reset), so the result does not depend on earlier calls.
+
+    Args:
+        config: :class:`RefineConfig` (default ``RefineConfig()``).
+        robot: :class:`~hybrid_planner.robot.RobotModel` (default the Panda).
+        spheres: :class:`~hybrid_planner.spheres.SphereModel` of the robot (default ``"panda"``).
+    """
+
+    def __init__(self, config: RefineConfig | None = None, robot: RobotModel | None = None,
+                 spheres: SphereModel | None = None):
+        cfg = RefineConfig() if config is None else config
+        if not isinstance(cfg, RefineConfig):
+            raise OutOfRangeError("config", f"expected a RefineConfig, got {type(cfg).__name__}")
+        self.config = cfg
+        self.robot = load_panda() if robot is None else robot
+        self.spheres = load_sphere_model("panda") if spheres is None else spheres
+        self.geometry = SphereGeometry(self.robot, self.spheres)
+        self._workspaces: OrderedDict = OrderedDict()
+
+    # ------------------------------------------------------------------ helpers
+    def _mode(self, target_pose, goal_q) -> str:
+        return "joint" if goal_q is not None else ("pose" if target_pose is not None else "none")
+
+    def _workspace(self, T: int, n_fixed: int, mode: str, consts_for_setup=None):
+        key = (T, n_fixed, mode)
+        ws = self._workspaces.get(key)
+        if ws is None:
+            ws = {"structure": QPStructure(T, n_fixed, self.config.pairs_per_interval, mode, self.config),
+                  "backend": None}
+            self._workspaces[key] = ws
+            while len(self._workspaces) > 64:
+                self._workspaces.popitem(last=False)
+        else:
+            self._workspaces.move_to_end(key)
+        return ws
+
+    def _backend(self, ws, qp_data):
+        cfg = self.config
+        if ws["backend"] is None:
+            ws["backend"] = make_backend(cfg.solver, tolerance=cfg.tolerance, max_iter=cfg.solver_max_iter,
+                                         polish=cfg.polish, reset_rho=cfg.reset_rho)
+            ws["backend"].setup(qp_data)
+            return ws["backend"], True
+        return ws["backend"], False
+
+    def _evaluate(self, q, obstacles, n_fixed):
+        cfg = self.config
+        return self.geometry.evaluate(q, obstacles, n_fixed, threshold=cfg.activation_distance_m,
+                                      resolve_lb=cfg.margin_m + cfg.plan_margin_extra_m, spacing=cfg.spacing_m,
+                                      min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections,
+                                      stop_below=cfg.margin_m)
+
+    def _merit(self, st: QPStructure, q, x_prop, ev: PathEvaluation, target_pose, mode) -> float:
+        cfg = self.config
+        m = cfg.margin_m + cfg.plan_margin_extra_m
+        viol = 0.0
+        sel = (ev.pair_clearance < m) & (ev.time[ev.pair_sample] > st.n_fixed - 1 + 1e-12)
+        if np.any(sel):
+            key = candidate_key(self.geometry, cfg, ev.interval[ev.pair_sample[sel]], ev.pair_robot[sel])
+            uk, inv = np.unique(key, return_inverse=True)
+            worst = np.full(uk.size, np.inf)
+            np.minimum.at(worst, inv, ev.pair_clearance[sel])
+            viol = float(np.sum(m - worst))
+        merit = st.cost(q, x_prop) + cfg.w_collision_slack * viol
+        if mode == "pose":
+            from .qp import target_residual
+
+            r, _ = target_residual(self.robot, q[-1], target_pose)
+            merit += cfg.w_target_slack * float(np.abs(r).sum())
+        return merit
+
+    # ------------------------------------------------------------------ public
+    def certify(self, q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None) -> Certificate:
+        """The certificate of any finite trajectory ``q (T, 7)`` (see :func:`certify`)."""
+        arr = as_array("q", q, (None, N_JOINTS))
+        if arr.shape[0] < 2:
+            raise ShapeError("q", f"needs at least 2 steps, got shape {arr.shape}")
+        if isinstance(n_fixed, bool) or not isinstance(n_fixed, (int, np.integer)) or not 1 <= n_fixed < arr.shape[0]:
+            raise OutOfRangeError("n_fixed", f"expected an integer in [1, {arr.shape[0] - 1}], got {n_fixed!r}")
+        obs = _check_obstacles(obstacles, arr.shape[0])
+        tp = None if target_pose is None else validate_pose("target_pose", target_pose)
+        if tp is None and goal_q is not None:
+            gq = as_array("goal_q", goal_q, (N_JOINTS,))
+            tp = self.robot.ee_pose(gq, check_limits=False)
+        cert, _ = certify_trajectory(self.geometry, arr, obs, int(n_fixed), tp, self.config)
+        return cert
+
+    def build_qp(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, iterate=None,
+                 trust_region_rad: float | None = None) -> RefinementQP:
+        """The QP of one SCP iteration linearised at ``iterate`` (default: the proposal), for inspection."""
+        prop, qe, obs, tp, gq = _check_problem(self.robot, proposal, obstacles, q_executed, target_pose, goal_q)
+        T, n_fixed = prop.shape[0], qe.shape[0]
+        mode = self._mode(tp, gq)
+        x = prop.copy()
+        if iterate is not None:
+            x = as_array("iterate", iterate, prop.shape).copy()
+        x[:n_fixed] = qe
+        st = QPStructure(T, n_fixed, self.config.pairs_per_interval, mode, self.config)
+        consts = st.call_constants(prop, qe)
+        ev = self._evaluate(x, obs, n_fixed)
+        lin = linearize(self.geometry, ev, n_fixed, st.K, self.config, x, tp, mode)
+        trust = self.config.trust_region_rad if trust_region_rad is None else float(trust_region_rad)
+        Ax, l, u = st.values(consts, x, trust, lin, gq)
+        return RefinementQP(st.qp(consts, Ax, l, u), dict(st.var), dict(st.rows), n_fixed, st.K, mode, x, trust, lin,
+                            qe.copy(), st)
+
+    def refine(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None) -> RefineResult:
+        """Refine ``proposal (T, 7)`` against ``obstacles (T, N, 4)`` (see :func:`refine`)."""
+        t_start = time.perf_counter()
+        cfg = self.config
+        prop, qe, obs, tp, gq = _check_problem(self.robot, proposal, obstacles, q_executed, target_pose, goal_q)
+        T, n_fixed = prop.shape[0], qe.shape[0]
+        mode = self._mode(tp, gq)
+        tp_cert = tp if tp is not None else (self.robot.ee_pose(gq, check_limits=False) if gq is not None else None)
+        x0 = prop.copy()
+        x0[:n_fixed] = qe
+        ev0 = self._evaluate(x0, obs, n_fixed)
+        cert0, _ = certify_trajectory(self.geometry, x0, obs, n_fixed, tp_cert, cfg, ev0)
+        ws = self._workspace(T, n_fixed, mode)
+        st: QPStructure = ws["structure"]
+        goal_ok = gq is None or np.max(np.abs(x0[-1] - gq)) <= 1e-9
+        if cert0.certified and cfg.stop_when_certified and goal_ok:
+            return self._result(x0, cert0, "certified", "the proposal is already certified; returned unchanged", 0,
+                                t_start, [], [], True, n_fixed, [])
+
+        consts = st.call_constants(prop, qe)
+        restore = not st.linear_feasible(consts, x0, gq)
+        xk, evk, certk = x0, ev0, cert0
+        merit_k = self._merit(st, xk, prop, evk, tp, mode)
+        best = (x0, cert0, merit_k)
+        trust = cfg.trust_region_rad
+        y_warm = None
+        solve_times, statuses, log = [], [], []
+        failure = None
+        n_iter = 0
+        for it in range(cfg.max_iterations):
+            box = np.inf if restore else trust
+            lin = linearize(self.geometry, evk, n_fixed, st.K, cfg, xk, tp, mode)
+            Ax, l, u = st.values(consts, xk, box, lin, gq)
+            backend, fresh = self._backend(ws, st.qp(consts, Ax, l, u))
+            if not fresh:
+                backend.update(q=consts["q"], l=l, u=u, Ax=Ax)
+            if it == 0 and hasattr(backend, "reset_rho"):
+                sol = backend.solve(st.warm_x(xk), np.zeros(st.m), reset_rho=True)
+            else:
+                sol = backend.solve(st.warm_x(xk), y_warm if y_warm is not None else np.zeros(st.m))
+            n_iter += 1
+            solve_times.append(sol.solve_time_s)
+            statuses.append(sol.status)
+            entry = {"iteration": it, "trust_region_rad": float(box), "restoration": bool(restore),
+                     "qp_status": sol.status, "active_rows": int(lin.interval.size), "solve_time_s": sol.solve_time_s}
+            if not sol.ok:
+                log.append({**entry, "accepted": False})
+                if restore:
+                    failure = ("infeasible" if sol.status == "infeasible" else "solver_failed",
+                               f"the restoration QP (limits{', joint goal' if gq is not None else ''} and the executed "
+                               f"prefix, no trust box) is {sol.status} ({sol.raw_status})")
+                    break
+                trust *= cfg.trust_shrink
+                y_warm = None
+                if trust < cfg.trust_region_min_rad:
+                    break
+                continue
+            y_warm = sol.y
+            x_new = st.trajectory(sol.x, qe)
+            ev_new = self._evaluate(x_new, obs, n_fixed)
+            cert_new, _ = certify_trajectory(self.geometry, x_new, obs, n_fixed, tp_cert, cfg, ev_new)
+            merit_new = self._merit(st, x_new, prop, ev_new, tp, mode)
+            z = sol.x
+            predicted = st.cost(x_new, prop) + cfg.w_collision_slack * float(z[st.var["collision_slack"]].sum()) \
+                + cfg.w_target_slack * float(z[st.var["target_slack"]].sum())
+            dec_pred = merit_k - predicted
+            dec_act = merit_k - merit_new
+            ratio = dec_act / dec_pred if dec_pred > 1e-12 else (1.0 if dec_act >= -1e-12 else -1.0)
+            step = float(np.max(np.abs(x_new - xk)))
+            if restore:
+                accept = True
+            else:
+                accept = ratio >= cfg.accept_ratio or (cert_new.certified and dec_act >= -1e-9)
+                if ratio < 0.25:
+                    trust *= cfg.trust_shrink
+                elif ratio > 0.75 and step >= 0.99 * trust:
+                    trust = min(trust * cfg.trust_grow, cfg.trust_region_max_rad)
+            log.append({**entry, "accepted": bool(accept), "merit": merit_new, "merit_before": merit_k,
+                        "predicted": predicted, "ratio": float(ratio), "step_rad": step,
+                        "certified": cert_new.certified, "min_clearance_m": cert_new.min_clearance_m})
+            if self._better(cert_new, merit_new, best):
+                best = (x_new, cert_new, merit_new)
+            if accept:
+                xk, evk, certk, merit_k = x_new, ev_new, cert_new, merit_new
+                restore = False
+            if cert_new.certified and cfg.stop_when_certified:
+                break
+            if accept and step < cfg.step_tol_rad:
+                break
+            if trust < cfg.trust_region_min_rad:
+                break
+        q_best, cert_best, _ = best
+        if not cert_best.certified:  # report failures at full sampling resolution
+            cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
+        if failure is not None and not cert_best.certified:
+            status, message = failure
+            if status == "infeasible" and not cert0.limit_report.within and n_fixed > 1:
+                message += "; the executed prefix may already move too fast to stop within the limits"
+        elif cert_best.certified:
+            status, message = "certified", f"certified after {n_iter} QP solves"
+        else:
+            status = ("uncertified_collision" if not cert_best.collision_free else
+                      "uncertified_limits" if not cert_best.within_limits else "uncertified_target")
+            message = "; ".join(cert_best.reasons) + f" (best of {n_iter} QP solves)"
+            if q_best is x0:
+                message += "; no QP solve improved on the proposal, which is returned"
+        return self._result(q_best, cert_best, status, message, n_iter, t_start, solve_times, statuses,
+                            cert0.certified, n_fixed, log)
+
+    @staticmethod
+    def _better(cert: Certificate, merit: float, best) -> bool:
+        _, cb, mb = best
+        if cert.certified != cb.certified:
+            return cert.certified
+        if cert.certified:
+            return merit < mb
+        if abs(cert.violation - cb.violation) > 1e-12:
+            return cert.violation < cb.violation
+        return merit < mb
+
+    def _result(self, q, cert: Certificate, status, message, n_iter, t_start, solve_times, statuses, prop_cert,
+                n_fixed, log) -> RefineResult:
+        return RefineResult(
+            q=np.array(q, copy=True), status=status, message=message, certified=cert.certified,
+            collision_free=cert.collision_free, within_limits=cert.within_limits,
+            within_outer_limits=cert.within_outer_limits, target_reached=cert.target_reached,
+            min_clearance_m=cert.min_clearance_m, min_clearance_time=cert.min_clearance_time,
+            path_clearance_lb_m=cert.path_clearance_lb_m, target_pos_err_m=cert.target_pos_err_m,
+            target_ang_err_rad=cert.target_ang_err_rad, iterations=n_iter, time_s=time.perf_counter() - t_start,
+            solve_times_s=tuple(solve_times), limit_report=cert.limit_report,
+            outer_limit_report=cert.outer_limit_report, proposal_certified=bool(prop_cert), n_fixed=n_fixed,
+            solver=self.config.solver, qp_statuses=tuple(statuses), log=tuple(log))
+
+
+# ---------------------------------------------------------------------------- module functions
+_REFINERS: OrderedDict = OrderedDict()
+
+
+def get_refiner(config: RefineConfig | None = None, robot: RobotModel | None = None,
+                spheres: SphereModel | None = None) -> Refiner:
+    """A cached :class:`Refiner` for this configuration, robot and sphere model (so workspaces are reused)."""
+    cfg = RefineConfig() if config is None else config
+    if not isinstance(cfg, RefineConfig):
+        raise OutOfRangeError("config", f"expected a RefineConfig, got {type(cfg).__name__}")
+    robot = load_panda() if robot is None else robot
+    spheres = load_sphere_model("panda") if spheres is None else spheres
+    key = (_config_key(cfg), id(robot), hash(spheres))
+    r = _REFINERS.get(key)
+    if r is None or r.robot is not robot:
+        r = Refiner(cfg, robot, spheres)
+        _REFINERS[key] = r
+        while len(_REFINERS) > 8:
+            _REFINERS.popitem(last=False)
+    else:
+        _REFINERS.move_to_end(key)
+    return r
+
+
+def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, config: RefineConfig | None = None,
+           robot: RobotModel | None = None, spheres: SphereModel | None = None) -> RefineResult:
+    """Make a proposal collision-free and executable by SCP, and say truthfully whether it is.
+
+    Args:
+        proposal: (T, 7) rad (T = 34 for a phase), within the joint position limits. Rows before
+            ``len(q_executed)`` are replaced by the executed steps.
+        obstacles: (T, N, 4) world spheres (x, y, z, r) m per step — observed rows and a forecast
+            (:mod:`hybrid_planner.forecast`) for the rest — or (N, 4) for static ones.
+        q_executed: (n, 7) rad, the steps already executed (row n-1 is the current state), held fixed;
+            default the proposal's first row (n = 1, planning at the phase start).
+        target_pose: (7,) (x, y, z, w, i, j, k): the terminal pose, linearised with the frame Jacobian.
+        goal_q: (7,) rad: the last step equals this joint goal (e.g. from IK); with ``target_pose``
+            too, the pose only measures the target error.
+        config: :class:`RefineConfig`.
+        robot, spheres: the robot and its sphere model (default the Panda's).
+
+    Returns:
+        :class:`RefineResult`. Its flags come from :func:`certify` on the returned trajectory, never
+        from the solver; a failure returns the best iterate (or the proposal), flagged, with a message.
+
+    Raises:
+        InputError: wrong shapes, NaN, joints outside the position limits, negative radii.
+    """
+    return get_refiner(config, robot, spheres).refine(proposal, obstacles, q_executed=q_executed,
+                                                      target_pose=target_pose, goal_q=goal_q)
+
+
+def certify(q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None, config: RefineConfig | None = None,
+            robot: RobotModel | None = None, spheres: SphereModel | None = None) -> Certificate:
+    """Independent certificate of a trajectory ``q (T, 7)`` (any finite joints; nothing raises for violations).
+
+    Checks steps ``n_fixed - 1 .. T-1`` (and the finite differences involving steps >= n_fixed) for
+    clearance >= ``config.margin_m`` against ``obstacles`` at the steps and adaptive samples between
+    them, a proven clearance bound along the whole path, ``config.limits``, and the terminal pose error
+    against ``target_pose`` (or the pose of ``goal_q``).
+    """
+    return get_refiner(config, robot, spheres).certify(q, obstacles, n_fixed=n_fixed, target_pose=target_pose,
+                                                       goal_q=goal_q)
+
+
+def build_refinement_qp(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, iterate=None,
+                        trust_region_rad: float | None = None, config: RefineConfig | None = None,
+                        robot: RobotModel | None = None, spheres: SphereModel | None = None) -> RefinementQP:
+    """The QP that :func:`refine` solves at one iterate (default: the proposal), for inspection.
+
+    Same arguments as :func:`refine`, plus ``iterate (T, 7)`` (the linearisation point) and
+    ``trust_region_rad`` (default ``config.trust_region_rad``; ``inf`` for none). Returns a
+    :class:`~hybrid_planner.refinement.qp.RefinementQP` whose ``qp`` can be handed to any backend
+    (:func:`hybrid_planner.solvers.make_backend`).
+    """
+    return get_refiner(config, robot, spheres).build_qp(proposal, obstacles, q_executed=q_executed,
+                                                        target_pose=target_pose, goal_q=goal_q, iterate=iterate,
+                                                        trust_region_rad=trust_region_rad)
