@@ -226,3 +226,27 @@ def test_unplannable_scene_stops_with_a_clear_error(tmp_path):
     bad = default_config("ghost", 1, scene=scene, max_phase_attempts=1, chunk_size=5, max_attempts_factor=1)
     with pytest.raises(GenerationError):
         generate(bad, tmp_path, workers=1, progress=False, assemble_output=False)
+
+
+def test_two_workers_give_the_same_episodes(data_dir, tmp_path):
+    generate(default_config("ghost", 3, chunk_size=1), tmp_path / "w", workers=2, out_dir=tmp_path, progress=False)
+    np.testing.assert_array_equal(load_dataset("ghost", tmp_path).arrays["q"],
+                                  load_dataset("ghost", data_dir).arrays["q"])
+
+
+def test_cli(data_dir, tmp_path, capsys):
+    from hybrid_planner.cli import main
+
+    assert main(["data", "generate", "--dataset", "ghost", "--episodes", "0", "--out-dir", str(tmp_path)]) == 2
+    assert "--episodes" in capsys.readouterr().err
+    assert main(["data", "verify", "--out-dir", str(data_dir), "--json", str(tmp_path / "v.json"),
+                 "--mesh-episodes", "1"]) == 0
+    report = json.loads((tmp_path / "v.json").read_text())
+    assert report["episodes"] == {"ghost": 3, "collision_avoidance": 3}
+    assert set(report["rejected_fraction_per_mode"]) == {"static_initial", "time_indexed"}
+    assert 0.0 <= report["naive_collision_rate"] <= 1.0
+    assert "ghost" in report["throughput"]
+    out = tmp_path / "g.csv"
+    assert main(["data", "export", "--dataset", "ghost", "--format", "csv", "--out", str(out),
+                 "--out-dir", str(data_dir), "--episodes", "1"]) == 0
+    assert out.read_text().count("\n") == 103

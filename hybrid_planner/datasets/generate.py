@@ -49,7 +49,7 @@ from .storage import (DATASET_NAMES, FORMAT, N_PHASES, PHASES, dataset_path, loa
                       write_json_atomic)
 
 __all__ = ["GenerationConfig", "default_config", "run_attempt", "run_chunk", "generate", "assemble",
-           "chunk_dir", "FULL_SIZES", "GenerationError", "load_chunks"]
+           "chunk_dir", "FULL_SIZES", "GenerationError", "load_chunks", "read_attempt_log"]
 
 #: Thesis sizes.
 FULL_SIZES = {"ghost": 2000, "collision_avoidance": 501}
@@ -526,6 +526,31 @@ def load_chunks(cfg: GenerationConfig, work_dir) -> tuple[dict, list]:
     return arrays, logs
 
 
+def _write_gz_json_atomic(path: Path, obj) -> None:
+    import gzip
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz:
+            gz.write(json.dumps(obj, separators=(",", ":")).encode())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_attempt_log(name: str, directory=None) -> list:
+    """The per-attempt generation log shipped beside a dataset (``<name>.log.json.gz``)."""
+    import gzip
+
+    p = dataset_path(name, directory).with_suffix(".log.json.gz")
+    with gzip.open(p, "rb") as fh:
+        return json.loads(fh.read().decode())["attempts"]
+
+
 def _chunk_metas(cfg: GenerationConfig, work_dir) -> list[dict]:
     out = []
     for p in sorted(chunk_dir(work_dir, cfg).glob("chunk_*.npz")):
@@ -575,5 +600,8 @@ def assemble(cfg: GenerationConfig, work_dir, out_dir=None) -> Path:
             "stats": stats, "runs": json.loads(runs_p.read_text()) if runs_p.is_file() else [], **extra}
     path = dataset_path(cfg.name, out_dir)
     save_npz_atomic(path, meta=np.array(json.dumps(meta, default=str)), **arrays)
-    write_json_atomic(path.with_suffix(".log.json"), {"attempts": logs})
+    _write_gz_json_atomic(path.with_suffix(".log.json.gz"), {"attempts": logs})
+    stale = path.with_suffix(".log.json")
+    if stale.exists():
+        stale.unlink()
     return path
