@@ -143,3 +143,28 @@ def test_bad_input_raises():
                {"qp_solver": "nope"}, {"via_seeds": ((9.0,) * 7,)}):
         with pytest.raises(InputError):
             ExpertConfig(**kw)
+
+
+def test_casadi_fk_matches_pinocchio(robot):
+    """The CasADi chain built from the joint placements against Pinocchio's FK and sphere positions,
+    and its Jacobian against the numpy sphere Jacobians."""
+    import casadi as ca
+
+    from hybrid_planner.expert.casadi_fk import CasadiFK
+    from hybrid_planner.spheres import sphere_jacobians
+
+    spheres = load_sphere_model("panda")
+    fk = CasadiFK(robot, spheres)
+    f = fk.function()
+    qs = ca.SX.sym("q", 7)
+    jac = ca.Function("J", [qs], [ca.jacobian(ca.vec(fk.sphere_centers(qs).T), qs)])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(PLANNING_LIMITS.q_min, PLANNING_LIMITS.q_max)
+        p, R, C = (np.array(x) for x in f(q))
+        T = robot.frame_transforms(q)
+        np.testing.assert_allclose(p.ravel(), T[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(R, T[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(C, sphere_positions(robot, spheres, q)[:, :3], atol=1e-12)
+        J = np.array(jac(q)).reshape(spheres.n_spheres, 3, 7)
+        np.testing.assert_allclose(J, sphere_jacobians(robot, spheres, q), atol=1e-10)
