@@ -60,6 +60,23 @@ class Certificate:
     violation: float
 
 
+def _interval_violation(ev: PathEvaluation, cfg: RefineConfig) -> float:
+    """Σ over intervals of the margin shortfall at its worst sample plus the path-bound shortfall of its
+    worst segment (m): comparable between iterates, whose adaptive sample sets differ."""
+    if not np.all(np.isfinite(ev.sample_lb)):
+        return 0.0
+    nk = int(ev.interval.max()) + 1 if ev.interval.size else 0
+    worst = np.full(nk, np.inf)
+    np.minimum.at(worst, ev.interval, ev.sample_lb)
+    total = float(np.maximum(cfg.margin_m - worst, 0.0).sum())
+    if ev.seg_len.size:
+        seg = 0.5 * (ev.sample_lb[:-1] + ev.sample_lb[1:] - ev.seg_len)
+        wseg = np.full(nk, np.inf)
+        np.minimum.at(wseg, ev.interval[:-1], seg)
+        total += float(np.maximum(cfg.path_margin_m - wseg, 0.0).sum())
+    return total
+
+
 def limit_window(q: np.ndarray, n_fixed: int, cfg: RefineConfig) -> tuple[np.ndarray, bool]:
     """Rows of ``q`` whose differences involve a planned step, and whether the start padding applies."""
     start = max(0, n_fixed - 3)
@@ -82,11 +99,11 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
     collision_free = bool(sample_ok and path_ok)
     if not sample_ok:
         reasons.append(f"clearance {mc:.4f} m at step {evaluation.min_time:.3f} is below the margin {cfg.margin_m} m")
-        violation += cfg.margin_m - mc
     if not path_ok:
         reasons.append(f"proven path clearance {plb:.4f} m is below {cfg.path_margin_m:.4f} m between samples"
                        + ("" if evaluation.resolved else " (sampling not resolved: raise max_bisections)"))
-        violation += cfg.path_margin_m - plb
+    if not collision_free:
+        violation += _interval_violation(evaluation, cfg)
 
     window, rest_start = limit_window(q, n_fixed, cfg)
     rep = check_limits(window, cfg.limits, cfg.dt, rest_start=rest_start, rest_end=cfg.rest_end)

@@ -241,6 +241,7 @@ class RefineResult:
         solver: the backend used.
         qp_statuses: the normalised status of each QP solve.
         log: one dict per SCP iteration (trust region, merit, predicted/actual decrease, accepted).
+        certificate: the full :class:`~hybrid_planner.refine.Certificate` of ``q``.
     """
 
     q: np.ndarray
@@ -266,6 +267,7 @@ class RefineResult:
     solver: str
     qp_statuses: tuple[str, ...] = ()
     log: tuple[dict, ...] = field(default_factory=tuple)
+    certificate: object = field(default=None, repr=False)
 
     def summary(self) -> dict:
         """JSON-ready scalars (no arrays)."""

@@ -269,6 +269,7 @@ class Refiner:
             dec_act = merit_k - merit_new
             ratio = dec_act / dec_pred if dec_pred > 1e-12 else (1.0 if dec_act >= -1e-12 else -1.0)
             step = float(np.max(np.abs(x_new - xk)))
+            restore_step = restore
             if restore:
                 accept = True
             else:
@@ -287,8 +288,8 @@ class Refiner:
                 restore = False
             if cert_new.certified and cfg.stop_when_certified:
                 break
-            if accept and step < cfg.step_tol_rad:
-                break
+            if accept and (step < cfg.step_tol_rad or (not restore_step and 0.0 <= dec_act <= 1e-4 * max(1.0, abs(merit_k)))):
+                break  # converged: no move, or no real progress
             if trust < cfg.trust_region_min_rad:
                 break
         q_best, cert_best, _ = best
@@ -304,6 +305,10 @@ class Refiner:
             status = ("uncertified_collision" if not cert_best.collision_free else
                       "uncertified_limits" if not cert_best.within_limits else "uncertified_target")
             message = "; ".join(cert_best.reasons) + f" (best of {n_iter} QP solves)"
+            now = ev0.sample_lb[ev0.time <= n_fixed - 1 + 1e-12]
+            if now.size and now.min() < cfg.margin_m:
+                message += (f"; the current state (step {n_fixed - 1}) is already {now.min():.4f} m from the obstacles, "
+                            f"inside the margin, so no plan from it can be certified")
             if q_best is x0:
                 message += "; no QP solve improved on the proposal, which is returned"
         return self._result(q_best, cert_best, status, message, n_iter, t_start, solve_times, statuses,
@@ -331,7 +336,7 @@ class Refiner:
             target_ang_err_rad=cert.target_ang_err_rad, iterations=n_iter, time_s=time.perf_counter() - t_start,
             solve_times_s=tuple(solve_times), limit_report=cert.limit_report,
             outer_limit_report=cert.outer_limit_report, proposal_certified=bool(prop_cert), n_fixed=n_fixed,
-            solver=self.config.solver, qp_statuses=tuple(statuses), log=tuple(log))
+            solver=self.config.solver, qp_statuses=tuple(statuses), log=tuple(log), certificate=cert)
 
 
 # ---------------------------------------------------------------------------- module functions

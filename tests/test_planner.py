@@ -1,0 +1,172 @@
+"""Public planner API: Observation constructors, Planner pipeline, honest statuses, timings, errors."""
+
+import numpy as np
+import pytest
+
+import hybrid_planner
+from hybrid_planner import Observation, Planner, plan
+from hybrid_planner.collision import signed_distances
+from hybrid_planner.columns import COLLISION_AVOIDANCE_TABLE, GHOST_TABLE
+from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
+from hybrid_planner.observation import make_history
+from hybrid_planner.planner import LinearInterpolationPolicy, PolicyNotAvailableError
+from hybrid_planner.refine import RefineConfig
+from hybrid_planner.refinement.crafted import crafted_problem
+from hybrid_planner.robot import load_panda
+from hybrid_planner.smoothness import check_limits
+from hybrid_planner.spheres import load_sphere_model, sphere_positions
+
+ROBOT = load_panda()
+SPHERES = load_sphere_model("panda")
+
+
+@pytest.fixture(scope="module")
+def prob():
+    return crafted_problem(1)
+
+
+def observation(prob, t, future=True):
+    return Observation.from_parts(joints=prob.proposal[: t + 1], target=prob.target_pose,
+                                  ghost_spheres=prob.obstacles[: t + 1], ghost_future=prob.obstacles if future else None)
+
+
+def wide_rows(prob, episode=7, phase=2):
+    """The phase as rows of the collision-avoidance table, built through the layout's names only."""
+    L = COLLISION_AVOIDANCE_TABLE
+    T = prob.proposal.shape[0]
+    rows = np.zeros((T, L.n_columns))
+    rows[:, L["episode"]] = episode
+    rows[:, L["step"]] = np.arange(T)[:, None]
+    rows[:, L["phase"]] = phase
+    rows[:, L["target"]] = prob.target_pose
+    rows[:, L["ee_pose"]] = ROBOT.ee_pose(prob.proposal)
+    rows[:, L["joints"]] = np.concatenate([prob.proposal, np.full((T, 2), 0.04)], axis=1)
+    rows[:, L["panda_spheres"]] = sphere_positions(ROBOT, SPHERES, prob.proposal).reshape(T, -1)
+    rows[:, L["ghost_spheres"]] = prob.obstacles.reshape(T, -1)
+    return rows
+
+
+def test_public_imports():
+    assert hybrid_planner.plan is plan and hybrid_planner.Planner is Planner
+    assert hybrid_planner.Observation is Observation
+    for name in ("plan", "Planner", "Observation", "PlanResult", "refine", "RefineConfig", "certify"):
+        assert name in hybrid_planner.__all__
+
+
+def test_observation_constructors_agree(prob):
+    t = 5
+    a = observation(prob, t, future=False)
+    hist = make_history(t, prob.proposal[: t + 1], ROBOT.ee_pose(prob.proposal[: t + 1]), prob.target_pose,
+                        prob.obstacles[: t + 1], sphere_positions(ROBOT, SPHERES, prob.proposal[: t + 1]))
+    np.testing.assert_allclose(a.history, hist, atol=1e-12)
+    b = Observation.from_history(hist)
+    np.testing.assert_array_equal(b.history, a.history)
+    assert b.t == t and b.q_current.tolist() == prob.proposal[t].tolist()
+    rows = wide_rows(prob)
+    c = Observation.from_rows(rows[: t + 1])
+    np.testing.assert_allclose(c.history, hist, atol=1e-9)
+    d = Observation.from_rows(rows, t=t, keep_future=True)
+    np.testing.assert_allclose(d.history, hist, atol=1e-9)
+    np.testing.assert_allclose(d.ghost_future, prob.obstacles)
+    with pytest.raises(InputError, match="one episode"):
+        bad = rows.copy()
+        bad[3, COLLISION_AVOIDANCE_TABLE.index("episode")] = 8
+        Observation.from_rows(bad)
+    with pytest.raises(InputError, match="step"):
+        Observation.from_rows(rows[1:])
+    with pytest.raises(UnknownNameError, match="ghost_spheres"):
+        Observation.from_rows(np.zeros((2, GHOST_TABLE.n_columns)), layout=GHOST_TABLE)
+    with pytest.raises(ShapeError, match="ghost_spheres"):
+        Observation.from_parts(joints=prob.proposal[:3], target=prob.target_pose, ghost_spheres=prob.obstacles[:2])
+    with pytest.raises(OutOfRangeError, match="joints"):
+        Observation.from_parts(joints=np.full((1, 7), 4.0), target=prob.target_pose, ghost_spheres=prob.obstacles[:1])
+
+
+def test_planner_refines_to_a_certified_plan(prob):
+    planner = Planner(policy=LinearInterpolationPolicy(), refine=True, forecast="oracle")
+    for t in (0, 6):
+        obs = observation(prob, t)
+        res = planner.plan(obs)
+        assert res.status == "certified" and res.certified, res.message
+        np.testing.assert_array_equal(res.q[: t + 1], prob.proposal[: t + 1])  # executed rows kept
+        # checked without the solver: clearance against the true ghost, limits
+        d = signed_distances(sphere_positions(ROBOT, SPHERES, res.q[t:]), prob.obstacles[t:]).min()
+        assert d >= RefineConfig().margin_m - 1e-9
+        assert check_limits(res.q[max(0, t - 2):], rest_start=t <= 2, rest_end=True).within
+        assert set(res.timings) == {"diffusion_s", "ik_s", "forecast_s", "refine_s", "total_s"}
+        parts = res.timings["diffusion_s"] + res.timings["ik_s"] + res.timings["forecast_s"] + res.timings["refine_s"]
+        assert parts <= res.timings["total_s"] + 1e-6
+        assert res.refine_result is not None and res.certificate.certified
+
+
+def test_unrefined_plan_is_reported_honestly(prob):
+    res = Planner(policy=LinearInterpolationPolicy(), refine=False, forecast="oracle").plan(observation(prob, 0))
+    assert not res.certified and res.status == "uncertified_collision"
+    np.testing.assert_array_equal(res.q, res.proposal)
+    assert res.refine_result is None and res.timings["refine_s"] > 0
+
+
+def test_static_forecast_does_not_see_the_future(prob):
+    # at t = 0 the static forecast keeps the ghost at home: the plan is certified against that forecast
+    # only; checked against the truth it may collide, and the result's obstacles say what was used
+    res = Planner(policy=LinearInterpolationPolicy(), forecast="static").plan(observation(prob, 0, future=False))
+    np.testing.assert_array_equal(res.obstacles, np.broadcast_to(prob.obstacles[0], res.obstacles.shape))
+    assert res.certified
+
+
+def test_deterministic(prob):
+    planner = Planner(policy=LinearInterpolationPolicy(), forecast="constant_velocity")
+    obs = observation(prob, 10)
+    a, b = planner.plan(obs), planner.plan(obs)
+    np.testing.assert_array_equal(a.q, b.q)
+    assert a.status == b.status
+
+
+class _Overshoot:
+    """A policy whose proposal leaves the joint limits by a hair, and one that fails."""
+
+    def __init__(self, base, nan=False):
+        self.base, self.nan = base, nan
+
+    def sample(self, history, n, generator):
+        q = self.base.copy()
+        q[20:, 0] = ROBOT.limits.q_max[0] + 1e-3
+        if self.nan:
+            q[:] = np.nan
+        return np.repeat(q[None], n, axis=0)
+
+
+def test_out_of_limit_and_failed_proposals(prob):
+    res = Planner(policy=_Overshoot(prob.proposal), forecast="oracle").plan(observation(prob, 0))
+    assert res.proposal_clipped
+    assert np.all(res.q <= ROBOT.limits.q_max + 1e-9)
+    assert res.certified == res.certificate.certified
+    bad = Planner(policy=_Overshoot(prob.proposal, nan=True)).plan(observation(prob, 0))
+    assert bad.status == "proposal_failed" and not bad.certified
+
+
+def test_plan_uses_the_shipped_policy_or_says_none_is_installed(prob):
+    try:
+        from hybrid_planner.policies import shipped_models
+        shipped = "joint-transformer" in shipped_models()
+    except ImportError:
+        shipped = False
+    if shipped:
+        res = plan(observation(prob, 0, future=False))
+        assert res.q.shape == (34, 7)
+    else:
+        with pytest.raises(PolicyNotAvailableError, match="joint-transformer|policy"):
+            plan(observation(prob, 0, future=False))
+
+
+def test_planner_errors(prob):
+    with pytest.raises(InputError, match="refine"):
+        Planner(policy=LinearInterpolationPolicy(), refine="yes")
+    with pytest.raises(UnknownNameError, match="constant_velocity"):
+        Planner(policy=LinearInterpolationPolicy(), forecast="kalman")
+    with pytest.raises(InputError, match="policy"):
+        Planner(policy=object())
+    with pytest.raises(InputError, match="ghost_future"):
+        Planner(policy=LinearInterpolationPolicy(), forecast="oracle").plan(observation(prob, 0, future=False))
+    with pytest.raises(InputError, match="Observation"):
+        Planner(policy=LinearInterpolationPolicy()).plan(prob.proposal)
