@@ -1,0 +1,169 @@
+"""DDPM training and DDIM sampling around a noise-prediction network (diffusers' schedulers).
+
+Training (Ho et al.; thesis eq. 3.3-3.4): draw a diffusion step ``k ~ U{0, K-1}`` (K = 100) and
+noise ``eps ~ N(0, I)``, form ``x_k = sqrt(abar_k) x_0 + sqrt(1 - abar_k) eps`` with the
+squared-cosine schedule (``DDPMScheduler.add_noise``), and regress ``eps`` with an MSE loss.
+
+Sampling: start from ``x_K ~ N(0, I)`` (34 x 7) and run ``DDIMScheduler`` for 10 steps
+(k = 90, 80, ..., 0; eta = 0: deterministic given the initial noise), clipping the predicted clean
+sample to [-1, 1] at every step (``clip_sample``). The actions live in the [-1, 1] space of the
+action normaliser; :class:`DiffusionModel` also holds both normalisers so that a raw masked
+history goes in and a raw 34 x 7 action comes out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..limits import N_JOINTS, STEPS_PER_PHASE
+from ..observation import OBS_DIM, OBS_LAYOUT
+from ._deps import require_diffusers, require_torch
+from .config import DiffusionConfig, PolicyConfig
+from .normalizer import MinMaxNormalizer
+
+torch = require_torch()
+nn = torch.nn
+
+__all__ = ["make_schedulers", "DiffusionModel", "masked_columns", "infer_step"]
+
+_TARGET = OBS_LAYOUT["target"]
+_EE_QUAT = slice(OBS_LAYOUT["ee_pose"].start + 3, OBS_LAYOUT["ee_pose"].stop)
+
+
+def make_schedulers(cfg: DiffusionConfig):
+    """(DDPMScheduler for training, DDIMScheduler with ``num_inference_steps`` set) of a config."""
+    diffusers = require_diffusers()
+    kw = dict(num_train_timesteps=cfg.num_train_timesteps, beta_schedule=cfg.beta_schedule,
+              prediction_type=cfg.prediction_type, clip_sample=cfg.clip_sample, clip_sample_range=cfg.clip_sample_range)
+    ddpm = diffusers.DDPMScheduler(variance_type="fixed_small", **kw)
+    ddim = diffusers.DDIMScheduler(set_alpha_to_one=True, steps_offset=0, **kw)
+    ddim.set_timesteps(cfg.num_inference_steps)
+    return ddpm, ddim
+
+
+def masked_columns() -> np.ndarray:
+    """(509,) bool: the columns an unseen history row still carries (the target pose)."""
+    m = np.zeros(OBS_DIM, dtype=bool)
+    m[_TARGET] = True
+    return m
+
+
+def infer_step(history: "torch.Tensor") -> "torch.Tensor":
+    """(B,) long: the current step t of raw masked histories (B, 34, 509) — the last row whose
+    end-effector quaternion is a unit quaternion (unseen rows hold zeros there)."""
+    seen = torch.linalg.vector_norm(history[..., _EE_QUAT], dim=-1) > 0.5
+    idx = torch.arange(history.shape[1], device=history.device)
+    return torch.where(seen, idx, torch.zeros_like(idx)).amax(dim=1)
+
+
+class DiffusionModel(nn.Module):
+    """A noise-prediction network with its normalisers and schedulers.
+
+    Args:
+        config: the policy config.
+        obs_normalizer: (509,) fitted on the seen rows of the training split.
+        action_normalizer: (7,) fitted on the training actions.
+
+    The normalisers are non-persistent buffers: the state dict holds only the network's
+    weights; the normalisers travel in the checkpoint's JSON.
+    """
+
+    def __init__(self, config: PolicyConfig, obs_normalizer: MinMaxNormalizer, action_normalizer: MinMaxNormalizer):
+        super().__init__()
+        from .networks import build_network
+
+        if obs_normalizer.dim != OBS_DIM or action_normalizer.dim != N_JOINTS:
+            from ..errors import ShapeError
+            raise ShapeError("normalizer", f"expected {OBS_DIM} observation and {N_JOINTS} action dimensions, "
+                                           f"got {obs_normalizer.dim} and {action_normalizer.dim}")
+        self.config = config
+        self.obs_normalizer = obs_normalizer
+        self.action_normalizer = action_normalizer
+        self.net = build_network(config)
+        f32 = dict(dtype=torch.float32)
+        # float64: histories are normalised in double precision and then cast (near-constant dimensions)
+        self.register_buffer("obs_mid", torch.tensor(obs_normalizer.mid, dtype=torch.float64), persistent=False)
+        self.register_buffer("obs_half", torch.tensor(obs_normalizer.half, dtype=torch.float64), persistent=False)
+        self.register_buffer("act_mid", torch.tensor(action_normalizer.mid, **f32), persistent=False)
+        self.register_buffer("act_half", torch.tensor(action_normalizer.half, **f32), persistent=False)
+        self.register_buffer("target_cols", torch.tensor(masked_columns()), persistent=False)
+        self.ddpm, self.ddim = make_schedulers(config.diffusion)
+
+    # ------------------------------------------------------------------ normalisation
+    def normalize_history(self, history: torch.Tensor, t_idx: torch.Tensor) -> torch.Tensor:
+        """Raw masked histories (B, 34, 509) -> normalised float32, with unseen entries kept at 0
+        (computed in float64)."""
+        keep = (torch.arange(history.shape[1], device=history.device)[None, :, None] <= t_idx[:, None, None]) | self.target_cols
+        norm = ((history.double() - self.obs_mid) / self.obs_half).float()
+        return torch.where(keep, norm, torch.zeros((), device=history.device))
+
+    def normalize_action(self, action: torch.Tensor) -> torch.Tensor:
+        return (action - self.act_mid) / self.act_half
+
+    def unnormalize_action(self, action: torch.Tensor) -> torch.Tensor:
+        return action * self.act_half + self.act_mid
+
+    # ------------------------------------------------------------------ training
+    def loss(self, obs_n: torch.Tensor, t_idx: torch.Tensor, action_n: torch.Tensor,
+             generator: torch.Generator | None = None, reduction: str = "mean") -> torch.Tensor:
+        """Epsilon-prediction MSE on normalised inputs (B, 34, 509), (B,), (B, 34, 7)."""
+        B = action_n.shape[0]
+        dev = action_n.device
+        noise = torch.randn(action_n.shape, generator=generator, device=generator.device if generator else dev).to(dev)
+        k = torch.randint(0, self.config.diffusion.num_train_timesteps, (B,), generator=generator,
+                          device=generator.device if generator else dev).to(dev)
+        noisy = self.ddpm.add_noise(action_n, noise, k)
+        pred = self.net(noisy, k, self.net.encode(obs_n, t_idx))
+        err = (pred - noise) ** 2
+        return err.mean() if reduction == "mean" else err.mean(dim=(1, 2))
+
+    # ------------------------------------------------------------------ sampling
+    @torch.no_grad()
+    def sample_normalized(self, obs_n: torch.Tensor, t_idx: torch.Tensor, n: int = 1,
+                          generator: torch.Generator | None = None, num_inference_steps: int | None = None,
+                          scheduler: str = "ddim") -> torch.Tensor:
+        """(B, n, 34, 7) actions in [-1, 1] by reverse diffusion from seeded Gaussian noise.
+
+        The initial noise is drawn from ``generator`` on its device (CPU by default), so the result
+        for a fixed generator does not depend on where the network runs.
+        """
+        B = obs_n.shape[0]
+        dev = obs_n.device
+        cond = self.net.encode(obs_n, t_idx)
+        if n > 1:
+            from .networks import repeat_cond
+            cond = repeat_cond(cond, n)
+        gdev = generator.device if generator is not None else torch.device("cpu")
+        x = torch.randn((B * n, STEPS_PER_PHASE, N_JOINTS), generator=generator, device=gdev).to(dev)
+        sched = self._scheduler(scheduler, num_inference_steps)
+        for k in sched.timesteps:
+            kk = torch.full((B * n,), int(k), device=dev, dtype=torch.long)
+            eps = self.net(x, kk, cond)
+            if scheduler == "ddpm":
+                x = sched.step(eps, k, x, generator=generator).prev_sample
+            else:
+                x = sched.step(eps, k, x, eta=self.config.diffusion.eta, generator=generator).prev_sample
+        return x.view(B, n, STEPS_PER_PHASE, N_JOINTS)
+
+    def _scheduler(self, kind: str, steps: int | None):
+        if kind == "ddim":
+            if steps is None or steps == len(self.ddim.timesteps):
+                return self.ddim
+            _, sched = make_schedulers(self.config.diffusion.replace(num_inference_steps=steps))
+            return sched
+        if kind == "ddpm":
+            import copy
+            sched = copy.deepcopy(self.ddpm)
+            sched.set_timesteps(steps or self.config.diffusion.num_train_timesteps)
+            return sched
+        from ..errors import UnknownNameError
+        raise UnknownNameError("scheduler", f"unknown scheduler {kind!r}; valid: 'ddim', 'ddpm'")
+
+    @torch.no_grad()
+    def sample(self, history: torch.Tensor, n: int = 1, generator: torch.Generator | None = None,
+               num_inference_steps: int | None = None, t_idx: torch.Tensor | None = None) -> torch.Tensor:
+        """Raw histories (B, 34, 509) -> raw actions (B, n, 34, 7) (normalisation both ways included)."""
+        if t_idx is None:
+            t_idx = infer_step(history)
+        obs_n = self.normalize_history(history, t_idx)
+        return self.unnormalize_action(self.sample_normalized(obs_n, t_idx, n, generator, num_inference_steps))

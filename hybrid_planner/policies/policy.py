@@ -1,0 +1,238 @@
+"""The user-facing diffusion policy: masked history in, batched 34-step proposals out.
+
+``policy.sample(history, n=8, generator=torch.Generator().manual_seed(0))`` validates the
+history ((34, 509) or (B, 34, 509), finite, row 0 seen), normalises it, runs the 10-step DDIM
+reverse diffusion for ``n`` proposals per history and undoes the normalisation. Joint-space
+models return the joints (and their FK poses); Cartesian models return poses — quaternions
+normalised and mapped to w >= 0 — and the joints found by the foundation IK
+(:func:`hybrid_planner.ik.solve_ik_trajectory`), warm-started step to step.
+
+For the joints of a Cartesian proposal the executed past is kept: rows ``0..t`` are the joints of
+the history, and rows ``t+1..33`` are solved from the predicted poses starting at the current
+joints ``q_t`` (each step seeded by the previous solution), so the trajectory continues from the
+real state on the same IK branch.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .._validate import as_array, check_positive_int
+from ..errors import OutOfRangeError, ShapeError
+from ..limits import N_JOINTS, STEPS_PER_PHASE
+from ..observation import HISTORY_SHAPE, OBS_LAYOUT
+from ._deps import require_torch
+
+torch = require_torch()
+
+__all__ = ["Proposals", "DiffusionPolicy", "validate_histories", "canonical_poses"]
+
+_EE_Q = slice(OBS_LAYOUT["ee_pose"].start + 3, OBS_LAYOUT["ee_pose"].stop)
+_JOINTS = OBS_LAYOUT["joints"]
+
+
+@dataclass(frozen=True)
+class Proposals:
+    """Sampled trajectories for one history (shapes ``(n, 34, 7)``) or a batch (``(B, n, 34, 7)``).
+
+    Attributes:
+        joints: rad. For Cartesian models: the history's joints up to ``t``, then IK.
+        poses: (x, y, z, w, i, j, k), w >= 0: predicted (Cartesian) or FK of ``joints`` (joint space).
+        space: ``joint`` or ``cartesian``.  model: the policy's name.
+        t: the current step of each history (int, or (B,) ints).
+        ik_success: (…, n, 34) bool — every step reached by IK (all True for joint-space models).
+        ik_pos_error_m: (…, n, 34) IK position error, m (zeros for joint-space models).
+        sample_time_s: wall time of normalisation + reverse diffusion + denormalisation.
+        ik_time_s: wall time of IK / FK.
+    """
+
+    joints: np.ndarray
+    poses: np.ndarray
+    space: str
+    model: str
+    t: int | np.ndarray
+    ik_success: np.ndarray = field(repr=False)
+    ik_pos_error_m: np.ndarray = field(repr=False)
+    sample_time_s: float = 0.0
+    ik_time_s: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return int(self.joints.shape[-3])
+
+
+def validate_histories(history) -> tuple[np.ndarray, bool]:
+    """(B, 34, 509) float64 histories and whether the input was a single (34, 509) one.
+
+    Raises :class:`ShapeError` for other shapes or an empty row 0, :class:`NonFiniteError` for NaN/inf.
+    """
+    arr = as_array("history", history, ndim_options=(2, 3))
+    single = arr.ndim == 2
+    batch = arr[None] if single else arr
+    if batch.shape[1:] != HISTORY_SHAPE:
+        raise ShapeError("history", f"expected shape {HISTORY_SHAPE} or (B, {HISTORY_SHAPE[0]}, {HISTORY_SHAPE[1]}), got {arr.shape}")
+    if batch.shape[0] == 0:
+        raise ShapeError("history", "the batch is empty")
+    qn = np.linalg.norm(batch[:, 0, _EE_Q], axis=-1)
+    if np.any(np.abs(qn - 1.0) > 1e-3):
+        b = int(np.argmax(np.abs(qn - 1.0)))
+        raise ShapeError("history", f"row 0 of history {b} has no unit end-effector quaternion (|q| = {qn[b]:.3g}): "
+                                    "a history always holds at least the current step (see observation.make_history)")
+    return batch, single
+
+
+def canonical_poses(poses: np.ndarray) -> np.ndarray:
+    """Poses (..., 7) with the quaternion normalised and mapped to w >= 0."""
+    from ..pose import canonical_quat
+
+    out = np.array(poses, dtype=np.float64)
+    q = out[..., 3:7]
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.where(norm > 1e-9, q / np.maximum(norm, 1e-12), np.array([1.0, 0.0, 0.0, 0.0]))
+    out[..., 3:7] = canonical_quat(q)
+    return out
+
+
+class DiffusionPolicy:
+    """A trained diffusion policy (wraps a :class:`~hybrid_planner.policies.diffusion.DiffusionModel`).
+
+    Args:
+        model: the model (EMA weights).
+        meta: the checkpoint's JSON (config, normalisers, training facts), if loaded from one.
+        device: where the network runs (``"cpu"``, ``"cuda"``).
+        ik_kwargs: passed to :func:`hybrid_planner.ik.solve_ik_trajectory` for Cartesian models
+            (e.g. ``config=IKConfig(max_restarts=0)``).
+    """
+
+    def __init__(self, model, meta: dict | None = None, device="cpu", ik_kwargs: dict | None = None):
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.meta = dict(meta or {})
+        self.ik_kwargs = dict(ik_kwargs or {})
+
+    # ------------------------------------------------------------------ facts
+    @property
+    def config(self):
+        return self.model.config
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    @property
+    def space(self) -> str:
+        return self.config.space
+
+    @property
+    def n_parameters(self) -> int:
+        from .checkpoint import n_parameters
+
+        return n_parameters(self.model.net)
+
+    def __repr__(self) -> str:
+        return f"DiffusionPolicy({self.name!r}, size={self.config.size!r}, parameters={self.n_parameters:,}, device={str(self.device)!r})"
+
+    # ------------------------------------------------------------------ I/O
+    @classmethod
+    def load(cls, directory, device="cpu", **kwargs) -> "DiffusionPolicy":
+        """Load a model folder (``model.safetensors`` + ``config.json``)."""
+        from .checkpoint import load_model
+
+        model, meta = load_model(directory, device)
+        return cls(model, meta, device, **kwargs)
+
+    def save(self, directory, training: dict | None = None) -> Path:
+        from .checkpoint import save_model
+
+        return save_model(directory, self.model, training if training is not None else self.meta.get("training"))
+
+    # ------------------------------------------------------------------ sampling
+    def sample_actions(self, history, n: int = 1, generator: "torch.Generator | None" = None,
+                       num_inference_steps: int | None = None) -> np.ndarray:
+        """Raw actions (n, 34, 7) — or (B, n, 34, 7) — straight from the model (Cartesian: canonical poses).
+
+        Normalisation, the initial noise (drawn from ``generator``), the DDIM steps and the
+        denormalisation are all included; no IK.
+        """
+        batch, single = validate_histories(history)
+        out = self._sample(batch, n, generator, num_inference_steps)
+        return out[0] if single else out
+
+    def _sample(self, batch: np.ndarray, n: int, generator, num_inference_steps):
+        check_positive_int("n", n)
+        if num_inference_steps is not None:
+            check_positive_int("num_inference_steps", num_inference_steps)
+            if num_inference_steps > self.config.diffusion.num_train_timesteps:
+                raise OutOfRangeError("num_inference_steps", f"must be <= {self.config.diffusion.num_train_timesteps}")
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise OutOfRangeError("generator", f"expected a torch.Generator or None, got {type(generator).__name__}")
+        with torch.inference_mode():
+            h = torch.from_numpy(batch).to(self.device)  # float64: normalised in double, then cast
+            act = self.model.sample(h, n=n, generator=generator, num_inference_steps=num_inference_steps)
+            act = act.to("cpu", torch.float64).numpy()
+        if self.space == "cartesian":
+            act = canonical_poses(act)
+        return act
+
+    def sample(self, history, n: int = 1, generator: "torch.Generator | None" = None, *,
+               num_inference_steps: int | None = None, ik: bool = True) -> Proposals:
+        """``n`` proposals per history: joints and poses (see :class:`Proposals`).
+
+        Args:
+            history: (34, 509) or (B, 34, 509) masked histories (:func:`hybrid_planner.observation.make_history`).
+            n: proposals per history.
+            generator: a ``torch.Generator`` (CPU); the same generator state gives the same proposals.
+            num_inference_steps: DDIM steps (default: the config's, 10).
+            ik: Cartesian models only — solve IK for the joints (False: ``joints`` is NaN after ``t``).
+        """
+        batch, single = validate_histories(history)
+        t0 = time.perf_counter()
+        act = self._sample(batch, n, generator, num_inference_steps)
+        t1 = time.perf_counter()
+        t_idx = _steps(batch)
+        B = batch.shape[0]
+        shape = (B, n, STEPS_PER_PHASE)
+        from ..robot import load_panda
+
+        robot = load_panda()
+        if self.space == "joint":
+            joints = act
+            poses = robot.ee_pose(act.reshape(-1, N_JOINTS), check_limits=False).reshape(act.shape)
+            ok, perr = np.ones(shape, dtype=bool), np.zeros(shape)
+        else:
+            poses = act
+            joints = np.full(act.shape, np.nan)
+            ok, perr = np.zeros(shape, dtype=bool), np.full(shape, np.nan)
+            for b in range(B):
+                t = int(t_idx[b])
+                past = batch[b, : t + 1, _JOINTS].astype(np.float64)
+                joints[b, :, : t + 1] = past
+                ok[b, :, : t + 1], perr[b, :, : t + 1] = True, 0.0
+                if not ik or t == STEPS_PER_PHASE - 1:
+                    continue
+                for k in range(n):
+                    res = self._ik(poses[b, k, t + 1:], past[-1], seed=k)
+                    joints[b, k, t + 1:] = res.q
+                    ok[b, k, t + 1:] = res.success
+                    perr[b, k, t + 1:] = res.pos_error_m
+        t2 = time.perf_counter()
+        sq = (lambda a: a[0]) if single else (lambda a: a)
+        return Proposals(sq(joints), sq(poses), self.space, self.name, int(t_idx[0]) if single else t_idx,
+                         sq(ok), sq(perr), t1 - t0, t2 - t1)
+
+    def _ik(self, poses: np.ndarray, q0: np.ndarray, seed: int):
+        from ..ik import IKConfig, solve_ik_trajectory
+
+        kwargs = dict(self.ik_kwargs)
+        kwargs.setdefault("config", IKConfig(max_restarts=2, check_reach=True))
+        return solve_ik_trajectory(poses, q0, seed=seed, **kwargs)
+
+
+def _steps(batch: np.ndarray) -> np.ndarray:
+    """(B,) current step of each (validated) history: the last row with a unit ee quaternion."""
+    seen = np.linalg.norm(batch[:, :, _EE_Q], axis=-1) > 0.5
+    return np.array([int(np.flatnonzero(s)[-1]) for s in seen])
