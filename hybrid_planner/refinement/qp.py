@@ -84,46 +84,74 @@ def candidate_key(geom: SphereGeometry, cfg: RefineConfig, interval: np.ndarray,
     return interval.astype(np.int64) * geom.n_spheres + unit
 
 
-def linearize(geom: SphereGeometry, ev: PathEvaluation, n_fixed: int, K: int, cfg: RefineConfig,
-              q: np.ndarray, target_pose: np.ndarray | None, mode: str) -> Linearization:
-    """Pick up to ``K`` closest active candidates per interval (each at its worst sample) and linearise.
-
-    A candidate is a robot link or a robot sphere (``cfg.row_grouping``); its row is the worst
-    sphere pair of that candidate over the interval's samples.
-    """
+def _pick(geom: SphereGeometry, cfg: RefineConfig, n_fixed: int, ev: PathEvaluation, source: int):
+    """Active pairs of ``ev`` reduced to the worst per candidate key: (interval, time, robot, obstacle, d, key)."""
     act = ev.pair_clearance < cfg.activation_distance_m
     act &= ev.time[ev.pair_sample] > n_fixed - 1 + 1e-12  # the current state cannot move
     ps, pr, po, pd = ev.pair_sample[act], ev.pair_robot[act], ev.pair_obstacle[act], ev.pair_clearance[act]
     k = ev.interval[ps]
-    S, N = geom.n_spheres, ev.obstacles.shape[1]
-    key = candidate_key(geom, cfg, k, pr)  # worst sample per candidate (interval, robot link | sphere)
+    key = candidate_key(geom, cfg, k, pr) * 2 + source  # worst sample per (interval, robot link | sphere, source)
     order = np.lexsort((pd, key))
     first = np.ones(order.size, dtype=bool)
     first[1:] = key[order][1:] != key[order][:-1]
     keep = order[first]
-    ps, pr, po, pd, k = ps[keep], pr[keep], po[keep], pd[keep], k[keep]
+    return k[keep], ev.time[ps[keep]], pr[keep], po[keep], pd[keep], ps[keep]
+
+
+def linearize(geom: SphereGeometry, ev: PathEvaluation, n_fixed: int, K: int, cfg: RefineConfig,
+              q: np.ndarray, target_pose: np.ndarray | None, mode: str, obstacles: np.ndarray,
+              extra: PathEvaluation | None = None) -> Linearization:
+    """Pick up to ``K`` closest active candidates per interval (each at its worst sample) and linearise at ``q``.
+
+    A candidate is a robot link or a robot sphere (``cfg.row_grouping``); its row is the worst
+    sphere pair of that candidate over the interval's samples; rows are measured at ``q`` against
+    ``obstacles (T, N, 4)``. ``extra`` (the evaluation of a rejected step) adds the pairs that came
+    close there, re-measured at ``q``: they compete for the K rows by the clearance they reached
+    in the rejected step (which is why that step was rejected).
+    """
+    k, tm, pr, po, pd, _ = _pick(geom, cfg, n_fixed, ev, 0)
+    prio = pd
+    src = np.zeros(k.size, dtype=bool)
+    if extra is not None:
+        k2, t2, pr2, po2, pd2, _ = _pick(geom, cfg, n_fixed, extra, 1)
+        k, tm, pr, po = np.concatenate([k, k2]), np.concatenate([tm, t2]), np.concatenate([pr, pr2]), np.concatenate([po, po2])
+        prio = np.concatenate([pd, pd2])
+        src = np.concatenate([src, np.ones(k2.size, dtype=bool)])
     # K closest per interval
-    order = np.lexsort((pd, k))
-    ps, pr, po, pd, k = ps[order], pr[order], po[order], pd[order], k[order]
+    order = np.lexsort((prio, k))
+    k, tm, pr, po, prio, src = k[order], tm[order], pr[order], po[order], prio[order], src[order]
     start = np.searchsorted(k, k, side="left")
     slot = np.arange(k.size) - start
     sel = slot < K
-    ps, pr, po, pd, k, slot = ps[sel], pr[sel], po[sel], pd[sel], k[sel], slot[sel]
-    if ps.size:
-        uniq, inv = np.unique(ps, return_inverse=True)
-        J = geom.jacobians(ev.q[uniq])  # (U, S, 3, 7)
+    k, tm, pr, po, src, slot = k[sel], tm[sel], pr[sel], po[sel], src[sel], slot[sel]
+    T = q.shape[0]
+    step_a = n_fixed - 1 + k
+    alpha = tm - step_a
+    if k.size:
+        # configurations of the rows at the linearisation point (the same as ev's samples for source 0)
+        w = alpha[:, None]
+        qs = (1 - w) * q[step_a] + w * q[np.minimum(step_a + 1, T - 1)]
+        uq, inv = np.unique(np.round(tm, 12), return_inverse=True)
+        first = np.zeros(uq.size, dtype=int)
+        first[inv[::-1]] = np.arange(inv.size)[::-1]
+        P = geom.positions(qs[first])  # (U, S, 4)
+        J = geom.jacobians(qs[first])  # (U, S, 3, 7)
+        c = P[inv, pr]  # (R, 4)
         Jp = J[inv, pr]  # (R, 3, 7)
-        v = ev.robot[ps, pr, :3] - ev.obstacles[ps, po, :3]
+        o = (1 - w) * obstacles[step_a, po] + w * obstacles[np.minimum(step_a + 1, T - 1), po]
+        v = c[:, :3] - o[:, :3]
         nv = np.linalg.norm(v, axis=1, keepdims=True)
         normal = np.where(nv > 1e-12, v / np.where(nv > 1e-12, nv, 1.0), np.array([0.0, 0.0, 1.0]))
+        clearance = nv[:, 0] - c[:, 3] - o[:, 3]
         grad = np.einsum("rk,rkj->rj", normal, Jp)
     else:
         normal = np.zeros((0, 3))
         grad = np.zeros((0, N_JOINTS))
+        clearance = np.zeros(0)
     r = G = None
     if mode == "pose":
         r, G = target_residual(geom.robot, q[-1], target_pose)
-    return Linearization(k, slot, ev.alpha[ps], ev.time[ps], pr, po, pd, normal, grad, r, G)
+    return Linearization(k, slot, alpha, tm, pr, po, clearance, normal, grad, r, G)
 
 
 class QPStructure:

@@ -194,7 +194,7 @@ class Refiner:
         st = QPStructure(T, n_fixed, self.config.pairs_per_interval, mode, self.config)
         consts = st.call_constants(prop, qe)
         ev = self._evaluate(x, obs, n_fixed)
-        lin = linearize(self.geometry, ev, n_fixed, st.K, self.config, x, tp, mode)
+        lin = linearize(self.geometry, ev, n_fixed, st.K, self.config, x, tp, mode, obs)
         trust = self.config.trust_region_rad if trust_region_rad is None else float(trust_region_rad)
         Ax, l, u = st.values(consts, x, trust, lin, gq)
         return RefinementQP(st.qp(consts, Ax, l, u), dict(st.var), dict(st.rows), n_fixed, st.K, mode, x, trust, lin,
@@ -226,12 +226,13 @@ class Refiner:
         best = (x0, cert0, merit_k)
         trust = cfg.trust_region_rad
         y_warm = None
+        ev_rejected = None  # the evaluation of the last rejected step: its new contacts get rows next time
         solve_times, statuses, log = [], [], []
         failure = None
         n_iter = 0
         for it in range(cfg.max_iterations):
             box = np.inf if restore else trust
-            lin = linearize(self.geometry, evk, n_fixed, st.K, cfg, xk, tp, mode)
+            lin = linearize(self.geometry, evk, n_fixed, st.K, cfg, xk, tp, mode, obs, extra=ev_rejected)
             Ax, l, u = st.values(consts, xk, box, lin, gq)
             backend, fresh = self._backend(ws, st.qp(consts, Ax, l, u))
             if not fresh:
@@ -274,8 +275,8 @@ class Refiner:
                 accept = True
             else:
                 accept = ratio >= cfg.accept_ratio or (cert_new.certified and dec_act >= -1e-9)
-                if ratio < 0.25:
-                    trust *= cfg.trust_shrink
+                if ratio < 0.25:  # shrink from the step actually taken, so the next QP differs
+                    trust = min(trust, step) * cfg.trust_shrink
                 elif ratio > 0.75 and step >= 0.99 * trust:
                     trust = min(trust * cfg.trust_grow, cfg.trust_region_max_rad)
             log.append({**entry, "accepted": bool(accept), "merit": merit_new, "merit_before": merit_k,
@@ -286,6 +287,9 @@ class Refiner:
             if accept:
                 xk, evk, certk, merit_k = x_new, ev_new, cert_new, merit_new
                 restore = False
+                ev_rejected = None
+            else:
+                ev_rejected = ev_new
             if cert_new.certified and cfg.stop_when_certified:
                 break
             if accept and (step < cfg.step_tol_rad or (not restore_step and 0.0 <= dec_act <= 1e-4 * max(1.0, abs(merit_k)))):
