@@ -176,3 +176,37 @@ def test_dataset_episodes_match_the_dataset_ghost():
     np.testing.assert_allclose(ep.ghost_spheres[1], p.ghost_spheres, atol=1e-9)
     np.testing.assert_allclose(ep.reference_q[1], p.q, atol=1e-12)
     np.testing.assert_allclose(ep.targets[1], p.target)
+
+
+def test_planner_adapter_runs_the_linear_baseline_raw_and_refined(episodes):
+    pytest.importorskip("hybrid_planner.planner")
+    from hybrid_planner.evaluation.planners import make_planner
+
+    ep = episodes[:1]
+    raw = run_config("linear", make_planner("linear"), ep, EvalConfig(), progress=False)
+    ref = run_config("linear+refine(oracle)", make_planner("linear", refine=True, forecast="oracle"), ep,
+                     EvalConfig(), progress=False)
+    for res in (raw, ref):
+        A = res.arrays
+        assert A["plans"].shape == (1, 3, 5, 34, 7) and np.isfinite(A["plans"]).all()
+        assert np.isfinite(A["proposals"]).all()  # the planner reports its proposal
+        assert set(np.unique(A["plan_certified"])) <= {0, 1}
+        assert res.summary["plan_ms_parts"]["total_ms"]["median"] > 0
+        # every plan starts from the measured state: rows 0..t are the executed joints
+        for ph in range(3):
+            for k, t in enumerate(A["plan_steps"]):
+                np.testing.assert_allclose(A["plans"][0, ph, k, :t + 1], A["q"][0, ph, :t + 1], atol=1e-6)
+    assert ref.refine and ref.forecast == "oracle" and ref.summary["certified_fraction"] is not None
+    # knowing the ghost's future, the refined baseline reaches every target within 5 mm
+    assert ref.summary["pos_err_cm"]["avg"] < 0.5
+
+
+def test_unavailable_configurations_say_why():
+    from hybrid_planner.evaluation.planners import Unavailable, make_planner
+
+    with pytest.raises(Unavailable, match="not refined"):
+        make_planner("expert", refine=True, forecast="static")
+    try:
+        make_planner("joint-unet")
+    except Unavailable as exc:
+        assert "checkpoint" in str(exc) or "not installed" in str(exc)

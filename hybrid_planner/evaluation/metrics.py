@@ -163,6 +163,8 @@ class EpisodeMetrics:
         violations: limit-set key -> :func:`count_violations` dict (whole episode).
         plan_ms: wall time of every planner call, ms.
         certified: the planner's certificate per call (None where it made no claim).
+        timings_ms: the planner's own timings per call (ms, e.g. ``diffusion_ms``, ``refine_ms``).
+        statuses: the planner's status per call.
     """
 
     episode_id: int
@@ -173,6 +175,8 @@ class EpisodeMetrics:
     violations: dict
     plan_ms: list = field(default_factory=list)
     certified: list = field(default_factory=list)
+    timings_ms: list = field(default_factory=list)
+    statuses: list = field(default_factory=list)
 
     @property
     def sphere_collisions(self) -> int:
@@ -206,6 +210,7 @@ class EpisodeMetrics:
             "violations": self.violations,
             "plan_ms": list(self.plan_ms),
             "certified": list(self.certified),
+            "statuses": list(self.statuses),
         }
 
 
@@ -235,7 +240,7 @@ def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_
     viol = {k: count_violations(joined, lim, cfg.dt) for k, lim in LIMIT_SETS.items()}
     calls = [c for p in record.phases for c in p.plans]
     return EpisodeMetrics(ep.episode_id, pos, ang, sph, mesh, viol, [c.wall_ms for c in calls],
-                          [c.certified for c in calls])
+                          [c.certified for c in calls], [dict(c.timings_ms) for c in calls], [c.status for c in calls])
 
 
 # ============================================================================ aggregate
@@ -255,8 +260,9 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
     average, table 4.1), ``pos_err_cm_median``, ``pos_err_cm_max``; ``limit_violations`` (vel, acc, jerk
     entries over cuRobo's limits, summed over episodes), ``limit_violations_datasheet``,
     ``episodes_with_jerk_violation``, ``max_ratio`` (largest |x| / limit over episodes, cuRobo);
-    ``plan_ms`` (``median``, ``p95``, ``mean``, ``calls``); ``certified_fraction`` (share of plans the planner
-    certified, None when it made no claims).
+    ``plan_ms`` (``median``, ``p95``, ``mean``, ``calls``); ``plan_ms_parts`` (median and p95 of each of the
+    planner's own timings, e.g. ``diffusion_ms``, ``refine_ms``); ``certified_fraction`` (share of plans the
+    planner certified, None when it made no claims); ``plan_statuses`` (calls per planner status).
     """
     if not metrics:
         raise ShapeError("metrics", "need at least one episode")
@@ -268,6 +274,16 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
     mesh = np.array([[c.collides for c in m.mesh] for m in metrics]) if has_mesh else None
     plan = np.array([v for m in metrics for v in m.plan_ms]) if any(m.plan_ms for m in metrics) else np.zeros(0)
     certs = [c for m in metrics for c in m.certified if c is not None]
+    parts: dict = {}
+    for m in metrics:
+        for d in m.timings_ms:
+            for k, v in d.items():
+                parts.setdefault(k, []).append(v)
+    statuses: dict = {}
+    for m in metrics:
+        for st in m.statuses:
+            if st:
+                statuses[st] = statuses.get(st, 0) + 1
 
     def viol(key):
         return {k: int(sum(m.violations[key][k] for m in metrics)) for k in ("vel", "acc", "jerk", "position")}
@@ -294,6 +310,9 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
         "plan_ms": {"median": float(np.median(plan)) if plan.size else None,
                     "p95": float(np.percentile(plan, 95)) if plan.size else None,
                     "mean": float(np.mean(plan)) if plan.size else None, "calls": int(plan.size)},
+        "plan_ms_parts": {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
+                          for k, v in sorted(parts.items())},
         "certified_fraction": float(np.mean(certs)) if certs else None,
+        "plan_statuses": dict(sorted(statuses.items())),
     }
     return row

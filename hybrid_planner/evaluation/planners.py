@@ -98,7 +98,8 @@ def to_planner_observation(obs):
     """The :class:`hybrid_planner.planner.Observation` for an executor observation."""
     from ..planner import Observation
 
-    return Observation.from_history(obs.history, ghost_future=obs.ghost_future, velocity=obs.velocity)
+    return Observation(obs.t, obs.joints, obs.ee_pose, obs.target, obs.ghost_spheres, obs.panda_spheres,
+                       ghost_future=obs.ghost_future, velocity=obs.velocity)
 
 
 def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed=0, refine_config=None):
@@ -124,7 +125,9 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
             raise Unavailable("the expert reference plays recorded trajectories; it is not refined")
         return ReferencePlanner()
     try:
-        from .. import planner as planner_mod
+        import importlib
+
+        planner_mod = importlib.import_module("hybrid_planner.planner")
     except ImportError as exc:
         raise Unavailable(f"hybrid_planner.planner is not installed ({exc})") from None
     if model == "linear":
@@ -139,12 +142,8 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
             raise Unavailable(f"hybrid_planner.policies is not installed ({exc})") from None
         try:
             policy = load_policy(model)
-        except (FileNotFoundError, InputError, OSError, KeyError) as exc:
-            raise Unavailable(f"no shipped checkpoint ({exc})") from None
-    kwargs = {"policy": policy, "refine": refine_config if (refine and refine_config is not None) else bool(refine),
-              "forecast": forecast or "static"}
-    try:
-        planner = planner_mod.Planner(**kwargs, seed=seed)
-    except TypeError:
-        planner = planner_mod.Planner(**kwargs)
+        except FileNotFoundError:  # CheckpointNotShippedError: the name is valid, no checkpoint is shipped
+            raise Unavailable("no shipped checkpoint") from None
+    planner = planner_mod.Planner(policy=policy, refine=refine_config if (refine and refine_config is not None)
+                                  else bool(refine), forecast=forecast or "static", seed=int(seed))
     return PlannerAdapter(planner, name=model, refine=refine, forecast=forecast if refine else None)

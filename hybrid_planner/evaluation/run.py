@@ -110,6 +110,8 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
     plans = np.full((E, 3, K, T, N_JOINTS), nan, dtype=np.float32)
     props = np.full_like(plans, nan)
     plan_ms = np.full((E, 3, K), np.nan)
+    status = np.full((E, 3, K), "", dtype="<U32")
+    certified = np.full((E, 3, K), -1, dtype=np.int8)
     steps = np.array(config.plan_steps, dtype=np.int64)
     for e, rec in enumerate(records):
         for ph, prec in enumerate(rec.phases):
@@ -119,6 +121,8 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
                 if call.proposal is not None:
                     props[e, ph, k] = call.proposal
                 plan_ms[e, ph, k] = call.wall_ms
+                status[e, ph, k] = call.status[:32]
+                certified[e, ph, k] = -1 if call.certified is None else int(call.certified)
     eps = [r.episode for r in records]
     ref = np.stack([ep.reference_q if ep.reference_q is not None else np.full((3, T, N_JOINTS), np.nan) for ep in eps])
     mesh_ok = all(m.mesh is not None for m in metrics)
@@ -144,6 +148,8 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
         "plans": plans,
         "proposals": props,
         "plan_ms": plan_ms,
+        "plan_status": status,
+        "plan_certified": certified,
         "pos_err_m": np.stack([m.pos_err_m for m in metrics]),
         "ang_err_rad": np.stack([m.ang_err_rad for m in metrics]),
         "sphere_collides": np.array([[c.collides for c in m.sphere] for m in metrics]),
