@@ -9,8 +9,9 @@ that grows with look-ahead.
 * :class:`StaticForecast` (``"static"``): the last seen spheres stay where they are.
 * :class:`ConstantVelocityForecast` (``"constant_velocity"``): every sphere centre keeps its
   velocity, estimated by least squares over the last ``window`` observations; radii grow by
-  ``radius_growth_m_per_s`` per second of look-ahead (plus ``speed_growth`` × the sphere's speed),
-  so a sphere set translating at constant velocity is predicted exactly (up to that inflation).
+  ``radius_growth_m_per_s`` per second of look-ahead (plus ``speed_growth`` × the distance it is
+  predicted to travel); centres stop after ``max_extrapolation_s``. A sphere set translating at
+  constant velocity is predicted exactly within that time (up to the inflation).
 * :class:`OracleForecast` (``"oracle"``): the true future — for evaluation only.
 
 Example::
@@ -87,6 +88,9 @@ class ConstantVelocityForecast:
             uncertainty of a faster sphere grows faster.
         max_speed_m_per_s: estimated speeds are capped at this (m/s; None: no cap). The cap scales
             the velocity down; it is reported, not hidden: see :meth:`velocity`.
+        max_extrapolation_s: centres move on for at most this long (s; None: to the horizon), then
+            stay, while the radii keep growing: an arm does not keep moving in a straight line for
+            seconds (it would sweep through the whole workspace).
         dt: step duration, s.
     """
 
@@ -94,6 +98,7 @@ class ConstantVelocityForecast:
     radius_growth_m_per_s: float = 0.02
     speed_growth: float = 0.1
     max_speed_m_per_s: float | None = 2.0
+    max_extrapolation_s: float | None = 1.0
     dt: float = DT
     name: str = field(default="constant_velocity", init=False)
 
@@ -105,6 +110,8 @@ class ConstantVelocityForecast:
         check_range("speed_growth", self.speed_growth, 0.0)
         if self.max_speed_m_per_s is not None:
             check_range("max_speed_m_per_s", self.max_speed_m_per_s, 0.0, lo_open=True)
+        if self.max_extrapolation_s is not None:
+            check_range("max_extrapolation_s", self.max_extrapolation_s, 0.0)
         check_range("dt", self.dt, 0.0, lo_open=True)
 
     def velocity(self, observed) -> np.ndarray:
@@ -130,8 +137,9 @@ class ConstantVelocityForecast:
             return out
         v = self.velocity(obs)  # (N, 3)
         ahead = np.arange(1, horizon - n + 1)[:, None] * self.dt  # (H, 1) s
-        out[n:, :, :3] = obs[-1, :, :3] + ahead[:, :, None] * v[None]
-        travel = ahead * np.linalg.norm(v, axis=1)[None]  # (H, N) m
+        moving = ahead if self.max_extrapolation_s is None else np.minimum(ahead, self.max_extrapolation_s)
+        out[n:, :, :3] = obs[-1, :, :3] + moving[:, :, None] * v[None]
+        travel = moving * np.linalg.norm(v, axis=1)[None]  # (H, N) m
         out[n:, :, 3] = obs[-1, :, 3] + self.radius_growth_m_per_s * ahead + self.speed_growth * travel
         return out
 

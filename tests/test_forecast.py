@@ -19,7 +19,7 @@ def translating(v=(0.3, -0.1, 0.05), T=34, N=61, seed=0):
 @pytest.mark.parametrize("t", [1, 2, 5, 20])
 def test_constant_velocity_is_exact_for_translation(t):
     truth = translating()
-    f = ConstantVelocityForecast(radius_growth_m_per_s=0.0, speed_growth=0.0)
+    f = ConstantVelocityForecast(radius_growth_m_per_s=0.0, speed_growth=0.0, max_extrapolation_s=None)
     pred = f(truth[: t + 1])
     np.testing.assert_allclose(pred, truth, atol=1e-12)
     np.testing.assert_allclose(f.velocity(truth[: t + 1]), np.tile([0.3, -0.1, 0.05], (61, 1)), atol=1e-12)
@@ -27,7 +27,7 @@ def test_constant_velocity_is_exact_for_translation(t):
 
 def test_constant_velocity_radius_grows_with_lookahead():
     truth = translating()
-    f = ConstantVelocityForecast(radius_growth_m_per_s=0.05, speed_growth=0.2)
+    f = ConstantVelocityForecast(radius_growth_m_per_s=0.05, speed_growth=0.2, max_extrapolation_s=None)
     t = 4
     pred = f(truth[: t + 1])
     np.testing.assert_array_equal(pred[: t + 1], truth[: t + 1])  # the seen rows unchanged
@@ -37,6 +37,14 @@ def test_constant_velocity_radius_grows_with_lookahead():
     np.testing.assert_allclose(pred[t + 1:, :, 3], expected, atol=1e-12)
     assert np.all(np.diff(pred[t:, :, 3], axis=0) > 0)
     np.testing.assert_allclose(pred[t + 1:, :, :3], truth[t + 1:, :, :3], atol=1e-12)  # centres still exact
+
+
+def test_constant_velocity_stops_extrapolating():
+    truth = translating()
+    f = ConstantVelocityForecast(radius_growth_m_per_s=0.0, speed_growth=0.0, max_extrapolation_s=0.5)
+    pred = f(truth[:3])
+    np.testing.assert_allclose(pred[:8], truth[:8], atol=1e-12)  # 5 steps = 0.5 s exact
+    np.testing.assert_allclose(pred[8:], np.broadcast_to(truth[7], pred[8:].shape), atol=1e-12)
 
 
 def test_constant_velocity_least_squares_window_and_cap():

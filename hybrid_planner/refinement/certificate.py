@@ -6,9 +6,9 @@
   joint-linear path (see :mod:`hybrid_planner.refinement.geometry`). Obstacles move linearly
   between their per-step positions.
 * **Limits**: :func:`hybrid_planner.smoothness.check_limits` on every finite difference that
-  involves a planned step (the window from three steps before the first planned one), with the
-  rest padding at the phase start / end, against ``config.limits`` (and, reported,
-  ``config.outer_limits``).
+  involves a planned step (:func:`planned_limits`), with the rest padding at the phase start /
+  end, against ``config.limits`` (and, reported, ``config.outer_limits``); positions of the
+  planned steps.
 * **Target**: terminal position and orientation error by forward kinematics.
 """
 
@@ -23,7 +23,7 @@ from ..smoothness import LimitReport, check_limits
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry
 
-__all__ = ["Certificate", "certify_trajectory"]
+__all__ = ["Certificate", "certify_trajectory", "planned_limits"]
 
 
 @dataclass(frozen=True)
@@ -77,10 +77,25 @@ def _interval_violation(ev: PathEvaluation, cfg: RefineConfig) -> float:
     return total
 
 
-def limit_window(q: np.ndarray, n_fixed: int, cfg: RefineConfig) -> tuple[np.ndarray, bool]:
-    """Rows of ``q`` whose differences involve a planned step, and whether the start padding applies."""
-    start = max(0, n_fixed - 3)
-    return q[start:], bool(cfg.rest_start and start == 0)
+def planned_limits(q: np.ndarray, n_fixed: int, limits, cfg: RefineConfig) -> LimitReport:
+    """:func:`~hybrid_planner.smoothness.check_limits` on the differences that involve a planned step.
+
+    A k-th difference starting at row i involves rows i..i+k; it involves a planned step (row >=
+    ``n_fixed``) when i >= n_fixed - k. So velocities are checked on rows n_fixed-1.., accelerations
+    on n_fixed-2.., jerks on n_fixed-3.. (with the rest padding when a window reaches before the
+    phase start, and at its end), and the three reports are combined. Differences among executed steps
+    only are history, not part of the plan.
+    """
+    reports = {}
+    for k in (1, 2, 3):
+        start = n_fixed - k  # first (padded) row index of a difference that reaches a planned step
+        pad = bool(start < 0 and cfg.rest_start)  # the padding's own all-zero differences are harmless
+        reports[k] = check_limits(q[max(start, 0):], limits, cfg.dt, rest_start=pad, rest_end=cfg.rest_end)
+    v, a, j = reports[1], reports[2], reports[3]
+    pos_ok = bool(np.all(q[n_fixed:] >= limits.q_min - 1e-6) and np.all(q[n_fixed:] <= limits.q_max + 1e-6))
+    within = bool(pos_ok and v.violations_v == 0 and a.violations_a == 0 and j.violations_j == 0)
+    return LimitReport(limits.name, v.max_abs_v, a.max_abs_a, j.max_abs_j, v.ratio_v, a.ratio_a, j.ratio_j,
+                       v.violations_v, a.violations_a, j.violations_j, pos_ok, within)
 
 
 def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarray, n_fixed: int,
@@ -105,9 +120,8 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
     if not collision_free:
         violation += _interval_violation(evaluation, cfg)
 
-    window, rest_start = limit_window(q, n_fixed, cfg)
-    rep = check_limits(window, cfg.limits, cfg.dt, rest_start=rest_start, rest_end=cfg.rest_end)
-    outer = check_limits(window, cfg.outer_limits, cfg.dt, rest_start=rest_start, rest_end=cfg.rest_end)
+    rep = planned_limits(q, n_fixed, cfg.limits, cfg)
+    outer = planned_limits(q, n_fixed, cfg.outer_limits, cfg)
     if not rep.within:
         parts = []
         for name, ratio, count in (("velocity", rep.ratio_v, rep.violations_v),
@@ -118,8 +132,8 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
                 violation += float(ratio.max() - 1.0)
         if not rep.position_ok:
             parts.append("joint positions outside their limits")
-            lo = np.maximum(cfg.limits.q_min - window, 0).max()
-            hi = np.maximum(window - cfg.limits.q_max, 0).max()
+            lo = np.maximum(cfg.limits.q_min - q[n_fixed:], 0).max()
+            hi = np.maximum(q[n_fixed:] - cfg.limits.q_max, 0).max()
             violation += float(max(lo, hi))
         reasons.append(f"breaks {rep.limits_name} limits: " + "; ".join(parts))
 

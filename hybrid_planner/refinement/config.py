@@ -121,7 +121,7 @@ class RefineConfig:
     trust_shrink: float = 0.5
     trust_grow: float = 2.0
     accept_ratio: float = 0.1
-    max_iterations: int = 12
+    max_iterations: int = 10
     limits: JointLimits = PLANNING_LIMITS
     outer_limits: JointLimits = DATASHEET_LIMITS
     limit_safety: float = 2e-3

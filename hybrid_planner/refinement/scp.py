@@ -165,6 +165,15 @@ class Refiner:
             merit += cfg.w_target_slack * float(np.abs(r).sum())
         return merit
 
+    def _model_at(self, st: QPStructure, q, x_prop, lin: Linearization, mode) -> float:
+        """The QP's merit model at its own linearisation point (slacks at their least feasible values)."""
+        cfg = self.config
+        m = cfg.margin_m + cfg.plan_margin_extra_m
+        val = st.cost(q, x_prop) + cfg.w_collision_slack * float(np.maximum(m - lin.clearance, 0.0).sum())
+        if mode == "pose" and lin.target_residual is not None:
+            val += cfg.w_target_slack * float(np.abs(lin.target_residual).sum())
+        return val
+
     # ------------------------------------------------------------------ public
     def certify(self, q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None) -> Certificate:
         """The certificate of any finite trajectory ``q (T, 7)`` (see :func:`certify`)."""
@@ -266,8 +275,11 @@ class Refiner:
             z = sol.x
             predicted = st.cost(x_new, prop) + cfg.w_collision_slack * float(z[st.var["collision_slack"]].sum()) \
                 + cfg.w_target_slack * float(z[st.var["target_slack"]].sum())
-            dec_pred = merit_k - predicted
-            dec_act = merit_k - merit_new
+            # the rows may include contacts that x_k's own samples missed (rows carried over from a
+            # rejected step): measure x_k on the QP's model too, so the predicted decrease is not negative
+            ref = max(merit_k, self._model_at(st, xk, prop, lin, mode))
+            dec_pred = ref - predicted
+            dec_act = ref - merit_new
             ratio = dec_act / dec_pred if dec_pred > 1e-12 else (1.0 if dec_act >= -1e-12 else -1.0)
             step = float(np.max(np.abs(x_new - xk)))
             restore_step = restore
