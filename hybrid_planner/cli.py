@@ -18,6 +18,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "viz": ("hybrid_planner.viz.cli", "show a dataset episode or an evaluation run in Meshcat"),
     "eval": ("hybrid_planner.evaluation.cli", "closed-loop evaluation in PyBullet"),
     "data": ("hybrid_planner.datasets.cli", "generate, verify and export the datasets"),
+    "train": ("hybrid_planner.policies.train_cli", "train a diffusion policy"),
+    "policy-eval": ("hybrid_planner.policies.eval_cli", "offline open-loop metrics of diffusion policies"),
 }
 
 

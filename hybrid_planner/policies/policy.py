@@ -151,6 +151,11 @@ class DiffusionPolicy:
         return save_model(directory, self.model, training if training is not None else self.meta.get("training"))
 
     # ------------------------------------------------------------------ sampling
+    @staticmethod
+    def make_generator(seed: int) -> "torch.Generator":
+        """The CPU ``torch.Generator`` that :meth:`sample` expects, seeded."""
+        return torch.Generator().manual_seed(int(seed))
+
     def sample_actions(self, history, n: int = 1, generator: "torch.Generator | None" = None,
                        num_inference_steps: int | None = None) -> np.ndarray:
         """Raw actions (n, 34, 7) — or (B, n, 34, 7) — straight from the model (Cartesian: canonical poses).

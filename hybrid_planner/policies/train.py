@@ -398,3 +398,44 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
                        seconds_per_epoch=float(np.mean(epoch_times)) if epoch_times else float("nan"),
                        train_loss=last.get("train_loss", float("nan")), eval_loss=last.get("eval_loss"),
                        last_eval=history["evals"][-1] if history["evals"] else None, n_parameters=n_parameters(model.net))
+
+
+def estimate_epoch_time(config: PolicyConfig, train_set: PhaseSet, *, device="cpu", steps: int = 6) -> dict:
+    """Time ``steps`` full training steps (batch, forward, backward, AdamW, EMA) after one warm-up step
+    and extrapolate to an epoch and to the configured run. Nothing is written."""
+    from .diffusion import DiffusionModel
+    from .ema import EMA
+
+    tc = config.train
+    dev = _device(device)
+    if tc.num_threads:
+        torch.set_num_threads(tc.num_threads)
+    torch.manual_seed(tc.seed)
+    model = DiffusionModel(config, *fit_normalizers(train_set, config.space)).to(dev)
+    ema = EMA(model, tc.ema_decay)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tc.betas, weight_decay=tc.weight_decay)
+    rows_n, act_n = _tensors(train_set, model, dev)
+    batcher = PhaseBatcher(rows_n, act_n, tc.batch_size)
+    gen = torch.Generator().manual_seed(0)
+    it = batcher.epoch(gen)
+    times = []
+    for i in range(steps + 1):
+        t0 = time.perf_counter()
+        obs, t, act = next(it)
+        loss = model.loss(obs, t, act, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        ema.update(model)
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+        if i:
+            times.append(time.perf_counter() - t0)
+    per_step = float(np.median(times))
+    per_epoch = per_step * len(batcher)
+    return {"model": config.name, "size": config.size, "n_parameters": int(sum(p.numel() for p in model.net.parameters())),
+            "device": str(dev), "threads": torch.get_num_threads(), "batch_size": tc.batch_size,
+            "steps_per_epoch": len(batcher), "seconds_per_step": round(per_step, 4),
+            "seconds_per_epoch": round(per_epoch, 1), "epochs": tc.epochs,
+            "estimated_run_minutes": round(per_epoch * tc.epochs / 60.0, 1),
+            "epochs_in_60_minutes": int(3600 // per_epoch) if per_epoch > 0 else None}

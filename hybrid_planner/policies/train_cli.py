@@ -1,0 +1,100 @@
+"""``hybrid-planner train``: train one diffusion policy on the collision-avoidance dataset.
+
+::
+
+    hybrid-planner train --model joint-transformer --out runs/joint-transformer        # cpu-small preset
+    hybrid-planner train --model joint-unet --size thesis --device cuda --out runs/ju   # thesis size on a GPU
+    hybrid-planner train --model joint-transformer --estimate                            # time per epoch, then exit
+    hybrid-planner train --model joint-unet --synthetic 64 --epochs 2 --out /tmp/smoke   # no dataset needed
+
+Run it again with the same arguments after a kill and it resumes from ``<out>/last.safetensors``.
+The model folder to ship is ``<out>`` itself (``model.safetensors`` + ``config.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from .config import MODEL_NAMES, SIZES
+
+__all__ = ["add_arguments", "run", "load_phase_sets"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, choices=MODEL_NAMES, help="which of the four policies")
+    p.add_argument("--size", default="cpu-small", choices=SIZES, help="size preset (default cpu-small)")
+    p.add_argument("--out", default=None, help="run folder (default runs/<model>)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs (each visits every (phase, step) pair once)")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate")
+    p.add_argument("--warmup-steps", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: the preset's)")
+    p.add_argument("--device", default="auto", help="cpu, cuda, or auto (cuda if available)")
+    p.add_argument("--eval-every", type=int, default=None, help="epochs between reverse-diffusion evaluations")
+    p.add_argument("--eval-phases", type=int, default=None, help="eval phases per evaluation (0: all)")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this wall time")
+    p.add_argument("--no-resume", action="store_true", help="start over even if <out>/last.safetensors exists")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--dataset-dir", default=None, help="folder of collision_avoidance.npz (default: the package's)")
+    p.add_argument("--max-episodes", type=int, default=None, help="use only the first episodes of each split")
+    p.add_argument("--synthetic", type=int, default=0, metavar="N",
+                   help="train on N synthetic phases instead of the dataset (smoke tests)")
+    p.add_argument("--estimate", action="store_true", help="time a few training steps, print the time per epoch, exit")
+
+
+def load_phase_sets(dataset_dir=None, max_episodes=None, synthetic: int = 0, progress: bool = True):
+    """(train, eval) :class:`~hybrid_planner.policies.data.PhaseSet` of the collision-avoidance dataset."""
+    from .data import PhaseSet, synthetic_phases
+
+    if synthetic:
+        return synthetic_phases(synthetic, seed=0), synthetic_phases(max(4, synthetic // 4), seed=1)
+    from ..datasets import load_dataset
+
+    ds = load_dataset("collision_avoidance", dataset_dir)
+    return (PhaseSet.from_dataset(ds, "train", max_episodes=max_episodes, progress=progress),
+            PhaseSet.from_dataset(ds, "eval", max_episodes=max_episodes, progress=progress))
+
+
+def _config(args):
+    from .config import preset
+
+    over = {k: v for k, v in {
+        "epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "warmup_steps": args.warmup_steps,
+        "seed": args.seed, "num_threads": args.threads, "eval_every": args.eval_every,
+        "eval_phases": args.eval_phases, "max_minutes": args.max_minutes}.items() if v is not None}
+    return preset(args.model, args.size, **over)
+
+
+def run(args) -> int:
+    import json
+
+    from ._deps import require_torch
+
+    torch = require_torch()
+    cfg = _config(args)
+    device = args.device
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if cfg.train.num_threads:
+        torch.set_num_threads(cfg.train.num_threads)
+    train_set, eval_set = load_phase_sets(args.dataset_dir, args.max_episodes, args.synthetic, not args.no_progress)
+    print(f"{cfg.name} ({cfg.size}): {len(train_set)} train phases, {len(eval_set)} eval phases, device {device}, "
+          f"{torch.get_num_threads()} threads")
+    if args.estimate:
+        from .train import estimate_epoch_time
+
+        est = estimate_epoch_time(cfg, train_set, device=device)
+        print(json.dumps(est, indent=1))
+        return 0
+    from .train import train
+
+    out = args.out or f"runs/{cfg.name}"
+    res = train(cfg, train_set, eval_set, out, device=device, resume=not args.no_resume, progress=not args.no_progress)
+    print(f"{res.status}: {res.epochs_done} epochs, {res.steps} steps, {res.n_parameters:,} parameters, "
+          f"{res.seconds_per_epoch:.1f} s/epoch, train loss {res.train_loss:.4f}"
+          + (f", eval loss {res.eval_loss:.4f}" if res.eval_loss is not None else "") + f"; model folder {res.out_dir}")
+    if res.last_eval:
+        print(f"last eval: final position {res.last_eval['final_pos_cm_median']:.2f} cm (median), "
+              f"angle {res.last_eval['final_ang_deg_median']:.2f} deg (median)")
+    return 0
