@@ -377,7 +377,7 @@ class Planner:
     # ------------------------------------------------------------------ pieces
     def _proposals(self, obs: Observation, timings: dict) -> np.ndarray:
         t0 = time.perf_counter()
-        out = self.policy.sample(obs.history, self.n_samples, _generator_for(self.policy, self.seed))
+        out = self.policy.sample(obs.history.copy(), self.n_samples, _generator_for(self.policy, self.seed))
         elapsed = time.perf_counter() - t0
         joints = getattr(out, "joints", out)
         props = np.asarray(joints, dtype=float)

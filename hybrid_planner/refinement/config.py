@@ -79,6 +79,9 @@ class RefineConfig:
         accept_ratio: a step is accepted when the true merit decrease is at least this fraction
             of the decrease the QP predicted.
         max_iterations: SCP iterations (QP solves) at most.
+        max_time_s: optional wall-clock budget (s) for the SCP loop; when it runs out the best
+            iterate so far is returned (flagged as usual). None (default): no budget — a budget
+            makes results depend on the machine's speed, so it is off unless asked for.
         limits: limits enforced in the QP and certified (default cuRobo's :data:`PLANNING_LIMITS`).
         outer_limits: the outer bound also reported (default :data:`DATASHEET_LIMITS`); ``limits``
             must not be looser than it.
@@ -122,6 +125,7 @@ class RefineConfig:
     trust_grow: float = 2.0
     accept_ratio: float = 0.1
     max_iterations: int = 10
+    max_time_s: float | None = None
     limits: JointLimits = PLANNING_LIMITS
     outer_limits: JointLimits = DATASHEET_LIMITS
     limit_safety: float = 2e-3
@@ -165,6 +169,8 @@ class RefineConfig:
         check_range("trust_grow", self.trust_grow, 1.0)
         check_range("accept_ratio", self.accept_ratio, 0.0, 1.0, hi_open=True)
         check_positive_int("max_iterations", self.max_iterations)
+        if self.max_time_s is not None:
+            check_range("max_time_s", self.max_time_s, 0.0, lo_open=True)
         for f in ("limits", "outer_limits"):
             if not isinstance(getattr(self, f), JointLimits):
                 raise OutOfRangeError(f, f"expected a JointLimits, got {type(getattr(self, f)).__name__}")

@@ -238,6 +238,7 @@ class Refiner:
         ev_rejected = None  # the evaluation of the last rejected step: its new contacts get rows next time
         solve_times, statuses, log = [], [], []
         failure = None
+        out_of_time = False
         n_iter = 0
         for it in range(cfg.max_iterations):
             box = np.inf if restore else trust
@@ -308,6 +309,9 @@ class Refiner:
                 break  # converged: no move, or no real progress
             if trust < cfg.trust_region_min_rad:
                 break
+            if cfg.max_time_s is not None and time.perf_counter() - t_start > cfg.max_time_s:
+                out_of_time = True
+                break
         q_best, cert_best, _ = best
         if not cert_best.certified:  # report failures at full sampling resolution
             cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
@@ -327,6 +331,8 @@ class Refiner:
                             f"inside the margin, so no plan from it can be certified")
             if q_best is x0:
                 message += "; no QP solve improved on the proposal, which is returned"
+            if out_of_time:
+                message += f"; stopped by max_time_s={cfg.max_time_s}"
         return self._result(q_best, cert_best, status, message, n_iter, t_start, solve_times, statuses,
                             cert0.certified, n_fixed, log)
 
