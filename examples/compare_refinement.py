@@ -185,7 +185,8 @@ def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, 
         f"- executor: replan every {cfg.replan_every} steps (plans at steps {', '.join(map(str, cfg.plan_steps))} of "
         f"each 34-step phase), blending {tuple(round(w, 3) for w in cfg.blend_weights)} after a replan, "
         f"{cfg.substeps} PyBullet substeps of {1e3 * cfg.physics_dt:g} ms per step of {cfg.dt:g} s, position control "
-        f"(gains {cfg.position_gain}/{cfg.velocity_gain}, torque caps 87/12 N m)",
+        f"({cfg.command_mode} command interpolation, gains {cfg.resolved_position_gain:g}/{cfg.velocity_gain:g}, "
+        f"torque caps 87/12 N m, velocity caps 2.175/2.61 rad/s)",
         f"- ghost: recorded Panda placed by `{cfg.ghost_placement}`, x offset {cfg.ghost_x_offset:g} m; collisions "
         f"against its 61 spheres and its exact link meshes (coal, {cfg.mesh_geometry} hulls)",
         f"- wall time of the whole comparison: {wall_s / 60:.1f} min on this machine",

@@ -210,3 +210,18 @@ def test_unavailable_configurations_say_why():
         make_planner("joint-unet")
     except Unavailable as exc:
         assert "checkpoint" in str(exc) or "not installed" in str(exc)
+
+
+@pytest.mark.parametrize("mode", ["linear", "hold"])
+def test_infeasible_jump_lags_at_the_velocity_cap(mode):
+    cfg = EvalConfig(command_mode=mode)
+    jump = np.array(HOME_Q) + np.array([0.0, 0.0, 0.0, 0.0, 0.6, 0.0, 0.0])  # 6 rad/s asked of joint 5
+    with PandaSim(cfg) as sim:
+        sim.reset(HOME_Q)
+        traj = [sim.step(jump) for _ in range(6)]
+    moved = np.abs(traj[0][4] - HOME_Q[4])
+    assert moved <= cfg.max_velocities[4] * cfg.dt * 1.05 + 1e-3  # no faster than the datasheet allows
+    assert moved > 0.5 * cfg.max_velocities[4] * cfg.dt
+    overshoot = max(q[4] for q in traj) - jump[4]
+    assert overshoot < 5e-3  # no whip past the target
+    assert np.abs(traj[-1] - jump).max() < 1e-3

@@ -16,10 +16,15 @@ import numpy as np
 
 from .._validate import check_choice, check_positive_int, check_range
 from ..errors import OutOfRangeError, ShapeError
-from ..limits import DT, N_JOINTS, STEPS_PER_PHASE
+from ..limits import DATASHEET_LIMITS, DT, N_JOINTS, STEPS_PER_PHASE
 from ..scenes import COLLISION_AVOIDANCE_SCENE
 
-__all__ = ["EvalConfig", "GHOST_DISPLAYS", "PANDA_MAX_TORQUES"]
+__all__ = ["EvalConfig", "GHOST_DISPLAYS", "PANDA_MAX_TORQUES", "COMMAND_MODES"]
+
+#: How a step's joint target reaches the motors over the substeps: ``"linear"`` interpolates from
+#: the previous command to the new one (one target per physics step, like a robot's 1 kHz
+#: interpolator); ``"hold"`` sets the new target once and lets the servo converge (the thesis).
+COMMAND_MODES = ("linear", "hold")
 
 #: How the ghost is drawn in PyBullet: its 61 spheres, a second Panda (only where a real Panda can
 #: stand, i.e. ``rotate_180``), nothing, or ``"auto"`` (a Panda under ``rotate_180``, else spheres).
@@ -41,10 +46,13 @@ class EvalConfig:
             [0, 1] (thesis: (1/3, 2/3)); the old plan gets ``1 - w``.
         substeps: physics steps per trajectory step (thesis: 20).
         dt: s per trajectory step; the physics step is ``dt / substeps``.
-        position_gain, velocity_gain: PyBullet ``POSITION_CONTROL`` gains. 0.3 / 1.0 tracks a
-            planned step to ~1e-4 rad within the 20 substeps and stays stable at 2 rad/s; PyBullet's
-            default 0.1 lags by several mrad, 1.0 oscillates at speed.
+        command_mode: one of :data:`COMMAND_MODES` (default ``"linear"``).
+        position_gain, velocity_gain: PyBullet ``POSITION_CONTROL`` gains. ``position_gain=None``
+            picks 1.0 for ``"linear"`` (tracks to ~0.05 mrad at 2 rad/s) and 0.3 for ``"hold"``
+            (PyBullet's default 0.1 lags by several mrad, 1.0 oscillates at speed with ``"hold"``).
         max_forces: (7,) N m, the motors' force caps (the URDF's efforts, 87 / 12 N m).
+        max_velocities: (7,) rad/s, the motors' velocity caps (the datasheet's): a command that asks
+            for more makes the arm lag at full speed instead of whipping round.
         finger_force: N, holding the fingers open at 0.04 m.
         gravity: m/s^2 along z.
         ghost_placement: ``"mirror_x"`` (thesis) or ``"rotate_180"``; the ghost's recorded joints are
@@ -65,9 +73,11 @@ class EvalConfig:
     blend_weights: tuple[float, ...] = (1.0 / 3.0, 2.0 / 3.0)
     substeps: int = 20
     dt: float = DT
-    position_gain: float = 0.3
+    command_mode: str = "linear"
+    position_gain: float | None = None
     velocity_gain: float = 1.0
     max_forces: tuple[float, ...] = PANDA_MAX_TORQUES
+    max_velocities: tuple[float, ...] = tuple(float(v) for v in DATASHEET_LIMITS.v_max)
     finger_force: float = 20.0
     gravity: float = -9.81
     ghost_placement: str = COLLISION_AVOIDANCE_SCENE.ghost_placement
@@ -91,14 +101,18 @@ class EvalConfig:
         object.__setattr__(self, "blend_weights", w)
         check_positive_int("substeps", self.substeps)
         check_range("dt", self.dt, 0.0, 10.0, lo_open=True)
-        check_range("position_gain", self.position_gain, 0.0, 10.0, lo_open=True)
+        check_choice("command_mode", self.command_mode, COMMAND_MODES)
+        if self.position_gain is not None:
+            object.__setattr__(self, "position_gain", check_range("position_gain", self.position_gain, 0.0, 10.0,
+                                                                  lo_open=True))
         check_range("velocity_gain", self.velocity_gain, 0.0, 10.0)
-        f = tuple(float(v) for v in self.max_forces)
-        if len(f) != N_JOINTS:
-            raise ShapeError("max_forces", f"expected {N_JOINTS} forces (N m), got {len(f)}")
-        for k, v in enumerate(f):
-            check_range(f"max_forces[{k}]", v, 0.0, lo_open=True)
-        object.__setattr__(self, "max_forces", f)
+        for name, unit in (("max_forces", "N m"), ("max_velocities", "rad/s")):
+            f = tuple(float(v) for v in getattr(self, name))
+            if len(f) != N_JOINTS:
+                raise ShapeError(name, f"expected {N_JOINTS} values ({unit}), got {len(f)}")
+            for k, v in enumerate(f):
+                check_range(f"{name}[{k}]", v, 0.0, lo_open=True)
+            object.__setattr__(self, name, f)
         check_range("finger_force", self.finger_force, 0.0)
         check_range("gravity", self.gravity, -100.0, 100.0)
         check_choice("ghost_placement", self.ghost_placement, ("mirror_x", "rotate_180"))
@@ -125,6 +139,13 @@ class EvalConfig:
         return self.dt / self.substeps
 
     @property
+    def resolved_position_gain(self) -> float:
+        """The position gain used: ``position_gain``, or 1.0 (``"linear"``) / 0.3 (``"hold"``)."""
+        if self.position_gain is not None:
+            return float(self.position_gain)
+        return 1.0 if self.command_mode == "linear" else 0.3
+
+    @property
     def plan_steps(self) -> tuple[int, ...]:
         """Phase steps at which a plan is made: 0, 8, 16, 24, 32 by default."""
         return tuple(range(0, self.steps_per_phase - 1, self.replan_every))
@@ -143,12 +164,13 @@ class EvalConfig:
         d = asdict(self)
         d["blend_weights"] = list(self.blend_weights)
         d["max_forces"] = list(self.max_forces)
+        d["max_velocities"] = list(self.max_velocities)
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "EvalConfig":
         d = dict(d)
-        for k in ("blend_weights", "max_forces"):
+        for k in ("blend_weights", "max_forces", "max_velocities"):
             if k in d:
                 d[k] = tuple(d[k])
         return cls(**d)

@@ -2,11 +2,20 @@
 
 The actuated Panda is pybullet_data's ``franka_panda/panda.urdf`` — the same file the
 Pinocchio model loads — standing at the origin with a fixed base. Its 7 arm joints run under
-``POSITION_CONTROL`` (gains and force caps from :class:`~hybrid_planner.evaluation.config.EvalConfig`),
-its fingers are held open at 0.04 m. :meth:`PandaSim.step` sets the next joint target and runs
-``substeps`` (20) physics steps of ``dt / substeps`` (5 ms): the arm gets one trajectory step
-of time to reach it, as in the thesis. The metrics are computed from the joint states PyBullet
-reports after those substeps, not from the plan.
+``POSITION_CONTROL`` (gains, torque caps 87 / 12 N m and velocity caps 2.175 / 2.61 rad/s from
+:class:`~hybrid_planner.evaluation.config.EvalConfig`), its fingers are held open at 0.04 m.
+:meth:`PandaSim.step` takes the next joint target and runs ``substeps`` (20) physics steps of
+``dt / substeps`` (5 ms): with ``command_mode="linear"`` (default) the motors' target moves
+linearly from the previous command to the new one over the substeps, as a robot's 1 kHz
+interpolator would; with ``"hold"`` the new target is set once and the servo converges to it
+(the thesis). The metrics are computed from the joint states PyBullet reports after those
+substeps, not from the plan.
+
+Why ``"linear"``: a held target jump asks the servo for a burst of speed at the start of every
+step, so under the real torque caps the arm falls behind on hard decelerations (25 mrad on a
+refined plan within cuRobo's limits, measured) and shows accelerations the plan never had; the
+interpolated target tracks such plans to ~0.01 mrad. The velocity caps keep an infeasible jump
+(e.g. a raw proposal's replan) a lag at full speed instead of a whip of the wrist.
 
 The ghost takes no part in the physics (no collision shapes; the evaluation's collision checks
 are geometric): it is drawn as its 61 spheres, or — under the ``rotate_180`` placement, where a
@@ -65,9 +74,11 @@ class PandaSim:
                  for j in range(p.getNumJoints(self.robot_id, physicsClientId=cid))}
         self.arm_joints = [names[n] for n in ARM_JOINT_NAMES]
         self.finger_joints = [names[n] for n in FINGER_JOINT_NAMES]
-        self._kp = [self.config.position_gain] * N_JOINTS
+        self._kp = [self.config.resolved_position_gain] * N_JOINTS
         self._kd = [self.config.velocity_gain] * N_JOINTS
         self._forces = list(self.config.max_forces)
+        self._vmax = list(self.config.max_velocities)
+        self._last_cmd: np.ndarray | None = None
         self._ghost_display = self.config.resolved_ghost_display
         self._ghost_bodies: list[int] = []
         self._ghost_radii: np.ndarray | None = None
@@ -107,14 +118,15 @@ class PandaSim:
         for j in self.finger_joints:
             p.resetJointState(self.robot_id, j, FINGER_OPENING, 0.0, physicsClientId=cid)
         self._command(q)
+        self._last_cmd = q.copy()
         return self.joint_positions()
 
     def _command(self, q_target: np.ndarray) -> None:
         p, cid = self._p, self.client
-        p.setJointMotorControlArray(self.robot_id, self.arm_joints, p.POSITION_CONTROL,
-                                    targetPositions=[float(v) for v in q_target], targetVelocities=[0.0] * N_JOINTS,
-                                    positionGains=self._kp, velocityGains=self._kd, forces=self._forces,
-                                    physicsClientId=cid)
+        for k, j in enumerate(self.arm_joints):
+            p.setJointMotorControl2(self.robot_id, j, p.POSITION_CONTROL, targetPosition=float(q_target[k]),
+                                    targetVelocity=0.0, positionGain=self._kp[k], velocityGain=self._kd[k],
+                                    force=self._forces[k], maxVelocity=self._vmax[k], physicsClientId=cid)
         p.setJointMotorControlArray(self.robot_id, self.finger_joints, p.POSITION_CONTROL,
                                     targetPositions=[FINGER_OPENING] * 2,
                                     forces=[self.config.finger_force] * 2, physicsClientId=cid)
@@ -125,11 +137,18 @@ class PandaSim:
         Returns the measured joint positions (7,) rad afterwards.
         """
         q = as_array("q_target", q_target, (N_JOINTS,))
-        self._command(q)
         p, cid = self._p, self.client
+        n = self.config.substeps
+        start = self._last_cmd if self._last_cmd is not None else self.joint_positions()
+        linear = self.config.command_mode == "linear"
+        if not linear:
+            self._command(q)
         t0 = time.perf_counter()
-        for _ in range(self.config.substeps):
+        for i in range(n):
+            if linear:
+                self._command(start + (q - start) * ((i + 1) / n))
             p.stepSimulation(physicsClientId=cid)
+        self._last_cmd = q.copy()
         self.physics_steps += self.config.substeps
         if self.config.gui and self.config.realtime:
             rest = self.config.dt - (time.perf_counter() - t0)
