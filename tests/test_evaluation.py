@@ -225,3 +225,22 @@ def test_infeasible_jump_lags_at_the_velocity_cap(mode):
     overshoot = max(q[4] for q in traj) - jump[4]
     assert overshoot < 5e-3  # no whip past the target
     assert np.abs(traj[-1] - jump).max() < 1e-3
+
+
+def test_plans_certified_smooth_are_not_blended_unless_asked(episodes):
+    from types import SimpleNamespace
+
+    class Smooth(RecordingPlanner):
+        def plan(self, obs):
+            res = super().plan(obs)
+            return SimpleNamespace(q=res.q, timings={}, certificate=SimpleNamespace(within_limits=True))
+
+    ep = episodes[0]
+    for blend_smooth, expect_blend in ((False, False), (True, True)):
+        with Executor(EvalConfig(mesh_check=False, blend_smooth=blend_smooth)) as ex:
+            rec = ex.run_episode(Smooth(), ep)
+        ph = rec.phases[0]
+        new, old = ph.plans[1].q, ph.plans[0].q
+        want = new[9] / 3 + 2 * old[9] / 3 if expect_blend else new[9]
+        np.testing.assert_allclose(ph.q_cmd[9], want, atol=1e-12)
+        assert [c.blended for c in ph.plans] == [False] + [expect_blend] * 4

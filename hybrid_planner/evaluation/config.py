@@ -44,6 +44,11 @@ class EvalConfig:
             ``False`` is the ablation (switch straight to the new plan).
         blend_weights: weight of the *new* plan on the 1st, 2nd, ... step after a replan, each in
             [0, 1] (thesis: (1/3, 2/3)); the old plan gets ``1 - w``.
+        blend_smooth: also blend a new plan that the planner certifies within the limits from the
+            measured state (``result.certificate.within_limits``). Default False: such a plan already
+            continues smoothly from where the arm is, and mixing two of them can break the limits
+            (measured: refined plans blended gave acceleration violations, unblended none). The
+            thesis blended every replan: ``blend_smooth=True`` reproduces that.
         substeps: physics steps per trajectory step (thesis: 20).
         dt: s per trajectory step; the physics step is ``dt / substeps``.
         command_mode: one of :data:`COMMAND_MODES` (default ``"linear"``).
@@ -71,6 +76,7 @@ class EvalConfig:
     replan_every: int = 8
     blend: bool = True
     blend_weights: tuple[float, ...] = (1.0 / 3.0, 2.0 / 3.0)
+    blend_smooth: bool = False
     substeps: int = 20
     dt: float = DT
     command_mode: str = "linear"
@@ -121,7 +127,7 @@ class EvalConfig:
         if self.ghost_display == "panda" and self.ghost_placement != "rotate_180":
             raise OutOfRangeError("ghost_display", "'panda' needs ghost_placement='rotate_180' "
                                   "(a mirrored Panda cannot stand there; use 'spheres')")
-        for name in ("gui", "realtime", "mesh_check"):
+        for name in ("gui", "realtime", "mesh_check", "blend_smooth"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OutOfRangeError(name, f"expected True or False, got {getattr(self, name)!r}")
         check_range("collision_margin", self.collision_margin, -0.1, 0.5)

@@ -13,6 +13,9 @@ Per phase (34 steps, rows 0..33; row 0 is where the arm stands when the phase be
 plan with the old one at the same step: ``cmd_s = w_k new_s + (1 - w_k) old_s`` with
 ``w = (1/3, 2/3)`` — 1/3 new + 2/3 old on the first step, 2/3 new + 1/3 old on the second. The
 first plan of a phase has nothing to blend with. ``EvalConfig(blend=False)`` is the ablation.
+A new plan that the planner certifies within the limits from the measured state
+(``result.certificate.within_limits``) already continues smoothly and is not blended unless
+``EvalConfig(blend_smooth=True)`` (the thesis blended every replan).
 
 A **planner** is anything with ``plan(observation) -> result`` where ``result.q`` is (34, 7) rad;
 optional attributes of the result that the executor records: ``timings`` (dict of seconds or
@@ -85,7 +88,7 @@ class PlannerLike(Protocol):
     def plan(self, observation: Any) -> Any: ...
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False)
 class PlanCall:
     """One call of the planner.
 
@@ -96,6 +99,9 @@ class PlanCall:
         wall_ms: wall time of ``plan()`` measured by the executor, ms.
         timings_ms: the planner's own timings, ms (keys as the planner names them).
         status: the planner's status string ("" if none).  certified: the planner's claim, or None.
+        within_limits: the planner's certificate says the plan is within the limits from the measured
+            state (None: no claim).
+        blended: the first steps after this plan were blended with the previous plan.
     """
 
     step: int
@@ -105,6 +111,8 @@ class PlanCall:
     timings_ms: dict
     status: str = ""
     certified: bool | None = None
+    within_limits: bool | None = None
+    blended: bool = False
 
 
 @dataclass(eq=False)
@@ -235,12 +243,14 @@ class Executor:
                                           target=episode.targets[ph].copy(), ghost_spheres=ghost[:t + 1].copy(),
                                           panda_spheres=panda[:t + 1].copy(), ghost_future=ghost.copy(), dt=cfg.dt)
                 call = self._plan(planner, obs, T)
+                blend = (cfg.blend and old is not None and len(cfg.blend_weights) > 0
+                         and (cfg.blend_smooth or not call.within_limits))
+                call.blended = bool(blend)
                 plans.append(call)
                 n_exec = min(cfg.replan_every, T - 1 - t)
                 for k in range(1, n_exec + 1):
                     s = t + k
-                    cmd = blend_command(call.q[s], old[s] if (old is not None and cfg.blend) else None, k,
-                                        cfg.blend_weights)
+                    cmd = blend_command(call.q[s], old[s] if blend else None, k, cfg.blend_weights)
                     sim.set_ghost(ghost[s], episode.ghost_q[ph, s])
                     q_cmd[s] = cmd
                     q[s] = sim.step(cmd)
@@ -269,6 +279,8 @@ class Executor:
             if prop.shape != (T, N_JOINTS):
                 prop = None
         cert = getattr(res, "certified", None)
+        wl = getattr(getattr(res, "certificate", None), "within_limits", None)
         return PlanCall(step=obs.t, q=qp.copy(), proposal=None if prop is None else prop.copy(), wall_ms=wall,
                         timings_ms=_timings_ms(getattr(res, "timings", None)),
-                        status=str(getattr(res, "status", "") or ""), certified=None if cert is None else bool(cert))
+                        status=str(getattr(res, "status", "") or ""), certified=None if cert is None else bool(cert),
+                        within_limits=None if wl is None else bool(wl))

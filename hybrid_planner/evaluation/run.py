@@ -112,6 +112,7 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
     plan_ms = np.full((E, 3, K), np.nan)
     status = np.full((E, 3, K), "", dtype="<U32")
     certified = np.full((E, 3, K), -1, dtype=np.int8)
+    blended = np.zeros((E, 3, K), dtype=bool)
     steps = np.array(config.plan_steps, dtype=np.int64)
     for e, rec in enumerate(records):
         for ph, prec in enumerate(rec.phases):
@@ -123,6 +124,7 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
                 plan_ms[e, ph, k] = call.wall_ms
                 status[e, ph, k] = call.status[:32]
                 certified[e, ph, k] = -1 if call.certified is None else int(call.certified)
+                blended[e, ph, k] = call.blended
     eps = [r.episode for r in records]
     ref = np.stack([ep.reference_q if ep.reference_q is not None else np.full((3, T, N_JOINTS), np.nan) for ep in eps])
     mesh_ok = all(m.mesh is not None for m in metrics)
@@ -150,6 +152,7 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
         "plan_ms": plan_ms,
         "plan_status": status,
         "plan_certified": certified,
+        "plan_blended": blended,
         "pos_err_m": np.stack([m.pos_err_m for m in metrics]),
         "ang_err_rad": np.stack([m.ang_err_rad for m in metrics]),
         "sphere_collides": np.array([[c.collides for c in m.sphere] for m in metrics]),
