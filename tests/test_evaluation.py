@@ -244,3 +244,29 @@ def test_plans_certified_smooth_are_not_blended_unless_asked(episodes):
         want = new[9] / 3 + 2 * old[9] / 3 if expect_blend else new[9]
         np.testing.assert_allclose(ph.q_cmd[9], want, atol=1e-12)
         assert [c.blended for c in ph.plans] == [False] + [expect_blend] * 4
+
+
+def test_a_planner_error_is_recorded_and_the_arm_keeps_to_the_previous_plan(episodes):
+    class FailsAt8(RecordingPlanner):
+        def plan(self, obs):
+            if obs.t == 8:
+                raise InputError("q_executed", "made-up failure")
+            return super().plan(obs)
+
+    res = run_config("fails", FailsAt8(), episodes[:1], EvalConfig(mesh_check=False), progress=False)
+    A = res.arrays
+    assert res.summary["planner_errors"] == 3 and res.summary["plan_statuses"]["error"] == 3
+    assert "made-up failure" in res.episodes[0]["errors"][0]
+    np.testing.assert_allclose(A["plans"][0, 0, 1, 9:], A["plans"][0, 0, 0, 9:])  # kept the t = 0 plan
+    assert A["plan_certified"][0, 0, 1] == 0
+
+
+def test_observations_are_snapped_onto_a_limit_only_within_the_tolerance():
+    from hybrid_planner.limits import DATASHEET_LIMITS as D
+
+    with Executor(EvalConfig(mesh_check=False)) as ex:
+        q = np.tile(HOME_Q, (3, 1))
+        q[1, 3] = D.q_min[3] - 2e-8  # on the stop, within solver tolerance
+        q[2, 3] = D.q_min[3] - 1e-3  # really past the limit: passed on as measured
+        seen, n = ex._snap(q)
+    assert n == 1 and seen[1, 3] == D.q_min[3] and seen[2, 3] == q[2, 3]

@@ -59,6 +59,11 @@ class EvalConfig:
         max_velocities: (7,) rad/s, the motors' velocity caps (the datasheet's): a command that asks
             for more makes the arm lag at full speed instead of whipping round.
         finger_force: N, holding the fingers open at 0.04 m.
+        soft_limits: PyBullet's joint stops at the datasheet's position limits (the URDF's safety
+            limits) instead of the URDF's wider hard limits.
+        limit_snap_rad: measured joints at most this far past a position limit (the joint stop's
+            solver tolerance, ~2e-8 rad) are put on the limit in the planner's observation (counted
+            as ``observation_snaps``); the metrics use the measured values as they are.
         gravity: m/s^2 along z.
         ghost_placement: ``"mirror_x"`` (thesis) or ``"rotate_180"``; the ghost's recorded joints are
             placed by :func:`hybrid_planner.mesh_distance.apply_placement` with it.
@@ -85,6 +90,8 @@ class EvalConfig:
     max_forces: tuple[float, ...] = PANDA_MAX_TORQUES
     max_velocities: tuple[float, ...] = tuple(float(v) for v in DATASHEET_LIMITS.v_max)
     finger_force: float = 20.0
+    soft_limits: bool = True
+    limit_snap_rad: float = 1e-6
     gravity: float = -9.81
     ghost_placement: str = COLLISION_AVOIDANCE_SCENE.ghost_placement
     ghost_x_offset: float = COLLISION_AVOIDANCE_SCENE.ghost_x_offset
@@ -127,7 +134,8 @@ class EvalConfig:
         if self.ghost_display == "panda" and self.ghost_placement != "rotate_180":
             raise OutOfRangeError("ghost_display", "'panda' needs ghost_placement='rotate_180' "
                                   "(a mirrored Panda cannot stand there; use 'spheres')")
-        for name in ("gui", "realtime", "mesh_check", "blend_smooth"):
+        check_range("limit_snap_rad", self.limit_snap_rad, 0.0, 1e-3)
+        for name in ("gui", "realtime", "mesh_check", "blend_smooth", "soft_limits"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OutOfRangeError(name, f"expected True or False, got {getattr(self, name)!r}")
         check_range("collision_margin", self.collision_margin, -0.1, 0.5)

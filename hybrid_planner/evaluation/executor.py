@@ -21,7 +21,10 @@ A **planner** is anything with ``plan(observation) -> result`` where ``result.q`
 optional attributes of the result that the executor records: ``timings`` (dict of seconds or
 milliseconds, see :func:`_timings_ms`), ``proposal`` (34, 7) (the raw proposal before refinement),
 ``status`` (str), ``certified`` (bool). A planner may define ``begin_phase(episode, phase)``,
-called before each phase (the expert reference uses it to pick its recorded trajectory).
+called before each phase (the expert reference uses it to pick its recorded trajectory). A
+planner that raises a library error (:class:`~hybrid_planner.errors.HybridPlannerError`) does not
+stop the run: the call is recorded with status ``"error"`` and its message, and the arm keeps to
+the previous plan (holds still if there is none). Other exceptions propagate.
 """
 
 from __future__ import annotations
@@ -102,6 +105,9 @@ class PlanCall:
         within_limits: the planner's certificate says the plan is within the limits from the measured
             state (None: no claim).
         blended: the first steps after this plan were blended with the previous plan.
+        error: the planner raised a library error (``HybridPlannerError``); the message. The arm then
+            keeps to the previous plan (or holds still at the phase start), and ``status`` is ``"error"``.
+        snapped: joint entries of the observation put on a position limit (``EvalConfig.limit_snap_rad``).
     """
 
     step: int
@@ -113,6 +119,8 @@ class PlanCall:
     certified: bool | None = None
     within_limits: bool | None = None
     blended: bool = False
+    error: str = ""
+    snapped: int = 0
 
 
 @dataclass(eq=False)
@@ -238,11 +246,13 @@ class Executor:
             old = None
             t = 0
             while t < T - 1:
-                obs = ExecutorObservation(t=t, phase=ph, episode_id=episode.episode_id, joints=q[:t + 1].copy(),
+                seen, snapped = self._snap(q[:t + 1])
+                obs = ExecutorObservation(t=t, phase=ph, episode_id=episode.episode_id, joints=seen,
                                           velocity=qd[t].copy(), ee_pose=ee[:t + 1].copy(),
                                           target=episode.targets[ph].copy(), ghost_spheres=ghost[:t + 1].copy(),
                                           panda_spheres=panda[:t + 1].copy(), ghost_future=ghost.copy(), dt=cfg.dt)
-                call = self._plan(planner, obs, T)
+                call = self._plan(planner, obs, T, old)
+                call.snapped = snapped
                 blend = (cfg.blend and old is not None and len(cfg.blend_weights) > 0
                          and (cfg.blend_smooth or not call.within_limits))
                 call.blended = bool(blend)
@@ -265,9 +275,30 @@ class Executor:
                 progress(ph)
         return EpisodeRecord(episode=episode, phases=phases, wall_s=time.perf_counter() - t_start)
 
-    def _plan(self, planner: PlannerLike, obs: ExecutorObservation, T: int) -> PlanCall:
+    def _snap(self, q_seen: np.ndarray) -> tuple[np.ndarray, int]:
+        """The measured joints for the observation: entries at most ``limit_snap_rad`` past a position
+        limit are put on it (explicitly, counted); anything further is passed on unchanged."""
+        lim = self.robot.limits
+        tol = self.config.limit_snap_rad
+        q = q_seen.copy()
+        lo = (q < lim.q_min) & (q >= lim.q_min - tol)
+        hi = (q > lim.q_max) & (q <= lim.q_max + tol)
+        q[lo] = np.broadcast_to(lim.q_min, q.shape)[lo]
+        q[hi] = np.broadcast_to(lim.q_max, q.shape)[hi]
+        return q, int(lo.sum() + hi.sum())
+
+    def _plan(self, planner: PlannerLike, obs: ExecutorObservation, T: int, old: np.ndarray | None = None) -> PlanCall:
+        from ..errors import HybridPlannerError
+
         t0 = time.perf_counter()
-        res = planner.plan(obs)
+        try:
+            res = planner.plan(obs)
+        except HybridPlannerError as exc:
+            wall = (time.perf_counter() - t0) * 1e3
+            keep = old.copy() if old is not None else np.repeat(obs.joints[-1:], T, axis=0)
+            keep[: obs.t + 1] = obs.joints
+            return PlanCall(step=obs.t, q=keep, proposal=None, wall_ms=wall, timings_ms={}, status="error",
+                            certified=False, within_limits=None, error=f"{type(exc).__name__}: {exc}")
         wall = (time.perf_counter() - t0) * 1e3
         qp = getattr(res, "q", None)
         if qp is None:

@@ -165,6 +165,8 @@ class EpisodeMetrics:
         certified: the planner's certificate per call (None where it made no claim).
         timings_ms: the planner's own timings per call (ms, e.g. ``diffusion_ms``, ``refine_ms``).
         statuses: the planner's status per call.
+        errors: messages of planner calls that raised (see the executor).
+        snaps: observation entries put on a position limit.
     """
 
     episode_id: int
@@ -177,6 +179,8 @@ class EpisodeMetrics:
     certified: list = field(default_factory=list)
     timings_ms: list = field(default_factory=list)
     statuses: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+    snaps: int = 0
 
     @property
     def sphere_collisions(self) -> int:
@@ -211,6 +215,8 @@ class EpisodeMetrics:
             "plan_ms": list(self.plan_ms),
             "certified": list(self.certified),
             "statuses": list(self.statuses),
+            "errors": list(self.errors),
+            "observation_snaps": self.snaps,
         }
 
 
@@ -240,7 +246,8 @@ def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_
     viol = {k: count_violations(joined, lim, cfg.dt) for k, lim in LIMIT_SETS.items()}
     calls = [c for p in record.phases for c in p.plans]
     return EpisodeMetrics(ep.episode_id, pos, ang, sph, mesh, viol, [c.wall_ms for c in calls],
-                          [c.certified for c in calls], [dict(c.timings_ms) for c in calls], [c.status for c in calls])
+                          [c.certified for c in calls], [dict(c.timings_ms) for c in calls], [c.status for c in calls],
+                          [c.error for c in calls if c.error], int(sum(c.snapped for c in calls)))
 
 
 # ============================================================================ aggregate
@@ -262,7 +269,8 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
     ``episodes_with_jerk_violation``, ``max_ratio`` (largest |x| / limit over episodes, cuRobo);
     ``plan_ms`` (``median``, ``p95``, ``mean``, ``calls``); ``plan_ms_parts`` (median and p95 of each of the
     planner's own timings, e.g. ``diffusion_ms``, ``refine_ms``); ``certified_fraction`` (share of plans the
-    planner certified, None when it made no claims); ``plan_statuses`` (calls per planner status).
+    planner certified, None when it made no claims); ``plan_statuses`` (calls per planner status);
+    ``planner_errors`` (calls that raised a library error); ``observation_snaps``.
     """
     if not metrics:
         raise ShapeError("metrics", "need at least one episode")
@@ -314,5 +322,7 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
                           for k, v in sorted(parts.items())},
         "certified_fraction": float(np.mean(certs)) if certs else None,
         "plan_statuses": dict(sorted(statuses.items())),
+        "planner_errors": int(sum(len(m.errors) for m in metrics)),
+        "observation_snaps": int(sum(m.snaps for m in metrics)),
     }
     return row

@@ -3,7 +3,8 @@
 The actuated Panda is pybullet_data's ``franka_panda/panda.urdf`` — the same file the
 Pinocchio model loads — standing at the origin with a fixed base. Its 7 arm joints run under
 ``POSITION_CONTROL`` (gains, torque caps 87 / 12 N m and velocity caps 2.175 / 2.61 rad/s from
-:class:`~hybrid_planner.evaluation.config.EvalConfig`), its fingers are held open at 0.04 m.
+:class:`~hybrid_planner.evaluation.config.EvalConfig`), its fingers are held open at 0.04 m; its joint stops are the datasheet's position limits
+(``soft_limits``; the URDF's hard limits are wider).
 :meth:`PandaSim.step` takes the next joint target and runs ``substeps`` (20) physics steps of
 ``dt / substeps`` (5 ms): with ``command_mode="linear"`` (default) the motors' target moves
 linearly from the previous command to the new one over the substeps, as a robot's 1 kHz
@@ -74,6 +75,12 @@ class PandaSim:
                  for j in range(p.getNumJoints(self.robot_id, physicsClientId=cid))}
         self.arm_joints = [names[n] for n in ARM_JOINT_NAMES]
         self.finger_joints = [names[n] for n in FINGER_JOINT_NAMES]
+        if self.config.soft_limits:
+            from ..limits import DATASHEET_LIMITS
+
+            for k, j in enumerate(self.arm_joints):
+                p.changeDynamics(self.robot_id, j, jointLowerLimit=float(DATASHEET_LIMITS.q_min[k]),
+                                 jointUpperLimit=float(DATASHEET_LIMITS.q_max[k]), physicsClientId=cid)
         self._kp = [self.config.resolved_position_gain] * N_JOINTS
         self._kd = [self.config.velocity_gain] * N_JOINTS
         self._forces = list(self.config.max_forces)
