@@ -2,14 +2,16 @@
 
 Data sources (``--source``):
 
-* ``expert-eval`` — the phases of the evaluation episodes of the collision-avoidance dataset,
-  each planned by the expert *ghost-unaware* (obstacle mode ``static_initial``: the ghost frozen
-  where it stands at the phase start); the plans that then collide with the moving ghost are
-  refined against its true motion (the oracle). Expert plans are cached beside the JSON.
+* ``expert-eval`` — the phases of the evaluation episodes of the collision-avoidance dataset
+  (or, while no dataset is installed, ``--synthetic`` episodes built like the evaluation's
+  synthetic ones), each planned by the expert *ghost-unaware* (obstacle mode ``static_initial``:
+  the ghost frozen where it stands at the phase start); the plans that then collide with the
+  moving ghost are refined against its true motion (the oracle). Expert plans are cached beside
+  the JSON.
 * ``diffusion`` — raw proposals of a shipped policy (``--model``) at t = 0 of the same phases.
 * ``crafted`` — :mod:`hybrid_planner.refinement.crafted` problems (a ghost reaching into the
   minimum-jerk path), for when the datasets are not generated yet.
-* ``auto`` (default) — ``expert-eval`` if the dataset exists, else ``crafted``.
+* ``auto`` (default) — ``expert-eval``.
 
 For every problem the proposal is refined (warm start) and, with the same solver, a cold start
 from the minimum-jerk joint interpolation between the phase start and the proposal's last step;
@@ -82,16 +84,34 @@ def _phase_obstacles(pd) -> np.ndarray:
     return ghost
 
 
-def expert_eval_source(path, episodes: int | None, cache_dir: Path) -> tuple[list[Problem], dict]:
+def eval_episodes(path, episodes: int | None, synthetic: int, seed: int):
+    """(EvalEpisodes, description): the dataset's eval split (``path`` or the installed file), else synthetic."""
+    from hybrid_planner.evaluation.episodes import episodes_from_dataset, synthetic_episodes
+
+    try:
+        ds = _dataset(path)
+    except (ImportError, FileNotFoundError, ValueError):
+        ds = None
+    if ds is not None:
+        eps = episodes_from_dataset(ds, limit=episodes)
+        return eps, {"episodes_from": f"dataset {ds.path}", "eval_split": int(len(ds.split("eval")))}
+    if path:
+        raise FileNotFoundError(f"no collision-avoidance dataset at {path}")
+    n = episodes or synthetic
+    print(f"  no collision-avoidance dataset installed: building {n} synthetic episodes (scenes + IK + expert)",
+          flush=True)
+    return synthetic_episodes(n, seed), {"episodes_from": f"synthetic (seed {seed})"}
+
+
+def expert_eval_source(path, episodes: int | None, cache_dir: Path, synthetic: int = 20,
+                       seed: int = 0) -> tuple[list[Problem], dict]:
     """Ghost-unaware expert plans of the eval phases that collide with the moving ghost."""
     from hybrid_planner.expert import plan_phase
 
-    ds = _dataset(path)
-    eps = ds.split("eval")
-    if episodes is not None:
-        eps = eps[:episodes]
-    robot, spheres = load_panda(), ds.sphere_model
-    key = hashlib.sha1(f"{ds.path}:{os.path.getmtime(ds.path) if ds.path else 0}:{list(eps)}".encode()).hexdigest()[:12]
+    eps, where = eval_episodes(path, episodes, synthetic, seed)
+    robot, spheres = load_panda(), load_sphere_model("panda")
+    key = hashlib.sha1(json.dumps([where, [int(e.episode_id) for e in eps],
+                                   [float(e.ghost_spheres.sum()) for e in eps]]).encode()).hexdigest()[:12]
     cache = cache_dir / f"expert_static_initial_{key}.npz"
     if cache.is_file():
         z = np.load(cache)
@@ -102,31 +122,30 @@ def expert_eval_source(path, episodes: int | None, cache_dir: Path) -> tuple[lis
         t0 = time.perf_counter()
         for a, ep in enumerate(eps):
             for ph in range(3):
-                pd = ds.phase(int(ep), ph)
-                st = np.asarray(pd.static_obstacles, dtype=float).reshape(-1, 4)
-                res = plan_phase(pd.q[0], pd.target, static_obstacles=st if st.shape[0] else None,
-                                 moving_obstacles=pd.ghost_spheres, obstacle_mode="static_initial", seed=int(ep) * 3 + ph,
-                                 robot=robot, sphere_model=spheres)
+                start = ep.reference_q[ph][0] if ep.reference_q is not None else ep.q_start
+                res = plan_phase(start, ep.targets[ph], moving_obstacles=ep.ghost_spheres[ph],
+                                 obstacle_mode="static_initial", seed=int(ep.episode_id) * 3 + ph, robot=robot,
+                                 sphere_model=spheres)
                 if res.q is not None and res.success:
                     plans[a, ph], ok[a, ph] = res.q, True
             print(f"  expert (ghost-unaware) episode {a + 1}/{len(eps)}  {time.perf_counter() - t0:.0f} s", flush=True)
         cache_dir.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(cache, q=plans, ok=ok, episodes=np.asarray(eps))
-    probs, n_collide = [], 0
+        np.savez_compressed(cache, q=plans, ok=ok)
+    probs, n_collide, n_margin = [], 0, 0
     for a, ep in enumerate(eps):
         for ph in range(3):
             if not ok[a, ph]:
                 continue
-            pd = ds.phase(int(ep), ph)
-            obs = _phase_obstacles(pd)
+            obs = np.asarray(ep.ghost_spheres[ph], dtype=float)
             d = signed_distances(sphere_positions(robot, spheres, plans[a, ph], check_limits=False), obs).min()
+            n_margin += int(d < RefineConfig().margin_m)
             if d < 0.0:
                 n_collide += 1
-                probs.append(Problem(np.clip(plans[a, ph], robot.limits.q_min, robot.limits.q_max), obs, pd.target,
-                                     f"ep{int(ep)}-ph{ph}"))
-    meta = {"source": "expert-eval", "dataset": str(ds.path), "eval_episodes": int(len(eps)), "phases": int(3 * len(eps)),
+                probs.append(Problem(np.clip(plans[a, ph], robot.limits.q_min, robot.limits.q_max), obs,
+                                     np.asarray(ep.targets[ph], dtype=float), f"ep{int(ep.episode_id)}-ph{ph}"))
+    meta = {"source": "expert-eval", **where, "episodes": len(eps), "phases": 3 * len(eps),
             "expert_succeeded": int(ok.sum()), "colliding_with_moving_ghost": n_collide,
-            "obstacles": "true ghost motion (oracle) + static obstacles", "expert_cache": str(cache)}
+            "closer_than_margin": n_margin, "obstacles": "the ghost's true motion (oracle)", "expert_cache": str(cache)}
     return probs, meta
 
 
@@ -205,23 +224,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--episodes", type=int, default=None, help="first N eval episodes (default: all 101)")
     ap.add_argument("--model", default="joint-transformer", help="policy for --source diffusion")
     ap.add_argument("--problems", type=int, default=40, help="crafted problems")
+    ap.add_argument("--synthetic", type=int, default=20, help="synthetic episodes when no dataset is installed")
+    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backend-problems", type=int, default=20, help="problems per backend in the backends table")
     ap.add_argument("--solver", default="osqp", choices=SOLVER_CHOICES, help="solver of the main measurement")
     ap.add_argument("--json", default=str(RESULTS / "refine.json"))
     args = ap.parse_args(argv)
 
     load0 = os.getloadavg()
-    source = args.source
-    if source == "auto":
-        try:
-            from hybrid_planner.datasets import dataset_path
-
-            source = "expert-eval" if (args.dataset or dataset_path("collision_avoidance").is_file()) else "crafted"
-        except ImportError:
-            source = "crafted"
+    source = "expert-eval" if args.source == "auto" else args.source
     print(f"source: {source}", flush=True)
     if source == "expert-eval":
-        probs, meta = expert_eval_source(args.dataset, args.episodes, Path(args.json).parent)
+        probs, meta = expert_eval_source(args.dataset, args.episodes, Path(args.json).parent, args.synthetic, args.seed)
     elif source == "diffusion":
         probs, meta = diffusion_source(args.dataset, args.episodes, args.model)
     else:

@@ -256,3 +256,23 @@ def test_bad_input_raises_typed_errors(problems):
         refine(prob.proposal, prob.obstacles, config={"margin_m": 0.02})
     with pytest.raises(OutOfRangeError, match="limits"):
         RefineConfig(limits=PLANNING_LIMITS.scaled(10.0))
+
+
+def test_inspected_qp_solves_the_same_with_any_backend(problems):
+    from hybrid_planner.solvers import make_backend
+
+    prob = problems[1]
+    rq = build_refinement_qp(prob.proposal, prob.obstacles, target_pose=prob.target_pose)
+    sols = {}
+    for name in ("osqp", "piqp"):
+        b = make_backend(name, tolerance=1e-7)
+        b.setup(rq.qp)
+        sol = b.solve()
+        assert sol.ok
+        sols[name] = rq.trajectory(sol.x)
+        Ax = rq.qp.A @ sol.x
+        assert np.all(Ax >= rq.qp.l - 1e-5) and np.all(Ax <= np.minimum(rq.qp.u, 1e20) + 1e-5)
+    np.testing.assert_allclose(sols["osqp"], sols["piqp"], atol=1e-3)
+    np.testing.assert_array_equal(sols["piqp"][0], prob.proposal[0])
+    # the trust box holds
+    assert np.max(np.abs(sols["piqp"] - rq.iterate)) <= rq.trust_region_rad + 1e-6

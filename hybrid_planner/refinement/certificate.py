@@ -104,7 +104,7 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
     """Certificate of ``q (T, 7)`` (validated arrays; see :func:`hybrid_planner.refine.certify`)."""
     if evaluation is None:
         evaluation = geom.evaluate(q, obstacles, n_fixed, threshold=cfg.activation_distance_m,
-                                   resolve_lb=cfg.margin_m + cfg.plan_margin_extra_m, spacing=cfg.spacing_m,
+                                   resolve_lb=cfg.path_margin_m, spacing=cfg.spacing_m,
                                    min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections)
     reasons = []
     violation = 0.0

@@ -142,7 +142,7 @@ class Refiner:
     def _evaluate(self, q, obstacles, n_fixed):
         cfg = self.config
         return self.geometry.evaluate(q, obstacles, n_fixed, threshold=cfg.activation_distance_m,
-                                      resolve_lb=cfg.margin_m + cfg.plan_margin_extra_m, spacing=cfg.spacing_m,
+                                      resolve_lb=cfg.path_margin_m, spacing=cfg.spacing_m,
                                       min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections,
                                       stop_below=cfg.margin_m)
 
