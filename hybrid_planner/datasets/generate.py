@@ -171,16 +171,19 @@ class _Context:
 
         self.cfg = cfg
         self.robot = load_panda()
-        self.spheres = load_sphere_model("panda")
-        self.spheres_sha256 = spheres_sha256(self.spheres)
         self.home_q = np.array(cfg.scene.home_q)
         self.HOME_Q = np.array(HOME_Q)
         self.static = cfg.scene.static_obstacle_spheres(cfg.bar_sphere_radius)
         self.ghost = None
         self.ghost_q = None
         if cfg.name == "collision_avoidance":
+            # the ghost's recorded spheres and our own use the model the ghost dataset was made with
             self.ghost = load_dataset("ghost", cfg.ghost_dir)
             self.ghost_q = self.ghost.arrays["q"].astype(np.float64).reshape(self.ghost.episodes, -1, N_JOINTS)
+            self.spheres = self.ghost.sphere_model
+        else:
+            self.spheres = load_sphere_model("panda")
+        self.spheres_sha256 = spheres_sha256(self.spheres)
         self._ghost_cache: dict = {}
 
     def ghost_spheres(self, ghost_episode: int, offset: int) -> np.ndarray:
@@ -561,8 +564,12 @@ def _chunk_metas(cfg: GenerationConfig, work_dir) -> list[dict]:
     return out
 
 
-def assemble(cfg: GenerationConfig, work_dir, out_dir=None) -> Path:
-    """Write the compact dataset file from the first ``n_episodes`` kept episodes of the chunks."""
+def assemble(cfg: GenerationConfig, work_dir, out_dir=None, *, sphere_model=None) -> Path:
+    """Write the compact dataset file from the first ``n_episodes`` kept episodes of the chunks.
+
+    ``sphere_model``: the model the chunks were planned with, stored in the file (default: the ghost
+    dataset's for collision avoidance, the installed one for the ghost dataset); chunks that recorded
+    another model are refused."""
     arrays, logs = load_chunks(cfg, work_dir)
     E = 0 if not arrays else arrays["q"].shape[0]
     if E < cfg.n_episodes:
@@ -588,7 +595,12 @@ def assemble(cfg: GenerationConfig, work_dir, out_dir=None) -> Path:
     stats = generation_stats(cfg, logs)
     from ..spheres import load_sphere_model
 
-    spheres = load_sphere_model("panda")
+    if sphere_model is not None:
+        spheres = sphere_model
+    elif cfg.name == "collision_avoidance":
+        spheres = ghost.sphere_model
+    else:
+        spheres = load_sphere_model("panda")
     extra["sphere_model"] = spheres.to_dict()
     extra["sphere_model_sha256"] = spheres_sha256(spheres)
     chunk_shas = {e.get("spheres_sha256") for e in _chunk_metas(cfg, work_dir)} - {None}
