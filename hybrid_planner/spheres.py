@@ -115,6 +115,7 @@ class SphereModel:
         object.__setattr__(self, "centers_link", c)
         object.__setattr__(self, "radii", r)
         object.__setattr__(self, "metadata", dict(self.metadata or {}))
+        object.__setattr__(self, "_hash", hash((links, self.name, c.tobytes(), r.tobytes())))
 
     # ------------------------------------------------------------------ identity
     def __eq__(self, other) -> bool:
@@ -124,7 +125,7 @@ class SphereModel:
                 and np.array_equal(self.centers_link, other.centers_link) and np.array_equal(self.radii, other.radii))
 
     def __hash__(self) -> int:
-        return hash((self.links, self.name, self.centers_link.tobytes(), self.radii.tobytes()))
+        return self._hash
 
     # ------------------------------------------------------------------ views
     @property
@@ -512,18 +513,28 @@ def _minimise(P, c, r, cfg: FitConfig, volume_term=None, bounds=None):
 
 
 def _repair(P, c, r, rng, cfg, scale_free_r, volume_term=None, bounds=None):
-    """Exact cover of ``P``; spheres left without points are re-seeded at the worst-covered
-    points and the same objective is minimised again."""
+    """Exact cover of ``P``; a sphere left without points takes over half of the points of the
+    largest sphere (2-means split of its points) and the same objective is minimised again."""
     for _ in range(3):
-        r, _ = _tight_radii(P, c, r)
+        r, lab = _tight_radii(P, c, r)
         empty = np.flatnonzero(r <= 0)
         if len(empty) == 0:
             return c, r
-        others = np.flatnonzero(r > 0)
-        # re-seed inside the largest spheres, halving their load
-        for e, big in zip(empty, others[np.argsort(-r[others])]):
-            c[e] = c[big] + 0.5 * r[big] * rng.normal(size=3) / np.sqrt(3.0)
-            r[e] = 0.5 * r[big]
+        for e in empty:
+            big = int(np.argmax(r))
+            pts = P[lab == big]
+            two = _kmeans(pts, 2, rng, iters=10)
+            c[big], c[e] = two[0], two[1]
+            sub = np.argmin(np.sum((pts[:, None] - two[None]) ** 2, axis=2), axis=1)
+            for i, k in ((0, big), (1, e)):
+                sel = pts[sub == i]
+                r[k] = float(np.max(np.linalg.norm(sel - c[k], axis=1))) if len(sel) else scale_free_r
+            lab[lab == big] = np.where(sub == 0, big, e)
+        if bounds is not None:  # keep the split inside the optimiser's box
+            lo = np.array([b[0] for b in bounds[: 3 * len(c)]]).reshape(-1, 3)
+            hi = np.array([b[1] for b in bounds[: 3 * len(c)]]).reshape(-1, 3)
+            c = np.clip(c, lo, hi)
+            r = np.minimum(r, bounds[-1][1])
         c, r = _minimise(P, c, r, cfg, volume_term, bounds)
     r, _ = _tight_radii(P, c, r)
     for e in np.flatnonzero(r <= 0):  # still unused: park it on a point with a tiny radius
