@@ -50,15 +50,21 @@ NULL_METRICS = ("episodes", "success_rate", "collisions_sphere", "collisions_mes
 
 def configurations(models, forecasts, *, full: bool) -> list[dict]:
     """The rows to run, in table order."""
-    rows = [dict(model="expert", refine=False, forecast=None, blend=True)]
+    def row(m, refine=False, forecast=None, blend=True, replan_every=8):
+        return dict(model=m, refine=refine, forecast=forecast, blend=blend, replan_every=replan_every)
+
+    rows = [row("expert")]
     for m in ("linear",) + tuple(models):
-        rows.append(dict(model=m, refine=False, forecast=None, blend=True))
-        rows += [dict(model=m, refine=True, forecast=f, blend=True) for f in forecasts]
+        rows.append(row(m))
+        rows += [row(m, True, f) for f in forecasts]
     # blending ablation (thesis fig. 4.8): raw proposals switch plans hardest
     abl = ("linear",) + (tuple(models) if full else ())
-    rows += [dict(model=m, refine=False, forecast=None, blend=False) for m in abl]
+    rows += [row(m, blend=False) for m in abl]
     if full:
-        rows += [dict(model=m, refine=True, forecast=forecasts[0], blend=False) for m in ("linear",) + tuple(models)]
+        rows += [row(m, True, forecasts[0], blend=False) for m in ("linear",) + tuple(models)]
+        # replanning every step: what a forecast that only has to hold for 0.1 s buys
+        rows += [row(m, True, f, replan_every=1) for m in ("linear",) + tuple(models)
+                 for f in forecasts if f != "oracle"]
     return rows
 
 
@@ -69,7 +75,8 @@ def _fmt_err(row, k):
 
 
 def _label(row):
-    return config_name(row["model"], row["refine"], row["forecast"], blend=row.get("blend", True))
+    return config_name(row["model"], row["refine"], row["forecast"], blend=row.get("blend", True),
+                       replan_every=row.get("replan_every", 8))
 
 
 def table_accuracy(rows) -> str:
@@ -139,7 +146,7 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     runs = {k: v for k, v in results.items()}
-    blend = {k: v for k, v in runs.items() if v.config.blend}
+    blend = {k: v for k, v in runs.items() if v.config.blend and v.config.replan_every == 8}
     paths = {}
     raw = [v for v in blend.values() if not v.refine]
     refined = [v for v in blend.values() if v.refine]
@@ -153,7 +160,7 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
         paths["smoothness_refined"] = figures.smoothness_profiles(
             ref_pick, fig_dir / f"{prefix}smoothness_refined.png",
             title="Executed smoothness, pick phase: refined (static forecast) vs the expert")
-    noblend = [v for v in runs.values() if not v.config.blend]
+    noblend = [v for v in runs.values() if not v.config.blend and v.config.replan_every == 8]
     if noblend:
         nb = noblend[0]
         twin = next((v for v in blend.values() if v.model == nb.model and v.refine == nb.refine
@@ -271,11 +278,13 @@ def main(argv=None) -> int:
             print(f"  {label}: not available: {exc}", flush=True)
             rows.append({**c, "name": label, "available": False, "reason": str(exc), **{k: None for k in NULL_METRICS}})
             continue
-        run_cfg = cfg.with_(blend=c["blend"])
+        re = c.get("replan_every", 8)
+        run_cfg = cfg.with_(blend=c["blend"], replan_every=re,
+                            blend_weights=cfg.blend_weights[:max(0, re - 1)])
         res = run_config(label, planner, episodes, run_cfg, model=c["model"], refine=c["refine"],
                          forecast=c["forecast"], out_dir=out, resume=not args.no_resume, source=source)
         results[label] = res
-        rows.append({**res.summary, "blend": c["blend"], "available": True, "run_file": str(res.paths[0]) if res.paths else None})
+        rows.append({**res.summary, "blend": c["blend"], "replan_every": re, "available": True, "run_file": str(res.paths[0]) if res.paths else None})
     wall = time.perf_counter() - t_start
 
     print()

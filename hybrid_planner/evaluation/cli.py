@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     if args.model == "expert" and any(ep.reference_q is None for ep in episodes):
         print("hybrid-planner eval: the episodes carry no expert trajectories", file=sys.stderr)
         return 2
-    name = config_name(args.model, refine, forecast, blend=cfg.blend)
+    name = config_name(args.model, refine, forecast, blend=cfg.blend, replan_every=cfg.replan_every)
     print(f"episodes: {source}")
     res = run_config(name, planner, episodes, cfg, out_dir=args.out, resume=not args.no_resume, source=source)
     print(format_row(res.summary))

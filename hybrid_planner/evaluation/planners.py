@@ -31,10 +31,14 @@ class Unavailable(Exception):
     """A configuration cannot run here (no shipped checkpoint, a module not installed yet)."""
 
 
-def config_name(model: str, refine: bool, forecast: str | None, *, blend: bool = True) -> str:
-    """The label of a configuration: ``model``, ``model+refine(forecast)``, ``...+noblend``."""
+def config_name(model: str, refine: bool, forecast: str | None, *, blend: bool = True, replan_every: int = 8) -> str:
+    """The label of a configuration: ``model``, ``model+refine(forecast)``, ``...+noblend``, ``...+replan1``."""
     name = model if not refine else f"{model}+refine({forecast})"
-    return name if blend else name + "+noblend"
+    if not blend:
+        name += "+noblend"
+    if replan_every != 8:
+        name += f"+replan{replan_every}"
+    return name
 
 
 @dataclass(frozen=True, eq=False)
