@@ -338,6 +338,8 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(total=total_steps, initial=step, desc=config.name, unit="step", dynamic_ncols=True)
+        if log is print:
+            log = tqdm.write
     status, epochs_this_call, epoch_times = "completed", 0, []
     epoch = epoch0
     try:
