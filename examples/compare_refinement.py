@@ -71,7 +71,8 @@ def configurations(models, forecasts, *, full: bool) -> list[dict]:
 def _fmt_err(row, k):
     if row.get("pos_err_cm") is None:
         return "—"
-    return f"{row['pos_err_cm'][k]:.2f} cm ({row['ang_err_deg'][k]:.2f}°)"
+    pe, ae = row["pos_err_cm"][k], row["ang_err_deg"][k]
+    return f"{pe:.3f} cm ({ae:.3f}°)" if pe < 0.1 else f"{pe:.2f} cm ({ae:.2f}°)"
 
 
 def _label(row):
