@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from hybrid_planner.evaluation import EvalConfig, load_eval_episodes
-from hybrid_planner.evaluation.planners import FORECASTS, MODELS, Unavailable, config_name, make_planner
+from hybrid_planner.evaluation.planners import (FORECASTS, MODELS, Unavailable, config_name, make_planner,
+                                                set_torch_threads)
 from hybrid_planner.evaluation.run import run_config
 
 DEFAULT_EPISODES = 5
@@ -259,10 +260,13 @@ def main(argv=None) -> int:
     ap.add_argument("--prefix", default="results_", help="figure file prefix")
     ap.add_argument("--json", metavar="PATH", help="write one row per configuration as JSON")
     ap.add_argument("--markdown", metavar="PATH", help="write the results page (markdown)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads for the policies (default 1, see docs/policies.md)")
     ap.add_argument("--no-resume", action="store_true", help="re-run configurations whose run file matches")
     args = ap.parse_args(argv)
 
     t_start = time.perf_counter()
+    if args.models:
+        set_torch_threads(args.threads)
     n = None if args.full else (args.episodes or DEFAULT_EPISODES)
     if args.full and args.episodes:
         n = args.episodes

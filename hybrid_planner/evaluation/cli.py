@@ -42,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/eval", help="folder for the run file (default runs/eval)")
     parser.add_argument("--no-resume", action="store_true", help="re-run even if a matching run file exists")
     parser.add_argument("--json", metavar="PATH", help="also write the summary row as JSON")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for the policies (default 1)")
 
 
 def format_row(s: dict) -> str:
@@ -66,11 +67,13 @@ def format_row(s: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     from .config import EvalConfig
     from .episodes import load_eval_episodes
-    from .planners import Unavailable, config_name, make_planner
+    from .planners import Unavailable, config_name, make_planner, set_torch_threads
     from .run import run_config
 
     cfg = EvalConfig(blend=not args.no_blend, replan_every=args.replan_every, ghost_placement=args.ghost_placement,
                      mesh_check=not args.no_mesh, gui=args.gui, realtime=args.gui, seed=args.seed)
+    if args.model not in ("expert", "linear"):
+        set_torch_threads(args.threads)
     refine = bool(args.refine)
     forecast = args.forecast if refine else None
     try:

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import InputError
 
 __all__ = ["SimplePlan", "ReferencePlanner", "PlannerAdapter", "Unavailable", "make_planner", "config_name",
-           "MODELS", "MODEL_CHOICES", "FORECASTS"]
+           "MODELS", "MODEL_CHOICES", "FORECASTS", "set_torch_threads"]
 
 #: The four diffusion policies (thesis names: joint-/Cartesian-space U-Net and transformer).
 MODELS = ("joint-unet", "joint-transformer", "cartesian-unet", "cartesian-transformer")
@@ -104,6 +104,18 @@ def to_planner_observation(obs):
 
     return Observation(obs.t, obs.joints, obs.ee_pose, obs.target, obs.ghost_spheres, obs.panda_spheres,
                        ghost_future=obs.ghost_future, velocity=obs.velocity)
+
+
+def set_torch_threads(n: int | None) -> None:
+    """``torch.set_num_threads(n)`` if torch is installed (batch-1 sampling is fastest on one thread,
+    see docs/policies.md); ``None`` leaves torch alone."""
+    if n is None:
+        return
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(int(n))
 
 
 def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed=0, refine_config=None):
