@@ -913,7 +913,10 @@ def sphere_jacobians(robot: RobotModel, spheres: SphereModel, q, *, check_limits
                 J = pin.getJointJacobian(model, data, int(j), pin.LOCAL_WORLD_ALIGNED)
                 M = data.oMi[int(j)]
                 r = plan.centers_joint[sel] @ M.rotation.T  # lever arms, world axes
-                out[t, sel] = J[None, :3] - np.cross(r[:, None, :], J[3:].T[None]).transpose(0, 2, 1)
+                w = J[3:]  # v_p = v_o + w x r = Jv qd - [r]x Jw qd
+                out[t, sel, 0] = J[0] - (r[:, 1, None] * w[2] - r[:, 2, None] * w[1])
+                out[t, sel, 1] = J[1] - (r[:, 2, None] * w[0] - r[:, 0, None] * w[2])
+                out[t, sel, 2] = J[2] - (r[:, 0, None] * w[1] - r[:, 1, None] * w[0])
     return out[0] if arr.ndim == 1 else out
 
 
