@@ -50,6 +50,8 @@ SIZES = ("cpu-small", "thesis")
 SPACES = ("joint", "cartesian")
 #: Network architectures.
 ARCHS = ("unet", "transformer")
+#: Activation functions a network may use.
+ACTIVATIONS = ("mish", "silu", "gelu")
 
 
 def _check_bool(name: str, value) -> bool:
@@ -119,6 +121,7 @@ class EncoderConfig(_Config):
         cond_dim: width of the global conditioning vector fed to FiLM (U-Net, ``rows`` only).
         step_embed_dim: width of the learned embedding of the current step index t (0..33).
         dropout: dropout on the encoded observation during training.
+        activation: ``mish`` (Chi et al.), ``silu`` or ``gelu``.
     """
 
     kind: str = "rows"
@@ -127,12 +130,14 @@ class EncoderConfig(_Config):
     cond_dim: int = 256
     step_embed_dim: int = 32
     dropout: float = 0.0
+    activation: str = "mish"
 
     def __post_init__(self):
         check_choice("encoder.kind", self.kind, ("rows", "flatten"))
         for n in ("row_hidden", "row_dim", "cond_dim", "step_embed_dim"):
             check_positive_int(f"encoder.{n}", getattr(self, n))
         check_range("encoder.dropout", self.dropout, 0.0, 1.0, hi_open=True)
+        check_choice("encoder.activation", self.activation, ACTIVATIONS)
 
 
 @dataclass(frozen=True)
@@ -146,6 +151,7 @@ class UNetConfig(_Config):
         n_groups: GroupNorm groups (must divide every channel count).
         step_embed_dim: width of the sinusoidal diffusion-time embedding.
         film_scale: FiLM predicts a per-channel scale and bias (True) or a bias only.
+        activation: ``mish`` (Chi et al.), ``silu`` or ``gelu``.
     """
 
     down_dims: tuple = (64, 128, 256)
@@ -153,6 +159,7 @@ class UNetConfig(_Config):
     n_groups: int = 8
     step_embed_dim: int = 64
     film_scale: bool = True
+    activation: str = "mish"
 
     def __post_init__(self):
         object.__setattr__(self, "down_dims", _check_dims("unet.down_dims", self.down_dims))
@@ -167,6 +174,7 @@ class UNetConfig(_Config):
         if self.step_embed_dim % 2:
             raise OutOfRangeError("unet.step_embed_dim", f"must be even, got {self.step_embed_dim}")
         _check_bool("unet.film_scale", self.film_scale)
+        check_choice("unet.activation", self.activation, ACTIVATIONS)
 
 
 @dataclass(frozen=True)
@@ -182,6 +190,7 @@ class TransformerConfig(_Config):
         ff_mult: feed-forward width / n_emb.
         n_cond_layers: transformer-encoder layers over the memory (0: a 2-layer MLP, as Chi et al.).
         p_drop_emb: dropout on the embeddings.  p_drop_attn: dropout in the blocks.
+        activation: of the feed-forward layers, ``gelu`` (Chi et al.), ``silu`` or ``mish``.
     """
 
     n_layer: int = 4
@@ -191,6 +200,7 @@ class TransformerConfig(_Config):
     n_cond_layers: int = 0
     p_drop_emb: float = 0.0
     p_drop_attn: float = 0.1
+    activation: str = "gelu"
 
     def __post_init__(self):
         for n in ("n_layer", "n_head", "n_emb", "ff_mult"):
@@ -202,6 +212,7 @@ class TransformerConfig(_Config):
         _check_nonneg_int("transformer.n_cond_layers", self.n_cond_layers)
         check_range("transformer.p_drop_emb", self.p_drop_emb, 0.0, 1.0, hi_open=True)
         check_range("transformer.p_drop_attn", self.p_drop_attn, 0.0, 1.0, hi_open=True)
+        check_choice("transformer.activation", self.activation, ACTIVATIONS)
 
 
 @dataclass(frozen=True)
@@ -368,11 +379,13 @@ def preset(name: str, size: str = "cpu-small", **train_overrides) -> PolicyConfi
     space, arch = parse_model_name(name)
     check_choice("size", size, SIZES)
     if size == "cpu-small":
-        encoder = EncoderConfig(kind="rows", row_hidden=128, row_dim=32, cond_dim=256, step_embed_dim=32)
-        unet = UNetConfig(down_dims=(32, 64, 128), kernel_size=5, n_groups=8, step_embed_dim=64)
+        # SiLU instead of Mish / GELU: on this CPU build Mish and the erf-GELU cost 4-6x a SiLU
+        # (54 / 33 vs 8 us on a 34 x 256 tensor), a large share of a batch-1 denoising step
+        encoder = EncoderConfig(kind="rows", row_hidden=128, row_dim=32, cond_dim=256, step_embed_dim=32, activation="silu")
+        unet = UNetConfig(down_dims=(32, 64, 128), kernel_size=5, n_groups=8, step_embed_dim=64, activation="silu")
         # no dropout: on 2 cores a run is ~40-60 epochs, the models underfit rather than overfit,
         # and dropout's Bernoulli draws cost ~17 % of a training step
-        transformer = TransformerConfig(n_layer=4, n_head=4, n_emb=64, ff_mult=4, p_drop_attn=0.0)
+        transformer = TransformerConfig(n_layer=4, n_head=4, n_emb=64, ff_mult=4, p_drop_attn=0.0, activation="silu")
         train = TrainConfig(epochs=40, batch_size=256, lr=1e-3 if arch == "unet" else 5e-4, warmup_steps=200,
                             eval_every=5, eval_phases=64, num_threads=2, max_minutes=60.0)
     else:

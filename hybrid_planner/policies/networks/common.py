@@ -10,7 +10,12 @@ from torch import nn
 from ...limits import STEPS_PER_PHASE
 from ...observation import OBS_DIM
 
-__all__ = ["SinusoidalPosEmb", "ObservationEncoder", "repeat_cond", "seen_rows"]
+__all__ = ["SinusoidalPosEmb", "ObservationEncoder", "repeat_cond", "seen_rows", "activation"]
+
+
+def activation(name: str) -> nn.Module:
+    """``mish``, ``silu`` or ``gelu`` as a module."""
+    return {"mish": nn.Mish, "silu": nn.SiLU, "gelu": nn.GELU}[name]()
 
 
 class SinusoidalPosEmb(nn.Module):
@@ -46,7 +51,7 @@ class ObservationEncoder(nn.Module):
     def __init__(self, cfg):
         super().__init__()
         self.row_mlp = nn.Sequential(
-            nn.Linear(OBS_DIM + 1, cfg.row_hidden), nn.Mish(), nn.Linear(cfg.row_hidden, cfg.row_dim),
+            nn.Linear(OBS_DIM + 1, cfg.row_hidden), activation(cfg.activation), nn.Linear(cfg.row_hidden, cfg.row_dim),
         )
         self.step_emb = nn.Embedding(STEPS_PER_PHASE, cfg.step_embed_dim)
         self.drop = nn.Dropout(cfg.dropout)

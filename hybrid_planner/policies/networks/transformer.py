@@ -23,7 +23,7 @@ from torch import nn
 
 from ...limits import N_JOINTS, STEPS_PER_PHASE
 from ...observation import OBS_DIM
-from .common import ObservationEncoder, SinusoidalPosEmb
+from .common import ObservationEncoder, SinusoidalPosEmb, activation
 
 __all__ = ["TransformerDenoiser", "DecoderBlock"]
 
@@ -37,7 +37,7 @@ class DecoderBlock(nn.Module):
     part (the observation tokens), which at batch 1 roughly halves the time per denoising step.
     """
 
-    def __init__(self, d: int, n_head: int, d_ff: int, p_drop: float):
+    def __init__(self, d: int, n_head: int, d_ff: int, p_drop: float, act: str = "gelu"):
         super().__init__()
         self.n_head, self.d, self.p_drop = n_head, d, p_drop
         self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
@@ -46,7 +46,7 @@ class DecoderBlock(nn.Module):
         self.q_cross = nn.Linear(d, d)
         self.kv_cross = nn.Linear(d, 2 * d)
         self.cross_out = nn.Linear(d, d)
-        self.ff = nn.Sequential(nn.Linear(d, d_ff), nn.GELU(), nn.Dropout(p_drop), nn.Linear(d_ff, d))
+        self.ff = nn.Sequential(nn.Linear(d, d_ff), activation(act), nn.Dropout(p_drop), nn.Linear(d_ff, d))
         self.drop1, self.drop2, self.drop3 = nn.Dropout(p_drop), nn.Dropout(p_drop), nn.Dropout(p_drop)
 
     def _heads(self, x: torch.Tensor) -> torch.Tensor:  # (B, N, d) -> (B, H, N, d/H)
@@ -104,8 +104,9 @@ class TransformerDenoiser(nn.Module):
                                                batch_first=True, norm_first=True)
             self.memory_encoder = nn.TransformerEncoder(layer, cfg.n_cond_layers, enable_nested_tensor=False)
         else:
-            self.memory_encoder = nn.Sequential(nn.Linear(d, 4 * d), nn.Mish(), nn.Linear(4 * d, d))
-        self.blocks = nn.ModuleList(DecoderBlock(d, cfg.n_head, cfg.ff_mult * d, cfg.p_drop_attn) for _ in range(cfg.n_layer))
+            self.memory_encoder = nn.Sequential(nn.Linear(d, 4 * d), activation(enc.activation), nn.Linear(4 * d, d))
+        self.blocks = nn.ModuleList(DecoderBlock(d, cfg.n_head, cfg.ff_mult * d, cfg.p_drop_attn, cfg.activation)
+                                    for _ in range(cfg.n_layer))
         self.ln_f = nn.LayerNorm(d)
         self.head = nn.Linear(d, action_dim)
         self._init_weights()

@@ -20,17 +20,18 @@ from torch import nn
 
 from ...limits import N_JOINTS, STEPS_PER_PHASE
 from ...observation import OBS_DIM
-from .common import ObservationEncoder, SinusoidalPosEmb
+from .common import ObservationEncoder, SinusoidalPosEmb, activation
 
 __all__ = ["ConditionalUnet1D"]
 
 
 class Conv1dBlock(nn.Module):
-    """Conv1d -> GroupNorm -> Mish."""
+    """Conv1d -> GroupNorm -> Mish (or the configured activation)."""
 
-    def __init__(self, c_in: int, c_out: int, kernel: int, n_groups: int):
+    def __init__(self, c_in: int, c_out: int, kernel: int, n_groups: int, act: str = "mish"):
         super().__init__()
-        self.block = nn.Sequential(nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2), nn.GroupNorm(n_groups, c_out), nn.Mish())
+        self.block = nn.Sequential(nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2), nn.GroupNorm(n_groups, c_out),
+                                   activation(act))
 
     def forward(self, x):
         return self.block(x)
@@ -39,12 +40,12 @@ class Conv1dBlock(nn.Module):
 class ConditionalResidualBlock1D(nn.Module):
     """Two conv blocks with FiLM between them, and a residual connection."""
 
-    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel: int, n_groups: int, film_scale: bool):
+    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel: int, n_groups: int, film_scale: bool, act: str = "mish"):
         super().__init__()
-        self.blocks = nn.ModuleList([Conv1dBlock(c_in, c_out, kernel, n_groups), Conv1dBlock(c_out, c_out, kernel, n_groups)])
+        self.blocks = nn.ModuleList([Conv1dBlock(c_in, c_out, kernel, n_groups, act), Conv1dBlock(c_out, c_out, kernel, n_groups, act)])
         self.c_out = c_out
         self.film_scale = film_scale
-        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out if film_scale else c_out))
+        self.cond_encoder = nn.Sequential(activation(act), nn.Linear(cond_dim, 2 * c_out if film_scale else c_out))
         self.residual_conv = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x, cond):
@@ -77,7 +78,7 @@ class ConditionalUnet1D(nn.Module):
         if enc.kind == "rows":
             self.obs_encoder = ObservationEncoder(enc)
             self.obs_mlp = nn.Sequential(
-                nn.Linear(horizon * enc.row_dim + enc.row_dim + enc.step_embed_dim, enc.cond_dim), nn.Mish(),
+                nn.Linear(horizon * enc.row_dim + enc.row_dim + enc.step_embed_dim, enc.cond_dim), activation(enc.activation),
                 nn.Linear(enc.cond_dim, enc.cond_dim),
             )
             obs_feat = enc.cond_dim
@@ -85,31 +86,32 @@ class ConditionalUnet1D(nn.Module):
             self.obs_encoder = None
             obs_feat = horizon * OBS_DIM
         dsed = cfg.step_embed_dim
-        self.step_encoder = nn.Sequential(SinusoidalPosEmb(dsed), nn.Linear(dsed, 4 * dsed), nn.Mish(), nn.Linear(4 * dsed, dsed))
+        self.step_encoder = nn.Sequential(SinusoidalPosEmb(dsed), nn.Linear(dsed, 4 * dsed), activation(cfg.activation),
+                                          nn.Linear(4 * dsed, dsed))
         cond_dim = dsed + obs_feat
-        k, g, s = cfg.kernel_size, cfg.n_groups, cfg.film_scale
+        k, g, s, a = cfg.kernel_size, cfg.n_groups, cfg.film_scale, cfg.activation
         dims = [action_dim, *cfg.down_dims]
         in_out = list(zip(dims[:-1], dims[1:]))
         self.down = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(in_out):
             last = i == len(in_out) - 1
             self.down.append(nn.ModuleList([
-                ConditionalResidualBlock1D(c_in, c_out, cond_dim, k, g, s),
-                ConditionalResidualBlock1D(c_out, c_out, cond_dim, k, g, s),
+                ConditionalResidualBlock1D(c_in, c_out, cond_dim, k, g, s, a),
+                ConditionalResidualBlock1D(c_out, c_out, cond_dim, k, g, s, a),
                 nn.Conv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity(),
             ]))
         mid = cfg.down_dims[-1]
-        self.mid = nn.ModuleList([ConditionalResidualBlock1D(mid, mid, cond_dim, k, g, s),
-                                  ConditionalResidualBlock1D(mid, mid, cond_dim, k, g, s)])
+        self.mid = nn.ModuleList([ConditionalResidualBlock1D(mid, mid, cond_dim, k, g, s, a),
+                                  ConditionalResidualBlock1D(mid, mid, cond_dim, k, g, s, a)])
         self.up = nn.ModuleList()
         for c_in, c_out in reversed(in_out[1:]):  # as Chi et al.: every up level up-samples
             self.up.append(nn.ModuleList([
-                ConditionalResidualBlock1D(2 * c_out, c_in, cond_dim, k, g, s),
-                ConditionalResidualBlock1D(c_in, c_in, cond_dim, k, g, s),
+                ConditionalResidualBlock1D(2 * c_out, c_in, cond_dim, k, g, s, a),
+                ConditionalResidualBlock1D(c_in, c_in, cond_dim, k, g, s, a),
                 nn.ConvTranspose1d(c_in, c_in, 4, 2, 1),
             ]))
         start = cfg.down_dims[0]
-        self.final = nn.Sequential(Conv1dBlock(start, start, k, g), nn.Conv1d(start, action_dim, 1))
+        self.final = nn.Sequential(Conv1dBlock(start, start, k, g, a), nn.Conv1d(start, action_dim, 1))
 
     def encode(self, obs: torch.Tensor, t_idx: torch.Tensor) -> torch.Tensor:
         """(B, 34, 509) normalised masked history, (B,) step -> (B, F) observation feature."""
