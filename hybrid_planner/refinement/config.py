@@ -100,6 +100,9 @@ class RefineConfig:
         reset_rho: OSQP: reset rho to its initial value before every solve within a call (the
             first solve of every call always starts from the initial rho, so calls do not depend
             on earlier calls).
+        fallback_cold_start: when the SCP from the proposal ends uncertified (and not infeasible),
+            run it once more from the minimum-jerk joint path between the current state and the
+            proposal's end (same cost: still near the proposal), and keep the better result.
         stop_when_certified: stop at the first certified iterate (the refinement is a safety
             filter; set False to keep optimising the cost until the SCP converges).
         step_tol_rad: the SCP has converged when no joint moves more than this.
@@ -140,6 +143,7 @@ class RefineConfig:
     polish: bool = True
     reset_rho: bool = True
     stop_when_certified: bool = True
+    fallback_cold_start: bool = True
     step_tol_rad: float = 1e-5
 
     def __post_init__(self):
@@ -182,7 +186,7 @@ class RefineConfig:
             raise OutOfRangeError("limits.q_min/q_max", f"must lie within outer_limits ({O.name})")
         check_range("limit_safety", self.limit_safety, 0.0, 0.5)
         check_range("dt", self.dt, 0.0, 10.0, lo_open=True)
-        for f in ("rest_start", "rest_end", "polish", "reset_rho", "stop_when_certified"):
+        for f in ("rest_start", "rest_end", "polish", "reset_rho", "stop_when_certified", "fallback_cold_start"):
             _bool(f, getattr(self, f))
         check_range("target_tol_pos_m", self.target_tol_pos_m, 0.0, 1.0, lo_open=True)
         check_range("target_tol_ang_rad", self.target_tol_ang_rad, 0.0, math.pi, lo_open=True)

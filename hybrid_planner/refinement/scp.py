@@ -32,6 +32,7 @@ from ..spheres import SphereModel, load_sphere_model
 from .certificate import Certificate, certify_trajectory
 from .config import RefineConfig, RefineResult
 from .geometry import PathEvaluation, SphereGeometry
+from .crafted import min_jerk
 from .qp import Linearization, QPStructure, RefinementQP, candidate_key, linearize
 
 __all__ = ["Refiner", "refine", "certify", "build_refinement_qp", "get_refiner"]
@@ -229,6 +230,61 @@ class Refiner:
                                 t_start, [], [], True, n_fixed, [])
 
         consts = st.call_constants(prop, qe)
+        ctx = dict(st=st, ws=ws, consts=consts, prop=prop, qe=qe, obs=obs, tp=tp, gq=gq, tp_cert=tp_cert, mode=mode,
+                   n_fixed=n_fixed, t_start=t_start)
+        run = self._scp(ctx, x0, ev0, cert0, cfg.max_iterations)
+        best, log, solve_times, statuses, failure, out_of_time, n_iter = run
+        fallback_note = ""
+        budget_left = cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
+        if (cfg.fallback_cold_start and not best[1].certified and failure is None and budget_left
+                and n_fixed < T - 1):
+            # SCP is local: start once more from the joint-space interpolation to the proposal's end
+            end = gq if gq is not None else prop[-1]
+            x1 = np.vstack([qe, min_jerk(qe[-1], end, T - n_fixed + 1)[1:]])
+        else:
+            x1 = None
+        if x1 is not None and np.max(np.abs(x1 - x0)) > 1e-6:
+            ev1 = self._evaluate(x1, obs, n_fixed)
+            cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1)
+            b2, log2, st2, qs2, f2, oot2, n2 = self._scp(ctx, x1, ev1, cert1, cfg.max_iterations)
+            log += [{**e, "fallback": True} for e in log2]
+            solve_times += st2
+            statuses += qs2
+            n_iter += n2
+            out_of_time = out_of_time or oot2
+            if self._better(b2[1], b2[2], best):
+                best = b2
+                fallback_note = " (from the cold-start fallback: minimum-jerk path to the proposal's end)"
+        q_best, cert_best, _ = best
+        if not cert_best.certified:  # report failures at full sampling resolution
+            cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
+        if failure is not None and not cert_best.certified:
+            status, message = failure
+            if status == "infeasible" and not cert0.limit_report.within and n_fixed > 1:
+                message += "; the executed prefix may already move too fast to stop within the limits"
+        elif cert_best.certified:
+            status, message = "certified", f"certified after {n_iter} QP solves" + fallback_note
+        else:
+            status = ("uncertified_collision" if not cert_best.collision_free else
+                      "uncertified_limits" if not cert_best.within_limits else "uncertified_target")
+            message = "; ".join(cert_best.reasons) + f" (best of {n_iter} QP solves{fallback_note})"
+            now = ev0.sample_lb[ev0.time <= n_fixed - 1 + 1e-12]
+            if now.size and now.min() < cfg.margin_m:
+                message += (f"; the current state (step {n_fixed - 1}) is already {now.min():.4f} m from the obstacles, "
+                            f"inside the margin, so no plan from it can be certified")
+            if q_best is x0:
+                message += "; no QP solve improved on the proposal, which is returned"
+            if out_of_time:
+                message += f"; stopped by max_time_s={cfg.max_time_s}"
+        return self._result(q_best, cert_best, status, message, n_iter, t_start, solve_times, statuses,
+                            cert0.certified, n_fixed, log)
+
+    def _scp(self, ctx: dict, x0, ev0, cert0, max_iterations: int):
+        """One SCP run from ``x0``; returns (best, log, solve_times, statuses, failure, out_of_time, n_iter)."""
+        cfg = self.config
+        st, ws, consts, prop, qe, obs = ctx["st"], ctx["ws"], ctx["consts"], ctx["prop"], ctx["qe"], ctx["obs"]
+        tp, gq, tp_cert, mode, n_fixed, t_start = (ctx["tp"], ctx["gq"], ctx["tp_cert"], ctx["mode"], ctx["n_fixed"],
+                                                   ctx["t_start"])
         restore = not st.linear_feasible(consts, x0, gq)
         xk, evk, certk = x0, ev0, cert0
         merit_k = self._merit(st, xk, prop, evk, tp, mode)
@@ -240,7 +296,7 @@ class Refiner:
         failure = None
         out_of_time = False
         n_iter = 0
-        for it in range(cfg.max_iterations):
+        for it in range(max_iterations):
             box = np.inf if restore else trust
             lin = linearize(self.geometry, evk, n_fixed, st.K, cfg, xk, tp, mode, obs, extra=ev_rejected)
             Ax, l, u = st.values(consts, xk, box, lin, gq)
@@ -312,29 +368,7 @@ class Refiner:
             if cfg.max_time_s is not None and time.perf_counter() - t_start > cfg.max_time_s:
                 out_of_time = True
                 break
-        q_best, cert_best, _ = best
-        if not cert_best.certified:  # report failures at full sampling resolution
-            cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
-        if failure is not None and not cert_best.certified:
-            status, message = failure
-            if status == "infeasible" and not cert0.limit_report.within and n_fixed > 1:
-                message += "; the executed prefix may already move too fast to stop within the limits"
-        elif cert_best.certified:
-            status, message = "certified", f"certified after {n_iter} QP solves"
-        else:
-            status = ("uncertified_collision" if not cert_best.collision_free else
-                      "uncertified_limits" if not cert_best.within_limits else "uncertified_target")
-            message = "; ".join(cert_best.reasons) + f" (best of {n_iter} QP solves)"
-            now = ev0.sample_lb[ev0.time <= n_fixed - 1 + 1e-12]
-            if now.size and now.min() < cfg.margin_m:
-                message += (f"; the current state (step {n_fixed - 1}) is already {now.min():.4f} m from the obstacles, "
-                            f"inside the margin, so no plan from it can be certified")
-            if q_best is x0:
-                message += "; no QP solve improved on the proposal, which is returned"
-            if out_of_time:
-                message += f"; stopped by max_time_s={cfg.max_time_s}"
-        return self._result(q_best, cert_best, status, message, n_iter, t_start, solve_times, statuses,
-                            cert0.certified, n_fixed, log)
+        return best, log, solve_times, statuses, failure, out_of_time, n_iter
 
     @staticmethod
     def _better(cert: Certificate, merit: float, best) -> bool:
