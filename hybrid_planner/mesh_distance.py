@@ -201,8 +201,7 @@ class MeshDistanceChecker:
     # ------------------------------------------------------------------ poses
     def _poses_a(self, q) -> np.ndarray:
         """(T, L, 4, 4) world transforms of the actuated robot's links."""
-        return np.atleast_3d(self.robot.frame_transforms(np.atleast_2d(q), list(self.links_a.names),
-                                                         check_limits=self.check_limits))
+        return self.robot.frame_transforms(np.atleast_2d(q), list(self.links_a.names), check_limits=self.check_limits)
 
     def _poses_b(self, q) -> np.ndarray:
         """(T, L, 4, 4) placed transforms of the second robot's (possibly reflected) link shapes."""

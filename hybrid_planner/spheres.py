@@ -247,8 +247,9 @@ def _geometry_mesh(geom_obj):
         m.apply_scale(scale) if np.allclose(scale, scale[0]) else m.apply_transform(np.diag([*scale, 1.0]))
         return m
     if isinstance(g, coal.BVHModelBase):  # already scaled by Pinocchio's loader
-        V = np.array([g.vertex(i) for i in range(g.num_vertices)])
-        F = np.array([[t[0], t[1], t[2]] for t in g.tri_indices()]) if callable(getattr(g, "tri_indices", None)) else None
+        V = np.array([g.vertex(i) for i in range(g.num_vertices)], dtype=float)
+        tris = (g.tri_indices(i) for i in range(g.num_tris))
+        F = np.array([[t[0], t[1], t[2]] for t in tris], dtype=np.int64)
         return trimesh.Trimesh(V, F, process=True)
     raise InputError("collision_model", f"geometry {geom_obj.name!r} of type {type(g).__name__} is not supported")
 
@@ -753,6 +754,8 @@ def _chain_description(model) -> tuple | None:
 
 
 def _plan(robot: RobotModel, spheres: SphereModel) -> _Plan:
+    if not isinstance(spheres, SphereModel):
+        raise InputError("spheres", f"expected a SphereModel, got {type(spheres).__name__}")
     per_robot = _PLANS.setdefault(robot, {})
     plan = per_robot.get(spheres)
     if plan is not None:

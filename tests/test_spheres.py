@@ -344,6 +344,8 @@ def test_kinematics_bad_input(robot, spheres):
         sphere_positions(robot, other, HOME_Q)
     with pytest.raises(UnknownNameError):
         sphere_positions(robot, spheres, HOME_Q, backend="cuda")
+    with pytest.raises(InputError):
+        sphere_positions(robot, spheres.to_dict(), HOME_Q)
 
 
 def test_fit_bad_input(small_robot):
