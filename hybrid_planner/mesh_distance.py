@@ -203,6 +203,21 @@ class MeshDistanceChecker:
         """(T, L, 4, 4) world transforms of the actuated robot's links."""
         return self.robot.frame_transforms(np.atleast_2d(q), list(self.links_a.names), check_limits=self.check_limits)
 
+    @property
+    def reflected(self) -> bool:
+        """True when the placement is a reflection (the ghost's link shapes are mirrored copies)."""
+        return bool(self.second is not None and self._reflect)
+
+    def ghost_link_transforms(self, q_b) -> np.ndarray:
+        """Proper rigid world transforms (T, L, 4, 4) of the second robot's link shapes.
+
+        ``q_b``: (7,) or (T, 7) rad, its recorded joints. The shapes are the link meshes,
+        reflected by ``S = diag(-1, 1, 1)`` when :attr:`reflected`; each transform has a
+        rotation block of determinant +1. Link order: ``self.links_b.names``.
+        """
+        qb = self.second.check_q(q_b, "q_b", check_limits=self.check_limits) if self.second is not None else None
+        return self._poses_b(qb)
+
     def _poses_b(self, q) -> np.ndarray:
         """(T, L, 4, 4) placed transforms of the second robot's (possibly reflected) link shapes."""
         if self.second is None:

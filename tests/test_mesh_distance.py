@@ -176,6 +176,26 @@ def test_placement_against_manual_mapping(panda, placement):
     assert got == pytest.approx(_manual_ghost_distance(panda, q_a, q_b, placement), abs=1e-6)
 
 
+@pytest.mark.parametrize("placement", ["mirror_x", "rotate_180"])
+def test_ghost_transforms_are_rigid_and_map_vertices(panda, placement):
+    """coal gets proper rotations; transform x (reflected) vertices == apply_placement(world vertices)."""
+    checker = MeshDistanceChecker(panda, placement=placement)
+    assert checker.reflected == (placement == "mirror_x")
+    q = random_q(panda, 3, seed=8)
+    T = checker.ghost_link_transforms(q)
+    assert T.shape == (3, len(checker.links_b.names), 4, 4)
+    np.testing.assert_allclose(np.linalg.det(T[..., :3, :3]), 1.0, atol=1e-12)
+    meshes = link_collision_meshes(panda)
+    S = np.diag([-1.0, 1.0, 1.0]) if checker.reflected else np.eye(3)
+    for k, link in enumerate(checker.links_b.names):
+        V = np.asarray(meshes[link].vertices)
+        placed = np.einsum("tij,vj->tvi", T[:, k, :3, :3], V @ S.T) + T[:, k, None, :3, 3]
+        by_hand = panda.points_world(q, link, V)
+        by_hand = np.stack([1.0 - by_hand[..., 0], by_hand[..., 1] if placement == "mirror_x" else -by_hand[..., 1],
+                            by_hand[..., 2]], axis=-1)
+        np.testing.assert_allclose(placed, by_hand, atol=1e-12)
+
+
 def test_mirror_symmetry(mirror, panda):
     """The placements are involutive isometries: d(q_a, q_b) = d(q_b, q_a)."""
     for q_a, q_b in random_q(panda, 6, seed=5).reshape(3, 2, 7):
