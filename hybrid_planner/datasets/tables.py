@@ -154,6 +154,7 @@ def export(ds, path: str | os.PathLike, fmt: str, episodes=None) -> Path:
             except ImportError:
                 raise OptionalDependencyError("pyarrow", "data") from None
             df.to_parquet(tmp, index=False)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
