@@ -44,6 +44,9 @@ class EvalEpisode:
         pick_area, place_area: (4,) (x_min, x_max, y_min, y_max) m.
         ghost_episode, ghost_offset: the ghost recording and its delay in steps.
         source: ``"dataset"`` or ``"synthetic"``.
+        sphere_model: the :class:`~hybrid_planner.spheres.SphereModel` the episode's spheres come from
+            (a dataset's own, recorded in its metadata; None: the shipped ``load_sphere_model("panda")``).
+            The executor's observations and the sphere-collision metric use it for both robots.
     """
 
     episode_id: int
@@ -59,6 +62,7 @@ class EvalEpisode:
     ghost_episode: int = -1
     ghost_offset: int = 0
     source: str = "dataset"
+    sphere_model: object = None
 
     def __post_init__(self):
         object.__setattr__(self, "q_start", as_array("q_start", self.q_start, (N_JOINTS,)).copy())
@@ -134,6 +138,7 @@ def episodes_from_dataset(dataset=None, *, split: str = "eval", indices=None, li
     if limit is not None:
         eps = eps[:check_positive_int("limit", limit)]
     ghost = dataset.ghost_source
+    sm = getattr(dataset, "sphere_model", None)
     ghost_q_all = ghost.arrays["q"].astype(np.float64).reshape(ghost.episodes, -1, N_JOINTS)
     q_all = dataset.arrays["q"].astype(np.float64)
     T = q_all.shape[2]
@@ -141,13 +146,14 @@ def episodes_from_dataset(dataset=None, *, split: str = "eval", indices=None, li
     for ep in eps:
         ep = int(ep)
         gep, off = int(dataset.arrays["ghost_episode"][ep]), int(dataset.arrays["ghost_offset"][ep])
-        shown, spheres = place_ghost(ghost_q_all[gep], off, cfg.ghost_placement, cfg.ghost_x_offset)
+        shown, spheres = place_ghost(ghost_q_all[gep], off, cfg.ghost_placement, cfg.ghost_x_offset,
+                                     sphere_model=sm)
         out.append(EvalEpisode(
             episode_id=ep, q_start=q_all[ep, 0, 0], targets=dataset.arrays["targets"][ep],
             ghost_q=shown.reshape(3, T, N_JOINTS), ghost_spheres=spheres.reshape((3, T) + spheres.shape[1:]),
             placement=cfg.ghost_placement, x_offset=cfg.ghost_x_offset, reference_q=q_all[ep],
             pick_area=dataset.arrays["pick_area"][ep], place_area=dataset.arrays["place_area"][ep],
-            ghost_episode=gep, ghost_offset=off, source="dataset"))
+            ghost_episode=gep, ghost_offset=off, source="dataset", sphere_model=sm))
     return out
 
 

@@ -228,6 +228,7 @@ class Executor:
         t_start = time.perf_counter()
         sim = self.sim
         q_now = sim.reset(episode.q_start)
+        sm = episode.sphere_model or self.spheres
         phases = []
         for ph in range(3):
             if hasattr(planner, "begin_phase"):
@@ -241,7 +242,7 @@ class Executor:
             ee = np.empty((T, 7))
             panda = np.empty((T,) + ghost.shape[1:])
             ee[0] = self.robot.ee_pose(q[0], check_limits=False)
-            panda[0] = sphere_positions(self.robot, self.spheres, q[0], check_limits=False)
+            panda[0] = sphere_positions(self.robot, sm, q[0], check_limits=False)
             plans: list[PlanCall] = []
             old = None
             t = 0
@@ -266,7 +267,7 @@ class Executor:
                     q[s] = sim.step(cmd)
                     qd[s] = sim.joint_velocities()
                     ee[s] = self.robot.ee_pose(q[s], check_limits=False)
-                    panda[s] = sphere_positions(self.robot, self.spheres, q[s], check_limits=False)
+                    panda[s] = sphere_positions(self.robot, sm, q[s], check_limits=False)
                 old = call.q
                 t += n_exec
             q_now = q[T - 1]

@@ -223,15 +223,15 @@ class EpisodeMetrics:
 def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_checker=None) -> EpisodeMetrics:
     """All metrics of an executed :class:`~hybrid_planner.evaluation.executor.EpisodeRecord`,
     from its measured joints. ``mesh_checker`` (built for the episode's placement) enables the
-    exact-mesh check."""
+    exact-mesh check. Spheres: ``sphere_model``, else the episode's, else the shipped model."""
     from ..robot import load_panda
     from ..spheres import load_sphere_model, sphere_positions
     from .config import EvalConfig
 
     cfg = config or EvalConfig()
     robot = robot or load_panda()
-    sphere_model = sphere_model or load_sphere_model("panda")
     ep = record.episode
+    sphere_model = sphere_model or ep.sphere_model or load_sphere_model("panda")
     Q = record.q  # (3, T, 7)
     if Q.shape[0] != 3:
         raise ShapeError("record", f"expected 3 phases, got {Q.shape[0]}")

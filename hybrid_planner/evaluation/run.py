@@ -77,6 +77,19 @@ def episodes_fingerprint(episodes) -> str:
     return h.hexdigest()[:12]
 
 
+def _sphere_sha(episodes) -> str:
+    """sha256 of the sphere model the episodes use (the shipped one where they carry none)."""
+    import hashlib
+
+    from ..spheres import load_sphere_model
+
+    shas = set()
+    for ep in episodes:
+        sm = ep.sphere_model or load_sphere_model("panda")
+        shas.add(hashlib.sha256(json.dumps(sm.to_dict(), sort_keys=True, default=str).encode()).hexdigest()[:16])
+    return ",".join(sorted(shas))
+
+
 def planner_fingerprint(planner) -> str:
     """Short hash identifying a planner's behaviour: its ``fingerprint`` attribute or method if it has
     one, else its type, its config and its policy's checkpoint metadata (when found)."""
@@ -185,6 +198,7 @@ def _meta(result: RunResult, npz_name: str) -> dict:
         "phases": ["pick", "place", "retract"],
         "source": result.source,
         "episodes_fingerprint": result.extra.get("episodes_fingerprint"),
+        "sphere_model_sha256": result.extra.get("sphere_model_sha256"),
         "planner_fingerprint": result.extra.get("planner_fingerprint"),
         "episode_ids": [int(v) for v in result.arrays["episode_ids"]],
         "episodes": result.episodes,
@@ -265,7 +279,8 @@ def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConf
     refine = bool(refine if refine is not None else getattr(planner, "refine", False))
     forecast = forecast if forecast is not None else getattr(planner, "forecast", None)
     ids = [int(ep.episode_id) for ep in episodes]
-    keys = {"episodes_fingerprint": episodes_fingerprint(episodes), "planner_fingerprint": planner_fingerprint(planner)}
+    keys = {"episodes_fingerprint": episodes_fingerprint(episodes), "planner_fingerprint": planner_fingerprint(planner),
+            "sphere_model_sha256": _sphere_sha(episodes)}
     if out_dir is not None and resume:
         js = Path(out_dir) / f"{safe_name(name)}.json"
         if js.is_file():
