@@ -952,6 +952,7 @@ def main_fit(argv: Sequence[str] | None = None) -> SphereModel:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--surface-samples", type=int, default=FitConfig.surface_samples)
     ap.add_argument("--restarts", type=int, default=FitConfig.restarts)
+    ap.add_argument("--objective", choices=("outside_volume", "sum_r3"), default=FitConfig.objective)
     args = ap.parse_args(argv)
     if args.urdf is None:
         from .robot import load_panda
@@ -965,7 +966,7 @@ def main_fit(argv: Sequence[str] | None = None) -> SphereModel:
         counts = _parse_counts(args.counts) if args.counts else {k: 4 for k in link_collision_meshes(robot)}
         name = args.name or os.path.splitext(os.path.basename(args.urdf))[0]
     model = fit_spheres(robot, counts, seed=args.seed, surface_samples=args.surface_samples,
-                        restarts=args.restarts, name=name)
+                        restarts=args.restarts, objective=args.objective, name=name)
     model.save_json(args.out)
     print(report_table(model.metadata["report"]))
     print(f"wrote {model.n_spheres} spheres to {args.out}")

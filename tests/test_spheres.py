@@ -276,6 +276,19 @@ def test_fit_is_deterministic(small_robot):
     np.testing.assert_array_equal(a.radii, b.radii)
 
 
+def test_main_fit_cli(small_robot, tmp_path, capsys):
+    from hybrid_planner.spheres import main_fit
+
+    out = tmp_path / "tiny.json"
+    model = main_fit(["--urdf", small_robot.urdf_path, "--counts", "arm=3,tip=1", "--out", str(out),
+                      "--objective", "sum_r3", "--restarts", "1", "--surface-samples", "500"])
+    assert SphereModel.load_json(out) == model
+    assert model.counts() == {"arm": 3, "tip": 1}
+    assert "| arm | 3 |" in capsys.readouterr().out
+    with pytest.raises(InputError):
+        main_fit(["--urdf", small_robot.urdf_path, "--counts", "arm:3", "--out", str(out)])
+
+
 def test_winding_numbers(meshes):
     mesh = meshes["panda_link1"]
     inside = np.asarray(mesh.vertices).mean(axis=0)
