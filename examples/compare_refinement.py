@@ -278,7 +278,8 @@ def main(argv=None) -> int:
     for c in configurations(args.models, args.forecasts, full=args.full):
         label = _label(c)
         try:
-            planner = make_planner(c["model"], refine=c["refine"], forecast=c["forecast"], seed=args.seed)
+            planner = make_planner(c["model"], refine=c["refine"], forecast=c["forecast"], seed=args.seed,
+                                   sphere_model=episodes[0].sphere_model)
         except Unavailable as exc:
             print(f"  {label}: not available: {exc}", flush=True)
             rows.append({**c, "name": label, "available": False, "reason": str(exc), **{k: None for k in NULL_METRICS}})

@@ -76,12 +76,13 @@ def run(args: argparse.Namespace) -> int:
         set_torch_threads(args.threads)
     refine = bool(args.refine)
     forecast = args.forecast if refine else None
+    episodes, source = load_eval_episodes(args.episodes, seed=args.seed, config=cfg, prefer=args.source)
     try:
-        planner = make_planner(args.model, refine=refine, forecast=forecast, seed=args.seed)
+        planner = make_planner(args.model, refine=refine, forecast=forecast, seed=args.seed,
+                               sphere_model=episodes[0].sphere_model)
     except Unavailable as exc:
         print(f"hybrid-planner eval: {args.model}: not available: {exc}", file=sys.stderr)
         return 3
-    episodes, source = load_eval_episodes(args.episodes, seed=args.seed, config=cfg, prefer=args.source)
     if args.model == "expert" and any(ep.reference_q is None for ep in episodes):
         print("hybrid-planner eval: the episodes carry no expert trajectories", file=sys.stderr)
         return 2

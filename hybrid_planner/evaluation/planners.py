@@ -118,7 +118,8 @@ def set_torch_threads(n: int | None) -> None:
     torch.set_num_threads(int(n))
 
 
-def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed=0, refine_config=None):
+def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed=0, refine_config=None,
+                 sphere_model=None):
     """The planner of one configuration.
 
     Args:
@@ -127,6 +128,9 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
         forecast: one of :data:`FORECASTS` when refining.
         seed: the policy's sampling seed.
         refine_config: a :class:`~hybrid_planner.refine.RefineConfig` (default: the Planner's).
+        sphere_model: the :class:`~hybrid_planner.spheres.SphereModel` the Planner refines and
+            certifies the arm with (default the shipped one); the evaluation passes the episodes'
+            model, so that planner, observations and the sphere metric agree.
 
     Raises:
         Unavailable: the configuration cannot run here, with the reason (e.g. no shipped checkpoint).
@@ -161,5 +165,6 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
         except FileNotFoundError:  # CheckpointNotShippedError: the name is valid, no checkpoint is shipped
             raise Unavailable("no shipped checkpoint") from None
     planner = planner_mod.Planner(policy=policy, refine=refine_config if (refine and refine_config is not None)
-                                  else bool(refine), forecast=forecast or "static", seed=int(seed))
+                                  else bool(refine), forecast=forecast or "static", seed=int(seed),
+                                  spheres=sphere_model)
     return PlannerAdapter(planner, name=model, refine=refine, forecast=forecast if refine else None)
