@@ -9,10 +9,10 @@ checkpoint always carries the config it was trained with (:meth:`PolicyConfig.to
 Presets (:func:`preset`):
 
 ``cpu-small``
-    A few MB of weights; a compact, mask-aware per-row observation encoder in front of the
-    network; sized so that one 10-step DDIM sample of the transformer at batch 1 takes well
-    under 25 ms on 2 CPU cores (``benchmarks/bench_policy.py``) and an epoch trains in
-    tens of seconds.
+    A few MB of weights (transformer 0.38 M, U-Net 2.0 M parameters); a compact, mask-aware
+    per-row observation encoder in front of the network; sized so that one 10-step DDIM sample
+    of the transformer at batch 1 costs ~20 ms of CPU (``benchmarks/bench_policy.py``) and an
+    epoch (160 steps of 256) takes ~2-4 minutes on one shared core (docs/policies.md).
 ``thesis``
     The thesis's sizes for a GPU: the transformer of Chi et al. with 12 layers, 12 heads and
     768 features (~119 M parameters) and a 3-level FiLM U-Net conditioned on the flattened
