@@ -149,13 +149,14 @@ def test_loss_falls_tenfold_when_overfitting_a_tiny_set(phases):
 
     one = phases[0].subset([0])
     torch.manual_seed(0)
-    cfg = tiny("joint-unet")
+    cfg = tiny("joint-transformer")
     model = DiffusionModel(cfg, *fit_normalizers(one, "joint"))
     rows, act = _tensors(one, model, "cpu")
     b = PhaseBatcher(rows, act, 34)
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.0)
     gen = torch.Generator().manual_seed(0)
-    fixed = b.batch(torch.zeros(34, dtype=torch.long), torch.arange(34))
+    steps = torch.arange(136) % 34
+    fixed = b.batch(torch.zeros(136, dtype=torch.long), steps)
 
     def eval_loss():
         model.eval()
@@ -164,8 +165,8 @@ def test_loss_falls_tenfold_when_overfitting_a_tiny_set(phases):
 
     first = eval_loss()
     model.train()
-    for step in range(400):
-        loss = model.loss(*fixed, gen)
+    for step in range(300):
+        loss = model.loss(*b.batch(torch.zeros(68, dtype=torch.long), steps[:68]), gen)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -246,3 +247,19 @@ def test_golden_outputs_of_the_shipped_default():
     pol = load_policy("joint-transformer")
     out = pol.sample_actions(np.asarray(g["history"]), n=2, generator=torch.Generator().manual_seed(g["seed"]))
     np.testing.assert_allclose(out, np.asarray(g["actions"]), atol=1e-4)
+
+
+def test_train_and_policy_eval_commands(tmp_path, capsys):
+    from hybrid_planner.cli import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--model", "joint-transformer", "--synthetic", "8", "--epochs", "1", "--batch-size", "128",
+                 "--eval-phases", "2", "--threads", "1", "--no-progress", "--out", str(out)]) == 0
+    assert (out / "model.safetensors").is_file() and (out / "config.json").is_file()
+    assert main(["policy-eval", "--path", str(out), "--synthetic", "8", "--max-phases", "1", "--n", "1",
+                 "--steps", "0", "--threads", "1", "--json", str(tmp_path / "m.json")]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())[0]
+    assert m["model"] == "joint-transformer" and m["overall"]["proposals"] == 1
+    assert 0.0 <= m["overall"]["ghost_hit_fraction"] <= 1.0
+    with pytest.raises(SystemExit):
+        main(["train", "--model", "joint-lstm"])
