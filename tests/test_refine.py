@@ -276,3 +276,22 @@ def test_inspected_qp_solves_the_same_with_any_backend(problems):
     np.testing.assert_array_equal(sols["piqp"][0], prob.proposal[0])
     # the trust box holds
     assert np.max(np.abs(sols["piqp"] - rq.iterate)) <= rq.trust_region_rad + 1e-6
+
+
+def test_blocked_end_is_repaired_with_collision_aware_ik():
+    """An obstacle on the elbow of the proposal's final configuration: the pose target is reachable on
+    another IK branch, which only the terminal IK finds (local SCP alone cannot switch branches)."""
+    prob = crafted_problem(0)
+    P = sphere_positions(ROBOT, SPHERES, prob.proposal[-1])
+    c = P[SPHERES.indices_of("panda_link4"), :3].mean(axis=0)
+    obs = np.broadcast_to(np.r_[c, 0.03], (34, 1, 4)).copy()
+    assert certify(prob.proposal, obs, target_pose=prob.target_pose).min_clearance_m < 0
+    local = refine(prob.proposal, obs, target_pose=prob.target_pose,
+                   config=RefineConfig(terminal_ik=False, fallback_cold_start=False))
+    assert not local.certified
+    res = refine(prob.proposal, obs, target_pose=prob.target_pose)
+    assert res.certified, res.message
+    assert "IK goal" in res.message
+    dense, steps = dense_clearance(res.q, obs, 0)
+    assert steps >= RefineConfig().margin_m - 1e-9 and dense > 0
+    assert check_limits(res.q, rest_start=True, rest_end=True).within

@@ -100,6 +100,10 @@ class RefineConfig:
         reset_rho: OSQP: reset rho to its initial value before every solve within a call (the
             first solve of every call always starts from the initial rho, so calls do not depend
             on earlier calls).
+        terminal_ik: in pose mode, when the proposal's last configuration is closer than the QP margin
+            to the obstacles at the last step, solve collision-aware IK for the target (seeded at that
+            configuration) and bend the proposal smoothly towards it before the SCP starts (the pose
+            target otherwise pins the end to a blocked IK branch).
         fallback_cold_start: when the SCP from the proposal ends uncertified (and not infeasible),
             run it once more from the minimum-jerk joint path between the current state and the
             proposal's end (same cost: still near the proposal), and keep the better result.
@@ -143,6 +147,7 @@ class RefineConfig:
     polish: bool = True
     reset_rho: bool = True
     stop_when_certified: bool = True
+    terminal_ik: bool = True
     fallback_cold_start: bool = True
     step_tol_rad: float = 1e-5
 
@@ -186,7 +191,8 @@ class RefineConfig:
             raise OutOfRangeError("limits.q_min/q_max", f"must lie within outer_limits ({O.name})")
         check_range("limit_safety", self.limit_safety, 0.0, 0.5)
         check_range("dt", self.dt, 0.0, 10.0, lo_open=True)
-        for f in ("rest_start", "rest_end", "polish", "reset_rho", "stop_when_certified", "fallback_cold_start"):
+        for f in ("rest_start", "rest_end", "polish", "reset_rho", "stop_when_certified", "fallback_cold_start",
+                  "terminal_ik"):
             _bool(f, getattr(self, f))
         check_range("target_tol_pos_m", self.target_tol_pos_m, 0.0, 1.0, lo_open=True)
         check_range("target_tol_ang_rad", self.target_tol_ang_rad, 0.0, math.pi, lo_open=True)

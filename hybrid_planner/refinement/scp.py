@@ -166,6 +166,20 @@ class Refiner:
             merit += cfg.w_target_slack * float(np.abs(r).sum())
         return merit
 
+    def _terminal_goal(self, q_end: np.ndarray, target_pose: np.ndarray, obstacles_last: np.ndarray):
+        """A joint goal for ``target_pose`` clear of ``obstacles_last`` (seeded at ``q_end``), or None."""
+        from ..ik import IKConfig, solve_ik
+
+        cfg = self.config
+        if obstacles_last.shape[0] == 0:
+            return None
+        ik = solve_ik(target_pose, seed_q=np.clip(q_end, self.robot.limits.q_min, self.robot.limits.q_max),
+                      robot=self.robot, sphere_model=self.spheres, obstacle_spheres=obstacles_last, seed=0,
+                      config=IKConfig(collision_margin=cfg.margin_m + cfg.plan_margin_extra_m, max_restarts=20,
+                                      tolerance_pos=min(1e-4, cfg.target_tol_pos_m),
+                                      tolerance_ang=min(1e-3, cfg.target_tol_ang_rad)))
+        return ik.q if ik.success else None
+
     def _model_at(self, st: QPStructure, q, x_prop, lin: Linearization, mode) -> float:
         """The QP's merit model at its own linearisation point (slacks at their least feasible values)."""
         cfg = self.config
@@ -232,18 +246,44 @@ class Refiner:
         consts = st.call_constants(prop, qe)
         ctx = dict(st=st, ws=ws, consts=consts, prop=prop, qe=qe, obs=obs, tp=tp, gq=gq, tp_cert=tp_cert, mode=mode,
                    n_fixed=n_fixed, t_start=t_start)
-        run = self._scp(ctx, x0, ev0, cert0, cfg.max_iterations)
+        # A proposal whose last configuration is blocked at the last step (a forecast, or the true
+        # ghost, standing where the arm must end) cannot be repaired locally: the pose target pins the
+        # end to one IK branch. Then a collision-aware IK goal for the target is sought and the proposal
+        # is bent smoothly towards it before the SCP starts.
+        start_note, new_goal = "", None
+        x_start, ev_start, cert_start = x0, ev0, cert0
+        if tp is not None and gq is None and cfg.terminal_ik:
+            end_clear = ev0.sample_lb[ev0.time >= T - 1 - 1e-9]
+            if end_clear.size and end_clear.min() < cfg.margin_m + cfg.plan_margin_extra_m:
+                new_goal = self._terminal_goal(x0[-1], tp, obs[-1])
+                if new_goal is not None:
+                    w = min_jerk(np.zeros(N_JOINTS), np.ones(N_JOINTS), T - n_fixed + 1)[1:]
+                    x_start = x0.copy()
+                    x_start[n_fixed:] += w * (new_goal - x0[-1])
+                    x_start = np.clip(x_start, self.robot.limits.q_min, self.robot.limits.q_max)
+                    x_start[:n_fixed] = qe
+                    ev_start = self._evaluate(x_start, obs, n_fixed)
+                    cert_start, _ = certify_trajectory(self.geometry, x_start, obs, n_fixed, tp_cert, cfg, ev_start)
+                    start_note = (" (the proposal's end was blocked at the last step: bent towards a collision-aware "
+                                  "IK goal)")
+                    # the bent proposal is the reference the cost stays near: the original end is unusable
+                    ctx["prop"] = x_start
+                    ctx["consts"] = st.call_constants(x_start, qe)
+        run = self._scp(ctx, x_start, ev_start, cert_start, cfg.max_iterations)
         best, log, solve_times, statuses, failure, out_of_time, n_iter = run
-        fallback_note = ""
+        m0 = self._merit(st, x0, ctx["prop"], ev0, tp, mode)
+        if self._better(cert0, m0, best):
+            best = (x0, cert0, m0)
+        fallback_note = start_note
         budget_left = cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
         if (cfg.fallback_cold_start and not best[1].certified and failure is None and budget_left
                 and n_fixed < T - 1):
             # SCP is local: start once more from the joint-space interpolation to the proposal's end
-            end = gq if gq is not None else prop[-1]
+            end = gq if gq is not None else (new_goal if new_goal is not None else prop[-1])
             x1 = np.vstack([qe, min_jerk(qe[-1], end, T - n_fixed + 1)[1:]])
         else:
             x1 = None
-        if x1 is not None and np.max(np.abs(x1 - x0)) > 1e-6:
+        if x1 is not None and np.max(np.abs(x1 - x_start)) > 1e-6:
             ev1 = self._evaluate(x1, obs, n_fixed)
             cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1)
             b2, log2, st2, qs2, f2, oot2, n2 = self._scp(ctx, x1, ev1, cert1, cfg.max_iterations)
@@ -254,7 +294,8 @@ class Refiner:
             out_of_time = out_of_time or oot2
             if self._better(b2[1], b2[2], best):
                 best = b2
-                fallback_note = " (from the cold-start fallback: minimum-jerk path to the proposal's end)"
+                fallback_note = (" (from the cold-start fallback: minimum-jerk path to the "
+                                 + ("collision-aware IK goal)" if new_goal is not None and gq is None else "proposal's end)"))
         q_best, cert_best, _ = best
         if not cert_best.certified:  # report failures at full sampling resolution
             cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
@@ -296,6 +337,9 @@ class Refiner:
         failure = None
         out_of_time = False
         n_iter = 0
+        goal_ok = gq is None or np.max(np.abs(x0[-1] - gq)) <= 1e-9
+        if cert0.certified and cfg.stop_when_certified and goal_ok:
+            return best, log, solve_times, statuses, failure, out_of_time, n_iter
         for it in range(max_iterations):
             box = np.inf if restore else trust
             lin = linearize(self.geometry, evk, n_fixed, st.K, cfg, xk, tp, mode, obs, extra=ev_rejected)
