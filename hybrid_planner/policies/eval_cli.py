@@ -30,8 +30,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    import json
-
     from ._deps import require_torch
     from .metrics import format_metrics, offline_metrics
 

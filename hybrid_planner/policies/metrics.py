@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from .._validate import check_positive_int
-from ..limits import DATASHEET_LIMITS, PLANNING_LIMITS, STEPS_PER_PHASE
+from ..limits import DATASHEET_LIMITS, PLANNING_LIMITS
 
 __all__ = ["offline_metrics", "format_metrics", "PHASE_NAMES"]
 

@@ -21,10 +21,8 @@ decay (diffusers' ``get_cosine_schedule_with_warmup``), gradient clipping, EMA a
 
 from __future__ import annotations
 
-import json
-import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
