@@ -86,11 +86,14 @@ def planned_limits(q: np.ndarray, n_fixed: int, limits, cfg: RefineConfig) -> Li
     phase start, and at its end), and the three reports are combined. Differences among executed steps
     only are history, not part of the plan.
     """
-    reports = {}
+    reports, cache = {}, {}
     for k in (1, 2, 3):
         start = n_fixed - k  # first (padded) row index of a difference that reaches a planned step
         pad = bool(start < 0 and cfg.rest_start)  # the padding's own all-zero differences are harmless
-        reports[k] = check_limits(q[max(start, 0):], limits, cfg.dt, rest_start=pad, rest_end=cfg.rest_end)
+        key = (max(start, 0), pad)
+        if key not in cache:  # at the phase start the three windows coincide
+            cache[key] = check_limits(q[key[0]:], limits, cfg.dt, rest_start=pad, rest_end=cfg.rest_end)
+        reports[k] = cache[key]
     v, a, j = reports[1], reports[2], reports[3]
     pos_ok = bool(np.all(q[n_fixed:] >= limits.q_min - 1e-6) and np.all(q[n_fixed:] <= limits.q_max + 1e-6))
     within = bool(pos_ok and v.violations_v == 0 and a.violations_a == 0 and j.violations_j == 0)
@@ -100,8 +103,13 @@ def planned_limits(q: np.ndarray, n_fixed: int, limits, cfg: RefineConfig) -> Li
 
 def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarray, n_fixed: int,
                        target_pose: np.ndarray | None, cfg: RefineConfig,
-                       evaluation: PathEvaluation | None = None) -> tuple[Certificate, PathEvaluation]:
-    """Certificate of ``q (T, 7)`` (validated arrays; see :func:`hybrid_planner.refine.certify`)."""
+                       evaluation: PathEvaluation | None = None, *,
+                       outer: bool = True) -> tuple[Certificate, PathEvaluation]:
+    """Certificate of ``q (T, 7)`` (validated arrays; see :func:`hybrid_planner.refine.certify`).
+
+    ``outer=False`` skips the (reported, never certified) outer-limit report: the SCP's intermediate
+    certificates do not need it (its ``outer_limit_report`` is then the planning-limit report).
+    """
     if evaluation is None:
         evaluation = geom.evaluate(q, obstacles, n_fixed, threshold=cfg.activation_distance_m,
                                    resolve_lb=cfg.path_margin_m, spacing=cfg.spacing_m,
@@ -121,7 +129,7 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
         violation += _interval_violation(evaluation, cfg)
 
     rep = planned_limits(q, n_fixed, cfg.limits, cfg)
-    outer = planned_limits(q, n_fixed, cfg.outer_limits, cfg)
+    outer = planned_limits(q, n_fixed, cfg.outer_limits, cfg) if outer else rep
     if not rep.within:
         parts = []
         for name, ratio, count in (("velocity", rep.ratio_v, rep.violations_v),

@@ -120,7 +120,7 @@ class RefineConfig:
     margin_m: float = 0.01
     plan_margin_extra_m: float = 0.005
     activation_distance_m: float = 0.08
-    pairs_per_interval: int = 6
+    pairs_per_interval: int = 4
     row_grouping: str = "link"
     sample_spacing_m: float | None = None
     min_substeps: int = 2

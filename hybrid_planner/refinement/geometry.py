@@ -72,6 +72,23 @@ def _obstacle_groups(n: int) -> np.ndarray:
     return _groups([i // _GROUP for i in range(n)], _GROUP) if n else np.zeros((0, _GROUP), dtype=int)
 
 
+def _pairwise_mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Like :func:`_pairwise` for batches (n, Na, 4) x (n, Nb, 4) via one batched matmul (fast).
+
+    ``|a - b|^2 = |a|^2 + |b|^2 - 2 a.b`` loses ~1e-16 m^2 to cancellation; 1e-9 m is subtracted so
+    the result stays a lower bound (it only culls and bounds; exact clearances come from elsewhere).
+    """
+    d2 = np.matmul(a[..., :3], b[..., :3].transpose(0, 2, 1))
+    d2 *= -2.0
+    d2 += np.einsum("nic,nic->ni", a[..., :3], a[..., :3])[:, :, None]
+    d2 += np.einsum("njc,njc->nj", b[..., :3], b[..., :3])[:, None, :]
+    np.maximum(d2, 0.0, out=d2)
+    d = np.sqrt(d2, out=d2)
+    d -= a[..., 3][:, :, None] + 1e-9
+    d -= b[..., 3][:, None, :]
+    return d
+
+
 def _pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Clearances (..., Na, Nb) between spheres ``a (..., Na, 4)`` and ``b (..., Nb, 4)`` (coordinate-wise: fast)."""
     d2 = None
@@ -207,7 +224,7 @@ class SphereGeometry:
         obound = (1 - w3) * obs_bounds[step_a] + w3 * obs_bounds[step_a + 1]
         # robot-group bounds against obstacle-group bounds cull (sample, robot group) pairs; each
         # remaining robot sphere is measured exactly against every obstacle sphere of its sample
-        gd = _pairwise(rbound, obound).min(axis=2)  # (n, Gr) lower bounds
+        gd = _pairwise_mm(rbound, obound).min(axis=2)  # (n, Gr) lower bounds
         close = gd < threshold
         lb = np.where(close, np.inf, gd).min(axis=1)
         sel = np.argwhere(close)
@@ -216,16 +233,19 @@ class SphereGeometry:
         far = np.array([1e6, 1e6, 1e6, 0.0])
         robp = np.concatenate([rob, np.broadcast_to(far, (n, 1, 4))], axis=1)
         members = self._groups_padded[sel[:, 1]]  # (s, k), pad -> far dummy sphere
-        A = robp[sel[:, 0][:, None], members]  # (s, k, 4)
-        B = obst[sel[:, 0]]  # (s, N, 4)
-        d2 = np.matmul(A[..., :3], B[..., :3].transpose(0, 2, 1))
+        m = sel[:, 0]
+        A = robp[m[:, None], members]  # (s, k, 4)
+        # per-sample obstacle data once; |a - b|^2 = |a|^2 + |b|^2 - 2 a.b with one batched matmul
+        BT = np.ascontiguousarray(obst[..., :3].transpose(0, 2, 1))  # (n, 3, N)
+        bn = np.einsum("ncj,ncj->nj", BT, BT)  # (n, N)
+        d2 = np.matmul(A[..., :3], BT[m])  # (s, k, N)
         d2 *= -2.0
         d2 += np.einsum("skc,skc->sk", A[..., :3], A[..., :3])[:, :, None]
-        d2 += np.einsum("snc,snc->sn", B[..., :3], B[..., :3])[:, None, :]
+        d2 += bn[m][:, None, :]
         np.maximum(d2, 0.0, out=d2)
         d = np.sqrt(d2, out=d2)
         d -= A[..., 3][:, :, None]
-        d -= B[..., 3][:, None, :]
+        d -= obst[..., 3][m][:, None, :]
         j = d.argmin(axis=2)  # (s, k)
         dmin = np.take_along_axis(d, j[..., None], axis=2)[..., 0]
         np.minimum.at(lb, sel[:, 0], dmin.min(axis=1))

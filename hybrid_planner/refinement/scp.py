@@ -29,7 +29,7 @@ from ..pose import validate_pose
 from ..robot import RobotModel, load_panda
 from ..solvers.base import make_backend
 from ..spheres import SphereModel, load_sphere_model
-from .certificate import Certificate, certify_trajectory
+from .certificate import Certificate, certify_trajectory, planned_limits
 from .config import RefineConfig, RefineResult
 from .geometry import PathEvaluation, SphereGeometry
 from .crafted import min_jerk
@@ -263,7 +263,8 @@ class Refiner:
                     x_start = np.clip(x_start, self.robot.limits.q_min, self.robot.limits.q_max)
                     x_start[:n_fixed] = qe
                     ev_start = self._evaluate(x_start, obs, n_fixed)
-                    cert_start, _ = certify_trajectory(self.geometry, x_start, obs, n_fixed, tp_cert, cfg, ev_start)
+                    cert_start, _ = certify_trajectory(self.geometry, x_start, obs, n_fixed, tp_cert, cfg, ev_start,
+                                                       outer=False)
                     start_note = (" (the proposal's end was blocked at the last step: bent towards a collision-aware "
                                   "IK goal)")
                     # the bent proposal is the reference the cost stays near: the original end is unusable
@@ -285,7 +286,7 @@ class Refiner:
             x1 = None
         if x1 is not None and np.max(np.abs(x1 - x_start)) > 1e-6:
             ev1 = self._evaluate(x1, obs, n_fixed)
-            cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1)
+            cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1, outer=False)
             b2, log2, st2, qs2, f2, oot2, n2 = self._scp(ctx, x1, ev1, cert1, cfg.max_iterations)
             log += [{**e, "fallback": True} for e in log2]
             solve_times += st2
@@ -299,6 +300,11 @@ class Refiner:
         q_best, cert_best, _ = best
         if not cert_best.certified:  # report failures at full sampling resolution
             cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
+        elif cert_best.outer_limit_report is cert_best.limit_report:  # add the outer-limit report
+            from dataclasses import replace
+
+            outer = planned_limits(q_best, n_fixed, cfg.outer_limits, cfg)
+            cert_best = replace(cert_best, outer_limit_report=outer, within_outer_limits=bool(outer.within))
         if failure is not None and not cert_best.certified:
             status, message = failure
             if status == "infeasible" and not cert0.limit_report.within and n_fixed > 1:
@@ -371,7 +377,7 @@ class Refiner:
             y_warm = sol.y
             x_new = st.trajectory(sol.x, qe)
             ev_new = self._evaluate(x_new, obs, n_fixed)
-            cert_new, _ = certify_trajectory(self.geometry, x_new, obs, n_fixed, tp_cert, cfg, ev_new)
+            cert_new, _ = certify_trajectory(self.geometry, x_new, obs, n_fixed, tp_cert, cfg, ev_new, outer=False)
             merit_new = self._merit(st, x_new, prop, ev_new, tp, mode)
             z = sol.x
             predicted = st.cost(x_new, prop) + cfg.w_collision_slack * float(z[st.var["collision_slack"]].sum()) \
