@@ -16,7 +16,9 @@ Data sources (``--source``):
 For every problem the proposal is refined (warm start) and, with the same solver, a cold start
 from the minimum-jerk joint interpolation between the phase start and the proposal's last step;
 the ratio of their times is reported. Times are wall clock (``time.perf_counter``) of the whole
-``refine`` call; CPU time is reported beside them because this machine's 2 cores are shared.
+``refine`` call, the fastest of ``--repeat`` rounds per problem; CPU time (``time.process_time``)
+is reported beside them because this machine's 2 cores are shared with other work (the load
+average is recorded).
 
     python benchmarks/bench_refine.py                      # auto source, JSON to benchmarks/results/refine.json
     python benchmarks/bench_refine.py --source crafted --problems 60 --backend-problems 20
@@ -172,18 +174,27 @@ def diffusion_source(path, episodes: int | None, model: str) -> tuple[list[Probl
 
 
 # ---------------------------------------------------------------------------- measurement
-def run(refiner: Refiner, probs: list[Problem], cold: bool = False) -> dict:
-    rows = []
-    for p in probs:
-        prop = min_jerk(p.proposal[0], p.proposal[-1], p.proposal.shape[0]) if cold else p.proposal
-        c0 = time.process_time()
-        t0 = time.perf_counter()
-        r = refiner.refine(prop, p.obstacles, target_pose=p.target)
-        wall = time.perf_counter() - t0
-        cpu = time.process_time() - c0
-        rows.append({"id": p.ident, "status": r.status, "certified": r.certified, "wall_s": wall, "cpu_s": cpu,
-                     "iterations": r.iterations, "qp_s": float(sum(r.solve_times_s)),
-                     "min_clearance_m": r.min_clearance_m, "proposal_certified": r.proposal_certified})
+def run(refiner: Refiner, probs: list[Problem], cold: bool = False, repeat: int = 1) -> dict:
+    """Refine every problem ``repeat`` times (all problems per round); per problem the fastest round's
+    wall and CPU time count (the usual defence against a shared machine's load). Results are
+    deterministic, so every round returns the same plan."""
+    rows = [None] * len(probs)
+    for _ in range(max(1, repeat)):
+        for i, p in enumerate(probs):
+            prop = min_jerk(p.proposal[0], p.proposal[-1], p.proposal.shape[0]) if cold else p.proposal
+            c0 = time.process_time()
+            t0 = time.perf_counter()
+            r = refiner.refine(prop, p.obstacles, target_pose=p.target)
+            wall = time.perf_counter() - t0
+            cpu = time.process_time() - c0
+            row = {"id": p.ident, "status": r.status, "certified": r.certified, "wall_s": wall, "cpu_s": cpu,
+                   "iterations": r.iterations, "qp_s": float(sum(r.solve_times_s)),
+                   "min_clearance_m": r.min_clearance_m, "proposal_certified": r.proposal_certified}
+            if rows[i] is None:
+                rows[i] = row
+            else:
+                for k in ("wall_s", "cpu_s", "qp_s"):
+                    rows[i][k] = min(rows[i][k], row[k])
     return summarise(rows)
 
 
@@ -228,6 +239,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backend-problems", type=int, default=20, help="problems per backend in the backends table")
     ap.add_argument("--solver", default="osqp", choices=SOLVER_CHOICES, help="solver of the main measurement")
+    ap.add_argument("--repeat", type=int, default=3, help="rounds per measurement; the fastest round per problem counts")
     ap.add_argument("--json", default=str(RESULTS / "refine.json"))
     args = ap.parse_args(argv)
 
@@ -245,8 +257,8 @@ def main(argv=None) -> dict:
     cfg = RefineConfig(solver=args.solver)
     refiner = Refiner(cfg)
     run(refiner, probs[: min(3, len(probs))])  # warm-up: imports, workspace setup
-    main_res = run(refiner, probs)
-    cold = run(refiner, probs, cold=True)
+    main_res = run(refiner, probs, repeat=args.repeat)
+    cold = run(refiner, probs, cold=True, repeat=args.repeat)
     ratios = [w["wall_s"] / c["wall_s"] for w, c in zip(main_res.get("rows", []), cold.get("rows", []))]
     ratio = {"median_time_ratio_warm_over_cold": float(np.median(ratios)) if ratios else None,
              "ratio_of_medians": (main_res["median_ms"] / cold["median_ms"]) if probs else None}
@@ -258,7 +270,7 @@ def main(argv=None) -> dict:
         for reset in (True, False):
             r = Refiner(cfg.replace(reset_rho=reset))
             run(r, sub[:2])
-            rho.append((f"osqp reset_rho={reset}", run(r, sub)))
+            rho.append((f"osqp reset_rho={reset}", run(r, sub, repeat=args.repeat)))
 
     backends = []
     for name in SOLVER_CHOICES:
@@ -268,12 +280,13 @@ def main(argv=None) -> dict:
         except Exception as exc:  # not installed: listed, not fatal
             backends.append((name, {"n": 0, "error": repr(exc)}))
             continue
-        backends.append((name, run(r, sub)))
+        backends.append((name, run(r, sub, repeat=args.repeat if not name.startswith("qpsolvers:") else 1)))
         print(f"  backend {name}: done", flush=True)
 
     load1 = os.getloadavg()
     out = {
         "benchmark": "bench_refine", "command": " ".join([sys.executable.split("/")[-1]] + sys.argv),
+        "repeat": args.repeat,
         "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": load1,
                     "python": platform.python_version(), "platform": platform.platform()},
         "data": meta, "config": {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))

@@ -331,8 +331,9 @@ class Planner:
             ``Observation.ghost_future``) or a :class:`~hybrid_planner.forecast.Forecast`.
         n_samples: proposals drawn per call; they are refined in order until one is certified.
         seed: the policy's sampling seed (the same observation gives the same plan).
-        target_mode: ``"pose"`` (the QP reaches the target pose, linearised) or ``"ik"`` (IK from
-            the proposal's end, then the QP's last step equals that joint goal).
+        target_mode: ``"pose"`` (the QP reaches the target pose, linearised; a blocked end gets a
+            collision-aware IK goal inside the refinement) or ``"ik"`` (collision-aware IK against the
+            obstacles at the last step, seeded at the proposal's end; the QP's last step equals it).
         static_obstacles: (N, 4) world spheres that never move (added to the ghost), or None.
         forecast_kwargs: settings for a forecast given by name.
         robot, spheres: the robot and its sphere model (default the Panda's).
@@ -438,7 +439,10 @@ class Planner:
                     from .ik import solve_ik
 
                     t0 = time.perf_counter()
-                    ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed)
+                    ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot,
+                                  sphere_model=self.refiner.spheres, obstacle_spheres=obstacles[-1])
+                    if not ik.success:  # no collision-free goal: the closest IK solution, honestly certified
+                        ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot)
                     timings["ik_s"] += time.perf_counter() - t0
                     goal_q = ik.q
                 t0 = time.perf_counter()

@@ -170,3 +170,10 @@ def test_planner_errors(prob):
         Planner(policy=LinearInterpolationPolicy(), forecast="oracle").plan(observation(prob, 0, future=False))
     with pytest.raises(InputError, match="Observation"):
         Planner(policy=LinearInterpolationPolicy()).plan(prob.proposal)
+
+
+def test_ik_target_mode(prob):
+    res = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", target_mode="ik").plan(observation(prob, 0))
+    assert res.certified, res.message
+    assert res.timings["ik_s"] > 0
+    assert res.certificate.target_pos_err_m <= RefineConfig().target_tol_pos_m
