@@ -2,8 +2,8 @@
 
 A **run file** is two files in one folder, ``<name>.json`` and ``<name>.npz``; the format is
 documented in ``docs/evaluation.md`` (the Meshcat viewer reads it). Writes are atomic. A run
-whose JSON already exists with the same name, settings, episodes and planner fingerprints is
-loaded instead of re-run (``resume=True``), so an interrupted comparison picks up where it stopped.
+whose JSON already exists with the same name, settings, episodes, planner and code fingerprints
+is loaded instead of re-run (``resume=True``), so an interrupted comparison picks up where it stopped.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from .episodes import EvalEpisode
 from .metrics import EpisodeMetrics, episode_metrics, summarize
 
 __all__ = ["RUN_FORMAT", "RunResult", "run_config", "save_run", "load_run", "run_arrays", "safe_name",
-           "episodes_fingerprint", "planner_fingerprint"]
+           "episodes_fingerprint", "planner_fingerprint", "code_fingerprint"]
 
 RUN_FORMAT = "hybrid_planner.evaluation.run/1"
 
@@ -88,6 +88,22 @@ def _sphere_sha(episodes) -> str:
         sm = ep.sphere_model or load_sphere_model("panda")
         shas.add(hashlib.sha256(json.dumps(sm.to_dict(), sort_keys=True, default=str).encode()).hexdigest()[:16])
     return ",".join(sorted(shas))
+
+
+def code_fingerprint() -> str:
+    """Short hash of the library's Python sources that decide a run's outcome (everything under
+    ``hybrid_planner/`` but the viewer): a run file made by other code is not reused."""
+    import hashlib
+
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        rel = f.relative_to(root).as_posix()
+        if rel.startswith("viz/"):
+            continue
+        h.update(rel.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
 
 
 def planner_fingerprint(planner) -> str:
@@ -199,6 +215,7 @@ def _meta(result: RunResult, npz_name: str) -> dict:
         "source": result.source,
         "episodes_fingerprint": result.extra.get("episodes_fingerprint"),
         "sphere_model_sha256": result.extra.get("sphere_model_sha256"),
+        "code_fingerprint": result.extra.get("code_fingerprint"),
         "planner_fingerprint": result.extra.get("planner_fingerprint"),
         "episode_ids": [int(v) for v in result.arrays["episode_ids"]],
         "episodes": result.episodes,
@@ -280,7 +297,7 @@ def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConf
     forecast = forecast if forecast is not None else getattr(planner, "forecast", None)
     ids = [int(ep.episode_id) for ep in episodes]
     keys = {"episodes_fingerprint": episodes_fingerprint(episodes), "planner_fingerprint": planner_fingerprint(planner),
-            "sphere_model_sha256": _sphere_sha(episodes)}
+            "sphere_model_sha256": _sphere_sha(episodes), "code_fingerprint": code_fingerprint()}
     if out_dir is not None and resume:
         js = Path(out_dir) / f"{safe_name(name)}.json"
         if js.is_file():
