@@ -51,8 +51,9 @@ NULL_METRICS = ("episodes", "success_rate", "collisions_sphere", "collisions_mes
 
 def configurations(models, forecasts, *, full: bool) -> list[dict]:
     """The rows to run, in table order."""
-    def row(m, refine=False, forecast=None, blend=True, replan_every=8):
-        return dict(model=m, refine=refine, forecast=forecast, blend=blend, replan_every=replan_every)
+    def row(m, refine=False, forecast=None, blend=True, replan_every=8, blend_smooth=False):
+        return dict(model=m, refine=refine, forecast=forecast, blend=blend, replan_every=replan_every,
+                    blend_smooth=blend_smooth)
 
     rows = [row("expert")]
     for m in ("linear",) + tuple(models):
@@ -61,6 +62,7 @@ def configurations(models, forecasts, *, full: bool) -> list[dict]:
     # blending ablation (thesis fig. 4.8): raw proposals switch plans hardest
     abl = ("linear",) + (tuple(models) if full else ())
     rows += [row(m, blend=False) for m in abl]
+    rows += [row(m, blend_smooth=True) for m in abl]
     if full:
         rows += [row(m, True, forecasts[0], blend=False) for m in ("linear",) + tuple(models)]
         # replanning every step: what a forecast that only has to hold for 0.1 s buys
@@ -78,7 +80,11 @@ def _fmt_err(row, k):
 
 def _label(row):
     return config_name(row["model"], row["refine"], row["forecast"], blend=row.get("blend", True),
-                       replan_every=row.get("replan_every", 8))
+                       replan_every=row.get("replan_every", 8), blend_smooth=row.get("blend_smooth", False))
+
+
+def _blend(r) -> str:
+    return "no" if not r.get("blend", True) else ("every replan" if r.get("blend_smooth") else "yes")
 
 
 def table_accuracy(rows) -> str:
@@ -88,10 +94,10 @@ def table_accuracy(rows) -> str:
     for r in rows:
         if not r.get("available", True):
             out.append(f"| {_label(r)} | {'yes' if r['refine'] else 'no'} | {r['forecast'] or '—'} | "
-                       f"{'yes' if r.get('blend', True) else 'no'} | not available: {r['reason']} | | | |")
+                       f"{_blend(r)} | not available: {r['reason']} | | | |")
             continue
         out.append(f"| {_label(r)} | {'yes' if r['refine'] else 'no'} | {r['forecast'] or '—'} | "
-                   f"{'yes' if r.get('blend', True) else 'no'} | " + " | ".join(_fmt_err(r, k) for k in ("pick", "place", "retract", "avg")) + " |")
+                   f"{_blend(r)} | " + " | ".join(_fmt_err(r, k) for k in ("pick", "place", "retract", "avg")) + " |")
     return "\n".join(out)
 
 
@@ -131,7 +137,8 @@ def target_checks(rows) -> list[str]:
         lines.append(f"- {_label(r)}: collision-free under both checks {100 * both:.1f} % (target ≥ 99 %), "
                      f"jerk violations {jerk} (target 0), mean final error {err_mm:.2f} mm (target ≤ 5 mm) — "
                      f"**{'met' if met else 'not met'}**")
-    raw = [r for r in ran if not r["refine"] and r["model"] in MODELS and r.get("blend", True)]
+    raw = [r for r in ran if not r["refine"] and r["model"] in MODELS and r.get("blend", True)
+           and not r.get("blend_smooth") and r.get("replan_every", 8) == 8]
     if raw:
         best = max(raw, key=lambda r: r["success_rate"])
         met = best["success_rate"] >= TARGETS["raw_success"]
@@ -148,7 +155,8 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     runs = {k: v for k, v in results.items()}
-    blend = {k: v for k, v in runs.items() if v.config.blend and v.config.replan_every == 8}
+    blend = {k: v for k, v in runs.items()
+             if v.config.blend and not v.config.blend_smooth and v.config.replan_every == 8}
     paths = {}
     raw = [v for v in blend.values() if not v.refine]
     refined = [v for v in blend.values() if v.refine]
@@ -162,15 +170,18 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
         paths["smoothness_refined"] = figures.smoothness_profiles(
             ref_pick, fig_dir / f"{prefix}smoothness_refined.png",
             title="Executed smoothness, pick phase: refined (static forecast) vs the expert")
-    noblend = [v for v in runs.values() if not v.config.blend and v.config.replan_every == 8]
+    noblend = [v for v in runs.values() if not v.config.blend and v.config.replan_every == 8 and not v.refine]
+    # the blending ablation of the best raw proposal model that has one (the baseline otherwise)
+    noblend.sort(key=lambda v: (v.model == "linear", -v.summary["success_rate"]))
     if noblend:
         nb = noblend[0]
-        twin = next((v for v in blend.values() if v.model == nb.model and v.refine == nb.refine
-                     and v.forecast == nb.forecast), None)
-        if twin is not None:
+        same = [v for v in runs.values() if v.model == nb.model and not v.refine and v.config.replan_every == 8
+                and v.config.blend]
+        trio = sorted(same, key=lambda v: v.config.blend_smooth, reverse=True) + [nb]
+        if len(trio) > 1:
             paths["blending"] = figures.smoothness_profiles(
-                [twin, nb], fig_dir / f"{prefix}blending.png",
-                title=f"{nb.model}: with and without blending after a replan (thesis fig. 4.8)")
+                trio, fig_dir / f"{prefix}blending.png",
+                title=f"{nb.model}: blending every replan (thesis), only non-smooth plans (default), never (fig. 4.8)")
     j4 = next((v for v in refined if v.forecast == "static"), raw[-1] if raw else None)
     if j4 is not None:
         paths["joint4"] = figures.joint_smoothness(j4, fig_dir / f"{prefix}joint4.png", joint=3)
@@ -285,12 +296,13 @@ def main(argv=None) -> int:
             rows.append({**c, "name": label, "available": False, "reason": str(exc), **{k: None for k in NULL_METRICS}})
             continue
         re = c.get("replan_every", 8)
-        run_cfg = cfg.with_(blend=c["blend"], replan_every=re,
+        run_cfg = cfg.with_(blend=c["blend"], replan_every=re, blend_smooth=c.get("blend_smooth", False),
                             blend_weights=cfg.blend_weights[:max(0, re - 1)])
         res = run_config(label, planner, episodes, run_cfg, model=c["model"], refine=c["refine"],
                          forecast=c["forecast"], out_dir=out, resume=not args.no_resume, source=source)
         results[label] = res
-        rows.append({**res.summary, "blend": c["blend"], "replan_every": re, "available": True, "run_file": str(res.paths[0]) if res.paths else None})
+        rows.append({**res.summary, "blend": c["blend"], "blend_smooth": c.get("blend_smooth", False),
+                     "replan_every": re, "available": True, "run_file": str(res.paths[0]) if res.paths else None})
     wall = time.perf_counter() - t_start
 
     print()

@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--source", default="dataset", choices=("dataset", "synthetic"),
                         help="episodes from the shipped dataset's eval split (falls back to synthetic) or built on the fly")
     parser.add_argument("--no-blend", action="store_true", help="ablation: no blending after a replan")
+    parser.add_argument("--blend-all", action="store_true",
+                        help="blend after every replan, also plans certified within limits (the thesis)")
     parser.add_argument("--replan-every", type=int, default=8, help="steps between replans (default 8)")
     parser.add_argument("--ghost-placement", default="mirror_x", choices=("mirror_x", "rotate_180"),
                         help="how the ghost's recording is placed (rotate_180 shows it as a second Panda)")
@@ -70,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from .planners import Unavailable, config_name, make_planner, set_torch_threads
     from .run import run_config
 
-    cfg = EvalConfig(blend=not args.no_blend, replan_every=args.replan_every, ghost_placement=args.ghost_placement,
+    cfg = EvalConfig(blend=not args.no_blend, blend_smooth=args.blend_all, replan_every=args.replan_every, ghost_placement=args.ghost_placement,
                      mesh_check=not args.no_mesh, gui=args.gui, realtime=args.gui, seed=args.seed)
     if args.model not in ("expert", "linear"):
         set_torch_threads(args.threads)
@@ -86,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     if args.model == "expert" and any(ep.reference_q is None for ep in episodes):
         print("hybrid-planner eval: the episodes carry no expert trajectories", file=sys.stderr)
         return 2
-    name = config_name(args.model, refine, forecast, blend=cfg.blend, replan_every=cfg.replan_every)
+    name = config_name(args.model, refine, forecast, blend=cfg.blend, replan_every=cfg.replan_every,
+                       blend_smooth=cfg.blend_smooth)
     print(f"episodes: {source}")
     res = run_config(name, planner, episodes, cfg, out_dir=args.out, resume=not args.no_resume, source=source)
     print(format_row(res.summary))

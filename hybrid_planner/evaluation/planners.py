@@ -31,11 +31,15 @@ class Unavailable(Exception):
     """A configuration cannot run here (no shipped checkpoint, a module not installed yet)."""
 
 
-def config_name(model: str, refine: bool, forecast: str | None, *, blend: bool = True, replan_every: int = 8) -> str:
-    """The label of a configuration: ``model``, ``model+refine(forecast)``, ``...+noblend``, ``...+replan1``."""
+def config_name(model: str, refine: bool, forecast: str | None, *, blend: bool = True, replan_every: int = 8,
+                blend_smooth: bool = False) -> str:
+    """The label of a configuration: ``model``, ``model+refine(forecast)``, ``...+noblend`` (no blending),
+    ``...+blendall`` (blend every replan, as the thesis), ``...+replan1``."""
     name = model if not refine else f"{model}+refine({forecast})"
     if not blend:
         name += "+noblend"
+    elif blend_smooth:
+        name += "+blendall"
     if replan_every != 8:
         name += f"+replan{replan_every}"
     return name
