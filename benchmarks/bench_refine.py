@@ -151,15 +151,16 @@ def expert_eval_source(path, episodes: int | None, cache_dir: Path, synthetic: i
     return probs, meta
 
 
-def diffusion_source(path, episodes: int | None, model: str) -> tuple[list[Problem], dict]:
-    """Raw proposals of a shipped policy at t = 0 of the eval phases (refined against the true ghost)."""
+def diffusion_source(path, episodes: int | None, model: str, policy_path=None) -> tuple[list[Problem], dict]:
+    """Raw proposals of a policy (shipped, or a checkpoint folder) at t = 0 of the eval phases,
+    refined against the true ghost."""
     import torch
 
     from hybrid_planner.policies import load_policy
 
     ds = _dataset(path)
     eps = ds.split("eval")[:episodes] if episodes is not None else ds.split("eval")
-    policy = load_policy(model)
+    policy = load_policy(model, path=policy_path) if policy_path else load_policy(model)
     robot = load_panda()
     probs = []
     for ep in eps:
@@ -170,7 +171,8 @@ def diffusion_source(path, episodes: int | None, model: str) -> tuple[list[Probl
             q[0] = pd.q[0]
             probs.append(Problem(np.clip(q, robot.limits.q_min, robot.limits.q_max), _phase_obstacles(pd), pd.target,
                                  f"ep{int(ep)}-ph{ph}"))
-    return probs, {"source": "diffusion", "model": model, "dataset": str(ds.path), "eval_episodes": int(len(eps))}
+    return probs, {"source": "diffusion", "model": model, "policy_path": str(policy_path) if policy_path else "shipped",
+                   "dataset": str(ds.path), "eval_episodes": int(len(eps))}
 
 
 # ---------------------------------------------------------------------------- measurement
@@ -234,6 +236,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--dataset", default=None, help="collision-avoidance dataset file (default: the package's)")
     ap.add_argument("--episodes", type=int, default=None, help="first N eval episodes (default: all 101)")
     ap.add_argument("--model", default="joint-transformer", help="policy for --source diffusion")
+    ap.add_argument("--policy-path", default=None, help="checkpoint folder for --source diffusion (default: shipped)")
     ap.add_argument("--problems", type=int, default=40, help="crafted problems")
     ap.add_argument("--synthetic", type=int, default=20, help="synthetic episodes when no dataset is installed")
     ap.add_argument("--seed", type=int, default=0)
@@ -249,7 +252,7 @@ def main(argv=None) -> dict:
     if source == "expert-eval":
         probs, meta = expert_eval_source(args.dataset, args.episodes, Path(args.json).parent, args.synthetic, args.seed)
     elif source == "diffusion":
-        probs, meta = diffusion_source(args.dataset, args.episodes, args.model)
+        probs, meta = diffusion_source(args.dataset, args.episodes, args.model, args.policy_path)
     else:
         probs, meta = crafted_source(args.problems)
     print(f"{len(probs)} problems: {json.dumps({k: v for k, v in meta.items() if k != 'note'})}", flush=True)
