@@ -104,7 +104,7 @@ def table_accuracy(rows) -> str:
 def table_success(rows) -> str:
     """Thesis table 4.2 shape plus extra columns (markdown)."""
     out = ["| configuration | episodes | success (spheres) | success (meshes) | collisions spheres / meshes | "
-           "violations vel / acc / jerk (cuRobo) | jerk viol. (datasheet) | max jerk / 500 | plan ms median / p95 | certified |",
+           "violations vel / acc / jerk (cuRobo; at handovers) | jerk viol. (datasheet) | max jerk / 500 | plan ms median / p95 | certified |",
            "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if not r.get("available", True):
@@ -115,10 +115,12 @@ def table_success(rows) -> str:
         sm = "—" if r["success_rate_mesh"] is None else f"{100 * r['success_rate_mesh']:.1f} %"
         cm = "—" if r["collisions_mesh"] is None else r["collisions_mesh"]
         lv = r["limit_violations"]
+        lb = r.get("limit_violations_at_phase_boundaries") or {}
         cert = "—" if r.get("certified_fraction") is None else f"{100 * r['certified_fraction']:.0f} %"
         pm = r["plan_ms"]
         out.append(f"| {_label(r)} | {E} | 1 − {E - ok}/{E} = {100 * r['success_rate']:.1f} % | {sm} | "
-                   f"{r['collisions_sphere']} / {cm} | {lv['vel']} / {lv['acc']} / {lv['jerk']} | "
+                   f"{r['collisions_sphere']} / {cm} | {lv['vel']} / {lv['acc']} / {lv['jerk']} "
+                   f"({lb.get('vel', 0)} / {lb.get('acc', 0)} / {lb.get('jerk', 0)}) | "
                    f"{r['limit_violations_datasheet']['jerk']} | {r['max_ratio']['jerk']:.2f} | "
                    f"{pm['median']:.1f} / {pm['p95']:.1f} | {cert} |")
     return "\n".join(out)
@@ -221,8 +223,9 @@ def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, 
         "",
         "Success: no phase collided (at most one collision counted per phase). Violations: (step, joint) entries "
         "of the executed joints over cuRobo's limits (velocity = datasheet, acceleration 15 (joint 2: 7.5), "
-        "jerk 500 rad/s³), over the whole episode with rest before and after; the datasheet's jerk (3750–10000) is "
-        "the outer bound. Planning time: wall time of each `plan()` call.",
+        "jerk 500 rad/s³), over the whole episode with rest before and after; in parentheses those whose finite "
+        "difference spans a phase handover (each phase is planned from rest, but the next phase starts the step "
+        "after the last one ends); the datasheet's jerk (3750–10000) is the outer bound. Planning time: wall time of each `plan()` call.",
         "",
         table_success(rows),
         "",

@@ -184,3 +184,21 @@ def test_blend_weights_thesis():
     np.testing.assert_allclose(blend_command(new, old, 2, w), 2.0)  # 2/3 new + 1/3 old
     np.testing.assert_allclose(blend_command(new, old, 3, w), 3.0)
     np.testing.assert_allclose(blend_command(new, None, 1, w), 3.0)
+
+
+def test_violations_across_a_phase_handover_are_located():
+    from hybrid_planner.evaluation.metrics import violation_entries
+
+    # phase 0 ends arriving at 1 rad/s on joint 1, phase 1 leaves backwards at 1 rad/s: each phase alone,
+    # padded with rest, decelerates / accelerates at 10 rad/s^2 (< 15); joined, the handover row sees 20.
+    q0 = np.tile(HOME_Q, (34, 1))
+    q0[-1, 0] += 0.1
+    q1 = np.tile(q0[-1], (34, 1))
+    q1[1:, 0] -= 0.1
+    for q in (q0, q1):
+        assert count_violations(q, PLANNING_LIMITS, DT)["acc"] == 0
+    J = join_phases(np.stack([q0, q1, np.tile(q1[-1], (34, 1))]))
+    c = count_violations(J, PLANNING_LIMITS, DT, boundaries=(33, 66))
+    assert c["acc"] == 1 and c["boundary_acc"] == 1
+    (kind, lo, hi, joint, value), = [e for e in violation_entries(J, PLANNING_LIMITS, DT) if e[0] == "acc"]
+    assert (lo, hi, joint) == (32, 34, 0) and value == pytest.approx(-20.0)

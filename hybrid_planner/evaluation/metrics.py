@@ -34,7 +34,7 @@ from ..smoothness import check_limits, finite_differences
 
 __all__ = [
     "final_pose_errors", "target_distance_profile", "step_profiles", "max_abs_profiles", "count_violations",
-    "join_phases", "PhaseCollision", "sphere_phase_collision", "mesh_phase_collision", "EpisodeMetrics",
+    "join_phases", "violation_entries", "PhaseCollision", "sphere_phase_collision", "mesh_phase_collision", "EpisodeMetrics",
     "episode_metrics", "summarize", "LIMIT_SETS", "PHASE_KEYS",
 ]
 
@@ -95,17 +95,44 @@ def join_phases(q_phases) -> np.ndarray:
     return np.concatenate([Q[0]] + [Q[p, 1:] for p in range(1, Q.shape[0])], axis=0)
 
 
+def violation_entries(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = True,
+                      rest_end: bool = True, tol: float = 1e-6) -> list[tuple[str, int, int, int, float]]:
+    """Every (step, joint) entry of ``q (T, 7)`` over the velocity, acceleration or jerk limits:
+    ``(kind, first_row, last_row, joint, value)`` where rows ``first_row..last_row`` (of ``q``, clipped
+    to its ends where the rest padding enters) are the rows the finite difference spans."""
+    Q = as_array("q", q, (None, N_JOINTS))
+    diffs = finite_differences(Q, dt, rest_start=rest_start, rest_end=rest_end)
+    pad = 2 if rest_start else 0
+    out = []
+    for order, (kind, D, lim) in enumerate(zip(("vel", "acc", "jerk"), diffs, (limits.v_max, limits.a_max, limits.j_max)),
+                                           start=1):
+        for i, j in np.argwhere(np.abs(D) > lim * (1 + tol)):
+            lo, hi = max(0, int(i) - pad), min(len(Q) - 1, int(i) + order - pad)
+            out.append((kind, lo, hi, int(j), float(D[i, j])))
+    return out
+
+
 def count_violations(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = True,
-                     rest_end: bool = True, tol: float = 1e-6) -> dict:
+                     rest_end: bool = True, tol: float = 1e-6, boundaries=()) -> dict:
     """Limit violations of ``q (T, 7)``: (step, joint) entries over the velocity, acceleration,
     jerk limits (``vel``, ``acc``, ``jerk``), positions outside the limits (``position``), and
-    the largest ratio to each limit (``max_ratio_*``, <= 1 within)."""
+    the largest ratio to each limit (``max_ratio_*``, <= 1 within).
+
+    ``boundaries``: rows of ``q`` where one phase hands over to the next (33 and 66 for an episode
+    joined by :func:`join_phases`); entries whose difference spans rows on both sides of one are also
+    counted under ``boundary_vel`` / ``boundary_acc`` / ``boundary_jerk``."""
     Q = as_array("q", q, (None, N_JOINTS))
     rep = check_limits(Q, limits, dt, rest_start=rest_start, rest_end=rest_end, tol=tol)
     out_pos = int(np.sum((Q < limits.q_min - tol) | (Q > limits.q_max + tol)))
-    return {"vel": rep.violations_v, "acc": rep.violations_a, "jerk": rep.violations_j, "position": out_pos,
-            "max_ratio_vel": float(rep.ratio_v.max()), "max_ratio_acc": float(rep.ratio_a.max()),
-            "max_ratio_jerk": float(rep.ratio_j.max())}
+    out = {"vel": rep.violations_v, "acc": rep.violations_a, "jerk": rep.violations_j, "position": out_pos,
+           "max_ratio_vel": float(rep.ratio_v.max()), "max_ratio_acc": float(rep.ratio_a.max()),
+           "max_ratio_jerk": float(rep.ratio_j.max())}
+    if len(boundaries):
+        ent = violation_entries(Q, limits, dt, rest_start=rest_start, rest_end=rest_end, tol=tol)
+        for kind in ("vel", "acc", "jerk"):
+            out[f"boundary_{kind}"] = int(sum(1 for k, lo, hi, _, _ in ent if k == kind
+                                              and any(lo < b < hi for b in boundaries)))
+    return out
 
 
 # ============================================================================ collisions
@@ -243,7 +270,9 @@ def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_
         if mesh_checker is not None:
             mesh.append(mesh_phase_collision(mesh_checker, Q[ph], ep.ghost_q[ph], cfg.collision_margin))
     joined = join_phases(Q)
-    viol = {k: count_violations(joined, lim, cfg.dt) for k, lim in LIMIT_SETS.items()}
+    T = Q.shape[1]
+    bounds = (T - 1, 2 * (T - 1))
+    viol = {k: count_violations(joined, lim, cfg.dt, boundaries=bounds) for k, lim in LIMIT_SETS.items()}
     calls = [c for p in record.phases for c in p.plans]
     return EpisodeMetrics(ep.episode_id, pos, ang, sph, mesh, viol, [c.wall_ms for c in calls],
                           [c.certified for c in calls], [dict(c.timings_ms) for c in calls], [c.status for c in calls],
@@ -266,7 +295,8 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
     ``collisions_mesh_by_phase``; ``pos_err_cm`` and ``ang_err_deg`` (means per phase and their
     average, table 4.1), ``pos_err_cm_median``, ``pos_err_cm_max``; ``limit_violations`` (vel, acc, jerk
     entries over cuRobo's limits, summed over episodes), ``limit_violations_datasheet``,
-    ``episodes_with_jerk_violation``, ``max_ratio`` (largest |x| / limit over episodes, cuRobo);
+    ``limit_violations_at_phase_boundaries`` (those of ``limit_violations`` whose finite difference spans a
+    phase handover), ``episodes_with_jerk_violation``, ``max_ratio`` (largest |x| / limit over episodes, cuRobo);
     ``plan_ms`` (``median``, ``p95``, ``mean``, ``calls``); ``plan_ms_parts`` (median and p95 of each of the
     planner's own timings, e.g. ``diffusion_ms``, ``refine_ms``); ``certified_fraction`` (share of plans the
     planner certified, None when it made no claims); ``plan_statuses`` (calls per planner status);
@@ -311,6 +341,8 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
         "pos_err_cm_max": float(100.0 * np.max(pos)),
         "limit_violations": {k: v for k, v in viol("curobo").items() if k != "position"},
         "limit_violations_datasheet": {k: v for k, v in viol("datasheet").items() if k != "position"},
+        "limit_violations_at_phase_boundaries": {
+            k: int(sum(m.violations["curobo"].get(f"boundary_{k}", 0) for m in metrics)) for k in ("vel", "acc", "jerk")},
         "position_limit_violations": viol("datasheet")["position"],
         "episodes_with_jerk_violation": int(sum(m.violations["curobo"]["jerk"] > 0 for m in metrics)),
         "max_ratio": {k: float(max(m.violations["curobo"][f"max_ratio_{k}"] for m in metrics))
