@@ -6,8 +6,8 @@ Data sources (``--source``):
   (or, while no dataset is installed, ``--synthetic`` episodes built like the evaluation's
   synthetic ones), each planned by the expert *ghost-unaware* (obstacle mode ``static_initial``:
   the ghost frozen where it stands at the phase start); the plans that then collide with the
-  moving ghost are refined against its true motion (the oracle). Expert plans are cached beside
-  the JSON.
+  moving ghost are refined against its true motion (the oracle). Expert plans are cached in
+  ``--cache-dir`` (default ``~/.cache/hybrid_planner/bench_refine``).
 * ``diffusion`` — raw proposals of a shipped policy (``--model``) at t = 0 of the same phases.
 * ``crafted`` — :mod:`hybrid_planner.refinement.crafted` problems (a ghost reaching into the
   minimum-jerk path), for when the datasets are not generated yet.
@@ -244,13 +244,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--solver", default="osqp", choices=SOLVER_CHOICES, help="solver of the main measurement")
     ap.add_argument("--repeat", type=int, default=3, help="rounds per measurement; the fastest round per problem counts")
     ap.add_argument("--json", default=str(RESULTS / "refine.json"))
+    ap.add_argument("--cache-dir", default=str(Path.home() / ".cache" / "hybrid_planner" / "bench_refine"),
+                    help="where the ghost-unaware expert plans are cached (not in the repository)")
     args = ap.parse_args(argv)
 
     load0 = os.getloadavg()
     source = "expert-eval" if args.source == "auto" else args.source
     print(f"source: {source}", flush=True)
     if source == "expert-eval":
-        probs, meta = expert_eval_source(args.dataset, args.episodes, Path(args.json).parent, args.synthetic, args.seed)
+        probs, meta = expert_eval_source(args.dataset, args.episodes, Path(args.cache_dir), args.synthetic, args.seed)
     elif source == "diffusion":
         probs, meta = diffusion_source(args.dataset, args.episodes, args.model, args.policy_path)
     else:
