@@ -126,6 +126,27 @@ def table_success(rows) -> str:
     return "\n".join(out)
 
 
+def table_collision_timing(results: dict) -> str:
+    """Where the colliding phases first collide: at the phase's first row (the handover: the arm still
+    where the last phase left it, the ghost one step on), in the last two steps (at the target), or
+    in motion; sphere model, and in parentheses exact meshes."""
+    out = ["| configuration | colliding phases | at the handover (step 0) | in motion | at the target (steps 32–33) |",
+           "|---|---|---|---|---|"]
+    for name, res in results.items():
+        A = res.arrays
+        cells = []
+        for key in ("sphere", "mesh"):
+            first = A[f"{key}_first_step"][A[f"{key}_collides"]]
+            cells.append((len(first), int(np.sum(first == 0)), int(np.sum((first > 0) & (first < 32))),
+                          int(np.sum(first >= 32))))
+        (n, a, b, c), (nm, am, bm, cm) = cells
+        if res.config.mesh_check:
+            out.append(f"| {name} | {n} ({nm}) | {a} ({am}) | {b} ({bm}) | {c} ({cm}) |")
+        else:
+            out.append(f"| {name} | {n} | {a} | {b} | {c} |")
+    return "\n".join(out)
+
+
 def target_checks(rows) -> list[str]:
     """The issue's targets, each measured: met or not."""
     ran = [r for r in rows if r.get("available", True)]
@@ -193,7 +214,8 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
     return paths
 
 
-def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, wall_s: float, cfg: EvalConfig) -> str:
+def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, wall_s: float, cfg: EvalConfig,
+                  results: dict | None = None) -> str:
     rel = {k: os.path.relpath(p, md_path.parent) for k, p in fig_paths.items()}
     unavailable = [r for r in rows if not r.get("available", True)]
     lines = [
@@ -228,6 +250,14 @@ def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, 
         "after the last one ends); the datasheet's jerk (3750–10000) is the outer bound. Planning time: wall time of each `plan()` call.",
         "",
         table_success(rows),
+        "",
+        "## Where the collisions happen",
+        "",
+        "First colliding step of each colliding phase, sphere model (exact meshes in parentheses). A collision "
+        "at step 0 is a handover: the arm still stands where the previous phase ended while the ghost moves on; "
+        "one at steps 32–33 happens at the target, where the arm has to be.",
+        "",
+        table_collision_timing(results or {}),
         "",
         "## Targets (issue #6)",
         "",
@@ -315,6 +345,9 @@ def main(argv=None) -> int:
     print("Collision-free episodes and extras (thesis table 4.2 shape):")
     print(table_success(rows))
     print()
+    print("Where the collisions happen (first colliding step; meshes in parentheses):")
+    print(table_collision_timing(results))
+    print()
     print("Targets:")
     print("\n".join(target_checks(rows)))
 
@@ -337,7 +370,8 @@ def main(argv=None) -> int:
         print(f"rows: {args.json}")
     if args.markdown:
         cmd = "python examples/compare_refinement.py " + " ".join(argv if argv is not None else sys.argv[1:])
-        markdown_page(rows, figs, Path(args.markdown), source=source, command=cmd.strip(), wall_s=wall, cfg=cfg)
+        markdown_page(rows, figs, Path(args.markdown), source=source, command=cmd.strip(), wall_s=wall, cfg=cfg,
+                      results=results)
         print(f"results page: {args.markdown}")
     print(f"done in {wall:.0f} s")
     return 0
