@@ -19,7 +19,9 @@ per step, metrics from the simulated joints). Prints two tables shaped like thes
 Usage::
 
     python examples/compare_refinement.py                 # default: 5 eval episodes, every row, a few minutes
-    python examples/compare_refinement.py --full          # all 101 eval episodes, every row, blending ablations
+    python examples/compare_refinement.py --full          # all 101 eval episodes, every row, plus the ablations:
+                                                          # no blending / blending every replan for every model,
+                                                          # refined without blending, replanning every step
     python examples/compare_refinement.py --models joint-transformer --forecasts static --episodes 20
 """
 
@@ -60,13 +62,13 @@ def configurations(models, forecasts, *, full: bool) -> list[dict]:
         rows.append(row(m))
         rows += [row(m, True, f) for f in forecasts]
     # blending ablation (thesis fig. 4.8): raw proposals switch plans hardest
-    abl = ("linear",) + (tuple(models) if full else ())
+    abl = ("linear",) + (tuple(models) if full else tuple(m for m in models if m == "joint-transformer"))
     rows += [row(m, blend=False) for m in abl]
     rows += [row(m, blend_smooth=True) for m in abl]
     if full:
         rows += [row(m, True, forecasts[0], blend=False) for m in ("linear",) + tuple(models)]
         # replanning every step: what a forecast that only has to hold for 0.1 s buys
-        rows += [row(m, True, f, replan_every=1) for m in ("linear",) + tuple(models)
+        rows += [row(m, True, f, replan_every=1) for m in ("linear",) + tuple(m for m in models if m == "joint-transformer")
                  for f in forecasts if f != "oracle"]
     return rows
 
