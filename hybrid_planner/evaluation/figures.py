@@ -91,7 +91,8 @@ def accuracy_maps(runs, path, *, train_targets=None, vmax_cm: float | None = Non
     runs = _runs(runs)
     errs = [100.0 * r.arrays["pos_err_m"] for r in runs]
     vmax = vmax_cm or max(1.0, max(float(e[:, :2].max()) for e in errs))
-    fig, axes = plt.subplots(len(runs), 2, figsize=(9.0, 3.6 * len(runs)), squeeze=False)
+    fig, axes = plt.subplots(len(runs), 2, figsize=(8.6, 3.3 * len(runs) + 0.6), squeeze=False,
+                             constrained_layout=True)
     sc = None
     for i, (run, err) in enumerate(zip(runs, errs)):
         A = run.arrays
@@ -101,10 +102,10 @@ def accuracy_maps(runs, path, *, train_targets=None, vmax_cm: float | None = Non
             area = A["pick_area" if ph == 0 else "place_area"][0]
             if train_targets is not None:
                 tt = np.asarray(train_targets)[:, ph]
-                ax.scatter(tt[:, 0], tt[:, 1], s=6, c="white", alpha=0.6, linewidths=0, label="training targets")
+                ax.scatter(tt[:, 0], tt[:, 1], s=3, c="white", alpha=0.35, linewidths=0, label="training targets")
             tg = A["targets"][:, ph]
             ee = A["ee_pose"][:, ph, -1]
-            sc = ax.scatter(tg[:, 0], tg[:, 1], c=err[:, ph], cmap="inferno_r", vmin=0.0, vmax=vmax, s=40,
+            sc = ax.scatter(tg[:, 0], tg[:, 1], c=err[:, ph], cmap="inferno_r", vmin=0.0, vmax=vmax, s=42,
                             edgecolors="k", linewidths=0.4, zorder=3)
             L = 0.012
             for yaw, col, lab in ((_yaw(tg[:, 3:7]), "tab:blue", "target yaw"),
@@ -117,15 +118,18 @@ def accuracy_maps(runs, path, *, train_targets=None, vmax_cm: float | None = Non
             ax.set_xlim(area[0] - pad, area[1] + pad)
             ax.set_ylim(area[2] - pad, area[3] + pad)
             ax.set_aspect("equal")
-            ax.set_xlabel("x (m)")
-            ax.set_ylabel("y (m)")
+            ax.tick_params(labelsize=7)
+            if i == len(runs) - 1:
+                ax.set_xlabel("x (m)", fontsize=8)
             mean = float(err[:, ph].mean())
-            ax.set_title(f"{_label(run)} — {PHASES[ph]} (mean {10 * mean:.1f} mm, n={len(tg)})", fontsize=9)
+            head = f"{PHASES[ph]} area\n" if i == 0 else ""
+            ax.set_title(f"{head}mean {10 * mean:.1f} mm (n={len(tg)})", fontsize=8)
+            if ph == 0:
+                ax.set_ylabel(f"{_label(run)}\ny (m)", fontsize=8)
             if i == 0 and ph == 0:
-                ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
-    fig.subplots_adjust(hspace=0.38, wspace=0.3)
-    fig.colorbar(sc, ax=axes, shrink=0.8, label="final position error (cm)")
-    fig.suptitle("Accuracy over the pick and place areas (thesis fig. 4.5)", y=0.99 if len(runs) > 1 else 1.04)
+                ax.legend(loc="upper left", fontsize=6, framealpha=0.8)
+    fig.colorbar(sc, ax=axes, shrink=min(0.9, 3.0 / len(runs) + 0.3), label="final position error (cm)")
+    fig.suptitle("Accuracy over the pick and place areas (thesis fig. 4.5)", fontsize=10)
     return _save(fig, path)
 
 
