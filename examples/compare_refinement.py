@@ -235,7 +235,8 @@ def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, 
         f"torque caps 87/12 N m, velocity caps 2.175/2.61 rad/s)",
         f"- ghost: recorded Panda placed by `{cfg.ghost_placement}`, x offset {cfg.ghost_x_offset:g} m; collisions "
         f"against its 61 spheres and its exact link meshes (coal, {cfg.mesh_geometry} hulls)",
-        f"- wall time of the whole comparison: {wall_s / 60:.1f} min on this machine",
+        f"- wall time of the runs: {wall_s / 60:.1f} min on this machine (2 shared CPU cores)",
+        f"- code: {_code_version(results or {})}",
         "",
         "## Accuracy (thesis table 4.1)",
         "",
@@ -292,6 +293,26 @@ def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, 
     return text
 
 
+def _availability(c) -> str:
+    try:
+        make_planner(c["model"], refine=c["refine"], forecast=c["forecast"])
+    except Unavailable as exc:
+        return str(exc)
+    return "no run file"
+
+
+def _code_version(results: dict) -> str:
+    import subprocess
+
+    fps = sorted({str(r.extra.get("code_fingerprint")) for r in results.values()})
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        head = ""
+    return f"git {head or 'unknown'} when the page was written; code fingerprint of the runs: {', '.join(fps)}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=None, help=f"evaluation episodes (default {DEFAULT_EPISODES}; --full: all)")
@@ -308,6 +329,8 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", metavar="PATH", help="write the results page (markdown)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads for the policies (default 1, see docs/policies.md)")
     ap.add_argument("--no-resume", action="store_true", help="re-run configurations whose run file matches")
+    ap.add_argument("--from-runs", action="store_true",
+                    help="run nothing: rebuild the tables, figures and page from the run files in --out as they are")
     args = ap.parse_args(argv)
 
     t_start = time.perf_counter()
@@ -317,28 +340,44 @@ def main(argv=None) -> int:
     if args.full and args.episodes:
         n = args.episodes
     cfg = EvalConfig(mesh_check=not args.no_mesh, seed=args.seed)
-    episodes, source = load_eval_episodes(n, seed=args.seed, config=cfg, prefer=args.source)
-    print(f"episodes: {source}", flush=True)
     out = Path(args.out)
+    if args.from_runs:
+        episodes, source = [], None
+    else:
+        episodes, source = load_eval_episodes(n, seed=args.seed, config=cfg, prefer=args.source)
+        print(f"episodes: {source}", flush=True)
     rows, results = [], {}
     for c in configurations(args.models, args.forecasts, full=args.full):
         label = _label(c)
-        try:
-            planner = make_planner(c["model"], refine=c["refine"], forecast=c["forecast"], seed=args.seed,
-                                   sphere_model=episodes[0].sphere_model)
-        except Unavailable as exc:
-            print(f"  {label}: not available: {exc}", flush=True)
-            rows.append({**c, "name": label, "available": False, "reason": str(exc), **{k: None for k in NULL_METRICS}})
-            continue
         re = c.get("replan_every", 8)
-        run_cfg = cfg.with_(blend=c["blend"], replan_every=re, blend_smooth=c.get("blend_smooth", False),
-                            blend_weights=cfg.blend_weights[:max(0, re - 1)])
-        res = run_config(label, planner, episodes, run_cfg, model=c["model"], refine=c["refine"],
-                         forecast=c["forecast"], out_dir=out, resume=not args.no_resume, source=source)
+        if args.from_runs:
+            from hybrid_planner.evaluation.run import load_run, safe_name
+
+            js = out / f"{safe_name(label)}.json"
+            if not js.is_file():
+                reason = "no run file" if c["model"] in ("expert", "linear") else _availability(c)
+                rows.append({**c, "name": label, "available": False, "reason": reason, **{k: None for k in NULL_METRICS}})
+                continue
+            res = load_run(js)
+            source = source or res.source
+        else:
+            try:
+                planner = make_planner(c["model"], refine=c["refine"], forecast=c["forecast"], seed=args.seed,
+                                       sphere_model=episodes[0].sphere_model)
+            except Unavailable as exc:
+                print(f"  {label}: not available: {exc}", flush=True)
+                rows.append({**c, "name": label, "available": False, "reason": str(exc), **{k: None for k in NULL_METRICS}})
+                continue
+            run_cfg = cfg.with_(blend=c["blend"], replan_every=re, blend_smooth=c.get("blend_smooth", False),
+                                blend_weights=cfg.blend_weights[:max(0, re - 1)])
+            res = run_config(label, planner, episodes, run_cfg, model=c["model"], refine=c["refine"],
+                             forecast=c["forecast"], out_dir=out, resume=not args.no_resume, source=source)
         results[label] = res
         rows.append({**res.summary, "blend": c["blend"], "blend_smooth": c.get("blend_smooth", False),
                      "replan_every": re, "available": True, "run_file": str(res.paths[0]) if res.paths else None})
     wall = time.perf_counter() - t_start
+    if args.from_runs:
+        wall = sum(r.wall_s for r in results.values())
 
     print()
     print("Accuracy (thesis table 4.1 shape):")
@@ -375,7 +414,7 @@ def main(argv=None) -> int:
         markdown_page(rows, figs, Path(args.markdown), source=source, command=cmd.strip(), wall_s=wall, cfg=cfg,
                       results=results)
         print(f"results page: {args.markdown}")
-    print(f"done in {wall:.0f} s")
+    print(f"done in {time.perf_counter() - t_start:.0f} s")
     return 0
 
 
