@@ -5,6 +5,7 @@
 #   bash scripts/make_results.sh            # the default comparison (5 eval episodes, every row)
 #   bash scripts/make_results.sh --full     # all 101 eval episodes
 #   bash scripts/make_results.sh --no-resume  # re-run configurations whose run files already match
+#   bash scripts/make_results.sh --full --from-runs  # only rebuild page and figures from runs/results
 #
 # Extra arguments go to examples/compare_refinement.py.
 set -euo pipefail
