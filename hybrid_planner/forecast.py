@@ -33,7 +33,7 @@ from .errors import InputError, OutOfRangeError, ShapeError
 from .limits import DT, STEPS_PER_PHASE
 
 __all__ = ["Forecast", "StaticForecast", "ConstantVelocityForecast", "OracleForecast", "FORECAST_NAMES",
-           "make_forecast", "check_observed"]
+           "make_forecast", "check_observed", "with_terminal_hold"]
 
 #: Names accepted by :func:`make_forecast`.
 FORECAST_NAMES = ("static", "constant_velocity", "oracle")
@@ -149,7 +149,8 @@ class OracleForecast:
     """The true phase, for evaluation only: a planner that uses it knows the future.
 
     Attributes:
-        truth: (horizon, N, 4) the spheres over the whole phase.
+        truth: (R, N, 4) the spheres over the whole phase (and possibly steps after it); a forecast
+            for ``horizon <= R`` steps returns its first ``horizon`` rows.
     """
 
     truth: np.ndarray
@@ -165,12 +166,44 @@ class OracleForecast:
 
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         obs = check_observed(observed, horizon)
-        if horizon != self.truth.shape[0] or obs.shape[1:] != self.truth.shape[1:]:
+        if horizon > self.truth.shape[0] or obs.shape[1:] != self.truth.shape[1:]:
             raise ShapeError("observed", f"the oracle holds {self.truth.shape}; asked for {horizon} steps of "
                                          f"{obs.shape[1:]}")
-        out = np.array(self.truth, copy=True)
+        out = np.array(self.truth[:horizon], copy=True)
         out[: obs.shape[0]] = obs
         return out
+
+
+def with_terminal_hold(spheres, steps: int = STEPS_PER_PHASE) -> np.ndarray:
+    """Obstacles for a phase of ``steps`` rows whose last configuration must also stay clear of the
+    ghost *after* the phase, while the arm waits at its target for the next phase to move it.
+
+    Args:
+        spheres: (steps + H, N, 4) m, the ghost over the phase (rows 0..steps-1) and H >= 0 steps after.
+
+    Returns:
+        (steps, N (1 + H), 4): row ``s < steps - 1`` holds its own spheres ``1 + H`` times (a copy
+        adds no constraint: the refinement keeps the nearest pair per robot sphere); the last row holds
+        rows ``steps - 1 .. steps - 1 + H``. Between the last two steps the extra copies move from
+        row ``steps - 2`` to the later rows, so the path check sweeps the ghost's motion there too
+        (conservative). With H = 0 this is ``spheres`` unchanged.
+
+    Example: a ghost that walks into the arm's resting target one step after the phase ends makes a
+    plan that reaches the target uncertifiable with ``H >= 1``; with ``H = 0`` it would be certified
+    and the next phase would start in contact.
+    """
+    arr = as_array("spheres", spheres)
+    if arr.ndim != 3 or arr.shape[-1] != 4:
+        raise ShapeError("spheres", f"expected (steps + H, N, 4) spheres, got {arr.shape}")
+    check_positive_int("steps", steps)
+    H = arr.shape[0] - steps
+    if H < 0:
+        raise ShapeError("spheres", f"expected at least steps = {steps} rows, got {arr.shape[0]}")
+    if H == 0:
+        return np.array(arr, copy=True)
+    body = np.concatenate([arr[:steps]] * (1 + H), axis=1)
+    body[-1] = arr[steps - 1:].reshape(-1, 4)
+    return body
 
 
 def make_forecast(name: str | Forecast, *, truth=None, **kwargs) -> Forecast:

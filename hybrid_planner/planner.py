@@ -34,7 +34,7 @@ import numpy as np
 from ._validate import as_array, check_choice, check_positive_int, rng_from
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
-from .forecast import Forecast, make_forecast
+from .forecast import Forecast, make_forecast, with_terminal_hold
 from .limits import N_JOINTS, STEPS_PER_PHASE
 from .observation import HISTORY_SHAPE, make_history, split_history
 from .pose import validate_pose
@@ -72,7 +72,8 @@ class Observation:
         target: (7,) the phase's target pose.
         ghost_spheres: (t+1, 61, 4) m, the other robot as seen.
         panda_spheres: (t+1, 61, 4) m, the actuated Panda's spheres.
-        ghost_future: (34, 61, 4) the other robot over the whole phase — for the ``oracle``
+        ghost_future: (34 + a, 61, 4) the other robot over the whole phase and, optionally, ``a >= 0``
+            steps after it (what it does while the arm waits at the target) — for the ``oracle``
             forecast in evaluation only; None otherwise.
         velocity: (7,) rad/s measured now, or None (informational).
     """
@@ -102,7 +103,10 @@ class Observation:
         object.__setattr__(self, "_history", hist)
         hist.setflags(write=False)
         if self.ghost_future is not None:
-            gf = as_array("ghost_future", self.ghost_future, (STEPS_PER_PHASE, None, 4)).copy()
+            gf = as_array("ghost_future", self.ghost_future, (None, None, 4)).copy()
+            if gf.shape[0] < STEPS_PER_PHASE:
+                raise ShapeError("ghost_future", f"expected (34 + a, N, 4) spheres with at least {STEPS_PER_PHASE} "
+                                                 f"rows (the phase, then a >= 0 rows after it), got {gf.shape}")
             gf.setflags(write=False)
             object.__setattr__(self, "ghost_future", gf)
         if self.velocity is not None:
@@ -335,13 +339,17 @@ class Planner:
             collision-aware IK goal inside the refinement) or ``"ik"`` (collision-aware IK against the
             obstacles at the last step, seeded at the proposal's end; the QP's last step equals it).
         static_obstacles: (N, 4) world spheres that never move (added to the ghost), or None.
+        hold_steps: steps after the phase (>= 0) during which the plan's last configuration must stay
+            clear of the forecast ghost: the arm waits there until the next phase's first plan moves it
+            (:func:`~hybrid_planner.forecast.with_terminal_hold`). The oracle needs ``ghost_future``
+            rows after the phase for it; missing rows repeat the last one given.
         forecast_kwargs: settings for a forecast given by name.
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
     def __init__(self, policy=None, refine: bool | RefineConfig = True, forecast: str | Forecast = "static", *,
                  n_samples: int = 1, seed: int = 0, target_mode: str = "pose", static_obstacles=None,
-                 forecast_kwargs: dict | None = None, robot=None, spheres=None):
+                 hold_steps: int = 1, forecast_kwargs: dict | None = None, robot=None, spheres=None):
         self.policy = load_default_policy() if policy is None else policy
         if not hasattr(self.policy, "sample"):
             raise InputError("policy", f"expected an object with sample(history, n, generator), got {type(policy).__name__}")
@@ -364,6 +372,9 @@ class Planner:
             raise OutOfRangeError("seed", f"expected an integer, got {seed!r}")
         self.seed = int(seed)
         self.target_mode = check_choice("target_mode", target_mode, ("pose", "ik"))
+        if isinstance(hold_steps, bool) or not isinstance(hold_steps, (int, np.integer)) or not 0 <= hold_steps <= 34:
+            raise OutOfRangeError("hold_steps", f"expected an integer in [0, 34], got {hold_steps!r}")
+        self.hold_steps = int(hold_steps)
         self.static_obstacles = None
         if static_obstacles is not None:
             so = as_array("static_obstacles", static_obstacles, (None, 4))
@@ -397,10 +408,14 @@ class Planner:
         if self.forecast == "oracle":
             if obs.ghost_future is None:
                 raise InputError("forecast", "the oracle forecast needs Observation.ghost_future (evaluation only)")
-            f = make_forecast("oracle", truth=obs.ghost_future)
+            truth = obs.ghost_future
+            need = STEPS_PER_PHASE + self.hold_steps
+            if truth.shape[0] < need:  # documented: the ghost is taken to stay where the truth ends
+                truth = np.concatenate([truth, np.repeat(truth[-1:], need - truth.shape[0], axis=0)])
+            f = make_forecast("oracle", truth=truth)
         else:
             f = self._forecast_obj
-        ghost = f(obs.ghost_spheres, STEPS_PER_PHASE)
+        ghost = with_terminal_hold(f(obs.ghost_spheres, STEPS_PER_PHASE + self.hold_steps), STEPS_PER_PHASE)
         if self.static_obstacles is not None and self.static_obstacles.shape[0]:
             st = np.broadcast_to(self.static_obstacles, (STEPS_PER_PHASE,) + self.static_obstacles.shape)
             ghost = np.concatenate([ghost, st], axis=1)

@@ -91,3 +91,18 @@ def test_forecast_errors():
         ConstantVelocityForecast()(bad)
     with pytest.raises(ShapeError):
         make_forecast("oracle", truth=truth)(truth[:3, :10])
+
+
+def test_with_terminal_hold_layout():
+    from hybrid_planner.forecast import with_terminal_hold
+
+    rng = np.random.default_rng(0)
+    spheres = rng.uniform(0.0, 1.0, (36, 5, 4))  # 34 rows + 2 after the phase
+    out = with_terminal_hold(spheres, 34)
+    assert out.shape == (34, 15, 4)
+    for s in range(33):  # own spheres, three times
+        np.testing.assert_array_equal(out[s], np.tile(spheres[s], (3, 1)))
+    np.testing.assert_array_equal(out[33], spheres[33:].reshape(-1, 4))
+    np.testing.assert_array_equal(with_terminal_hold(spheres[:34], 34), spheres[:34])
+    with pytest.raises(ShapeError, match="spheres"):
+        with_terminal_hold(spheres[:30], 34)

@@ -110,8 +110,35 @@ def test_static_forecast_does_not_see_the_future(prob):
     # at t = 0 the static forecast keeps the ghost at home: the plan is certified against that forecast
     # only; checked against the truth it may collide, and the result's obstacles say what was used
     res = Planner(policy=LinearInterpolationPolicy(), forecast="static").plan(observation(prob, 0, future=False))
-    np.testing.assert_array_equal(res.obstacles, np.broadcast_to(prob.obstacles[0], res.obstacles.shape))
+    # (34, 61 (1 + hold_steps), 4): the hold copies of a static ghost are the same spheres again
+    assert res.obstacles.shape == (34, 2 * prob.obstacles.shape[1], 4)
+    np.testing.assert_array_equal(res.obstacles, np.broadcast_to(np.tile(prob.obstacles[0], (2, 1)), res.obstacles.shape))
     assert res.certified
+
+
+def test_terminal_hold_sees_the_ghost_after_the_phase(prob):
+    # the ghost is clear during the phase but steps onto the arm's final configuration one step after
+    # it ends: with hold_steps=1 that plan must not be certified; hold_steps=0 ignores the row after
+    far = np.zeros((34, 61, 4))
+    far[..., :3], far[..., 3] = (3.0, 3.0, 3.0), 0.05
+    base = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", hold_steps=0)
+    obs0 = Observation.from_parts(joints=prob.proposal[:1], target=prob.target_pose, ghost_spheres=far[:1],
+                                  ghost_future=far)
+    ok = base.plan(obs0)
+    assert ok.certified
+    end = sphere_positions(ROBOT, SPHERES, ok.q[-1])
+    after = far[-1:].copy()
+    after[0, 0, :3], after[0, 0, 3] = ROBOT.ee_pose(ok.q[-1])[:3], 0.08  # a ball on the grasp target
+    assert signed_distances(end, after[0]).min() < 0
+    obs = Observation.from_parts(joints=prob.proposal[:1], target=prob.target_pose, ghost_spheres=far[:1],
+                                 ghost_future=np.concatenate([far, after]))
+    assert base.plan(obs).certified  # the row after the phase is not looked at
+    held = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", hold_steps=1).plan(obs)
+    assert not held.certified and held.status == "uncertified_collision"
+    assert held.obstacles.shape == (34, 122, 4)
+    np.testing.assert_array_equal(held.obstacles[-1], np.concatenate([far[-1], after[0]]))
+    with pytest.raises(OutOfRangeError, match="hold_steps"):
+        Planner(policy=LinearInterpolationPolicy(), hold_steps=-1)
 
 
 def test_deterministic(prob):

@@ -75,6 +75,8 @@ class EvalConfig:
         mesh_check: also run the exact-mesh collision check (coal).
         mesh_geometry: ``"convex"`` (signed distances on the links' convex hulls) or ``"mesh"``.
         steps_per_phase: 34.
+        oracle_after_steps: rows of the next phase's ghost appended to ``ghost_future`` (what the
+            ``oracle`` forecast may know about the ghost while the arm waits at a phase's end), 0..34.
         seed: seeds everything random in the evaluation (planner sampling gets it through the planner).
     """
 
@@ -102,6 +104,7 @@ class EvalConfig:
     mesh_check: bool = True
     mesh_geometry: str = "convex"
     steps_per_phase: int = STEPS_PER_PHASE
+    oracle_after_steps: int = 8
     seed: int = 0
 
     def __post_init__(self):
@@ -135,6 +138,10 @@ class EvalConfig:
             raise OutOfRangeError("ghost_display", "'panda' needs ghost_placement='rotate_180' "
                                   "(a mirrored Panda cannot stand there; use 'spheres')")
         check_range("limit_snap_rad", self.limit_snap_rad, 0.0, 1e-3)
+        if (isinstance(self.oracle_after_steps, bool) or not isinstance(self.oracle_after_steps, (int, np.integer))
+                or not 0 <= self.oracle_after_steps <= STEPS_PER_PHASE):
+            raise OutOfRangeError("oracle_after_steps", f"expected an integer in [0, {STEPS_PER_PHASE}], "
+                                                        f"got {self.oracle_after_steps!r}")
         for name in ("gui", "realtime", "mesh_check", "blend_smooth", "soft_limits"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OutOfRangeError(name, f"expected True or False, got {getattr(self, name)!r}")

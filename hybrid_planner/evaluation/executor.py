@@ -57,8 +57,9 @@ class ExecutorObservation:
         target: (7,) the phase's target pose.
         ghost_spheres: (t+1, 61, 4) m, the ghost as it was seen at each step.
         panda_spheres: (t+1, 61, 4) m, the actuated Panda's spheres.
-        ghost_future: (34, 61, 4) m, the ghost over the whole phase — for the ``oracle`` forecast
-            only; an honest planner ignores rows after ``t``.
+        ghost_future: (34 + a, 61, 4) m, the ghost over the whole phase and the first
+            ``a = EvalConfig.oracle_after_steps`` steps of the next one (the last phase: its last row
+            repeated) — for the ``oracle`` forecast only; an honest planner ignores rows after ``t``.
         dt: s per step.
     """
 
@@ -238,6 +239,9 @@ class Executor:
             q_cmd = np.empty((T, N_JOINTS))
             q[0], qd[0], q_cmd[0] = q_now, sim.joint_velocities(), q_now
             ghost = episode.ghost_spheres[ph]
+            after = (episode.ghost_spheres[ph + 1][:cfg.oracle_after_steps] if ph < 2
+                     else np.repeat(ghost[-1:], cfg.oracle_after_steps, axis=0))
+            truth = np.concatenate([ghost, after])
             sim.set_ghost(ghost[0], episode.ghost_q[ph, 0])
             ee = np.empty((T, 7))
             panda = np.empty((T,) + ghost.shape[1:])
@@ -251,7 +255,7 @@ class Executor:
                 obs = ExecutorObservation(t=t, phase=ph, episode_id=episode.episode_id, joints=seen,
                                           velocity=qd[t].copy(), ee_pose=ee[:t + 1].copy(),
                                           target=episode.targets[ph].copy(), ghost_spheres=ghost[:t + 1].copy(),
-                                          panda_spheres=panda[:t + 1].copy(), ghost_future=ghost.copy(), dt=cfg.dt)
+                                          panda_spheres=panda[:t + 1].copy(), ghost_future=truth.copy(), dt=cfg.dt)
                 call = self._plan(planner, obs, T, old)
                 call.snapped = snapped
                 blend = (cfg.blend and old is not None and len(cfg.blend_weights) > 0
