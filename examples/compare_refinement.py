@@ -363,7 +363,8 @@ def main(argv=None) -> int:
         else:
             try:
                 planner = make_planner(c["model"], refine=c["refine"], forecast=c["forecast"], seed=args.seed,
-                                       sphere_model=episodes[0].sphere_model)
+                                       sphere_model=episodes[0].sphere_model, ghost_placement=cfg.ghost_placement,
+                                       ghost_x_offset=cfg.ghost_x_offset)
             except Unavailable as exc:
                 print(f"  {label}: not available: {exc}", flush=True)
                 rows.append({**c, "name": label, "available": False, "reason": str(exc), **{k: None for k in NULL_METRICS}})

@@ -12,6 +12,9 @@ that grows with look-ahead.
   ``radius_growth_m_per_s`` per second of look-ahead (plus ``speed_growth`` × the distance it is
   predicted to travel); centres stop after ``max_extrapolation_s``. A sphere set translating at
   constant velocity is predicted exactly within that time (up to the inflation).
+* :class:`~hybrid_planner.motion_library.MotionLibraryForecast` (``"library"``): the union of the
+  nearest continuations in a library of the other robot's recorded motions (the shipped ghost
+  recordings, with the evaluation's held out).
 * :class:`OracleForecast` (``"oracle"``): the true future — for evaluation only.
 
 Example::
@@ -36,7 +39,7 @@ __all__ = ["Forecast", "StaticForecast", "ConstantVelocityForecast", "OracleFore
            "make_forecast", "check_observed", "with_terminal_hold"]
 
 #: Names accepted by :func:`make_forecast`.
-FORECAST_NAMES = ("static", "constant_velocity", "oracle")
+FORECAST_NAMES = ("static", "constant_velocity", "library", "oracle")
 
 
 def check_observed(observed, horizon: int) -> np.ndarray:
@@ -211,7 +214,8 @@ def make_forecast(name: str | Forecast, *, truth=None, **kwargs) -> Forecast:
 
     Args:
         truth: (horizon, N, 4), required for ``"oracle"``.
-        kwargs: settings of :class:`ConstantVelocityForecast`.
+        kwargs: settings of :class:`ConstantVelocityForecast`, or of
+            :meth:`~hybrid_planner.motion_library.MotionLibraryForecast.default` for ``"library"``.
     """
     if not isinstance(name, str):
         if isinstance(name, Forecast):
@@ -224,6 +228,10 @@ def make_forecast(name: str | Forecast, *, truth=None, **kwargs) -> Forecast:
         return OracleForecast(truth)
     if name == "constant_velocity":
         return ConstantVelocityForecast(**kwargs)
+    if name == "library":
+        from .motion_library import MotionLibraryForecast
+
+        return MotionLibraryForecast.default(**kwargs)
     if kwargs:
         raise InputError("forecast", f"the static forecast takes no settings, got {sorted(kwargs)}")
     return StaticForecast()

@@ -34,7 +34,7 @@ import numpy as np
 from ._validate import as_array, check_choice, check_positive_int, rng_from
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
-from .forecast import Forecast, make_forecast, with_terminal_hold
+from .forecast import FORECAST_NAMES, Forecast, make_forecast, with_terminal_hold
 from .limits import N_JOINTS, STEPS_PER_PHASE
 from .observation import HISTORY_SHAPE, make_history, split_history
 from .pose import validate_pose
@@ -76,6 +76,9 @@ class Observation:
             steps after it (what it does while the arm waits at the target) — for the ``oracle``
             forecast in evaluation only; None otherwise.
         velocity: (7,) rad/s measured now, or None (informational).
+        ghost_before: (k, 61, 4) m, the other robot as seen in the ``k`` steps *before* this phase
+            began (oldest first), or None. Not part of the policy's history; forecasts use it so that
+            the ghost's motion is known at the phase start too (a phase starts while it moves).
     """
 
     t: int
@@ -86,6 +89,7 @@ class Observation:
     panda_spheres: np.ndarray
     ghost_future: np.ndarray | None = None
     velocity: np.ndarray | None = None
+    ghost_before: np.ndarray | None = None
 
     def __post_init__(self):
         t = self.t
@@ -109,6 +113,10 @@ class Observation:
                                                  f"rows (the phase, then a >= 0 rows after it), got {gf.shape}")
             gf.setflags(write=False)
             object.__setattr__(self, "ghost_future", gf)
+        if self.ghost_before is not None:
+            gb = as_array("ghost_before", self.ghost_before, (None,) + self.ghost_spheres.shape[1:]).copy()
+            gb.setflags(write=False)
+            object.__setattr__(self, "ghost_before", gb)
         if self.velocity is not None:
             v = as_array("velocity", self.velocity, (N_JOINTS,)).copy()
             v.setflags(write=False)
@@ -331,7 +339,7 @@ class Planner:
             when none is installed).
         refine: True (default :class:`~hybrid_planner.refine.RefineConfig`), False (certify only), or
             a ``RefineConfig``.
-        forecast: ``"static"``, ``"constant_velocity"``, ``"oracle"`` (needs
+        forecast: ``"static"``, ``"constant_velocity"``, ``"library"``, ``"oracle"`` (needs
             ``Observation.ghost_future``) or a :class:`~hybrid_planner.forecast.Forecast`.
         n_samples: proposals drawn per call; they are refined in order until one is certified.
         seed: the policy's sampling seed (the same observation gives the same plan).
@@ -361,7 +369,7 @@ class Planner:
             raise InputError("refine", f"expected True, False or a RefineConfig, got {type(refine).__name__}")
         self.refine_config = cfg
         if isinstance(forecast, str):
-            check_choice("forecast", forecast, ("static", "constant_velocity", "oracle"))
+            check_choice("forecast", forecast, FORECAST_NAMES)
         elif not isinstance(forecast, Forecast):
             raise InputError("forecast", f"expected a forecast name or a Forecast, got {type(forecast).__name__}")
         self.forecast = forecast
@@ -415,7 +423,14 @@ class Planner:
             f = make_forecast("oracle", truth=truth)
         else:
             f = self._forecast_obj
-        ghost = with_terminal_hold(f(obs.ghost_spheres, STEPS_PER_PHASE + self.hold_steps), STEPS_PER_PHASE)
+        before = obs.ghost_before if (obs.ghost_before is not None and self.forecast != "oracle") else None
+        if before is not None and before.shape[0]:  # the forecast sees the steps before the phase too
+            k = before.shape[0]
+            seen = np.concatenate([before, obs.ghost_spheres])
+            ghost = f(seen, STEPS_PER_PHASE + self.hold_steps + k)[k:]
+        else:
+            ghost = f(obs.ghost_spheres, STEPS_PER_PHASE + self.hold_steps)
+        ghost = with_terminal_hold(ghost, STEPS_PER_PHASE)
         if self.static_obstacles is not None and self.static_obstacles.shape[0]:
             st = np.broadcast_to(self.static_obstacles, (STEPS_PER_PHASE,) + self.static_obstacles.shape)
             ghost = np.concatenate([ghost, st], axis=1)

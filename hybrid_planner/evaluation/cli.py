@@ -81,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     episodes, source = load_eval_episodes(args.episodes, seed=args.seed, config=cfg, prefer=args.source)
     try:
         planner = make_planner(args.model, refine=refine, forecast=forecast, seed=args.seed,
-                               sphere_model=episodes[0].sphere_model)
+                               sphere_model=episodes[0].sphere_model, ghost_placement=cfg.ghost_placement,
+                               ghost_x_offset=cfg.ghost_x_offset)
     except Unavailable as exc:
         print(f"hybrid-planner eval: {args.model}: not available: {exc}", file=sys.stderr)
         return 3

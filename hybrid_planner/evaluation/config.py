@@ -77,6 +77,8 @@ class EvalConfig:
         steps_per_phase: 34.
         oracle_after_steps: rows of the next phase's ghost appended to ``ghost_future`` (what the
             ``oracle`` forecast may know about the ghost while the arm waits at a phase's end), 0..34.
+        ghost_before_steps: steps of the previous phase's ghost the planner's forecast may see
+            (``ExecutorObservation.ghost_before``; the arm has watched the ghost then), 0..33.
         seed: seeds everything random in the evaluation (planner sampling gets it through the planner).
     """
 
@@ -105,6 +107,7 @@ class EvalConfig:
     mesh_geometry: str = "convex"
     steps_per_phase: int = STEPS_PER_PHASE
     oracle_after_steps: int = 8
+    ghost_before_steps: int = 8
     seed: int = 0
 
     def __post_init__(self):
@@ -138,6 +141,10 @@ class EvalConfig:
             raise OutOfRangeError("ghost_display", "'panda' needs ghost_placement='rotate_180' "
                                   "(a mirrored Panda cannot stand there; use 'spheres')")
         check_range("limit_snap_rad", self.limit_snap_rad, 0.0, 1e-3)
+        if (isinstance(self.ghost_before_steps, bool) or not isinstance(self.ghost_before_steps, (int, np.integer))
+                or not 0 <= self.ghost_before_steps < STEPS_PER_PHASE):
+            raise OutOfRangeError("ghost_before_steps", f"expected an integer in [0, {STEPS_PER_PHASE - 1}], "
+                                                        f"got {self.ghost_before_steps!r}")
         if (isinstance(self.oracle_after_steps, bool) or not isinstance(self.oracle_after_steps, (int, np.integer))
                 or not 0 <= self.oracle_after_steps <= STEPS_PER_PHASE):
             raise OutOfRangeError("oracle_after_steps", f"expected an integer in [0, {STEPS_PER_PHASE}], "

@@ -61,6 +61,8 @@ class ExecutorObservation:
             ``a = EvalConfig.oracle_after_steps`` steps of the next one (the last phase: its last row
             repeated) — for the ``oracle`` forecast only; an honest planner ignores rows after ``t``.
         dt: s per step.
+        ghost_before: (k, 61, 4) m, the ghost as seen in the last ``k = EvalConfig.ghost_before_steps``
+            steps of the previous phase (none before the first phase).
     """
 
     t: int
@@ -74,6 +76,7 @@ class ExecutorObservation:
     panda_spheres: np.ndarray
     ghost_future: np.ndarray
     dt: float
+    ghost_before: np.ndarray | None = None
 
     @property
     def q_current(self) -> np.ndarray:
@@ -242,6 +245,8 @@ class Executor:
             after = (episode.ghost_spheres[ph + 1][:cfg.oracle_after_steps] if ph < 2
                      else np.repeat(ghost[-1:], cfg.oracle_after_steps, axis=0))
             truth = np.concatenate([ghost, after])
+            k_before = min(cfg.ghost_before_steps, T - 1)
+            before = episode.ghost_spheres[ph - 1][T - k_before:] if ph > 0 and k_before else ghost[:0]
             sim.set_ghost(ghost[0], episode.ghost_q[ph, 0])
             ee = np.empty((T, 7))
             panda = np.empty((T,) + ghost.shape[1:])
@@ -255,7 +260,8 @@ class Executor:
                 obs = ExecutorObservation(t=t, phase=ph, episode_id=episode.episode_id, joints=seen,
                                           velocity=qd[t].copy(), ee_pose=ee[:t + 1].copy(),
                                           target=episode.targets[ph].copy(), ghost_spheres=ghost[:t + 1].copy(),
-                                          panda_spheres=panda[:t + 1].copy(), ghost_future=truth.copy(), dt=cfg.dt)
+                                          panda_spheres=panda[:t + 1].copy(), ghost_future=truth.copy(), dt=cfg.dt,
+                                          ghost_before=before.copy())
                 call = self._plan(planner, obs, T, old)
                 call.snapped = snapped
                 blend = (cfg.blend and old is not None and len(cfg.blend_weights) > 0

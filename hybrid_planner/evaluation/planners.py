@@ -24,7 +24,7 @@ MODELS = ("joint-unet", "joint-transformer", "cartesian-unet", "cartesian-transf
 #: What ``make_planner`` accepts: the expert reference, the non-learned baseline, the policies.
 MODEL_CHOICES = ("expert", "linear") + MODELS
 #: The refinement's forecasts of the ghost.
-FORECASTS = ("static", "constant_velocity", "oracle")
+FORECASTS = ("static", "constant_velocity", "library", "oracle")
 
 
 class Unavailable(Exception):
@@ -107,7 +107,8 @@ def to_planner_observation(obs):
     from ..planner import Observation
 
     return Observation(obs.t, obs.joints, obs.ee_pose, obs.target, obs.ghost_spheres, obs.panda_spheres,
-                       ghost_future=obs.ghost_future, velocity=obs.velocity)
+                       ghost_future=obs.ghost_future, velocity=obs.velocity,
+                       ghost_before=getattr(obs, "ghost_before", None))
 
 
 def set_torch_threads(n: int | None) -> None:
@@ -123,7 +124,7 @@ def set_torch_threads(n: int | None) -> None:
 
 
 def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed=0, refine_config=None,
-                 sphere_model=None):
+                 sphere_model=None, ghost_placement: str = "mirror_x", ghost_x_offset: float = 1.0):
     """The planner of one configuration.
 
     Args:
@@ -135,6 +136,8 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
         sphere_model: the :class:`~hybrid_planner.spheres.SphereModel` the Planner refines and
             certifies the arm with (default the shipped one); the evaluation passes the episodes'
             model, so that planner, observations and the sphere metric agree.
+        ghost_placement, ghost_x_offset: where the episodes place the ghost (the ``library`` forecast
+            places its recordings the same way).
 
     Raises:
         Unavailable: the configuration cannot run here, with the reason (e.g. no shipped checkpoint).
@@ -170,5 +173,7 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
             raise Unavailable("no shipped checkpoint") from None
     planner = planner_mod.Planner(policy=policy, refine=refine_config if (refine and refine_config is not None)
                                   else bool(refine), forecast=forecast or "static", seed=int(seed),
-                                  spheres=sphere_model)
+                                  spheres=sphere_model,
+                                  forecast_kwargs={"placement": ghost_placement, "x_offset": float(ghost_x_offset)}
+                                  if forecast == "library" else None)
     return PlannerAdapter(planner, name=model, refine=refine, forecast=forecast if refine else None)

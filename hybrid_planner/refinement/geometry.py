@@ -206,7 +206,7 @@ class SphereGeometry:
         return rob
 
     # ------------------------------------------------------------------ evaluation
-    def _eval(self, q, obstacles, obs_bounds, t, threshold, s0):
+    def _eval(self, q, obstacles, obs_bounds, t, threshold, s0, reduced=None):
         T = q.shape[0]
         step_a = np.clip(np.floor(t).astype(int), s0, T - 2)
         alpha = t - step_a
@@ -221,37 +221,77 @@ class SphereGeometry:
         empty = np.zeros(0, dtype=int)
         if obstacles.shape[1] == 0:
             return qs, rob, obst, np.full(n, np.inf), (empty, empty, empty, np.zeros(0))
-        obound = (1 - w3) * obs_bounds[step_a] + w3 * obs_bounds[step_a + 1]
-        # robot-group bounds against obstacle-group bounds cull (sample, robot group) pairs; each
-        # remaining robot sphere is measured exactly against every obstacle sphere of its sample
-        gd = _pairwise_mm(rbound, obound).min(axis=2)  # (n, Gr) lower bounds
+        if reduced is None:
+            obound = (1 - w3) * obs_bounds[step_a] + w3 * obs_bounds[step_a + 1]
+            lb, pairs = self._near(rob, rbound, obst, obound, threshold)
+            return qs, rob, obst, lb, pairs
+        # samples before the last interval see the obstacle columns in ``cols`` only: the others
+        # repeat one of them on every row those samples interpolate (see ``evaluate``)
+        cols, red_bounds = reduced
+        early = step_a + 1 <= T - 2
+        lb = np.empty(n)
+        parts = []
+        for sel, use_cols, bounds in ((np.flatnonzero(early), cols, red_bounds),
+                                      (np.flatnonzero(~early), None, obs_bounds)):
+            if sel.size == 0:
+                continue
+            sa, ww = step_a[sel], w3[sel]
+            ob = (1 - ww) * bounds[sa] + ww * bounds[sa + 1]
+            o = obst[sel] if use_cols is None else obst[sel][:, use_cols]
+            lb_s, (ps, pr, po, pd) = self._near(rob[sel], rbound[sel], o, ob, threshold)
+            lb[sel] = lb_s
+            parts.append((sel[ps], pr, po if use_cols is None else use_cols[po], pd))
+        pairs = tuple(np.concatenate([p[k] for p in parts]) for k in range(4))
+        return qs, rob, obst, lb, (pairs[0].astype(int), pairs[1].astype(int), pairs[2].astype(int), pairs[3])
+
+    def _near(self, rob, rbound, obst, obound, threshold):
+        """Per-sample lower bounds and the nearest pairs below ``threshold`` of robot spheres
+        ``rob (n, S, 4)`` (group bounds ``rbound``) against ``obst (n, N, 4)`` (group bounds ``obound``)."""
+        S = self.n_spheres
+        n = rob.shape[0]
+        empty = np.zeros(0, dtype=int)
+        # robot-group bounds against obstacle-group bounds cull (sample, robot group, obstacle group)
+        # triples; the spheres of each remaining triple are measured exactly. Spheres of a culled group
+        # are at least the bound (>= threshold) away, so every pair below the threshold is found and
+        # each robot sphere's nearest obstacle sphere among them is exact.
+        gd = _pairwise_mm(rbound, obound)  # (n, Gr, Go) lower bounds
         close = gd < threshold
-        lb = np.where(close, np.inf, gd).min(axis=1)
-        sel = np.argwhere(close)
-        if sel.size == 0:
-            return qs, rob, obst, lb, (empty, empty, empty, np.zeros(0))
+        lb = np.where(close, np.inf, gd).min(axis=(1, 2))
+        trip = np.argwhere(close)  # (P, 3): sample, robot group, obstacle group
+        if trip.size == 0:
+            return lb, (empty, empty, empty, np.zeros(0))
         far = np.array([1e6, 1e6, 1e6, 0.0])
+        N = obst.shape[1]
         robp = np.concatenate([rob, np.broadcast_to(far, (n, 1, 4))], axis=1)
-        members = self._groups_padded[sel[:, 1]]  # (s, k), pad -> far dummy sphere
-        m = sel[:, 0]
-        A = robp[m[:, None], members]  # (s, k, 4)
-        # per-sample obstacle data once; |a - b|^2 = |a|^2 + |b|^2 - 2 a.b with one batched matmul
-        BT = np.ascontiguousarray(obst[..., :3].transpose(0, 2, 1))  # (n, 3, N)
-        bn = np.einsum("ncj,ncj->nj", BT, BT)  # (n, N)
-        d2 = np.matmul(A[..., :3], BT[m])  # (s, k, N)
-        d2 *= -2.0
-        d2 += np.einsum("skc,skc->sk", A[..., :3], A[..., :3])[:, :, None]
-        d2 += bn[m][:, None, :]
-        np.maximum(d2, 0.0, out=d2)
-        d = np.sqrt(d2, out=d2)
-        d -= A[..., 3][:, :, None]
-        d -= obst[..., 3][m][:, None, :]
-        j = d.argmin(axis=2)  # (s, k)
+        obsp = np.concatenate([obst, np.broadcast_to(far, (n, 1, 4))], axis=1)
+        m = trip[:, 0]
+        rmem = self._groups_padded[trip[:, 1]]  # (P, k), pad -> far dummy sphere S
+        og = _obstacle_groups(N)
+        omem = np.where(og >= 0, og, N)[trip[:, 2]]  # (P, k), pad -> far dummy sphere N
+        A = robp[m[:, None], rmem]  # (P, k, 4)
+        B = obsp[m[:, None], omem]  # (P, k, 4)
+        d = _pairwise(A, B)  # (P, k, k) exact; coordinate-wise is faster than a batched matmul of 4 x 4 blocks
+        j = d.argmin(axis=2)  # (P, k)
         dmin = np.take_along_axis(d, j[..., None], axis=2)[..., 0]
-        np.minimum.at(lb, sel[:, 0], dmin.min(axis=1))
-        hit = np.argwhere(dmin < threshold)
-        pairs = (sel[hit[:, 0], 0], members[hit[:, 0], hit[:, 1]], j[hit[:, 0], hit[:, 1]], dmin[hit[:, 0], hit[:, 1]])
-        return qs, rob, obst, lb, pairs
+        oidx = np.take_along_axis(omem, j, axis=1)  # (P, k) obstacle sphere of each robot member
+        valid = rmem < S
+        np.minimum.at(lb, m, np.where(valid, dmin, np.inf).min(axis=1))
+        # the nearest obstacle sphere per (sample, robot sphere) over all its close obstacle groups
+        sel = np.flatnonzero((valid & (dmin < threshold)).ravel())
+        if sel.size == 0:
+            return lb, (empty, empty, empty, np.zeros(0))
+        ms = np.repeat(m, rmem.shape[1])[sel]
+        rs = rmem.ravel()[sel]
+        ds = dmin.ravel()[sel]
+        os_ = oidx.ravel()[sel]
+        key = ms * (S + 1) + rs
+        order = np.lexsort((ds, key))
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = key[order][1:] != key[order][:-1]
+        keep = order[first]
+        pairs = (ms[keep], rs[keep], os_[keep], ds[keep])
+        return lb, pairs
+
 
     def evaluate(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int, *, threshold: float, resolve_lb: float,
                  spacing: float, min_substeps: int = 1, max_bisections: int = 5,
@@ -272,13 +312,22 @@ class SphereGeometry:
         lam = self.interval_motion(q, obstacles, n_fixed)
         N = obstacles.shape[1]
         obs_bounds = _bounding(obstacles, _obstacle_groups(N)) if N else None
+        reduced = None
+        if N and T - 1 - s0 >= 2:
+            # obstacle columns that repeat an earlier column on rows s0..T-2 (a terminal hold's copies,
+            # see forecast.with_terminal_hold) add nothing before the last interval: skip them there
+            flat = np.ascontiguousarray(obstacles[s0:T - 1].transpose(1, 0, 2)).reshape(N, -1)
+            _, first = np.unique(flat, axis=0, return_index=True)
+            if first.size < N:
+                cols = np.sort(first)
+                reduced = (cols, _bounding(obstacles[:, cols], _obstacle_groups(cols.size)))
         t_new = s0 + np.arange((T - 1 - s0) * min_substeps + 1) / min_substeps
         min_dt = 1.0 / (min_substeps * 2 ** max_bisections)
         chunks = []
         t_all = np.zeros(0)
         lb_all = np.zeros(0)
         while True:
-            ev = self._eval(q, obstacles, obs_bounds, t_new, threshold, s0)
+            ev = self._eval(q, obstacles, obs_bounds, t_new, threshold, s0, reduced)
             chunks.append((t_new, ev))
             t_all = np.concatenate([t_all, t_new])
             lb_all = np.concatenate([lb_all, ev[3]])

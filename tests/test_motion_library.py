@@ -1,0 +1,106 @@
+"""The motion-library forecast: known answers on recordings it holds, translation, distinct
+neighbours, held-out evaluation ghosts, validation."""
+
+import numpy as np
+import pytest
+
+from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError
+from hybrid_planner.forecast import FORECAST_NAMES, make_forecast
+from hybrid_planner.motion_library import MotionLibraryForecast, build_library, default_library
+from hybrid_planner.robot import HOME_Q, load_panda
+from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.mesh_distance import apply_placement_spheres
+
+ROBOT = load_panda()
+SPHERES = load_sphere_model("panda")
+
+
+def recordings(n=4, steps=60, seed=0):
+    """(n, steps, 7) smooth, distinct joint motions around home."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(steps) * 0.1
+    amp = rng.uniform(0.2, 0.5, (n, 1, 7))
+    w = rng.uniform(0.5, 1.5, (n, 1, 7))
+    ph = rng.uniform(0, 2 * np.pi, (n, 1, 7))
+    return HOME_Q + amp * np.sin(w * t[None, :, None] + ph)
+
+
+def placed(q):
+    return apply_placement_spheres(sphere_positions(ROBOT, SPHERES, q, check_limits=False), "mirror_x", 1.0)
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return recordings()
+
+
+@pytest.fixture(scope="module")
+def lib(rec):
+    return build_library(rec, pad=5)
+
+
+def test_a_recorded_motion_is_found_and_continued_exactly(rec, lib):
+    f = MotionLibraryForecast(lib, k=1, window=4, radius_growth_m_per_s=0.0)
+    truth = placed(rec[2])
+    seen = truth[20:25]  # 5 rows seen, the 6th.. predicted
+    e, i, cost = f.neighbours(seen)
+    assert lib.episodes[e[0]] == 2 and i[0] == 24 + 5  # the library row of the last seen step (5 rows of padding)
+    assert cost[0] < 1e-8
+    pred = f(seen, horizon=15)
+    assert pred.shape == (15, 61, 4)
+    np.testing.assert_array_equal(pred[:5], seen)
+    np.testing.assert_allclose(pred[5:], truth[25:35], atol=1e-5)
+
+
+def test_a_translated_motion_is_predicted_translated(rec, lib):
+    # the prediction starts where the ghost was last seen: a shifted copy is continued shifted
+    f = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0)
+    truth = placed(rec[1])
+    shift = np.array([0.03, -0.02, 0.01])
+    seen = truth[30:34].copy()
+    seen[..., :3] += shift
+    pred = f(seen, horizon=10)
+    np.testing.assert_allclose(pred[4:, :, :3], truth[34:40, :, :3] + shift, atol=1e-4)
+
+
+def test_union_of_distinct_recordings_and_growing_radii(rec, lib):
+    f = MotionLibraryForecast(lib, k=3, radius_growth_m_per_s=0.1, radius_growth_max_m=0.25)
+    seen = placed(rec[0])[10:14]
+    e, _, cost = f.neighbours(seen)
+    assert len(set(e.tolist())) == 3 and np.all(np.diff(cost) >= 0)
+    pred = f(seen, horizon=10)
+    assert pred.shape == (10, 3 * 61, 4)
+    np.testing.assert_array_equal(pred[:4], np.tile(seen, (1, 3, 1)))
+    grow = pred[4:, :61, 3] - seen[-1, :, 3]
+    np.testing.assert_allclose(grow, np.tile(0.1 * 0.1 * np.arange(1, 7)[:, None], (1, 61)), atol=1e-12)
+    capped = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=1.0, radius_growth_max_m=0.05)(seen, horizon=10)
+    assert np.allclose(capped[4:, :, 3] - seen[-1, :, 3], np.minimum(0.1 * np.arange(1, 7), 0.05)[:, None])
+
+
+def test_validation(lib):
+    with pytest.raises(OutOfRangeError, match="k"):
+        MotionLibraryForecast(lib, k=0)
+    with pytest.raises(OutOfRangeError, match="radius_growth_m_per_s"):
+        MotionLibraryForecast(lib, radius_growth_m_per_s=-1.0)
+    with pytest.raises(InputError, match="library"):
+        MotionLibraryForecast("not a library")
+    f = MotionLibraryForecast(lib)
+    with pytest.raises(ShapeError, match="observed"):
+        f(np.zeros((3, 10, 4)))
+    with pytest.raises(ShapeError, match="recorded_q"):
+        build_library(np.zeros((2, 1, 7)))
+    with pytest.raises(OutOfRangeError, match="pad"):
+        build_library(recordings(1), pad=-1)
+
+
+def test_default_library_holds_out_the_evaluation_ghosts():
+    from hybrid_planner.datasets.storage import load_dataset
+
+    assert "library" in FORECAST_NAMES
+    ca = load_dataset("collision_avoidance")
+    lib = default_library()
+    used = {int(ca.arrays["ghost_episode"][e]) for e in np.asarray(ca.split("eval"))}
+    assert used and not used & set(lib.episodes.tolist())
+    assert lib.n_episodes == ca.ghost_source.episodes - len(used)
+    f = make_forecast("library")
+    assert isinstance(f, MotionLibraryForecast) and f.library is lib
