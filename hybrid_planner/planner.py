@@ -486,8 +486,7 @@ class Planner:
                 timings["refine_s"] += time.perf_counter() - t0
                 cand = (prop, prop, None, cert, _certificate_status(cert),
                         "unrefined proposal: " + ("; ".join(cert.reasons) or "certified"), k, clipped)
-            if best is None or (cand[3].certified and not best[3].certified) or (
-                    cand[3].certified == best[3].certified and cand[3].violation < best[3].violation):
+            if best is None or cand[3].rank() < best[3].rank():
                 best = cand
             if cand[3].certified:
                 break

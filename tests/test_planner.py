@@ -134,7 +134,11 @@ def test_terminal_hold_sees_the_ghost_after_the_phase(prob):
                                  ghost_future=np.concatenate([far, after]))
     assert base.plan(obs).certified  # the row after the phase is not looked at
     held = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", hold_steps=1).plan(obs)
-    assert not held.certified and held.status == "uncertified_collision"
+    # the ball sits on the target: no plan reaches it clear, so the plan stays clear and misses it
+    assert not held.certified and held.status == "uncertified_target"
+    assert held.certificate.safe and not held.certificate.target_reached
+    final = sphere_positions(ROBOT, SPHERES, held.q[-1])
+    assert signed_distances(final, after[0]).min() >= 0.01 - 1e-9
     assert held.obstacles.shape == (34, 122, 4)
     np.testing.assert_array_equal(held.obstacles[-1], np.concatenate([far[-1], after[0]]))
     with pytest.raises(OutOfRangeError, match="hold_steps"):

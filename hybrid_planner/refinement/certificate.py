@@ -59,6 +59,16 @@ class Certificate:
     reasons: tuple[str, ...]
     violation: float
 
+    @property
+    def safe(self) -> bool:
+        """Collision-free with the margin and within the limits (the target may be missed): what an
+        executor may run when no certified plan exists."""
+        return bool(self.collision_free and self.within_limits)
+
+    def rank(self) -> tuple:
+        """Sort key, smaller is better: certified, then safe, then the violation score."""
+        return (not self.certified, not self.safe, self.violation)
+
 
 def _interval_violation(ev: PathEvaluation, cfg: RefineConfig) -> float:
     """Σ over intervals of the margin shortfall at its worst sample plus the path-bound shortfall of its

@@ -50,7 +50,9 @@ class RefineConfig:
 
     Attributes:
         w_proposal, w_acceleration, w_jerk: cost weights (>= 0; w_proposal > 0).
-        w_collision_slack: ℓ1 penalty per metre of collision-row slack (exact-penalty weight, > 0).
+        w_collision_slack: ℓ1 penalty per metre of collision-row slack (exact-penalty weight, > 0); ten
+            times ``w_target_slack``: where the target cannot be reached clear of the obstacles (the
+            other robot stands on it), the plan stays clear and misses the target.
         w_target_slack: ℓ1 penalty per metre / radian of target-row slack (> 0).
         margin_m: clearance (m, surface to surface) the certificate demands at every step and
             interpolated sample between steps.
@@ -115,7 +117,7 @@ class RefineConfig:
     w_proposal: float = 1.0
     w_acceleration: float = 2.0
     w_jerk: float = 2.0
-    w_collision_slack: float = 50.0
+    w_collision_slack: float = 500.0
     w_target_slack: float = 50.0
     margin_m: float = 0.01
     plan_margin_extra_m: float = 0.005

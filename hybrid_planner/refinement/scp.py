@@ -427,6 +427,8 @@ class Refiner:
             return cert.certified
         if cert.certified:
             return merit < mb
+        if cert.safe != cb.safe:  # a safe plan that misses the target beats one that collides
+            return cert.safe
         if abs(cert.violation - cb.violation) > 1e-12:
             return cert.violation < cb.violation
         return merit < mb
