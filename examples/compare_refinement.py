@@ -185,16 +185,19 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
     paths = {}
     raw = [v for v in blend.values() if not v.refine]
     refined = [v for v in blend.values() if v.refine]
-    # accuracy maps: the reference, each raw proposal, and the refined row with the static forecast
-    acc = raw + [v for v in refined if v.forecast == "static"]
+    # the headline forecast of the figures: the best honest one that ran (library, else static, ...)
+    have = {v.forecast for v in refined}
+    head = next((f for f in ("library", "static", "constant_velocity", "oracle") if f in have), None)
+    # accuracy maps: the reference, each raw proposal, and the refined rows with the headline forecast
+    acc = raw + [v for v in refined if v.forecast == head]
     paths["accuracy"] = figures.accuracy_maps(acc[:7], fig_dir / f"{prefix}accuracy.png", train_targets=train_targets)
     paths["smoothness_raw"] = figures.smoothness_profiles(raw[:6], fig_dir / f"{prefix}smoothness_raw.png",
                                                           title="Executed smoothness, pick phase: raw proposals vs the expert (thesis fig. 4.6)")
-    ref_pick = [v for v in raw if v.model == "expert"] + [v for v in refined if v.forecast == "static"][:5]
+    ref_pick = [v for v in raw if v.model == "expert"] + [v for v in refined if v.forecast == head][:5]
     if len(ref_pick) > 1:
         paths["smoothness_refined"] = figures.smoothness_profiles(
             ref_pick, fig_dir / f"{prefix}smoothness_refined.png",
-            title="Executed smoothness, pick phase: refined (static forecast) vs the expert")
+            title=f"Executed smoothness, pick phase: refined ({head} forecast) vs the expert")
     noblend = [v for v in runs.values() if not v.config.blend and v.config.replan_every == 8 and not v.refine]
     # the blending ablation of the best raw proposal model that has one (the baseline otherwise)
     noblend.sort(key=lambda v: (v.model == "linear", -v.summary["success_rate"]))
@@ -207,11 +210,11 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
             paths["blending"] = figures.smoothness_profiles(
                 trio, fig_dir / f"{prefix}blending.png",
                 title=f"{nb.model}: blending every replan (thesis), only non-smooth plans (default), never (fig. 4.8)")
-    j4 = next((v for v in refined if v.forecast == "static"), raw[-1] if raw else None)
+    j4 = next((v for v in refined if v.forecast == head), raw[-1] if raw else None)
     if j4 is not None:
         paths["joint4"] = figures.joint_smoothness(j4, fig_dir / f"{prefix}joint4.png", joint=3)
     paths["collisions"] = figures.collision_heatmap(list(runs.values()), fig_dir / f"{prefix}collisions.png")
-    logd = raw[:3] + [v for v in refined if v.forecast == "static"][:2]
+    logd = raw[:3] + [v for v in refined if v.forecast == head][:2]
     paths["log_distance"] = figures.log_distance(logd, fig_dir / f"{prefix}log_distance.png")
     return paths
 
@@ -279,7 +282,7 @@ def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, 
     captions = {
         "accuracy": "Final position error over the pick and place areas (fig. 4.5); blue: target yaw, green: reached yaw.",
         "smoothness_raw": "Per-step max over joints of |v|, |a|, |jerk| of the executed joints, pick phase (fig. 4.6).",
-        "smoothness_refined": "The same for the refined configurations (static forecast).",
+        "smoothness_refined": "The same for the refined configurations (the headline forecast: library where it ran).",
         "blending": "With and without blending after a replan (fig. 4.8).",
         "joint4": "Joint 4, pick phase, with datasheet (red) and cuRobo (orange) limits (fig. 4.7).",
         "collisions": "Colliding phases per configuration (fig. 4.9).",

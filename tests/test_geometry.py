@@ -11,7 +11,7 @@ from hybrid_planner.spheres import load_sphere_model
 GEOM = SphereGeometry(load_panda(), load_sphere_model("panda"))
 
 
-@pytest.mark.parametrize("n_obstacles,hold", [(7, 0), (61, 0), (183, 0), (61, 1), (30, 3)])
+@pytest.mark.parametrize("n_obstacles,hold", [(7, 0), (61, 0), (183, 0), (61, 1), (30, 3), (150, 1)])
 def test_pairs_and_bounds_match_brute_force(n_obstacles, hold):
     # hold > 0: the obstacles of forecast.with_terminal_hold (copies on all rows but the last), whose
     # copies the evaluation skips before the last interval

@@ -147,6 +147,24 @@ class PathEvaluation:
         return int(self.time.size)
 
 
+def _distinct_columns(rows: np.ndarray) -> np.ndarray:
+    """Indices of the obstacle columns of ``rows (R, N, 4)`` that do not repeat an earlier column
+    exactly on every row (sorted). Columns are hashed by a fixed random projection, and every
+    candidate repeat is confirmed by exact comparison (a hash collision only keeps a column)."""
+    N = rows.shape[1]
+    flat = rows.transpose(1, 0, 2).reshape(N, -1)
+    w = np.random.default_rng(0x5EED).standard_normal(flat.shape[1])
+    _, first, inverse = np.unique(flat @ w, return_index=True, return_inverse=True)
+    ref = first[inverse.ravel()]
+    cand = np.flatnonzero(ref != np.arange(N))
+    if cand.size == 0:
+        return np.arange(N)
+    same = np.all(flat[cand] == flat[ref[cand]], axis=1)
+    keep = np.ones(N, dtype=bool)
+    keep[cand[same]] = False
+    return np.flatnonzero(keep)
+
+
 def _bounding(spheres: np.ndarray, groups: np.ndarray) -> np.ndarray:
     """Bounding spheres (..., G, 4) of index groups (G, k) (-1 = pad) of ``spheres (..., S, 4)``."""
     valid = groups >= 0
@@ -244,9 +262,53 @@ class SphereGeometry:
         pairs = tuple(np.concatenate([p[k] for p in parts]) for k in range(4))
         return qs, rob, obst, lb, (pairs[0].astype(int), pairs[1].astype(int), pairs[2].astype(int), pairs[3])
 
+    #: up to this many obstacle spheres each close (sample, robot group) is measured against all of
+    #: them (one matmul); above it, per obstacle group (many forecast members, terminal holds)
+    SCAN_ALL_MAX = 128
+
     def _near(self, rob, rbound, obst, obound, threshold):
         """Per-sample lower bounds and the nearest pairs below ``threshold`` of robot spheres
         ``rob (n, S, 4)`` (group bounds ``rbound``) against ``obst (n, N, 4)`` (group bounds ``obound``)."""
+        if obst.shape[1] <= self.SCAN_ALL_MAX:
+            return self._near_scan(rob, rbound, obst, obound, threshold)
+        return self._near_groups(rob, rbound, obst, obound, threshold)
+
+    def _near_scan(self, rob, rbound, obst, obound, threshold):
+        """:meth:`_near` culling (sample, robot group) pairs; each close one against every obstacle sphere."""
+        S = self.n_spheres
+        n = rob.shape[0]
+        empty = np.zeros(0, dtype=int)
+        gd = _pairwise_mm(rbound, obound).min(axis=2)  # (n, Gr) lower bounds
+        close = gd < threshold
+        lb = np.where(close, np.inf, gd).min(axis=1)
+        sel = np.argwhere(close)
+        if sel.size == 0:
+            return lb, (empty, empty, empty, np.zeros(0))
+        far = np.array([1e6, 1e6, 1e6, 0.0])
+        robp = np.concatenate([rob, np.broadcast_to(far, (n, 1, 4))], axis=1)
+        members = self._groups_padded[sel[:, 1]]  # (s, k), pad -> far dummy sphere
+        m = sel[:, 0]
+        A = robp[m[:, None], members]  # (s, k, 4)
+        # per-sample obstacle data once; |a - b|^2 = |a|^2 + |b|^2 - 2 a.b with one batched matmul
+        BT = np.ascontiguousarray(obst[..., :3].transpose(0, 2, 1))  # (n, 3, N)
+        bn = np.einsum("ncj,ncj->nj", BT, BT)  # (n, N)
+        d2 = np.matmul(A[..., :3], BT[m])  # (s, k, N)
+        d2 *= -2.0
+        d2 += np.einsum("skc,skc->sk", A[..., :3], A[..., :3])[:, :, None]
+        d2 += bn[m][:, None, :]
+        np.maximum(d2, 0.0, out=d2)
+        d = np.sqrt(d2, out=d2)
+        d -= A[..., 3][:, :, None]
+        d -= obst[..., 3][m][:, None, :]
+        j = d.argmin(axis=2)  # (s, k)
+        dmin = np.take_along_axis(d, j[..., None], axis=2)[..., 0]
+        np.minimum.at(lb, sel[:, 0], dmin.min(axis=1))
+        hit = np.argwhere(dmin < threshold)
+        pairs = (sel[hit[:, 0], 0], members[hit[:, 0], hit[:, 1]], j[hit[:, 0], hit[:, 1]], dmin[hit[:, 0], hit[:, 1]])
+        return lb, pairs
+
+    def _near_groups(self, rob, rbound, obst, obound, threshold):
+        """:meth:`_near` culling (sample, robot group, obstacle group) triples."""
         S = self.n_spheres
         n = rob.shape[0]
         empty = np.zeros(0, dtype=int)
@@ -274,22 +336,24 @@ class SphereGeometry:
         j = d.argmin(axis=2)  # (P, k)
         dmin = np.take_along_axis(d, j[..., None], axis=2)[..., 0]
         oidx = np.take_along_axis(omem, j, axis=1)  # (P, k) obstacle sphere of each robot member
-        valid = rmem < S
-        np.minimum.at(lb, m, np.where(valid, dmin, np.inf).min(axis=1))
-        # the nearest obstacle sphere per (sample, robot sphere) over all its close obstacle groups
-        sel = np.flatnonzero((valid & (dmin < threshold)).ravel())
-        if sel.size == 0:
+        dmin = np.where(rmem < S, dmin, np.inf)  # pads never count
+        # argwhere lists triples sorted by (sample, robot group, obstacle group): each (sample, robot
+        # group) is one contiguous run; reduce each run to every member's nearest obstacle sphere
+        # (ties: the lowest obstacle index, as a scan over all obstacles would pick)
+        P = trip.shape[0]
+        new_run = np.ones(P, dtype=bool)
+        new_run[1:] = (m[1:] != m[:-1]) | (trip[1:, 1] != trip[:-1, 1])
+        starts = np.flatnonzero(new_run)
+        run_of = np.cumsum(new_run) - 1
+        dbest = np.minimum.reduceat(dmin, starts, axis=0)  # (Q, k)
+        row = np.where(dmin == dbest[run_of], np.arange(P)[:, None], P)
+        first = np.minimum.reduceat(row, starts, axis=0)  # (Q, k) the run's row holding the minimum
+        np.minimum.at(lb, m[starts], dbest.min(axis=1))
+        q_idx, i_idx = np.nonzero(dbest < threshold)
+        if q_idx.size == 0:
             return lb, (empty, empty, empty, np.zeros(0))
-        ms = np.repeat(m, rmem.shape[1])[sel]
-        rs = rmem.ravel()[sel]
-        ds = dmin.ravel()[sel]
-        os_ = oidx.ravel()[sel]
-        key = ms * (S + 1) + rs
-        order = np.lexsort((ds, key))
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = key[order][1:] != key[order][:-1]
-        keep = order[first]
-        pairs = (ms[keep], rs[keep], os_[keep], ds[keep])
+        r0 = starts[q_idx]
+        pairs = (m[r0], rmem[r0, i_idx], oidx[first[q_idx, i_idx], i_idx], dbest[q_idx, i_idx])
         return lb, pairs
 
 
@@ -316,10 +380,8 @@ class SphereGeometry:
         if N and T - 1 - s0 >= 2:
             # obstacle columns that repeat an earlier column on rows s0..T-2 (a terminal hold's copies,
             # see forecast.with_terminal_hold) add nothing before the last interval: skip them there
-            flat = np.ascontiguousarray(obstacles[s0:T - 1].transpose(1, 0, 2)).reshape(N, -1)
-            _, first = np.unique(flat, axis=0, return_index=True)
-            if first.size < N:
-                cols = np.sort(first)
+            cols = _distinct_columns(obstacles[s0:T - 1])
+            if cols.size < N:
                 reduced = (cols, _bounding(obstacles[:, cols], _obstacle_groups(cols.size)))
         t_new = s0 + np.arange((T - 1 - s0) * min_substeps + 1) / min_substeps
         min_dt = 1.0 / (min_substeps * 2 ** max_bisections)
