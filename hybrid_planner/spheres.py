@@ -25,7 +25,6 @@ import functools
 import importlib.resources
 import json
 import os
-import tempfile
 import time
 import weakref
 from dataclasses import dataclass, field
@@ -188,19 +187,11 @@ class SphereModel:
 
     def save_json(self, path: str | os.PathLike) -> None:
         """Write :meth:`to_dict` as JSON, atomically (temporary file + rename)."""
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".spheres-", suffix=".json", dir=folder)
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(self.to_dict(), f, indent=1)
-                f.write("\n")
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        from ._atomic import atomic_open
+
+        with atomic_open(path, "w") as f:
+            json.dump(self.to_dict(), f, indent=1)
+            f.write("\n")
 
     @classmethod
     def load_json(cls, path: str | os.PathLike) -> "SphereModel":

@@ -531,18 +531,11 @@ def load_chunks(cfg: GenerationConfig, work_dir) -> tuple[dict, list]:
 
 def _write_gz_json_atomic(path: Path, obj) -> None:
     import gzip
-    import tempfile
 
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz:
-            gz.write(json.dumps(obj, separators=(",", ":")).encode())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from .._atomic import atomic_open
+
+    with atomic_open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz:
+        gz.write(json.dumps(obj, separators=(",", ":")).encode())
 
 
 def read_attempt_log(name: str, directory=None) -> list:

@@ -137,15 +137,13 @@ def to_dataframe(ds, episodes=None):
 
 def export(ds, path: str | os.PathLike, fmt: str, episodes=None) -> Path:
     """Write the wide table to CSV or Parquet (atomically: temporary file, then rename)."""
-    import tempfile
-
     check_choice("fmt", fmt, ("csv", "parquet"))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     df = to_dataframe(ds, episodes)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    from .._atomic import atomic_path
+
+    with atomic_path(path) as tmp:
         if fmt == "csv":
             df.to_csv(tmp, index=False, float_format="%.9g")
         else:
@@ -154,10 +152,4 @@ def export(ds, path: str | os.PathLike, fmt: str, episodes=None) -> Path:
             except ImportError:
                 raise OptionalDependencyError("pyarrow", "data") from None
             df.to_parquet(tmp, index=False)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path

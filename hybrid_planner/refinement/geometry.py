@@ -23,7 +23,7 @@ import numpy as np
 from ..robot import RobotModel
 from ..spheres import SphereModel, sphere_jacobians, sphere_positions
 
-__all__ = ["Samples", "NearPairs", "SphereGeometry", "arc_length_coefficients"]
+__all__ = ["PathEvaluation", "SphereGeometry", "arc_length_coefficients"]
 
 _GROUP = 4  # spheres per culling group (robot: within one link; obstacles: consecutive indices)
 
@@ -275,7 +275,6 @@ class SphereGeometry:
 
     def _near_scan(self, rob, rbound, obst, obound, threshold):
         """:meth:`_near` culling (sample, robot group) pairs; each close one against every obstacle sphere."""
-        S = self.n_spheres
         n = rob.shape[0]
         empty = np.zeros(0, dtype=int)
         gd = _pairwise_mm(rbound, obound).min(axis=2)  # (n, Gr) lower bounds
