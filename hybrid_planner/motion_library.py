@@ -32,6 +32,7 @@ import numpy as np
 from ._validate import as_array, check_positive_int, check_range
 from .errors import InputError, OutOfRangeError, ShapeError
 from .limits import DT, N_JOINTS, STEPS_PER_PHASE
+from .robot import load_panda
 
 __all__ = ["MotionLibrary", "MotionLibraryForecast", "build_library", "default_library", "DESCRIPTOR_LINKS"]
 
@@ -78,15 +79,8 @@ class MotionLibrary:
         from .spheres import sphere_positions
 
         r = np.clip(np.asarray(rows, dtype=int), 0, self.q.shape[1] - 1)
-        rec = sphere_positions(_robot(), self.sphere_model, self.q[e, r], check_limits=False)
+        rec = sphere_positions(load_panda(), self.sphere_model, self.q[e, r], check_limits=False)
         return apply_placement_spheres(rec, self.placement, self.x_offset)
-
-
-@functools.lru_cache(maxsize=1)
-def _robot():
-    from .robot import load_panda
-
-    return load_panda()
 
 
 def build_library(recorded_q, *, placement: str = "mirror_x", x_offset: float = 1.0, sphere_model=None,
@@ -122,7 +116,7 @@ def build_library(recorded_q, *, placement: str = "mirror_x", x_offset: float = 
         raise InputError("sphere_model", f"has no spheres on any of {DESCRIPTOR_LINKS}")
     d_index = np.array(d_index, dtype=int)
     E, L = qp.shape[:2]
-    rec = sphere_positions(_robot(), sm, qp.reshape(-1, N_JOINTS), check_limits=False)[:, d_index]
+    rec = sphere_positions(load_panda(), sm, qp.reshape(-1, N_JOINTS), check_limits=False)[:, d_index]
     desc = apply_placement_spheres(rec, placement, x_offset)[..., :3].reshape(E, L, 3 * len(d_index))
     desc = np.ascontiguousarray(desc, dtype=np.float32)
     ids = np.arange(E) if episodes is None else np.asarray(episodes, dtype=int)

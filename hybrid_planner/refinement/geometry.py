@@ -147,14 +147,21 @@ class PathEvaluation:
         return int(self.time.size)
 
 
+@functools.lru_cache(maxsize=8)
+def _projection(n: int) -> np.ndarray:
+    """A fixed random vector of length ``n`` (read-only), for hashing obstacle columns."""
+    w = np.random.default_rng(0x5EED).standard_normal(n)
+    w.setflags(write=False)
+    return w
+
+
 def _distinct_columns(rows: np.ndarray) -> np.ndarray:
     """Indices of the obstacle columns of ``rows (R, N, 4)`` that do not repeat an earlier column
     exactly on every row (sorted). Columns are hashed by a fixed random projection, and every
     candidate repeat is confirmed by exact comparison (a hash collision only keeps a column)."""
     N = rows.shape[1]
     flat = rows.transpose(1, 0, 2).reshape(N, -1)
-    w = np.random.default_rng(0x5EED).standard_normal(flat.shape[1])
-    _, first, inverse = np.unique(flat @ w, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(flat @ _projection(flat.shape[1]), return_index=True, return_inverse=True)
     ref = first[inverse.ravel()]
     cand = np.flatnonzero(ref != np.arange(N))
     if cand.size == 0:

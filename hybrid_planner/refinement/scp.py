@@ -423,13 +423,10 @@ class Refiner:
     @staticmethod
     def _better(cert: Certificate, merit: float, best) -> bool:
         _, cb, mb = best
-        if cert.certified != cb.certified:
-            return cert.certified
-        if cert.certified:
-            return merit < mb
-        if cert.safe != cb.safe:  # a safe plan that misses the target beats one that collides
-            return cert.safe
-        if abs(cert.violation - cb.violation) > 1e-12:
+        k, kb = cert.rank(), cb.rank()  # certified, then safe (clear but off target), then violation
+        if k[:2] != kb[:2]:
+            return k[:2] < kb[:2]
+        if not cert.certified and abs(cert.violation - cb.violation) > 1e-12:
             return cert.violation < cb.violation
         return merit < mb
 
