@@ -54,7 +54,7 @@ def _policy(name, torch):
         return load_policy(name), "shipped"
     cfg = preset(name, "cpu-small")
     torch.manual_seed(0)
-    return DiffusionPolicy(DiffusionModel(cfg, *fit_normalizers(synthetic_phases(4, seed=0), cfg.space))), "untrained cpu-small"
+    return DiffusionPolicy(DiffusionModel(cfg, *fit_normalizers(synthetic_phases(4, seed=0), cfg.space, cfg.rotation))), "untrained cpu-small"
 
 
 def main(argv=None) -> int:

@@ -41,7 +41,7 @@ def make_policy(name, phases):
 
     torch.manual_seed(0)
     cfg = tiny(name)
-    return DiffusionPolicy(DiffusionModel(cfg, *fit_normalizers(phases[0], cfg.space)))
+    return DiffusionPolicy(DiffusionModel(cfg, *fit_normalizers(phases[0], cfg.space, cfg.rotation)))
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, fields
 
 from .._validate import check_choice, check_positive_int, check_range
 from ..errors import OutOfRangeError, UnknownNameError
+from .actions import ROTATIONS
 
 __all__ = [
     "MODEL_NAMES",
@@ -327,6 +328,10 @@ class PolicyConfig(_Config):
     Attributes:
         space: ``joint`` (34 x 7 rad) or ``cartesian`` (34 x 7 poses, w >= 0; IK turns them into joints).
         arch: ``unet`` or ``transformer``.
+        rotation: what a Cartesian network predicts for the orientation (one of
+            :data:`~hybrid_planner.policies.actions.ROTATIONS`): ``world`` (the w >= 0 quaternion) or
+            ``grasp`` (the quaternion relative to the top-down grasp, continuous where ``world``
+            flips sign); joint models use ``world``. The output is always the world-frame pose.
         size: the preset it came from (``cpu-small``, ``thesis`` or ``custom``).
         encoder, unet, transformer, diffusion, train: the parts (only the chosen arch's network is used).
     """
@@ -334,6 +339,7 @@ class PolicyConfig(_Config):
     space: str = "joint"
     arch: str = "transformer"
     size: str = "cpu-small"
+    rotation: str = "world"
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     unet: UNetConfig = field(default_factory=UNetConfig)
     transformer: TransformerConfig = field(default_factory=TransformerConfig)
@@ -344,6 +350,9 @@ class PolicyConfig(_Config):
         check_choice("space", self.space, SPACES)
         check_choice("arch", self.arch, ARCHS)
         check_choice("size", self.size, SIZES + ("custom",))
+        check_choice("rotation", self.rotation, ROTATIONS)
+        if self.space == "joint" and self.rotation != "world":
+            raise OutOfRangeError("rotation", f"joint-space models predict joints; rotation must be 'world', got {self.rotation!r}")
         for n, cls in (("encoder", EncoderConfig), ("unet", UNetConfig), ("transformer", TransformerConfig),
                        ("diffusion", DiffusionConfig), ("train", TrainConfig)):
             if not isinstance(getattr(self, n), cls):
@@ -397,6 +406,8 @@ def preset(name: str, size: str = "cpu-small", **train_overrides) -> PolicyConfi
                             warmup_steps=500, eval_every=20, eval_phases=0, ema_decay=0.9999)
     if train_overrides:
         train = train.replace(**train_overrides)
-    return PolicyConfig(space=space, arch=arch, size=size, encoder=encoder, unet=unet, transformer=transformer,
+    # Cartesian presets predict rotations relative to the top-down grasp (see policies.actions)
+    return PolicyConfig(space=space, arch=arch, size=size, rotation="grasp" if space == "cartesian" else "world",
+                        encoder=encoder, unet=unet, transformer=transformer,
                         train=train)
 

@@ -26,6 +26,7 @@ from ..errors import OutOfRangeError, ShapeError
 from ..limits import N_JOINTS, STEPS_PER_PHASE
 from ..observation import HISTORY_SHAPE, OBS_LAYOUT
 from ._deps import require_torch
+from .actions import decode_actions
 
 torch = require_torch()
 
@@ -179,9 +180,7 @@ class DiffusionPolicy:
             h = torch.from_numpy(batch).to(self.device)  # float64: normalised in double, then cast
             act = self.model.sample(h, n=n, generator=generator, num_inference_steps=num_inference_steps)
             act = act.to("cpu", torch.float64).numpy()
-        if self.space == "cartesian":
-            act = canonical_poses(act)
-        return act
+        return decode_actions(act, self.space, self.config.rotation)
 
     def sample(self, history, n: int = 1, generator: "torch.Generator | None" = None, *,
                num_inference_steps: int | None = None, ik: bool = True) -> Proposals:

@@ -30,6 +30,7 @@ import numpy as np
 from ..errors import InputError
 from ..limits import CUROBO_JERK, DT, STEPS_PER_PHASE
 from ._deps import require_diffusers, require_torch
+from .actions import decode_actions, encode_actions
 from .config import PolicyConfig
 from .data import PhaseBatcher, PhaseSet
 from .normalizer import MinMaxNormalizer
@@ -71,11 +72,12 @@ class TrainResult:
     n_parameters: int = 0
 
 
-def fit_normalizers(train_set: PhaseSet, space: str) -> tuple[MinMaxNormalizer, MinMaxNormalizer]:
+def fit_normalizers(train_set: PhaseSet, space: str, rotation: str = "world") -> tuple[MinMaxNormalizer, MinMaxNormalizer]:
     """(observation (509,), action (7,)) min/max normalisers of the training phases (every row is
-    seen at some step, so the observation fit uses all 34 rows of each phase)."""
+    seen at some step, so the observation fit uses all 34 rows of each phase). The action
+    normaliser is fitted in the network's coordinates (:func:`~hybrid_planner.policies.actions.encode_actions`)."""
     return (MinMaxNormalizer.fit(train_set.rows(np.float64), "observation"),
-            MinMaxNormalizer.fit(train_set.actions(space), "actions"))
+            MinMaxNormalizer.fit(encode_actions(train_set.actions(space), space, rotation), "actions"))
 
 
 def eval_steps(n: int) -> np.ndarray:
@@ -93,7 +95,8 @@ def _device(device) -> "torch.device":
 def _tensors(phases: PhaseSet, model, device):
     rows = torch.from_numpy(phases.rows(np.float64))
     rows_n = ((rows - model.obs_mid.cpu()) / model.obs_half.cpu()).float().to(device)
-    act = torch.from_numpy(np.asarray(phases.actions(model.config.space), dtype=np.float64))
+    cfg = model.config
+    act = torch.from_numpy(encode_actions(phases.actions(cfg.space), cfg.space, cfg.rotation))
     act_n = ((act - model.act_mid.cpu().double()) / model.act_half.cpu().double()).float().to(device)
     return rows_n, act_n
 
@@ -113,7 +116,6 @@ def evaluate_rollouts(model, phases: PhaseSet, *, steps=(0,), n_phases: int = 0,
     from ..pose import pose_error
     from ..robot import load_panda
     from ..smoothness import finite_differences
-    from .policy import canonical_poses
 
     model.eval()
     device = model.obs_mid.device
@@ -137,7 +139,7 @@ def evaluate_rollouts(model, phases: PhaseSet, *, steps=(0,), n_phases: int = 0,
             obs, tt, _ = batcher.batch(p, tt)
             x = model.sample_normalized(obs, tt, 1, gen)[:, 0]
             preds.append(model.unnormalize_action(x).double().cpu().numpy())
-        pred = np.concatenate(preds)
+        pred = decode_actions(np.concatenate(preds), model.config.space, model.config.rotation)
         truth = phases.actions(model.config.space)[idx]
         target = phases.target[idx]
         if model.config.space == "joint":
@@ -148,7 +150,6 @@ def evaluate_rollouts(model, phases: PhaseSet, *, steps=(0,), n_phases: int = 0,
                       "frac_jerk_over_curobo": float(np.mean(jerk > CUROBO_JERK)), "unit": "rad/s^3"}
             traj_unit = "rad"
         else:
-            pred = canonical_poses(pred)
             final = pred[:, -1]
             traj_err = 100.0 * np.sqrt(np.mean(np.sum((pred[..., :3] - truth[..., :3]) ** 2, axis=-1), axis=1))
             jerk = np.abs(np.diff(pred[..., :3], 3, axis=1) / DT**3)
@@ -267,7 +268,7 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
         obs_norm = MinMaxNormalizer.from_dict(state["normalizer"]["obs"])
         act_norm = MinMaxNormalizer.from_dict(state["normalizer"]["action"])
     else:
-        obs_norm, act_norm = fit_normalizers(train_set, config.space)
+        obs_norm, act_norm = fit_normalizers(train_set, config.space, config.rotation)
 
     torch.manual_seed(tc.seed)
     model = DiffusionModel(config, obs_norm, act_norm).to(dev)
@@ -411,7 +412,7 @@ def estimate_epoch_time(config: PolicyConfig, train_set: PhaseSet, *, device="cp
     if tc.num_threads:
         torch.set_num_threads(tc.num_threads)
     torch.manual_seed(tc.seed)
-    model = DiffusionModel(config, *fit_normalizers(train_set, config.space)).to(dev)
+    model = DiffusionModel(config, *fit_normalizers(train_set, config.space, config.rotation)).to(dev)
     ema = EMA(model, tc.ema_decay)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tc.betas, weight_decay=tc.weight_decay)
     rows_n, act_n = _tensors(train_set, model, dev)
