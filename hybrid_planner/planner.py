@@ -79,6 +79,10 @@ class Observation:
         ghost_before: (k, 61, 4) m, the other robot as seen in the ``k`` steps *before* this phase
             began (oldest first), or None. Not part of the policy's history; forecasts use it so that
             the ghost's motion is known at the phase start too (a phase starts while it moves).
+        joints_before: (k, 7) rad, the arm's joints in the ``k`` steps before this phase began (oldest
+            first; the row after the last one is ``joints[0]``), or None. Not part of the policy's
+            history; the refinement keeps the plan's first differences continuous with them
+            (``Planner(history_steps=...)``), since a phase starts while the arm still settles.
     """
 
     t: int
@@ -90,6 +94,7 @@ class Observation:
     ghost_future: np.ndarray | None = None
     velocity: np.ndarray | None = None
     ghost_before: np.ndarray | None = None
+    joints_before: np.ndarray | None = None
 
     def __post_init__(self):
         t = self.t
@@ -117,6 +122,10 @@ class Observation:
             gb = as_array("ghost_before", self.ghost_before, (None,) + self.ghost_spheres.shape[1:]).copy()
             gb.setflags(write=False)
             object.__setattr__(self, "ghost_before", gb)
+        if self.joints_before is not None:
+            jb = as_array("joints_before", self.joints_before, (None, N_JOINTS)).copy()
+            jb.setflags(write=False)
+            object.__setattr__(self, "joints_before", jb)
         if self.velocity is not None:
             v = as_array("velocity", self.velocity, (N_JOINTS,)).copy()
             v.setflags(write=False)
@@ -270,6 +279,9 @@ class PlanResult:
         candidate: index of the chosen proposal among the ``n_samples``.
         proposal_clipped: the chosen proposal had joints outside the position limits and was
             clipped to them (explicitly, before refinement).
+        history_rows: rows of ``Observation.joints_before`` the refinement and the certificate saw
+            before row 0 (``Planner(history_steps=...)``); ``refine_result.q`` has that many rows more
+            than ``q``, and certificate times are shifted by it.
     """
 
     q: np.ndarray
@@ -283,6 +295,7 @@ class PlanResult:
     obstacles: np.ndarray
     candidate: int = 0
     proposal_clipped: bool = False
+    history_rows: int = 0
 
     def summary(self) -> dict:
         return {"status": self.status, "certified": self.certified, "message": self.message,
@@ -351,13 +364,19 @@ class Planner:
             clear of the forecast ghost: the arm waits there until the next phase's first plan moves it
             (:func:`~hybrid_planner.forecast.with_terminal_hold`). The oracle needs ``ghost_future``
             rows after the phase for it; missing rows repeat the last one given.
+        history_steps: up to this many rows of ``Observation.joints_before`` (0..3) are prepended to
+            the refinement's fixed prefix while fewer than 3 steps of the phase were executed, so the
+            velocity, acceleration and jerk rows that span the phase handover are measured from where
+            the arm really came from instead of from rest. The refine result and certificate then
+            cover those rows too (``PlanResult.history_rows`` says how many); ``q`` never does.
         forecast_kwargs: settings for a forecast given by name.
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
     def __init__(self, policy=None, refine: bool | RefineConfig = True, forecast: str | Forecast = "static", *,
                  n_samples: int = 1, seed: int = 0, target_mode: str = "pose", static_obstacles=None,
-                 hold_steps: int = 1, forecast_kwargs: dict | None = None, robot=None, spheres=None):
+                 hold_steps: int = 1, history_steps: int = 3, forecast_kwargs: dict | None = None, robot=None,
+                 spheres=None):
         self.policy = load_default_policy() if policy is None else policy
         if not hasattr(self.policy, "sample"):
             raise InputError("policy", f"expected an object with sample(history, n, generator), got {type(policy).__name__}")
@@ -383,6 +402,9 @@ class Planner:
         if isinstance(hold_steps, bool) or not isinstance(hold_steps, (int, np.integer)) or not 0 <= hold_steps <= 34:
             raise OutOfRangeError("hold_steps", f"expected an integer in [0, 34], got {hold_steps!r}")
         self.hold_steps = int(hold_steps)
+        if isinstance(history_steps, bool) or not isinstance(history_steps, (int, np.integer)) or not 0 <= history_steps <= 3:
+            raise OutOfRangeError("history_steps", f"expected an integer in [0, 3], got {history_steps!r}")
+        self.history_steps = int(history_steps)
         self.static_obstacles = None
         if static_obstacles is not None:
             so = as_array("static_obstacles", static_obstacles, (None, 4))
@@ -449,6 +471,11 @@ class Planner:
         timings["forecast_s"] = time.perf_counter() - t0
         lim = self.refiner.robot.limits
         n_fixed = obs.t + 1
+        hist = self._history(obs)
+        h = hist.shape[0]
+        # the refinement sees the history rows first (fixed; their obstacle rows are never checked)
+        obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
+        executed = np.vstack([hist, obs.joints]) if h else obs.joints
         best = None
         for k, p in enumerate(props):
             prop = p.copy()
@@ -458,9 +485,10 @@ class Planner:
             clipped = bool(np.any(prop < lim.q_min) or np.any(prop > lim.q_max))
             if clipped:  # explicit, reported: diffusion outputs may overshoot a limit by a hair
                 prop = np.clip(prop, lim.q_min, lim.q_max)
+            prop_x = np.vstack([hist, prop]) if h else prop
             if n_fixed == STEPS_PER_PHASE:  # nothing left to plan
                 t0 = time.perf_counter()
-                cert = self.refiner.certify(prop, obstacles, n_fixed=n_fixed - 1, target_pose=obs.target)
+                cert = self.refiner.certify(prop_x, obst_x, n_fixed=h + n_fixed - 1, target_pose=obs.target)
                 timings["refine_s"] += time.perf_counter() - t0
                 cand = (prop, prop, None, cert, _certificate_status(cert), "the phase is over; nothing to plan", k, clipped)
             elif self.refine_enabled:
@@ -476,13 +504,13 @@ class Planner:
                     timings["ik_s"] += time.perf_counter() - t0
                     goal_q = ik.q
                 t0 = time.perf_counter()
-                rr = self.refiner.refine(prop, obstacles, q_executed=obs.joints, target_pose=obs.target, goal_q=goal_q)
+                rr = self.refiner.refine(prop_x, obst_x, q_executed=executed, target_pose=obs.target, goal_q=goal_q)
                 cert = rr.certificate
                 timings["refine_s"] += time.perf_counter() - t0
-                cand = (rr.q, prop, rr, cert, rr.status, rr.message, k, clipped)
+                cand = (rr.q[h:], prop, rr, cert, rr.status, rr.message, k, clipped)
             else:
                 t0 = time.perf_counter()
-                cert = self.refiner.certify(prop, obstacles, n_fixed=n_fixed, target_pose=obs.target)
+                cert = self.refiner.certify(prop_x, obst_x, n_fixed=h + n_fixed, target_pose=obs.target)
                 timings["refine_s"] += time.perf_counter() - t0
                 cand = (prop, prop, None, cert, _certificate_status(cert),
                         "unrefined proposal: " + ("; ".join(cert.reasons) or "certified"), k, clipped)
@@ -497,7 +525,14 @@ class Planner:
                               timings, obstacles)
         q, prop, rr, cert, status, message, k, clipped = best
         return PlanResult(np.array(q, copy=True), status, bool(cert.certified), message, prop, rr, cert, timings,
-                          obstacles, k, clipped)
+                          obstacles, k, clipped, h)
+
+    def _history(self, obs: Observation) -> np.ndarray:
+        """(h, 7) rows of ``obs.joints_before`` that the refinement prepends (h = 0 when none apply)."""
+        jb = obs.joints_before
+        h = min(self.history_steps, 3 - obs.t) if jb is not None else 0
+        h = max(0, min(h, 0 if jb is None else jb.shape[0]))
+        return jb[jb.shape[0] - h:] if h else np.zeros((0, N_JOINTS))
 
 
 _DEFAULT_PLANNER: Planner | None = None

@@ -208,3 +208,31 @@ def test_ik_target_mode(prob):
     assert res.certified, res.message
     assert res.timings["ik_s"] > 0
     assert res.certificate.target_pos_err_m <= RefineConfig().target_tol_pos_m
+
+
+def test_handover_history_keeps_the_plan_continuous(prob):
+    # the arm arrives at the phase start still moving at 1.2 rad/s on every joint: planned from rest,
+    # the accelerations across the handover break the limits; with the rows before the phase in the
+    # refinement every difference across it is within the limits
+    from hybrid_planner.smoothness import finite_differences
+
+    q0 = prob.proposal[0]
+    v = 1.2 * np.sign(prob.proposal[-1] - q0)  # moving towards the goal
+    dt = RefineConfig().dt
+    before = q0 - v * dt * np.arange(3, 0, -1)[:, None]
+    far = np.zeros((34, 61, 4))
+    far[..., :3], far[..., 3] = (3.0, 3.0, 3.0), 0.05
+    obs = Observation(0, prob.proposal[:1], ROBOT.ee_pose(prob.proposal[:1]), prob.target_pose, far[:1],
+                      sphere_positions(ROBOT, SPHERES, prob.proposal[:1]), ghost_future=far, joints_before=before)
+    lim = RefineConfig().limits
+    for h, ok in ((0, False), (3, True)):
+        res = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", history_steps=h).plan(obs)
+        assert res.certified and res.history_rows == h, res.message
+        assert res.refine_result.q.shape == (34 + h, 7)
+        np.testing.assert_array_equal(res.refine_result.q[h:], res.q)
+        _, a, j = finite_differences(np.vstack([before, res.q]), dt)
+        # rows 0..2 are before the phase, row 3 = q[0]: the differences that span the handover
+        within = np.all(np.abs(a[2:4]) <= lim.a_max * (1 + 1e-6)) and np.all(np.abs(j[1:4]) <= lim.j_max * (1 + 1e-6))
+        assert bool(within) is ok
+    with pytest.raises(OutOfRangeError, match="history_steps"):
+        Planner(policy=LinearInterpolationPolicy(), history_steps=4)

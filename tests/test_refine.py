@@ -295,3 +295,51 @@ def test_blocked_end_is_repaired_with_collision_aware_ik():
     dense, steps = dense_clearance(res.q, obs, 0)
     assert steps >= RefineConfig().margin_m - 1e-9 and dense > 0
     assert check_limits(res.q, rest_start=True, rest_end=True).within
+
+
+def test_end_effector_rigid_spheres():
+    geom = get_refiner().geometry
+    links = {SPHERES.links[i] for i in geom.ee_rigid}
+    assert {"panda_hand", "panda_leftfinger", "panda_rightfinger"} <= links
+    assert "panda_link6" not in links and "panda_link4" not in links
+    # the centres in the end-effector frame reproduce the spheres at any configuration
+    from hybrid_planner.pose import transform_from_pose
+
+    q = np.random.default_rng(5).uniform(ROBOT.limits.q_min, ROBOT.limits.q_max, (6, 7))
+    T = transform_from_pose(ROBOT.ee_pose(q))
+    P = sphere_positions(ROBOT, SPHERES, q)[:, geom.ee_rigid, :3]
+    np.testing.assert_allclose(np.einsum("nij,sj->nsi", T[:, :3, :3], geom.ee_rigid_centers) + T[:, None, :3, 3], P,
+                               atol=1e-9)
+
+
+def test_target_clearance_bound_bounds_every_configuration_at_the_target():
+    from hybrid_planner.refinement.certificate import target_clearance_bound
+
+    cfg = RefineConfig()
+    geom = get_refiner().geometry
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        q = rng.uniform(ROBOT.limits.q_min, ROBOT.limits.q_max)
+        target = ROBOT.ee_pose(q)
+        obs = np.concatenate([target[:3] + rng.normal(0, 0.15, (8, 3)), rng.uniform(0.02, 0.1, (8, 1))], axis=1)
+        bound = target_clearance_bound(geom, target, obs, cfg)
+        exact = signed_distances(sphere_positions(ROBOT, SPHERES, q), obs).min()
+        assert exact <= bound + 1e-12
+        # a configuration near q with its pose within the tolerance is bounded too
+        q2 = q + rng.normal(0, 1e-3, 7)
+        pe, ae = pose_error(ROBOT.ee_pose(q2), target)
+        if pe <= cfg.target_tol_pos_m and ae <= cfg.target_tol_ang_rad:
+            assert signed_distances(sphere_positions(ROBOT, SPHERES, q2, check_limits=False), obs).min() <= bound + 1e-12
+    assert target_clearance_bound(geom, target, np.zeros((0, 4)), cfg) == np.inf
+
+
+def test_occupied_target_is_reported_blocked(problems):
+    prob = problems[0]
+    target = prob.target_pose
+    ball = np.broadcast_to(np.r_[target[:3], 0.05], (34, 1, 4))  # on the grasp point at every step
+    res = refine(prob.proposal, ball, target_pose=target)
+    assert not res.certified and res.target_blocked is True
+    assert "occupied" in res.message
+    clear = refine(prob.proposal, prob.obstacles, target_pose=target)
+    assert clear.target_blocked is False
+    assert refine(prob.proposal, prob.obstacles).target_blocked is None  # no target

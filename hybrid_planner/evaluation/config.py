@@ -77,8 +77,9 @@ class EvalConfig:
         steps_per_phase: 34.
         oracle_after_steps: rows of the next phase's ghost appended to ``ghost_future`` (what the
             ``oracle`` forecast may know about the ghost while the arm waits at a phase's end), 0..34.
-        ghost_before_steps: steps of the previous phase's ghost the planner's forecast may see
-            (``ExecutorObservation.ghost_before``; the arm has watched the ghost then), 0..33.
+        ghost_before_steps: steps of the previous phase the planner may see, 0..33: the ghost for the
+            forecast (``ExecutorObservation.ghost_before``; the arm has watched it then) and the arm's
+            measured joints for continuity at the handover (``ExecutorObservation.joints_before``).
         seed: seeds everything random in the evaluation (planner sampling gets it through the planner).
     """
 

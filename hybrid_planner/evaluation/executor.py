@@ -63,6 +63,8 @@ class ExecutorObservation:
         dt: s per step.
         ghost_before: (k, 61, 4) m, the ghost as seen in the last ``k = EvalConfig.ghost_before_steps``
             steps of the previous phase (none before the first phase).
+        joints_before: (k, 7) rad, the measured joints of the same ``k`` steps before the phase
+            (snapped like ``joints``; none before the first phase).
     """
 
     t: int
@@ -77,6 +79,7 @@ class ExecutorObservation:
     ghost_future: np.ndarray
     dt: float
     ghost_before: np.ndarray | None = None
+    joints_before: np.ndarray | None = None
 
     @property
     def q_current(self) -> np.ndarray:
@@ -247,6 +250,8 @@ class Executor:
             truth = np.concatenate([ghost, after])
             k_before = min(cfg.ghost_before_steps, T - 1)
             before = episode.ghost_spheres[ph - 1][T - k_before:] if ph > 0 and k_before else ghost[:0]
+            joints_before = (self._snap(phases[-1].q[T - k_before:])[0] if ph > 0 and k_before
+                             else np.zeros((0, N_JOINTS)))
             sim.set_ghost(ghost[0], episode.ghost_q[ph, 0])
             ee = np.empty((T, 7))
             panda = np.empty((T,) + ghost.shape[1:])
@@ -261,7 +266,7 @@ class Executor:
                                           velocity=qd[t].copy(), ee_pose=ee[:t + 1].copy(),
                                           target=episode.targets[ph].copy(), ghost_spheres=ghost[:t + 1].copy(),
                                           panda_spheres=panda[:t + 1].copy(), ghost_future=truth.copy(), dt=cfg.dt,
-                                          ghost_before=before.copy())
+                                          ghost_before=before.copy(), joints_before=joints_before.copy())
                 call = self._plan(planner, obs, T, old)
                 call.snapped = snapped
                 blend = (cfg.blend and old is not None and len(cfg.blend_weights) > 0

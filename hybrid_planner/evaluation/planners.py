@@ -108,7 +108,7 @@ def to_planner_observation(obs):
 
     return Observation(obs.t, obs.joints, obs.ee_pose, obs.target, obs.ghost_spheres, obs.panda_spheres,
                        ghost_future=obs.ghost_future, velocity=obs.velocity,
-                       ghost_before=getattr(obs, "ghost_before", None))
+                       ghost_before=getattr(obs, "ghost_before", None), joints_before=getattr(obs, "joints_before", None))
 
 
 def set_torch_threads(n: int | None) -> None:

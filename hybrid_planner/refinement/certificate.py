@@ -23,7 +23,7 @@ from ..smoothness import LimitReport, check_limits
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry
 
-__all__ = ["Certificate", "certify_trajectory", "planned_limits"]
+__all__ = ["Certificate", "certify_trajectory", "planned_limits", "target_clearance_bound"]
 
 
 @dataclass(frozen=True)
@@ -170,3 +170,29 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
                        float(evaluation.min_time), float(plb), evaluation.n_samples, pe, ae, rep, outer,
                        tuple(reasons), float(violation))
     return cert, evaluation
+
+
+def target_clearance_bound(geometry: SphereGeometry, target_pose: np.ndarray, obstacles_last: np.ndarray,
+                           config: RefineConfig) -> float:
+    """Upper bound (m) on the last-step clearance of *any* configuration that reaches ``target_pose``.
+
+    The spheres fixed in the end-effector frame (hand, fingers, link 7) are placed at the target
+    pose. A configuration within the target tolerance moves each such sphere by at most
+    ``target_tol_pos_m + target_tol_ang_rad * |c|`` (``c`` its centre in the end-effector frame),
+    so no certified plan can exist when the bound is below ``config.margin_m``: the obstacles at the
+    last step (``obstacles_last (N, 4)``) occupy the target. +inf without obstacles.
+    """
+    from ..pose import transform_from_pose
+
+    obs = np.asarray(obstacles_last, dtype=float).reshape(-1, 4)
+    idx = geometry.ee_rigid
+    if obs.shape[0] == 0 or idx.size == 0:
+        return float("inf")
+    T = transform_from_pose(np.asarray(target_pose, dtype=float))
+    c = geometry.ee_rigid_centers
+    p = c @ T[:3, :3].T + T[:3, 3]
+    r = geometry.spheres.radii[idx]
+    d = np.linalg.norm(p[:, None, :] - obs[None, :, :3], axis=-1) - r[:, None] - obs[None, :, 3]
+    slack = config.target_tol_pos_m + config.target_tol_ang_rad * np.linalg.norm(c, axis=1)
+    return float((d + slack[:, None]).min())
+

@@ -260,6 +260,10 @@ class RefineResult:
         qp_statuses: the normalised status of each QP solve.
         log: one dict per SCP iteration (trust region, merit, predicted/actual decrease, accepted).
         certificate: the full :class:`~hybrid_planner.refine.Certificate` of ``q``.
+        target_blocked: True when the obstacles at the last step provably occupy the target, so that
+            no plan reaching it can be certified
+            (:func:`~hybrid_planner.refinement.certificate.target_clearance_bound` below ``margin_m``);
+            None without a target.
     """
 
     q: np.ndarray
@@ -286,6 +290,7 @@ class RefineResult:
     qp_statuses: tuple[str, ...] = ()
     log: tuple[dict, ...] = field(default_factory=tuple)
     certificate: object = field(default=None, repr=False)
+    target_blocked: bool | None = None
 
     def summary(self) -> dict:
         """JSON-ready scalars (no arrays)."""
@@ -297,4 +302,5 @@ class RefineResult:
             "target_pos_err_m": self.target_pos_err_m, "target_ang_err_rad": self.target_ang_err_rad,
             "iterations": self.iterations, "time_s": self.time_s, "solve_times_s": list(self.solve_times_s),
             "proposal_certified": self.proposal_certified, "n_fixed": self.n_fixed, "solver": self.solver,
+            "target_blocked": self.target_blocked,
         }

@@ -211,6 +211,27 @@ class SphereGeometry:
         links = tuple(spheres.links) + tuple(spheres.links[int(i[0])] for i in self.groups)
         self._combined = SphereModel(links, np.vstack([spheres.centers_link, centre]),
                                      np.concatenate([spheres.radii, reach]), name=f"{spheres.name}+bounds")
+        self.ee_rigid, self.ee_rigid_centers = self._ee_rigid_spheres()
+
+    def _ee_rigid_spheres(self) -> tuple[np.ndarray, np.ndarray]:
+        """(k,) indices of the spheres fixed in the end-effector frame, and their centres there (k, 3) m.
+
+        Found numerically: a sphere is rigid with the end effector when its centre in the
+        end-effector frame is the same (to 1e-9 m) at five configurations (the home and four
+        fixed ones spread over the joint range).
+        """
+        from ..pose import transform_from_pose
+        from ..robot import HOME_Q
+
+        lim = self.robot.limits
+        frac = np.array([[0.2, 0.7, 0.4, 0.6, 0.3, 0.8, 0.5], [0.8, 0.3, 0.6, 0.2, 0.7, 0.4, 0.1],
+                         [0.5, 0.5, 0.9, 0.4, 0.1, 0.6, 0.9], [0.3, 0.1, 0.2, 0.8, 0.5, 0.2, 0.3]])
+        q = np.vstack([HOME_Q, lim.q_min + frac * (lim.q_max - lim.q_min)])
+        P = self.positions(q)[..., :3]
+        T = transform_from_pose(self.robot.ee_pose(q, check_limits=False))
+        local = np.einsum("nji,nsj->nsi", T[:, :3, :3], P - T[:, None, :3, 3])  # R^T (p - t)
+        rigid = np.flatnonzero(np.ptp(local, axis=0).max(axis=1) < 1e-9)
+        return rigid, local[0, rigid]
 
     # ------------------------------------------------------------------ kinematics
     def positions(self, q: np.ndarray) -> np.ndarray:

@@ -29,7 +29,7 @@ from ..pose import validate_pose
 from ..robot import RobotModel, load_panda
 from ..solvers.base import make_backend
 from ..spheres import SphereModel, load_sphere_model
-from .certificate import Certificate, certify_trajectory, planned_limits
+from .certificate import Certificate, certify_trajectory, planned_limits, target_clearance_bound
 from .config import RefineConfig, RefineResult
 from .geometry import PathEvaluation, SphereGeometry
 from .crafted import min_jerk
@@ -232,6 +232,9 @@ class Refiner:
         T, n_fixed = prop.shape[0], qe.shape[0]
         mode = self._mode(tp, gq)
         tp_cert = tp if tp is not None else (self.robot.ee_pose(gq, check_limits=False) if gq is not None else None)
+        blocked = None
+        if tp_cert is not None:
+            blocked = bool(target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg) < cfg.margin_m)
         x0 = prop.copy()
         x0[:n_fixed] = qe
         ev0 = self._evaluate(x0, obs, n_fixed)
@@ -241,7 +244,7 @@ class Refiner:
         goal_ok = gq is None or np.max(np.abs(x0[-1] - gq)) <= 1e-9
         if cert0.certified and cfg.stop_when_certified and goal_ok:
             return self._result(x0, cert0, "certified", "the proposal is already certified; returned unchanged", 0,
-                                t_start, [], [], True, n_fixed, [])
+                                t_start, [], [], True, n_fixed, [], blocked)
 
         consts = st.call_constants(prop, qe)
         ctx = dict(st=st, ws=ws, consts=consts, prop=prop, qe=qe, obs=obs, tp=tp, gq=gq, tp_cert=tp_cert, mode=mode,
@@ -323,8 +326,13 @@ class Refiner:
                 message += "; no QP solve improved on the proposal, which is returned"
             if out_of_time:
                 message += f"; stopped by max_time_s={cfg.max_time_s}"
+        if blocked and not cert_best.certified:
+            bound = target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg)
+            message += (f"; the target is occupied at the last step: any configuration within the target tolerance "
+                        f"is at most {bound:.4f} m from the obstacles (margin {cfg.margin_m} m), so no plan that "
+                        f"reaches it can be certified")
         return self._result(q_best, cert_best, status, message, n_iter, t_start, solve_times, statuses,
-                            cert0.certified, n_fixed, log)
+                            cert0.certified, n_fixed, log, blocked)
 
     def _scp(self, ctx: dict, x0, ev0, cert0, max_iterations: int):
         """One SCP run from ``x0``; returns (best, log, solve_times, statuses, failure, out_of_time, n_iter)."""
@@ -431,7 +439,7 @@ class Refiner:
         return merit < mb
 
     def _result(self, q, cert: Certificate, status, message, n_iter, t_start, solve_times, statuses, prop_cert,
-                n_fixed, log) -> RefineResult:
+                n_fixed, log, target_blocked=None) -> RefineResult:
         return RefineResult(
             q=np.array(q, copy=True), status=status, message=message, certified=cert.certified,
             collision_free=cert.collision_free, within_limits=cert.within_limits,
@@ -441,7 +449,8 @@ class Refiner:
             target_ang_err_rad=cert.target_ang_err_rad, iterations=n_iter, time_s=time.perf_counter() - t_start,
             solve_times_s=tuple(solve_times), limit_report=cert.limit_report,
             outer_limit_report=cert.outer_limit_report, proposal_certified=bool(prop_cert), n_fixed=n_fixed,
-            solver=self.config.solver, qp_statuses=tuple(statuses), log=tuple(log), certificate=cert)
+            solver=self.config.solver, qp_statuses=tuple(statuses), log=tuple(log), certificate=cert,
+            target_blocked=target_blocked)
 
 
 # ---------------------------------------------------------------------------- module functions
