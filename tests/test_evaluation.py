@@ -62,8 +62,9 @@ def test_two_episodes_end_to_end(episodes, tmp_path):
     # the metrics come from the simulated joints: close to the plan, but not equal to it
     dev = np.abs(A["q"] - A["reference_q"]).max()
     assert 1e-7 < dev < 5e-3
-    # each phase starts where the previous one ended
-    np.testing.assert_array_equal(A["q"][:, 1, 0], A["q"][:, 0, -1])
+    # each phase starts where the previous one ended, one held step later (the arm barely moves)
+    hold = np.abs(A["q"][:, 1:, 0] - A["q"][:, :-1, -1]).max()
+    assert 0.0 < hold < 1e-3
     # resume: same settings and episodes load instead of re-running
     again = run_config("expert", ReferencePlanner(), episodes, EvalConfig(), out_dir=tmp_path, progress=False)
     assert again.paths[0] == js and again.summary == s

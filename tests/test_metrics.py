@@ -60,15 +60,14 @@ def test_jerk_below_limit_has_no_violation_and_rest_padding_counts_the_stop():
     assert c["jerk"] > 0
 
 
-def test_join_phases_drops_the_shared_rows():
+def test_join_phases_keeps_the_hold_rows():
     Q = np.zeros((3, 34, 7))
     for p in range(3):
         Q[p] = p + np.linspace(0, 1, 34)[:, None]
-    Q[1, 0], Q[2, 0] = Q[0, -1], Q[1, -1]
     J = join_phases(Q)
-    assert J.shape == (1 + 3 * 33, 7)
+    assert J.shape == (3 * 34, 7)
     np.testing.assert_array_equal(J[:34], Q[0])
-    np.testing.assert_array_equal(J[34:67], Q[1, 1:])
+    np.testing.assert_array_equal(J[34:68], Q[1])
 
 
 # ---------------------------------------------------------------- accuracy
@@ -189,16 +188,25 @@ def test_blend_weights_thesis():
 def test_violations_across_a_phase_handover_are_located():
     from hybrid_planner.evaluation.metrics import violation_entries
 
-    # phase 0 ends arriving at 1 rad/s on joint 1, phase 1 leaves backwards at 1 rad/s: each phase alone,
-    # padded with rest, decelerates / accelerates at 10 rad/s^2 (< 15); joined, the handover row sees 20.
+    # phase 0 ends arriving at 1 rad/s on joint 1; phase 1 leaves backwards at 1 rad/s. Each phase
+    # alone, padded with rest, decelerates / accelerates at 10 rad/s^2 (< 15); so does the joined
+    # episode when the arm holds still for the handover step (its row 0 is the last configuration).
     q0 = np.tile(HOME_Q, (34, 1))
     q0[-1, 0] += 0.1
     q1 = np.tile(q0[-1], (34, 1))
     q1[1:, 0] -= 0.1
     for q in (q0, q1):
         assert count_violations(q, PLANNING_LIMITS, DT)["acc"] == 0
-    J = join_phases(np.stack([q0, q1, np.tile(q1[-1], (34, 1))]))
-    c = count_violations(J, PLANNING_LIMITS, DT, boundaries=(33, 66))
+    rest = np.tile(q1[-1], (34, 1))
+    c = count_violations(join_phases(np.stack([q0, q1, rest])), PLANNING_LIMITS, DT, boundaries=(34, 68))
+    assert c["acc"] == 0 and c["boundary_acc"] == 0
+    # an arm that kept moving through the handover step (row 0 of phase 1 one more step along),
+    # then turns back: each phase alone is still within the limits, joined the turn takes 20 rad/s^2
+    q1b = q1 + np.r_[0.1, np.zeros(6)]
+    q1b[1:, 0] = q0[-1, 0]
+    assert count_violations(q1b, PLANNING_LIMITS, DT)["acc"] == 0
+    J = join_phases(np.stack([q0, q1b, np.tile(q1b[-1], (34, 1))]))
+    c = count_violations(J, PLANNING_LIMITS, DT, boundaries=(34, 68))
     assert c["acc"] == 1 and c["boundary_acc"] == 1
     (kind, lo, hi, joint, value), = [e for e in violation_entries(J, PLANNING_LIMITS, DT) if e[0] == "acc"]
-    assert (lo, hi, joint) == (32, 34, 0) and value == pytest.approx(-20.0)
+    assert (lo, hi, joint) == (33, 35, 0) and value == pytest.approx(-20.0)

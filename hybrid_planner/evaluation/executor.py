@@ -9,6 +9,11 @@ Per phase (34 steps, rows 0..33; row 0 is where the arm stands when the phase be
 3. at ``t = 8`` it re-observes (the measured joints, the ghost as it now stands) and replans;
    likewise at 16, 24 and 32 (that plan runs the last step, 33) — 5 plans per phase, exactly 34 rows.
 
+**Handover.** Between two phases one step passes, as in the datasets (whose phases share the arm's
+configuration but not the ghost's row): the ghost moves to the next phase's row 0 while the arm is
+held at its last command for one simulated step (the terminal hold; ``Planner(hold_steps=1)`` keeps
+the last configuration clear of the ghost during it). The next phase's row 0 is measured after it.
+
 **Blending** (thesis 4.2.2). After a replan the first ``len(blend_weights)`` commands mix the new
 plan with the old one at the same step: ``cmd_s = w_k new_s + (1 - w_k) old_s`` with
 ``w = (1/3, 2/3)`` — 1/3 new + 2/3 old on the first step, 2/3 new + 1/3 old on the second. The
@@ -137,7 +142,8 @@ class PhaseRecord:
     Attributes:
         q: (34, 7) rad, measured joints at the end of each step (row 0: at the phase's start).
         qd: (34, 7) rad/s, measured joint velocities.
-        q_cmd: (34, 7) rad, the command sent for each step (row 0: the start, not commanded).
+        q_cmd: (34, 7) rad, the command sent for each step (row 0: the hold command between phases;
+            the start configuration in the first phase, not commanded).
         plans: the planner calls, in order.
     """
 
@@ -243,7 +249,6 @@ class Executor:
             q = np.empty((T, N_JOINTS))
             qd = np.zeros((T, N_JOINTS))
             q_cmd = np.empty((T, N_JOINTS))
-            q[0], qd[0], q_cmd[0] = q_now, sim.joint_velocities(), q_now
             ghost = episode.ghost_spheres[ph]
             after = (episode.ghost_spheres[ph + 1][:cfg.oracle_after_steps] if ph < 2
                      else np.repeat(ghost[-1:], cfg.oracle_after_steps, axis=0))
@@ -253,6 +258,14 @@ class Executor:
             joints_before = (self._snap(phases[-1].q[T - k_before:])[0] if ph > 0 and k_before
                              else np.zeros((0, N_JOINTS)))
             sim.set_ghost(ghost[0], episode.ghost_q[ph, 0])
+            if ph > 0:
+                # the terminal hold: one step passes between a phase's last row and the next phase's
+                # row 0 (the ghost moves on a row); the arm is held at its last command meanwhile
+                hold = phases[-1].q_cmd[T - 1]
+                q_now = sim.step(hold)
+                q[0], qd[0], q_cmd[0] = q_now, sim.joint_velocities(), hold
+            else:
+                q[0], qd[0], q_cmd[0] = q_now, sim.joint_velocities(), q_now
             ee = np.empty((T, 7))
             panda = np.empty((T,) + ghost.shape[1:])
             ee[0] = self.robot.ee_pose(q[0], check_limits=False)

@@ -10,9 +10,10 @@ Every function takes plain arrays, so each can be checked on hand-made trajector
   (:func:`hybrid_planner.smoothness.finite_differences`): per-step, per-joint velocity,
   acceleration and jerk (:func:`step_profiles`) and the number of (step, joint) entries over the
   limits (:func:`count_violations`, via :func:`hybrid_planner.smoothness.check_limits`). Counts are
-  taken on the whole executed episode — the three phases joined (each phase's first row *is* the
-  previous phase's last) — with the arm at rest before the episode and after it, so jumps at phase
-  boundaries and a stop at the end count too. Reported against cuRobo's limits (jerk 500 rad/s³,
+  taken on the whole executed episode — the three phases one after the other (:func:`join_phases`:
+  a phase's row 0 is measured one step after the previous phase's last row, the step in which the
+  arm holds its last command while the ghost moves on) — with the arm at rest before the episode and
+  after it, so jumps at phase boundaries and a stop at the end count too. Reported against cuRobo's limits (jerk 500 rad/s³,
   acceleration 15) and the datasheet's.
 * **Collisions** (figure 4.9, table 4.2): a phase collides when, at any of its 34 steps, any sphere
   of the arm intersects any sphere of the ghost (signed distance below the margin); at most one
@@ -89,10 +90,13 @@ def max_abs_profiles(q, dt: float = DT) -> dict[str, np.ndarray]:
 
 
 def join_phases(q_phases) -> np.ndarray:
-    """(1 + P (T-1), 7): the phases ``(P, T, 7)`` joined, dropping each later phase's first row
-    (it is the previous phase's last)."""
+    """(P T, 7): the phases ``(P, T, 7)`` one after the other in time.
+
+    A later phase's row 0 is one step after the previous phase's last row: the arm holds its last
+    configuration for that step (the terminal hold) while the other robot moves on, as in the
+    datasets, whose phases share that configuration but not the ghost's row. No row is dropped."""
     Q = as_array("q_phases", q_phases, (None, None, N_JOINTS))
-    return np.concatenate([Q[0]] + [Q[p, 1:] for p in range(1, Q.shape[0])], axis=0)
+    return Q.reshape(-1, N_JOINTS).copy()
 
 
 def violation_entries(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = True,
@@ -118,8 +122,8 @@ def count_violations(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *
     jerk limits (``vel``, ``acc``, ``jerk``), positions outside the limits (``position``), and
     the largest ratio to each limit (``max_ratio_*``, <= 1 within).
 
-    ``boundaries``: rows of ``q`` where one phase hands over to the next (33 and 66 for an episode
-    joined by :func:`join_phases`); entries whose difference spans rows on both sides of one are also
+    ``boundaries``: the first row of each later phase (34 and 68 for an episode joined by
+    :func:`join_phases`); entries whose difference spans that row and the one before it are also
     counted under ``boundary_vel`` / ``boundary_acc`` / ``boundary_jerk``."""
     Q = as_array("q", q, (None, N_JOINTS))
     rep = check_limits(Q, limits, dt, rest_start=rest_start, rest_end=rest_end, tol=tol)
@@ -131,7 +135,7 @@ def count_violations(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *
         ent = violation_entries(Q, limits, dt, rest_start=rest_start, rest_end=rest_end, tol=tol)
         for kind in ("vel", "acc", "jerk"):
             out[f"boundary_{kind}"] = int(sum(1 for k, lo, hi, _, _ in ent if k == kind
-                                              and any(lo < b < hi for b in boundaries)))
+                                              and any(lo < b <= hi for b in boundaries)))
     return out
 
 
@@ -271,7 +275,7 @@ def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_
             mesh.append(mesh_phase_collision(mesh_checker, Q[ph], ep.ghost_q[ph], cfg.collision_margin))
     joined = join_phases(Q)
     T = Q.shape[1]
-    bounds = (T - 1, 2 * (T - 1))
+    bounds = (T, 2 * T)
     viol = {k: count_violations(joined, lim, cfg.dt, boundaries=bounds) for k, lim in LIMIT_SETS.items()}
     calls = [c for p in record.phases for c in p.plans]
     return EpisodeMetrics(ep.episode_id, pos, ang, sph, mesh, viol, [c.wall_ms for c in calls],
