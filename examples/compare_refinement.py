@@ -252,8 +252,8 @@ def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, 
         "Success: no phase collided (at most one collision counted per phase). Violations: (step, joint) entries "
         "of the executed joints over cuRobo's limits (velocity = datasheet, acceleration 15 (joint 2: 7.5), "
         "jerk 500 rad/s³), over the whole episode with rest before and after; in parentheses those whose finite "
-        "difference spans a phase handover (each phase is planned from rest, but the next phase starts the step "
-        "after the last one ends); the datasheet's jerk (3750–10000) is the outer bound. Planning time: wall time of each `plan()` call.",
+        "difference spans a phase handover (the step between a phase's last row and the next phase's row 0, in which "
+        "the arm holds still while the ghost moves on); the datasheet's jerk (3750–10000) is the outer bound. Planning time: wall time of each `plan()` call.",
         "",
         table_success(rows),
         "",
