@@ -340,6 +340,18 @@ def test_occupied_target_is_reported_blocked(problems):
     res = refine(prob.proposal, ball, target_pose=target)
     assert not res.certified and res.target_blocked is True
     assert "occupied" in res.message
+    assert "pushed to the target" not in res.message  # an occupied target is not pushed towards
     clear = refine(prob.proposal, prob.obstacles, target_pose=target)
     assert clear.target_blocked is False
     assert refine(prob.proposal, prob.obstacles).target_blocked is None  # no target
+
+
+def test_target_push_settings():
+    with pytest.raises(OutOfRangeError, match="target_push"):
+        RefineConfig(target_push=0.5)
+    # 1 turns it off; off or on, a plan that is certified needs no push
+    prob = crafted_problem(2)
+    a = refine(prob.proposal, prob.obstacles, target_pose=prob.target_pose, config=RefineConfig(target_push=1.0))
+    b = refine(prob.proposal, prob.obstacles, target_pose=prob.target_pose)
+    assert a.certified and b.certified
+    np.testing.assert_array_equal(a.q, b.q)

@@ -106,6 +106,11 @@ class RefineConfig:
             to the obstacles at the last step, solve collision-aware IK for the target (seeded at that
             configuration) and bend the proposal smoothly towards it before the SCP starts (the pose
             target otherwise pins the end to a blocked IK branch).
+        target_push: when the best plan so far is safe (collision-free, within the limits) but misses
+            a target that is not provably occupied, continue the SCP from it once with the target
+            slack weight multiplied by this (>= 1; 1 turns it off): the l1 target penalty was not
+            exact there. The result replaces the best plan only if it is certified, or safe and
+            closer to certified, so safety never trades for the target.
         fallback_cold_start: when the SCP from the proposal ends uncertified (and not infeasible),
             run it once more from the minimum-jerk joint path between the current state and the
             proposal's end (same cost: still near the proposal), and keep the better result.
@@ -150,6 +155,7 @@ class RefineConfig:
     reset_rho: bool = True
     stop_when_certified: bool = True
     terminal_ik: bool = True
+    target_push: float = 10.0
     fallback_cold_start: bool = True
     step_tol_rad: float = 1e-5
 
@@ -196,6 +202,7 @@ class RefineConfig:
         for f in ("rest_start", "rest_end", "polish", "reset_rho", "stop_when_certified", "fallback_cold_start",
                   "terminal_ik"):
             _bool(f, getattr(self, f))
+        check_range("target_push", self.target_push, 1.0, 1e4)
         check_range("target_tol_pos_m", self.target_tol_pos_m, 0.0, 1.0, lo_open=True)
         check_range("target_tol_ang_rad", self.target_tol_ang_rad, 0.0, math.pi, lo_open=True)
         check_choice("solver", self.solver, SOLVER_CHOICES)

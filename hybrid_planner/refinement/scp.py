@@ -147,7 +147,7 @@ class Refiner:
                                       min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections,
                                       stop_below=cfg.margin_m)
 
-    def _merit(self, st: QPStructure, q, x_prop, ev: PathEvaluation, target_pose, mode) -> float:
+    def _merit(self, st: QPStructure, q, x_prop, ev: PathEvaluation, target_pose, mode, scale: float = 1.0) -> float:
         cfg = self.config
         m = cfg.margin_m + cfg.plan_margin_extra_m
         viol = 0.0
@@ -163,7 +163,7 @@ class Refiner:
             from .qp import target_residual
 
             r, _ = target_residual(self.robot, q[-1], target_pose)
-            merit += cfg.w_target_slack * float(np.abs(r).sum())
+            merit += scale * cfg.w_target_slack * float(np.abs(r).sum())
         return merit
 
     def _terminal_goal(self, q_end: np.ndarray, target_pose: np.ndarray, obstacles_last: np.ndarray):
@@ -180,13 +180,13 @@ class Refiner:
                                       tolerance_ang=min(1e-3, cfg.target_tol_ang_rad)))
         return ik.q if ik.success else None
 
-    def _model_at(self, st: QPStructure, q, x_prop, lin: Linearization, mode) -> float:
+    def _model_at(self, st: QPStructure, q, x_prop, lin: Linearization, mode, scale: float = 1.0) -> float:
         """The QP's merit model at its own linearisation point (slacks at their least feasible values)."""
         cfg = self.config
         m = cfg.margin_m + cfg.plan_margin_extra_m
         val = st.cost(q, x_prop) + cfg.w_collision_slack * float(np.maximum(m - lin.clearance, 0.0).sum())
         if mode == "pose" and lin.target_residual is not None:
-            val += cfg.w_target_slack * float(np.abs(lin.target_residual).sum())
+            val += scale * cfg.w_target_slack * float(np.abs(lin.target_residual).sum())
         return val
 
     # ------------------------------------------------------------------ public
@@ -300,6 +300,27 @@ class Refiner:
                 best = b2
                 fallback_note = (" (from the cold-start fallback: minimum-jerk path to the "
                                  + ("collision-aware IK goal)" if new_goal is not None and gq is None else "proposal's end)"))
+        budget_left = cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
+        if (cfg.target_push > 1.0 and mode == "pose" and not best[1].certified and best[1].safe and failure is None
+                and budget_left and not blocked):
+            # safe but off target: the l1 target penalty was not exact — staying near the proposal, or
+            # the QP's extra clearance (plan_margin_extra_m) beyond the certified margin, outweighed
+            # the last millimetres. Continue from the best iterate with the target slack weighted up;
+            # the result is kept only if it is certified, or safe and closer to certified.
+            xb, cb, _ = best
+            evb = self._evaluate(xb, obs, n_fixed)
+            q_scaled = ctx["consts"]["q"].copy()
+            q_scaled[st.nx + st.ns:] *= cfg.target_push
+            ctx3 = dict(ctx, consts=dict(ctx["consts"], q=q_scaled), target_scale=cfg.target_push)
+            b3, log3, st3, qs3, f3, oot3, n3 = self._scp(ctx3, xb, evb, cb, cfg.max_iterations)
+            log += [{**e, "target_push": True} for e in log3]
+            solve_times += st3
+            statuses += qs3
+            n_iter += n3
+            out_of_time = out_of_time or oot3
+            if b3[1].certified or (b3[1].safe and b3[1].violation < cb.violation - 1e-12):
+                best = b3
+                fallback_note += f" (then pushed to the target: target slack weight x{cfg.target_push:g})"
         q_best, cert_best, _ = best
         if not cert_best.certified:  # report failures at full sampling resolution
             cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
@@ -340,9 +361,10 @@ class Refiner:
         st, ws, consts, prop, qe, obs = ctx["st"], ctx["ws"], ctx["consts"], ctx["prop"], ctx["qe"], ctx["obs"]
         tp, gq, tp_cert, mode, n_fixed, t_start = (ctx["tp"], ctx["gq"], ctx["tp_cert"], ctx["mode"], ctx["n_fixed"],
                                                    ctx["t_start"])
+        scale = float(ctx.get("target_scale", 1.0))
         restore = not st.linear_feasible(consts, x0, gq)
         xk, evk, certk = x0, ev0, cert0
-        merit_k = self._merit(st, xk, prop, evk, tp, mode)
+        merit_k = self._merit(st, xk, prop, evk, tp, mode, scale)
         best = (x0, cert0, merit_k)
         trust = cfg.trust_region_rad
         y_warm = None
@@ -386,13 +408,13 @@ class Refiner:
             x_new = st.trajectory(sol.x, qe)
             ev_new = self._evaluate(x_new, obs, n_fixed)
             cert_new, _ = certify_trajectory(self.geometry, x_new, obs, n_fixed, tp_cert, cfg, ev_new, outer=False)
-            merit_new = self._merit(st, x_new, prop, ev_new, tp, mode)
+            merit_new = self._merit(st, x_new, prop, ev_new, tp, mode, scale)
             z = sol.x
             predicted = st.cost(x_new, prop) + cfg.w_collision_slack * float(z[st.var["collision_slack"]].sum()) \
-                + cfg.w_target_slack * float(z[st.var["target_slack"]].sum())
+                + scale * cfg.w_target_slack * float(z[st.var["target_slack"]].sum())
             # the rows may include contacts that x_k's own samples missed (rows carried over from a
             # rejected step): measure x_k on the QP's model too, so the predicted decrease is not negative
-            ref = max(merit_k, self._model_at(st, xk, prop, lin, mode))
+            ref = max(merit_k, self._model_at(st, xk, prop, lin, mode, scale))
             dec_pred = ref - predicted
             dec_act = ref - merit_new
             ratio = dec_act / dec_pred if dec_pred > 1e-12 else (1.0 if dec_act >= -1e-12 else -1.0)
