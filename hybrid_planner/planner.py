@@ -530,8 +530,7 @@ class Planner:
     def _history(self, obs: Observation) -> np.ndarray:
         """(h, 7) rows of ``obs.joints_before`` that the refinement prepends (h = 0 when none apply)."""
         jb = obs.joints_before
-        h = min(self.history_steps, 3 - obs.t) if jb is not None else 0
-        h = max(0, min(h, 0 if jb is None else jb.shape[0]))
+        h = 0 if jb is None else max(0, min(self.history_steps, 3 - obs.t, jb.shape[0]))
         return jb[jb.shape[0] - h:] if h else np.zeros((0, N_JOINTS))
 
 

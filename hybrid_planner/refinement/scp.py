@@ -232,9 +232,8 @@ class Refiner:
         T, n_fixed = prop.shape[0], qe.shape[0]
         mode = self._mode(tp, gq)
         tp_cert = tp if tp is not None else (self.robot.ee_pose(gq, check_limits=False) if gq is not None else None)
-        blocked = None
-        if tp_cert is not None:
-            blocked = bool(target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg) < cfg.margin_m)
+        bound = None if tp_cert is None else target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg)
+        blocked = None if bound is None else bool(bound < cfg.margin_m)
         x0 = prop.copy()
         x0[:n_fixed] = qe
         ev0 = self._evaluate(x0, obs, n_fixed)
@@ -275,6 +274,17 @@ class Refiner:
                     ctx["consts"] = st.call_constants(x_start, qe)
         run = self._scp(ctx, x_start, ev_start, cert_start, cfg.max_iterations)
         best, log, solve_times, statuses, failure, out_of_time, n_iter = run
+
+        def extra_run(ctx_run, x, ev, cert, tag):
+            """A further SCP run (its log entries tagged); returns its best iterate."""
+            nonlocal n_iter, out_of_time
+            b, lg, times, sts, _, oot, n = self._scp(ctx_run, x, ev, cert, cfg.max_iterations)
+            log.extend({**e, tag: True} for e in lg)
+            solve_times.extend(times)
+            statuses.extend(sts)
+            n_iter += n
+            out_of_time = out_of_time or oot
+            return b
         m0 = self._merit(st, x0, ctx["prop"], ev0, tp, mode)
         if self._better(cert0, m0, best):
             best = (x0, cert0, m0)
@@ -290,12 +300,7 @@ class Refiner:
         if x1 is not None and np.max(np.abs(x1 - x_start)) > 1e-6:
             ev1 = self._evaluate(x1, obs, n_fixed)
             cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1, outer=False)
-            b2, log2, st2, qs2, f2, oot2, n2 = self._scp(ctx, x1, ev1, cert1, cfg.max_iterations)
-            log += [{**e, "fallback": True} for e in log2]
-            solve_times += st2
-            statuses += qs2
-            n_iter += n2
-            out_of_time = out_of_time or oot2
+            b2 = extra_run(ctx, x1, ev1, cert1, "fallback")
             if self._better(b2[1], b2[2], best):
                 best = b2
                 fallback_note = (" (from the cold-start fallback: minimum-jerk path to the "
@@ -308,16 +313,10 @@ class Refiner:
             # the last millimetres. Continue from the best iterate with the target slack weighted up;
             # the result is kept only if it is certified, or safe and closer to certified.
             xb, cb, _ = best
-            evb = self._evaluate(xb, obs, n_fixed)
             q_scaled = ctx["consts"]["q"].copy()
             q_scaled[st.nx + st.ns:] *= cfg.target_push
             ctx3 = dict(ctx, consts=dict(ctx["consts"], q=q_scaled), target_scale=cfg.target_push)
-            b3, log3, st3, qs3, f3, oot3, n3 = self._scp(ctx3, xb, evb, cb, cfg.max_iterations)
-            log += [{**e, "target_push": True} for e in log3]
-            solve_times += st3
-            statuses += qs3
-            n_iter += n3
-            out_of_time = out_of_time or oot3
+            b3 = extra_run(ctx3, xb, self._evaluate(xb, obs, n_fixed), cb, "target_push")
             if b3[1].certified or (b3[1].safe and b3[1].violation < cb.violation - 1e-12):
                 best = b3
                 fallback_note += f" (then pushed to the target: target slack weight x{cfg.target_push:g})"
@@ -348,7 +347,6 @@ class Refiner:
             if out_of_time:
                 message += f"; stopped by max_time_s={cfg.max_time_s}"
         if blocked and not cert_best.certified:
-            bound = target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg)
             message += (f"; the target is occupied at the last step: any configuration within the target tolerance "
                         f"is at most {bound:.4f} m from the obstacles (margin {cfg.margin_m} m), so no plan that "
                         f"reaches it can be certified")
