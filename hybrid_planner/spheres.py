@@ -49,6 +49,7 @@ __all__ = [
     "report_table",
     "sphere_positions",
     "sphere_jacobians",
+    "sphere_point_jacobians",
     "outside_distances",
     "outside_mesh",
     "winding_numbers",
@@ -719,6 +720,9 @@ class _Plan:
     # numpy chain FK (None when a joint type is unsupported)
     chain: tuple | None
     ancestor_mask: np.ndarray | None  # (S, nv) True where velocity index affects the sphere
+    # (4 * nj, S): column s holds (c_s, 1) in the rows of its joint, so that the world centres of
+    # all spheres are one matrix product with the stacked [R_j | p_j] of the joint frames
+    homogeneous_centres: np.ndarray | None = None
 
 
 def _chain_description(model) -> tuple | None:
@@ -766,7 +770,12 @@ def _plan(robot: RobotModel, spheres: SphereModel) -> _Plan:
             while j > 0:
                 mask[s, chain[j - 1][5]] = True
                 j = chain[j - 1][0]
-    plan = _Plan(jos, np.array(cj).reshape(-1, 3), spheres.radii.copy(), np.unique(jos), chain, mask)
+    cj = np.array(cj).reshape(-1, 3)
+    H = np.zeros((4 * model.njoints, len(jos)))
+    for s_, (j, c) in enumerate(zip(jos, cj)):
+        H[4 * j:4 * j + 3, s_] = c
+        H[4 * j + 3, s_] = 1.0
+    plan = _Plan(jos, cj, spheres.radii.copy(), np.unique(jos), chain, mask, H)
     if len(per_robot) > 16:
         per_robot.clear()
     per_robot[spheres] = plan
@@ -854,9 +863,11 @@ def sphere_positions(robot: RobotModel, spheres: SphereModel, q, *, check_limits
     plan = _plan(robot, spheres)
     Q = np.atleast_2d(arr)
     R, p = _frames(robot, plan, Q, _check_backend(backend))
-    js = plan.joint_of_sphere
-    out = np.empty((Q.shape[0], len(js), 4))
-    out[..., :3] = np.einsum("tsij,sj->tsi", R[:, js], plan.centers_joint) + p[:, js]
+    T, nj = R.shape[:2]
+    Mj = np.concatenate([R, p[..., None]], axis=-1)  # (T, nj, 3, 4) = [R_j | p_j]
+    Mj = Mj.transpose(0, 2, 1, 3).reshape(T * 3, nj * 4)
+    out = np.empty((T, len(plan.joint_of_sphere), 4))
+    out[..., :3] = (Mj @ plan.homogeneous_centres).reshape(T, 3, -1).transpose(0, 2, 1)
     out[..., 3] = plan.radii
     return out[0] if arr.ndim == 1 else out
 
@@ -913,6 +924,54 @@ def sphere_jacobians(robot: RobotModel, spheres: SphereModel, q, *, check_limits
                 out[t, sel, 2] = J[2] - (r[:, 0, None] * w[1] - r[:, 1, None] * w[0])
     return out[0] if arr.ndim == 1 else out
 
+
+
+def sphere_point_jacobians(robot: RobotModel, spheres: SphereModel, q, sample, sphere, *,
+                           check_limits: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Centres and Jacobians of chosen (configuration, sphere) pairs only.
+
+    The same values as ``sphere_positions(...)[sample, sphere, :3]`` and
+    ``sphere_jacobians(...)[sample, sphere]``, without computing every sphere at every
+    configuration (the refinement needs a few rows per step).
+
+    Args:
+        q: (U, 7) rad.
+        sample: (R,) int, a row of ``q`` per pair.
+        sphere: (R,) int, a sphere index per pair.
+
+    Returns:
+        ``(c, J)``: (R, 3) m world centres and (R, 3, 7) m/rad world Jacobians.
+    """
+    arr = robot.check_q(q, check_limits=check_limits)
+    Q = np.atleast_2d(arr)
+    sample = np.asarray(sample, dtype=np.int64)
+    sphere = np.asarray(sphere, dtype=np.int64)
+    if sample.shape != sphere.shape or sample.ndim != 1:
+        raise ShapeError("sample/sphere", f"expected two (R,) index arrays, got {sample.shape} and {sphere.shape}")
+    if sample.size and (sample.min() < 0 or sample.max() >= Q.shape[0]):
+        raise OutOfRangeError("sample", f"indices must lie in [0, {Q.shape[0] - 1}]")
+    if sphere.size and (sphere.min() < 0 or sphere.max() >= spheres.n_spheres):
+        raise OutOfRangeError("sphere", f"indices must lie in [0, {spheres.n_spheres - 1}]")
+    plan = _plan(robot, spheres)
+    nv = robot.model.nv
+    if plan.chain is None:  # no numpy chain: every sphere through Pinocchio, then gather
+        P = sphere_positions(robot, spheres, Q, check_limits=False)
+        J = sphere_jacobians(robot, spheres, Q, check_limits=False)
+        return P[sample, sphere, :3], J[sample, sphere]
+    R, p = _joint_frames_numpy(plan, Q)
+    js = plan.joint_of_sphere[sphere]
+    c = np.einsum("rij,rj->ri", R[sample, js], plan.centers_joint[sphere]) + p[sample, js]  # (R, 3)
+    axes = np.empty((Q.shape[0], nv, 3))
+    origins = np.zeros((Q.shape[0], nv, 3))
+    revolute = np.zeros(nv, dtype=bool)
+    for j, (_parent, _M, kind, axis, _iq, iv) in enumerate(plan.chain, start=1):
+        axes[:, iv] = R[:, j] @ axis
+        origins[:, iv] = p[:, j]
+        revolute[iv] = kind == "R"
+    ax = axes[sample]  # (R, nv, 3)
+    cols = np.where(revolute[None, :, None], np.cross(ax, c[:, None, :] - origins[sample]), ax)
+    cols *= plan.ancestor_mask[sphere][:, :, None]
+    return c, np.ascontiguousarray(cols.transpose(0, 2, 1))
 
 # ============================================================================ CLI entry point
 def _parse_counts(text: str) -> dict[str, int]:

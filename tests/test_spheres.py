@@ -20,6 +20,7 @@ from hybrid_planner.spheres import (
     outside_distances,
     sample_surface,
     sphere_jacobians,
+    sphere_point_jacobians,
     sphere_positions,
     winding_numbers,
 )
@@ -149,6 +150,24 @@ def test_sphere_positions_match_pybullet(robot, spheres):
                 np.testing.assert_allclose(X[idx, :3], ref, atol=1e-6)
     finally:
         pybullet.disconnect(cid)
+
+
+def test_sphere_point_jacobians_pick_the_same_rows(robot, spheres):
+    # the refinement's row-wise Jacobians equal the full ones at the chosen (configuration, sphere)
+    # pairs; the full ones are checked against finite differences below
+    Q = random_q(robot, 5, seed=12)
+    rng = np.random.default_rng(3)
+    sample, sphere = rng.integers(0, 5, 40), rng.integers(0, 61, 40)
+    c, J = sphere_point_jacobians(robot, spheres, Q, sample, sphere)
+    assert c.shape == (40, 3) and J.shape == (40, 3, 7)
+    np.testing.assert_allclose(c, sphere_positions(robot, spheres, Q)[sample, sphere, :3], atol=1e-14)
+    np.testing.assert_allclose(J, sphere_jacobians(robot, spheres, Q)[sample, sphere], atol=1e-14)
+    with pytest.raises(OutOfRangeError, match="sphere"):
+        sphere_point_jacobians(robot, spheres, Q, [0], [61])
+    with pytest.raises(OutOfRangeError, match="sample"):
+        sphere_point_jacobians(robot, spheres, Q, [5], [0])
+    with pytest.raises(ShapeError, match="sample/sphere"):
+        sphere_point_jacobians(robot, spheres, Q, [0, 1], [0])
 
 
 def test_sphere_jacobians_finite_differences(robot, spheres):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..robot import RobotModel
-from ..spheres import SphereModel, sphere_jacobians, sphere_positions
+from ..spheres import SphereModel, sphere_jacobians, sphere_point_jacobians, sphere_positions
 
 __all__ = ["PathEvaluation", "SphereGeometry", "arc_length_coefficients"]
 
@@ -241,6 +241,10 @@ class SphereGeometry:
     def jacobians(self, q: np.ndarray) -> np.ndarray:
         """(M, S, 3, 7) sphere-centre Jacobians (m/rad)."""
         return sphere_jacobians(self.robot, self.spheres, q, check_limits=False)
+
+    def point_jacobians(self, q: np.ndarray, sample: np.ndarray, sphere: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (R, 3) m and Jacobians (R, 3, 7) m/rad of the pairs (``q[sample[r]]``, ``sphere[r]``)."""
+        return sphere_point_jacobians(self.robot, self.spheres, q, sample, sphere, check_limits=False)
 
     def interval_motion(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int) -> np.ndarray:
         """(nf,) m: bound Λ on any robot-obstacle relative motion over each interval after the prefix."""

@@ -65,15 +65,19 @@ class Linearization:
     target_jacobian: np.ndarray | None = None
 
 
-def target_residual(robot, q_last: np.ndarray, target_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Terminal pose residual r (6,) = [p* - p; log3(R* R^T)] and G (6, 7) with r(q + dq) ≈ r - G dq."""
+def target_residual(robot, q_last: np.ndarray, target_pose: np.ndarray, *,
+                    jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """Terminal pose residual r (6,) = [p* - p; log3(R* R^T)] and G (6, 7) with r(q + dq) ≈ r - G dq
+    (G is None with ``jacobian=False``)."""
     from ..pose import quat_to_matrix
 
     T = robot.frame_transforms(q_last, check_limits=False)
-    J = robot.frame_jacobian(q_last, check_limits=False)
     R_star = quat_to_matrix(target_pose[3:7])
     A = R_star @ T[:3, :3].T
     r = np.concatenate([target_pose[:3] - T[:3, 3], pin.log3(A)])
+    if not jacobian:
+        return r, None
+    J = robot.frame_jacobian(q_last, check_limits=False)
     G = np.vstack([J[:3], pin.Jlog3(A) @ J[3:]])
     return r, G
 
@@ -134,15 +138,12 @@ def linearize(geom: SphereGeometry, ev: PathEvaluation, n_fixed: int, K: int, cf
         uq, inv = np.unique(np.round(tm, 12), return_inverse=True)
         first = np.zeros(uq.size, dtype=int)
         first[inv[::-1]] = np.arange(inv.size)[::-1]
-        P = geom.positions(qs[first])  # (U, S, 4)
-        J = geom.jacobians(qs[first])  # (U, S, 3, 7)
-        c = P[inv, pr]  # (R, 4)
-        Jp = J[inv, pr]  # (R, 3, 7)
+        c, Jp = geom.point_jacobians(qs[first], inv, pr)  # (R, 3) m, (R, 3, 7) m/rad
         o = (1 - w) * obstacles[step_a, po] + w * obstacles[np.minimum(step_a + 1, T - 1), po]
-        v = c[:, :3] - o[:, :3]
+        v = c - o[:, :3]
         nv = np.linalg.norm(v, axis=1, keepdims=True)
         normal = np.where(nv > 1e-12, v / np.where(nv > 1e-12, nv, 1.0), np.array([0.0, 0.0, 1.0]))
-        clearance = nv[:, 0] - c[:, 3] - o[:, 3]
+        clearance = nv[:, 0] - geom.spheres.radii[pr] - o[:, 3]
         grad = np.einsum("rk,rkj->rj", normal, Jp)
     else:
         normal = np.zeros((0, 3))

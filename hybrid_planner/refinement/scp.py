@@ -162,7 +162,7 @@ class Refiner:
         if mode == "pose":
             from .qp import target_residual
 
-            r, _ = target_residual(self.robot, q[-1], target_pose)
+            r, _ = target_residual(self.robot, q[-1], target_pose, jacobian=False)
             merit += scale * cfg.w_target_slack * float(np.abs(r).sum())
         return merit
 

@@ -37,11 +37,14 @@ class OSQPBackend:
                  reset_rho: bool = True, options: dict | None = None):
         self._osqp = _require("osqp")
         # Measured on captured refinement QPs (docs/refinement.md): the rows are already scaled
-        # (rad, m), and OSQP's own Ruiz equilibration slowed it ~2x; rho = 1 adapted every 10
-        # iterations when it is 2x off, with over-relaxation 1.8, was fastest.
+        # (rad, m), and OSQP's own Ruiz equilibration slowed it ~2x; over-relaxation 1.8 helps.
+        # The adapted rho of these QPs settles near 50, and every rho update refactorises the KKT
+        # matrix: starting at rho = 50 and adapting only every 50 iterations when it is 5x off
+        # cut the first solve of a call from ~225 iterations and 5-6 updates to ~175 and 1-2
+        # (session 4: 0.89x the refinement time, the same certificates).
         self.settings = dict(eps_abs=tolerance, eps_rel=tolerance, max_iter=int(max_iter), polishing=bool(polish),
-                             verbose=False, warm_starting=True, rho=1.0, alpha=1.8, scaling=0,
-                             adaptive_rho_interval=10, adaptive_rho_tolerance=2.0, polish_refine_iter=5)
+                             verbose=False, warm_starting=True, rho=50.0, alpha=1.8, scaling=0,
+                             adaptive_rho_interval=50, adaptive_rho_tolerance=5.0, polish_refine_iter=5)
         self.settings.update(options or {})
         self.reset_rho = bool(reset_rho)
         self._solver = None
