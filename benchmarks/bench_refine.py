@@ -192,7 +192,7 @@ def run(refiner: Refiner, probs: list[Problem], cold: bool = False, repeat: int 
             row = {"id": p.ident, "status": r.status, "certified": r.certified, "wall_s": wall, "cpu_s": cpu,
                    "iterations": r.iterations, "qp_s": float(sum(r.solve_times_s)),
                    "min_clearance_m": r.min_clearance_m, "proposal_certified": r.proposal_certified,
-                   "target_blocked": r.target_blocked}
+                   "target_blocked": r.target_blocked, "target_ik_clear": r.target_ik_clear}
             if rows[i] is None:
                 rows[i] = row
             else:
@@ -213,8 +213,11 @@ def summarise(rows: list[dict]) -> dict:
     for r in rows:
         statuses[r["status"]] = statuses.get(r["status"], 0) + 1
     blocked = np.array([bool(r.get("target_blocked")) for r in rows])
+    no_ik = np.array([r.get("target_ik_clear") is False for r in rows])
     return {"n": len(rows), "certified_rate": float(cert.mean()),
             "target_blocked": int(blocked.sum()),
+            "no_clear_ik_at_target": int(no_ik.sum()),
+            "certified_rate_clear_ik": float(cert[~no_ik].mean()) if (~no_ik).any() else None,
             "certified_rate_unblocked": float(cert[~blocked].mean()) if (~blocked).any() else None,
             "median_ms": float(np.median(wall)),
             "p95_ms": float(np.percentile(wall, 95)), "mean_ms": float(wall.mean()),
@@ -224,16 +227,17 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def table(results: list[tuple[str, dict]]) -> str:
-    out = ["| configuration | n | certified | target blocked | certified, target not blocked | median ms | p95 ms | "
-           "median CPU ms | median QP ms | iterations |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    out = ["| configuration | n | certified | target blocked (proof) | no clear IK at target (search) | "
+           "certified, target has a clear IK | median ms | p95 ms | median CPU ms | median QP ms | iterations |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, s in results:
         if s.get("n", 0) == 0:
-            out.append(f"| {name} | 0 | — | — | — | — | — | — | — | — |")
+            out.append(f"| {name} | 0 | — | — | — | — | — | — | — | — | — |")
             continue
-        cu = s.get("certified_rate_unblocked")
+        ci = s.get("certified_rate_clear_ik")
         out.append(f"| {name} | {s['n']} | {100 * s['certified_rate']:.1f}% | {s.get('target_blocked', 0)} | "
-                   f"{'—' if cu is None else f'{100 * cu:.1f}%'} | {s['median_ms']:.1f} | {s['p95_ms']:.1f} | "
+                   f"{s.get('no_clear_ik_at_target', 0)} | {'—' if ci is None else f'{100 * ci:.1f}%'} | "
+                   f"{s['median_ms']:.1f} | {s['p95_ms']:.1f} | "
                    f"{s['median_cpu_ms']:.1f} | {s['median_qp_ms']:.1f} | {s['mean_iterations']:.2f} |")
     return "\n".join(out)
 

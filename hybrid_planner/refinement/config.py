@@ -130,8 +130,8 @@ class RefineConfig:
     pairs_per_interval: int = 4
     row_grouping: str = "link"
     sample_spacing_m: float | None = None
-    min_substeps: int = 2
-    max_bisections: int = 6
+    min_substeps: int = 1
+    max_bisections: int = 7
     trust_region_rad: float = 0.3
     trust_region_min_rad: float = 1e-3
     trust_region_max_rad: float = 0.3
@@ -271,6 +271,11 @@ class RefineResult:
             no plan reaching it can be certified
             (:func:`~hybrid_planner.refinement.certificate.target_clearance_bound` below ``margin_m``);
             None without a target.
+        target_ik_clear: whether collision-aware IK (seeded at the plan's end, 20 restarts) found a
+            configuration at the target clear of the obstacles at the last step by the QP margin.
+            Searched when the proposal's end is blocked at the last step (``terminal_ik``) or when the
+            result misses the target; None when not searched. False is evidence, not proof, that the
+            target is occupied (``target_blocked`` is the proof).
     """
 
     q: np.ndarray
@@ -298,6 +303,7 @@ class RefineResult:
     log: tuple[dict, ...] = field(default_factory=tuple)
     certificate: object = field(default=None, repr=False)
     target_blocked: bool | None = None
+    target_ik_clear: bool | None = None
 
     def summary(self) -> dict:
         """JSON-ready scalars (no arrays)."""
@@ -309,5 +315,5 @@ class RefineResult:
             "target_pos_err_m": self.target_pos_err_m, "target_ang_err_rad": self.target_ang_err_rad,
             "iterations": self.iterations, "time_s": self.time_s, "solve_times_s": list(self.solve_times_s),
             "proposal_certified": self.proposal_certified, "n_fixed": self.n_fixed, "solver": self.solver,
-            "target_blocked": self.target_blocked,
+            "target_blocked": self.target_blocked, "target_ik_clear": self.target_ik_clear,
         }

@@ -180,6 +180,16 @@ class Refiner:
                                       tolerance_ang=min(1e-3, cfg.target_tol_ang_rad)))
         return ik.q if ik.success else None
 
+    def _bend(self, x0: np.ndarray, goal: np.ndarray, n_fixed: int) -> np.ndarray:
+        """``x0 (T, 7)`` bent smoothly (minimum-jerk weights) so that its last step is ``goal``; rows
+        before ``n_fixed`` unchanged, joints kept within their position limits."""
+        T = x0.shape[0]
+        w = min_jerk(np.zeros(N_JOINTS), np.ones(N_JOINTS), T - n_fixed + 1)[1:]
+        x = x0.copy()
+        x[n_fixed:] += w * (goal - x0[-1])
+        x[n_fixed:] = np.clip(x[n_fixed:], self.robot.limits.q_min, self.robot.limits.q_max)
+        return x
+
     def _model_at(self, st: QPStructure, q, x_prop, lin: Linearization, mode, scale: float = 1.0) -> float:
         """The QP's merit model at its own linearisation point (slacks at their least feasible values)."""
         cfg = self.config
@@ -253,17 +263,15 @@ class Refiner:
         # end to one IK branch. Then a collision-aware IK goal for the target is sought and the proposal
         # is bent smoothly towards it before the SCP starts.
         start_note, new_goal = "", None
+        ik_clear = None  # whether collision-aware IK found a configuration at the target clear of the last step
         x_start, ev_start, cert_start = x0, ev0, cert0
         if tp is not None and gq is None and cfg.terminal_ik:
             end_clear = ev0.sample_lb[ev0.time >= T - 1 - 1e-9]
             if end_clear.size and end_clear.min() < cfg.margin_m + cfg.plan_margin_extra_m:
                 new_goal = self._terminal_goal(x0[-1], tp, obs[-1])
+                ik_clear = new_goal is not None
                 if new_goal is not None:
-                    w = min_jerk(np.zeros(N_JOINTS), np.ones(N_JOINTS), T - n_fixed + 1)[1:]
-                    x_start = x0.copy()
-                    x_start[n_fixed:] += w * (new_goal - x0[-1])
-                    x_start = np.clip(x_start, self.robot.limits.q_min, self.robot.limits.q_max)
-                    x_start[:n_fixed] = qe
+                    x_start = self._bend(x0, new_goal, n_fixed)
                     ev_start = self._evaluate(x_start, obs, n_fixed)
                     cert_start, _ = certify_trajectory(self.geometry, x_start, obs, n_fixed, tp_cert, cfg, ev_start,
                                                        outer=False)
@@ -320,6 +328,28 @@ class Refiner:
             if b3[1].certified or (b3[1].safe and b3[1].violation < cb.violation - 1e-12):
                 best = b3
                 fallback_note += f" (then pushed to the target: target slack weight x{cfg.target_push:g})"
+        cb = best[1]
+        budget_left = cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
+        if (tp is not None and gq is None and cfg.terminal_ik and not cb.certified and cb.target_reached is False
+                and failure is None and budget_left and obs.shape[1] > 0 and n_fixed < T - 1):
+            # The pose target was missed: look for a configuration at the target that is clear of the
+            # last step's obstacles (maybe on another IK branch than the proposal's) and plan to it as a
+            # joint goal, from the proposal bent towards it, then from the minimum-jerk path to it.
+            goal = new_goal if ik_clear else (None if ik_clear is False else self._terminal_goal(best[0][-1], tp, obs[-1]))
+            ik_clear = goal is not None
+            if goal is not None:
+                for x_try in (self._bend(x0, goal, n_fixed), np.vstack([qe, min_jerk(qe[-1], goal, T - n_fixed + 1)[1:]])):
+                    sub = self.refine(x_try, obs, q_executed=qe, target_pose=tp, goal_q=goal)
+                    log.extend({**e, "ik_goal": True} for e in sub.log)
+                    solve_times.extend(sub.solve_times_s)
+                    statuses.extend(sub.qp_statuses)
+                    n_iter += sub.iterations
+                    c = sub.certificate
+                    if c.rank() < best[1].rank():  # certified, then safe, then closer to certified
+                        best = (sub.q, c, np.inf)
+                        fallback_note += " (then planned to a collision-aware IK goal for the target, held as a joint goal)"
+                    if c.certified:
+                        break
         q_best, cert_best, _ = best
         if not cert_best.certified:  # report failures at full sampling resolution
             cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
@@ -346,12 +376,16 @@ class Refiner:
                 message += "; no QP solve improved on the proposal, which is returned"
             if out_of_time:
                 message += f"; stopped by max_time_s={cfg.max_time_s}"
+        if ik_clear is False and not cert_best.certified:
+            message += ("; collision-aware IK (20 restarts) found no configuration at the target that clears the "
+                        "obstacles at the last step by the QP margin: the other robot probably stands where the arm "
+                        "must end (a search, not a proof; see target_blocked)")
         if blocked and not cert_best.certified:
             message += (f"; the target is occupied at the last step: any configuration within the target tolerance "
                         f"is at most {bound:.4f} m from the obstacles (margin {cfg.margin_m} m), so no plan that "
                         f"reaches it can be certified")
         return self._result(q_best, cert_best, status, message, n_iter, t_start, solve_times, statuses,
-                            cert0.certified, n_fixed, log, blocked)
+                            cert0.certified, n_fixed, log, blocked, ik_clear)
 
     def _scp(self, ctx: dict, x0, ev0, cert0, max_iterations: int):
         """One SCP run from ``x0``; returns (best, log, solve_times, statuses, failure, out_of_time, n_iter)."""
@@ -459,7 +493,7 @@ class Refiner:
         return merit < mb
 
     def _result(self, q, cert: Certificate, status, message, n_iter, t_start, solve_times, statuses, prop_cert,
-                n_fixed, log, target_blocked=None) -> RefineResult:
+                n_fixed, log, target_blocked=None, target_ik_clear=None) -> RefineResult:
         return RefineResult(
             q=np.array(q, copy=True), status=status, message=message, certified=cert.certified,
             collision_free=cert.collision_free, within_limits=cert.within_limits,
@@ -470,7 +504,7 @@ class Refiner:
             solve_times_s=tuple(solve_times), limit_report=cert.limit_report,
             outer_limit_report=cert.outer_limit_report, proposal_certified=bool(prop_cert), n_fixed=n_fixed,
             solver=self.config.solver, qp_statuses=tuple(statuses), log=tuple(log), certificate=cert,
-            target_blocked=target_blocked)
+            target_blocked=target_blocked, target_ik_clear=target_ik_clear)
 
 
 # ---------------------------------------------------------------------------- module functions

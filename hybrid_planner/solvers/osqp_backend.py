@@ -39,12 +39,13 @@ class OSQPBackend:
         # Measured on captured refinement QPs (docs/refinement.md): the rows are already scaled
         # (rad, m), and OSQP's own Ruiz equilibration slowed it ~2x; over-relaxation 1.8 helps.
         # The adapted rho of these QPs settles near 50, and every rho update refactorises the KKT
-        # matrix: starting at rho = 50 and adapting only every 50 iterations when it is 5x off
-        # cut the first solve of a call from ~225 iterations and 5-6 updates to ~175 and 1-2
-        # (session 4: 0.89x the refinement time, the same certificates).
+        # matrix: starting at rho = 50 and adapting only every 50 iterations (when it is 2x off)
+        # cut the median solve from ~225 iterations and 5-6 updates to ~175 and 1-2 (session 4,
+        # 142 captured QPs: median 4.7 ms, mean 8.5 ms; adapting only when 5x off gave a median
+        # of 4.1 ms but a mean of 11.4 ms, from hard QPs that then needed 2000+ iterations).
         self.settings = dict(eps_abs=tolerance, eps_rel=tolerance, max_iter=int(max_iter), polishing=bool(polish),
                              verbose=False, warm_starting=True, rho=50.0, alpha=1.8, scaling=0,
-                             adaptive_rho_interval=50, adaptive_rho_tolerance=5.0, polish_refine_iter=5)
+                             adaptive_rho_interval=50, adaptive_rho_tolerance=2.0, polish_refine_iter=5)
         self.settings.update(options or {})
         self.reset_rho = bool(reset_rho)
         self._solver = None
