@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..pose import pose_error
 from ..smoothness import LimitReport, check_limits
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry
@@ -85,6 +84,19 @@ def _interval_violation(ev: PathEvaluation, cfg: RefineConfig) -> float:
         np.minimum.at(wseg, ev.interval[:-1], seg)
         total += float(np.maximum(cfg.path_margin_m - wseg, 0.0).sum())
     return total
+
+
+def _target_error(robot, q_last: np.ndarray, target_pose: np.ndarray) -> tuple[float, float]:
+    """Position (m) and angle (rad) error of the end effector at ``q_last`` against ``target_pose``,
+    from the frame transform (the angle as ``|log3(R* R^T)|``; no quaternion round trip)."""
+    import pinocchio as pin
+
+    from ..pose import quat_to_matrix
+
+    T = robot.frame_transforms(q_last, check_limits=False)
+    pe = float(np.linalg.norm(T[:3, 3] - target_pose[:3]))
+    ae = float(np.linalg.norm(pin.log3(quat_to_matrix(target_pose[3:7]) @ T[:3, :3].T)))
+    return pe, ae
 
 
 def planned_limits(q: np.ndarray, n_fixed: int, limits, cfg: RefineConfig) -> LimitReport:
@@ -158,7 +170,7 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
     pe = ae = float("nan")
     reached = None
     if target_pose is not None:
-        p, a = pose_error(geom.robot.ee_pose(q[-1], check_limits=False), target_pose)
+        p, a = _target_error(geom.robot, q[-1], target_pose)
         pe, ae = float(p), float(a)
         reached = bool(pe <= cfg.target_tol_pos_m and ae <= cfg.target_tol_ang_rad)
         if not reached:
