@@ -349,6 +349,38 @@ def test_occupied_target_is_reported_blocked(problems):
     assert refine(prob.proposal, prob.obstacles).target_blocked is None  # no target
 
 
+def _short_proposal(prob):
+    """The crafted proposal stopped halfway (its end 18-22 cm from the target)."""
+    return min_jerk(prob.proposal[0], 0.5 * (prob.proposal[0] + prob.goal_q), prob.proposal.shape[0])
+
+
+def test_target_push_reaches_a_target_the_l1_penalty_gave_up(problems):
+    # a target weight too small to beat staying near the proposal: the SCP stops short; one more run
+    # from its best iterate with the target slack weighted x10 reaches the target
+    prob = problems[0]
+    cfg = RefineConfig(w_target_slack=1.0, terminal_ik=False)
+    off = refine(_short_proposal(prob), prob.obstacles, target_pose=prob.target_pose, config=cfg.replace(target_push=1.0))
+    assert off.status == "uncertified_target" and off.target_pos_err_m > 0.1 and off.collision_free
+    on = refine(_short_proposal(prob), prob.obstacles, target_pose=prob.target_pose, config=cfg)
+    assert on.certified and on.target_pos_err_m <= cfg.target_tol_pos_m
+    assert "pushed to the target" in on.message
+    assert_meets_constraints(on, prob, cfg)
+
+
+def test_missed_target_is_replanned_to_a_clear_ik_goal(problems):
+    # with a target weight too small for the pose rows to matter, only the joint-goal re-plan to a
+    # collision-aware IK configuration at the target reaches it
+    prob = problems[0]
+    cfg = RefineConfig(w_target_slack=1e-3, target_push=1.0)
+    res = refine(_short_proposal(prob), prob.obstacles, target_pose=prob.target_pose, config=cfg)
+    assert res.certified and res.target_ik_clear is True
+    assert "collision-aware IK goal" in res.message
+    assert_meets_constraints(res, prob, cfg)
+    off = refine(_short_proposal(prob), prob.obstacles, target_pose=prob.target_pose,
+                 config=cfg.replace(terminal_ik=False))
+    assert off.status == "uncertified_target" and off.target_ik_clear is None
+
+
 def test_target_push_settings():
     with pytest.raises(OutOfRangeError, match="target_push"):
         RefineConfig(target_push=0.5)
