@@ -342,7 +342,7 @@ def test_occupied_target_is_reported_blocked(problems):
     assert "occupied" in res.message
     assert "pushed to the target" not in res.message  # an occupied target is not pushed towards
     # the IK search agrees with the proof, and says so
-    assert res.target_ik_clear is False and "collision-aware IK (20 restarts) found no configuration" in res.message
+    assert res.target_ik_clear is False and "collision-aware IK (two searches of 20 restarts) found no configuration" in res.message
     clear = refine(prob.proposal, prob.obstacles, target_pose=target)
     assert clear.target_blocked is False
     assert clear.certified and clear.target_ik_clear in (None, True)

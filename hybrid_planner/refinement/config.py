@@ -271,8 +271,9 @@ class RefineResult:
             no plan reaching it can be certified
             (:func:`~hybrid_planner.refinement.certificate.target_clearance_bound` below ``margin_m``);
             None without a target.
-        target_ik_clear: whether collision-aware IK (seeded at the plan's end, 20 restarts) found a
-            configuration at the target clear of the obstacles at the last step by the QP margin.
+        target_ik_clear: whether collision-aware IK (seeded at the plan's end; two searches of 20
+            restarts) found a configuration at the target clear of the obstacles at the last step by
+            the QP margin.
             Searched when the proposal's end is blocked at the last step (``terminal_ik``) or when the
             result misses the target; None when not searched. False is evidence, not proof, that the
             target is occupied (``target_blocked`` is the proof).

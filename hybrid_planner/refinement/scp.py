@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
+from dataclasses import replace
 
 import numpy as np
 
@@ -167,18 +168,27 @@ class Refiner:
         return merit
 
     def _terminal_goal(self, q_end: np.ndarray, target_pose: np.ndarray, obstacles_last: np.ndarray):
-        """A joint goal for ``target_pose`` clear of ``obstacles_last`` (seeded at ``q_end``), or None."""
+        """A joint goal for ``target_pose`` clear of ``obstacles_last`` by the QP margin, or None.
+
+        Two deterministic searches of 20 restarts each: the first pulls every solution's null space
+        towards ``q_end`` (a goal near the proposal's end is preferred); when all of those collide,
+        the second has no pull, so its random restarts land on other IK branches and elbow angles
+        (with the pull, every restart slid back to the same blocked self-motion).
+        """
         from ..ik import IKConfig, solve_ik
 
         cfg = self.config
         if obstacles_last.shape[0] == 0:
             return None
-        ik = solve_ik(target_pose, seed_q=np.clip(q_end, self.robot.limits.q_min, self.robot.limits.q_max),
-                      robot=self.robot, sphere_model=self.spheres, obstacle_spheres=obstacles_last, seed=0,
-                      config=IKConfig(collision_margin=cfg.margin_m + cfg.plan_margin_extra_m, max_restarts=20,
-                                      tolerance_pos=min(1e-4, cfg.target_tol_pos_m),
-                                      tolerance_ang=min(1e-3, cfg.target_tol_ang_rad)))
-        return ik.q if ik.success else None
+        seed_q = np.clip(q_end, self.robot.limits.q_min, self.robot.limits.q_max)
+        ik_cfg = IKConfig(collision_margin=cfg.margin_m + cfg.plan_margin_extra_m, max_restarts=20,
+                          tolerance_pos=min(1e-4, cfg.target_tol_pos_m), tolerance_ang=min(1e-3, cfg.target_tol_ang_rad))
+        for c in (ik_cfg, replace(ik_cfg, nullspace_gain=0.0)):
+            ik = solve_ik(target_pose, seed_q=seed_q, robot=self.robot, sphere_model=self.spheres,
+                          obstacle_spheres=obstacles_last, seed=0, config=c)
+            if ik.success:
+                return ik.q
+        return None
 
     def _bend(self, x0: np.ndarray, goal: np.ndarray, n_fixed: int) -> np.ndarray:
         """``x0 (T, 7)`` bent smoothly (minimum-jerk weights) so that its last step is ``goal``; rows
@@ -236,7 +246,10 @@ class Refiner:
 
     def refine(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None) -> RefineResult:
         """Refine ``proposal (T, 7)`` against ``obstacles (T, N, 4)`` (see :func:`refine`)."""
-        t_start = time.perf_counter()
+        return self._refine(proposal, obstacles, q_executed, target_pose, goal_q, time.perf_counter())
+
+    def _refine(self, proposal, obstacles, q_executed, target_pose, goal_q, t_start: float) -> RefineResult:
+        """:meth:`refine` with the call's start time (a nested re-plan shares its caller's ``max_time_s``)."""
         cfg = self.config
         prop, qe, obs, tp, gq = _check_problem(self.robot, proposal, obstacles, q_executed, target_pose, goal_q)
         T, n_fixed = prop.shape[0], qe.shape[0]
@@ -331,7 +344,7 @@ class Refiner:
         cb = best[1]
         budget_left = cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
         if (tp is not None and gq is None and cfg.terminal_ik and not cb.certified and cb.target_reached is False
-                and failure is None and budget_left and obs.shape[1] > 0 and n_fixed < T - 1):
+                and failure is None and budget_left and obs.shape[1] > 0 and n_fixed < T - 1 and not blocked):
             # The pose target was missed: look for a configuration at the target that is clear of the
             # last step's obstacles (maybe on another IK branch than the proposal's) and plan to it as a
             # joint goal, from the proposal bent towards it, then from the minimum-jerk path to it.
@@ -339,7 +352,10 @@ class Refiner:
             ik_clear = goal is not None
             if goal is not None:
                 for x_try in (self._bend(x0, goal, n_fixed), np.vstack([qe, min_jerk(qe[-1], goal, T - n_fixed + 1)[1:]])):
-                    sub = self.refine(x_try, obs, q_executed=qe, target_pose=tp, goal_q=goal)
+                    if cfg.max_time_s is not None and time.perf_counter() - t_start > cfg.max_time_s:
+                        out_of_time = True
+                        break
+                    sub = self._refine(x_try, obs, qe, tp, goal, t_start)
                     log.extend({**e, "ik_goal": True} for e in sub.log)
                     solve_times.extend(sub.solve_times_s)
                     statuses.extend(sub.qp_statuses)
@@ -354,8 +370,6 @@ class Refiner:
         if not cert_best.certified:  # report failures at full sampling resolution
             cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
         elif cert_best.outer_limit_report is cert_best.limit_report:  # add the outer-limit report
-            from dataclasses import replace
-
             outer = planned_limits(q_best, n_fixed, cfg.outer_limits, cfg)
             cert_best = replace(cert_best, outer_limit_report=outer, within_outer_limits=bool(outer.within))
         if failure is not None and not cert_best.certified:
@@ -377,7 +391,7 @@ class Refiner:
             if out_of_time:
                 message += f"; stopped by max_time_s={cfg.max_time_s}"
         if ik_clear is False and not cert_best.certified:
-            message += ("; collision-aware IK (20 restarts) found no configuration at the target that clears the "
+            message += ("; collision-aware IK (two searches of 20 restarts) found no configuration at the target that clears the "
                         "obstacles at the last step by the QP margin: the other robot probably stands where the arm "
                         "must end (a search, not a proof; see target_blocked)")
         if blocked and not cert_best.certified:
