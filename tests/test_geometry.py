@@ -4,15 +4,24 @@ with its exact nearest obstacle sphere, and the per-sample bounds are lower boun
 import numpy as np
 import pytest
 
+from hybrid_planner.errors import OptionalDependencyError, UnknownNameError
+from hybrid_planner.refinement import _kernels
 from hybrid_planner.refinement.geometry import SphereGeometry, _pairwise
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.spheres import load_sphere_model
 
-GEOM = SphereGeometry(load_panda(), load_sphere_model("panda"))
+ROBOT, SPHERES = load_panda(), load_sphere_model("panda")
+GEOMS = {"numpy": SphereGeometry(ROBOT, SPHERES, "numpy")}
+if _kernels.HAVE_NUMBA:
+    GEOMS["numba"] = SphereGeometry(ROBOT, SPHERES, "numba")
+GEOM = GEOMS["numpy"]
+BACKENDS = [pytest.param("numpy"), pytest.param("numba", marks=pytest.mark.skipif(
+    not _kernels.HAVE_NUMBA, reason="numba not installed: pip install 'hybrid-planner[fast]'"))]
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("n_obstacles,hold", [(7, 0), (61, 0), (183, 0), (61, 1), (30, 3), (150, 1)])
-def test_pairs_and_bounds_match_brute_force(n_obstacles, hold):
+def test_pairs_and_bounds_match_brute_force(n_obstacles, hold, backend):
     # hold > 0: the obstacles of forecast.with_terminal_hold (copies on all rows but the last), whose
     # copies the evaluation skips before the last interval
     from hybrid_planner.forecast import with_terminal_hold
@@ -27,7 +36,7 @@ def test_pairs_and_bounds_match_brute_force(n_obstacles, hold):
     if hold:  # make the hold rows come close to the arm's last configuration
         obst[-1, n_obstacles:, :3] = GEOM.positions(q[-1:])[0, rng.integers(0, 61, obst.shape[1] - n_obstacles), :3]
     threshold = 0.06
-    ev = GEOM.evaluate(q, obst, 3, threshold=threshold, resolve_lb=0.01, spacing=0.01)
+    ev = GEOMS[backend].evaluate(q, obst, 3, threshold=threshold, resolve_lb=0.01, spacing=0.01)
     found = {(int(s), int(r)): (int(o), float(d)) for s, r, o, d in
              zip(ev.pair_sample, ev.pair_robot, ev.pair_obstacle, ev.pair_clearance)}
     n_expected = 0
@@ -44,3 +53,30 @@ def test_pairs_and_bounds_match_brute_force(n_obstacles, hold):
     assert len(found) == n_expected
     assert ev.min_clearance == pytest.approx(min(_pairwise(ev.robot[m], ev.obstacles[m]).min()
                                                  for m in range(ev.n_samples)), abs=1e-7)
+
+
+@pytest.mark.skipif(not _kernels.HAVE_NUMBA, reason="numba not installed: pip install 'hybrid-planner[fast]'")
+def test_numba_narrowphase_agrees_with_numpy():
+    # a path that passes close to the ghost: the same samples, the same pairs in the same order,
+    # clearances equal to rounding
+    from hybrid_planner.refinement.crafted import crafted_problem
+
+    prob = crafted_problem(1)
+    kw = dict(threshold=0.08, resolve_lb=0.0025, spacing=0.015, min_substeps=1, max_bisections=7)
+    a = GEOMS["numpy"].evaluate(prob.proposal, prob.obstacles, 1, **kw)
+    b = GEOMS["numba"].evaluate(prob.proposal, prob.obstacles, 1, **kw)
+    assert a.pair_sample.size > 50  # the case does exercise the narrowphase
+    np.testing.assert_array_equal(a.time, b.time)
+    for f in ("pair_sample", "pair_robot", "pair_obstacle"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    np.testing.assert_allclose(b.pair_clearance, a.pair_clearance, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.sample_lb, a.sample_lb, rtol=0, atol=1e-12)
+    assert b.min_clearance == pytest.approx(a.min_clearance, abs=1e-12)
+
+
+def test_geometry_backend_choices(monkeypatch):
+    with pytest.raises(UnknownNameError, match="backend"):
+        SphereGeometry(ROBOT, SPHERES, "cuda")
+    monkeypatch.setattr(_kernels, "_numba", None)
+    with pytest.raises(OptionalDependencyError, match=r"hybrid-planner\[fast\]"):
+        _kernels.require_numba()

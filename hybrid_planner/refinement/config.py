@@ -117,6 +117,10 @@ class RefineConfig:
         stop_when_certified: stop at the first certified iterate (the refinement is a safety
             filter; set False to keep optimising the cost until the SCP converges).
         step_tol_rad: the SCP has converged when no joint moves more than this.
+        geometry_backend: the path evaluation's narrowphase, one of
+            :data:`~hybrid_planner.refinement.geometry.GEOMETRY_BACKENDS`: ``"auto"`` (numba when it
+            is installed — ``pip install 'hybrid-planner[fast]'``, about half the evaluation time —
+            else numpy), ``"numpy"``, ``"numba"``. They agree to rounding (1e-14 m).
     """
 
     w_proposal: float = 1.0
@@ -158,6 +162,7 @@ class RefineConfig:
     target_push: float = 10.0
     fallback_cold_start: bool = True
     step_tol_rad: float = 1e-5
+    geometry_backend: str = "auto"
 
     def __post_init__(self):
         check_range("w_proposal", self.w_proposal, 0.0, lo_open=True)
@@ -210,6 +215,9 @@ class RefineConfig:
             check_range("solver_tolerance", self.solver_tolerance, 0.0, 1e-2, lo_open=True)
         check_positive_int("solver_max_iter", self.solver_max_iter)
         check_range("step_tol_rad", self.step_tol_rad, 0.0, lo_open=True)
+        from .geometry import GEOMETRY_BACKENDS
+
+        check_choice("geometry_backend", self.geometry_backend, GEOMETRY_BACKENDS)
 
     @property
     def tolerance(self) -> float:

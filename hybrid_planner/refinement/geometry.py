@@ -20,10 +20,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._validate import check_choice
 from ..robot import RobotModel
 from ..spheres import SphereModel, sphere_jacobians, sphere_point_jacobians, sphere_positions
+from ._kernels import HAVE_NUMBA, near_scan, require_numba
 
-__all__ = ["PathEvaluation", "SphereGeometry", "arc_length_coefficients"]
+__all__ = ["PathEvaluation", "SphereGeometry", "arc_length_coefficients", "GEOMETRY_BACKENDS"]
+
+#: Narrowphase implementations: ``auto`` (numba when installed, else numpy), ``numpy``, ``numba``
+#: (``pip install 'hybrid-planner[fast]'``). They agree to rounding.
+GEOMETRY_BACKENDS = ("auto", "numpy", "numba")
 
 _GROUP = 4  # spheres per culling group (robot: within one link; obstacles: consecutive indices)
 
@@ -190,10 +196,16 @@ class SphereGeometry:
     Args:
         robot: the robot model.
         spheres: its sphere model.
+        backend: one of :data:`GEOMETRY_BACKENDS` (the narrowphase; results agree to rounding).
     """
 
-    def __init__(self, robot: RobotModel, spheres: SphereModel):
+    def __init__(self, robot: RobotModel, spheres: SphereModel, backend: str = "auto"):
         spheres.check_robot(robot)
+        check_choice("backend", backend, GEOMETRY_BACKENDS)
+        if backend == "numba":
+            require_numba()
+        #: the narrowphase in use: "numba" (compiled, :mod:`._kernels`) or "numpy"
+        self.backend = "numba" if backend == "numba" or (backend == "auto" and HAVE_NUMBA) else "numpy"
         self.robot = robot
         self.spheres = spheres
         self.n_spheres = spheres.n_spheres
@@ -302,6 +314,8 @@ class SphereGeometry:
         """Per-sample lower bounds and the nearest pairs below ``threshold`` of robot spheres
         ``rob (n, S, 4)`` (group bounds ``rbound``) against ``obst (n, N, 4)`` (group bounds ``obound``)."""
         if obst.shape[1] <= self.SCAN_ALL_MAX:
+            if self.backend == "numba":
+                return near_scan(rob, rbound, self.groups, obst, obound, threshold)
             return self._near_scan(rob, rbound, obst, obound, threshold)
         return self._near_groups(rob, rbound, obst, obound, threshold)
 

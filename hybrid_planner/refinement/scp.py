@@ -112,7 +112,7 @@ class Refiner:
         self.config = cfg
         self.robot = load_panda() if robot is None else robot
         self.spheres = load_sphere_model("panda") if spheres is None else spheres
-        self.geometry = SphereGeometry(self.robot, self.spheres)
+        self.geometry = SphereGeometry(self.robot, self.spheres, cfg.geometry_backend)
         self._workspaces: OrderedDict = OrderedDict()
 
     # ------------------------------------------------------------------ helpers
