@@ -308,7 +308,7 @@ def main(argv=None) -> dict:
                     "python": platform.python_version(), "platform": platform.platform()},
         "data": meta, "config": {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))
                                  for k, v in cfg.__dict__.items() if k not in ("limits", "outer_limits")},
-        "geometry_backend_in_use": Refiner(cfg).geometry.backend,
+        "geometry_backend_in_use": refiner.geometry.backend,
         "refine": main_res, "cold_start_linear_interpolation": cold, "warm_vs_cold": ratio,
         "osqp_rho_reset": {n: s for n, s in rho}, "backends": {n: s for n, s in backends},
     }

@@ -872,6 +872,19 @@ def sphere_positions(robot: RobotModel, spheres: SphereModel, q, *, check_limits
     return out[0] if arr.ndim == 1 else out
 
 
+def _joint_axes(plan: _Plan, R: np.ndarray, p: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World joint axes (T, nv, 3), axis origins (T, nv, 3) and which joints are revolute (nv,),
+    from the joint frames ``R (T, nj, 3, 3)``, ``p (T, nj, 3)`` of :func:`_joint_frames_numpy`."""
+    axes = np.empty((R.shape[0], nv, 3))
+    origins = np.zeros((R.shape[0], nv, 3))
+    revolute = np.zeros(nv, dtype=bool)
+    for j, (_parent, _M, kind, axis, _iq, iv) in enumerate(plan.chain, start=1):
+        axes[:, iv] = R[:, j] @ axis
+        origins[:, iv] = p[:, j]
+        revolute[iv] = kind == "R"
+    return axes, origins, revolute
+
+
 def sphere_jacobians(robot: RobotModel, spheres: SphereModel, q, *, check_limits: bool = True,
                      backend: str = "auto") -> np.ndarray:
     """World Jacobians ``d c_world / d q`` of the sphere centres.
@@ -893,19 +906,11 @@ def sphere_jacobians(robot: RobotModel, spheres: SphereModel, q, *, check_limits
     if backend != "pinocchio" and plan.chain is not None:
         R, p = _joint_frames_numpy(plan, Q)
         c = np.einsum("tsij,sj->tsi", R[:, js], plan.centers_joint) + p[:, js]  # (T, S, 3)
-        nj = len(plan.chain)
-        axes = np.empty((Q.shape[0], nv, 3))
-        origins = np.zeros((Q.shape[0], nv, 3))
-        revolute = np.zeros(nv, dtype=bool)
-        for j, (_parent, _M, kind, axis, _iq, iv) in enumerate(plan.chain, start=1):
-            axes[:, iv] = R[:, j] @ axis
-            origins[:, iv] = p[:, j]
-            revolute[iv] = kind == "R"
+        axes, origins, revolute = _joint_axes(plan, R, p, nv)
         lever = c[:, :, None, :] - origins[:, None, :, :]  # (T, S, nv, 3)
         cols = np.where(revolute[None, None, :, None], np.cross(axes[:, None], lever), axes[:, None])
         cols = cols * plan.ancestor_mask[None, :, :, None]
         out = np.ascontiguousarray(cols.transpose(0, 1, 3, 2))
-        del nj
     else:
         if backend == "numpy":
             raise InputError("backend", "the numpy backend needs 1-DoF revolute/prismatic joints; use 'auto' or 'pinocchio'")
@@ -961,13 +966,7 @@ def sphere_point_jacobians(robot: RobotModel, spheres: SphereModel, q, sample, s
     R, p = _joint_frames_numpy(plan, Q)
     js = plan.joint_of_sphere[sphere]
     c = np.einsum("rij,rj->ri", R[sample, js], plan.centers_joint[sphere]) + p[sample, js]  # (R, 3)
-    axes = np.empty((Q.shape[0], nv, 3))
-    origins = np.zeros((Q.shape[0], nv, 3))
-    revolute = np.zeros(nv, dtype=bool)
-    for j, (_parent, _M, kind, axis, _iq, iv) in enumerate(plan.chain, start=1):
-        axes[:, iv] = R[:, j] @ axis
-        origins[:, iv] = p[:, j]
-        revolute[iv] = kind == "R"
+    axes, origins, revolute = _joint_axes(plan, R, p, nv)
     ax = axes[sample]  # (R, nv, 3)
     cols = np.where(revolute[None, :, None], np.cross(ax, c[:, None, :] - origins[sample]), ax)
     cols *= plan.ancestor_mask[sphere][:, :, None]

@@ -17,7 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
+from ..pose import quat_to_matrix
 from ..smoothness import LimitReport, check_limits
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry
@@ -89,10 +91,6 @@ def _interval_violation(ev: PathEvaluation, cfg: RefineConfig) -> float:
 def _target_error(robot, q_last: np.ndarray, target_pose: np.ndarray) -> tuple[float, float]:
     """Position (m) and angle (rad) error of the end effector at ``q_last`` against ``target_pose``,
     from the frame transform (the angle as ``|log3(R* R^T)|``; no quaternion round trip)."""
-    import pinocchio as pin
-
-    from ..pose import quat_to_matrix
-
     T = robot.frame_transforms(q_last, check_limits=False)
     pe = float(np.linalg.norm(T[:3, 3] - target_pose[:3]))
     ae = float(np.linalg.norm(pin.log3(quat_to_matrix(target_pose[3:7]) @ T[:3, :3].T)))

@@ -310,8 +310,10 @@ class Refiner:
         if self._better(cert0, m0, best):
             best = (x0, cert0, m0)
         fallback_note = start_note
-        budget_left = cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
-        if (cfg.fallback_cold_start and not best[1].certified and failure is None and budget_left
+        def in_budget() -> bool:
+            return cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
+
+        if (cfg.fallback_cold_start and not best[1].certified and failure is None and in_budget()
                 and n_fixed < T - 1):
             # SCP is local: start once more from the joint-space interpolation to the proposal's end
             end = gq if gq is not None else (new_goal if new_goal is not None else prop[-1])
@@ -326,9 +328,8 @@ class Refiner:
                 best = b2
                 fallback_note = (" (from the cold-start fallback: minimum-jerk path to the "
                                  + ("collision-aware IK goal)" if new_goal is not None and gq is None else "proposal's end)"))
-        budget_left = cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
         if (cfg.target_push > 1.0 and mode == "pose" and not best[1].certified and best[1].safe and failure is None
-                and budget_left and not blocked):
+                and in_budget() and not blocked):
             # safe but off target: the l1 target penalty was not exact — staying near the proposal, or
             # the QP's extra clearance (plan_margin_extra_m) beyond the certified margin, outweighed
             # the last millimetres. Continue from the best iterate with the target slack weighted up;
@@ -338,21 +339,22 @@ class Refiner:
             q_scaled[st.nx + st.ns:] *= cfg.target_push
             ctx3 = dict(ctx, consts=dict(ctx["consts"], q=q_scaled), target_scale=cfg.target_push)
             b3 = extra_run(ctx3, xb, self._evaluate(xb, obs, n_fixed), cb, "target_push")
-            if b3[1].certified or (b3[1].safe and b3[1].violation < cb.violation - 1e-12):
+            if b3[1].rank() < cb.rank():  # certified, or safe and closer to certified
                 best = b3
                 fallback_note += f" (then pushed to the target: target slack weight x{cfg.target_push:g})"
-        cb = best[1]
-        budget_left = cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
-        if (tp is not None and gq is None and cfg.terminal_ik and not cb.certified and cb.target_reached is False
-                and failure is None and budget_left and obs.shape[1] > 0 and n_fixed < T - 1 and not blocked):
+        if (tp is not None and gq is None and cfg.terminal_ik and not best[1].certified
+                and best[1].target_reached is False and failure is None and in_budget() and obs.shape[1] > 0
+                and n_fixed < T - 1 and not blocked):
             # The pose target was missed: look for a configuration at the target that is clear of the
             # last step's obstacles (maybe on another IK branch than the proposal's) and plan to it as a
             # joint goal, from the proposal bent towards it, then from the minimum-jerk path to it.
-            goal = new_goal if ik_clear else (None if ik_clear is False else self._terminal_goal(best[0][-1], tp, obs[-1]))
-            ik_clear = goal is not None
+            if ik_clear is None:  # not searched at the start
+                new_goal = self._terminal_goal(best[0][-1], tp, obs[-1])
+                ik_clear = new_goal is not None
+            goal = new_goal
             if goal is not None:
                 for x_try in (self._bend(x0, goal, n_fixed), np.vstack([qe, min_jerk(qe[-1], goal, T - n_fixed + 1)[1:]])):
-                    if cfg.max_time_s is not None and time.perf_counter() - t_start > cfg.max_time_s:
+                    if not in_budget():
                         out_of_time = True
                         break
                     sub = self._refine(x_try, obs, qe, tp, goal, t_start)
