@@ -2,8 +2,10 @@
 
 The ghost Panda does the same kind of work as ours (pick, place, retract between sampled areas),
 so its recent motion says a lot about its next second. :class:`MotionLibraryForecast`
-(``"library"``) keeps a library of recorded ghost episodes — joints, placed in the world as the
-scene places the ghost — and, given the spheres seen so far, finds the ``k`` library moments whose
+(``"library"``) keeps a library of recorded ghost episodes — joints, and a few descriptor spheres
+in the recordings' own frame — and, given the spheres seen so far (mapped back from where the scene
+places the ghost: ``placement``, by default detected from the ghost's base spheres, see
+:func:`detect_placement`), finds the ``k`` library moments whose
 last ``window`` steps look most like them (squared distance of a few descriptor spheres, one per
 link). Each neighbour's continuation becomes a prediction, shifted per sphere so that it starts
 exactly where the ghost was last seen. The forecast is the **union** of the ``k`` predictions
@@ -18,7 +20,7 @@ collision-avoidance dataset's evaluation split replays. Pass ``exclude`` to hold
 Example::
 
     from hybrid_planner.motion_library import MotionLibraryForecast
-    f = MotionLibraryForecast.default()            # the shipped library, eval ghosts held out
+    f = MotionLibraryForecast.default()            # the shipped library, eval ghosts held out; placement detected
     ghost_phase = f(observed_ghost, horizon=35)     # (35, 3 * 61, 4): three neighbours' futures
 """
 
@@ -34,27 +36,40 @@ from .errors import InputError, OutOfRangeError, ShapeError
 from .limits import DT, N_JOINTS, STEPS_PER_PHASE
 from .robot import load_panda
 
-__all__ = ["MotionLibrary", "MotionLibraryForecast", "build_library", "default_library", "DESCRIPTOR_LINKS"]
+__all__ = ["MotionLibrary", "MotionLibraryForecast", "PlacementNotRecognisedError", "build_library", "default_library",
+           "NAMED_PLACEMENTS",
+           "detect_placement", "DESCRIPTOR_LINKS", "BASE_LINK"]
 
 #: One descriptor sphere per link, matched in the nearest-neighbour search (by link name).
 DESCRIPTOR_LINKS = ("panda_link2", "panda_link3", "panda_link4", "panda_link5", "panda_link6", "panda_link7",
                     "panda_hand", "panda_leftfinger")
 
+#: The link whose spheres never move: where they are seen tells how the recordings are placed.
+BASE_LINK = "panda_link0"
+
+
+class PlacementNotRecognisedError(InputError):
+    """The observed robot's base spheres match none of the placements tried: the library's
+    recordings cannot be mapped onto it (use another forecast, or pass the placement)."""
+
+    def __init__(self, message: str):
+        super().__init__("observed", message)
+
 
 @dataclass(frozen=True, eq=False)
 class MotionLibrary:
-    """Recorded motions of the other robot, placed in the world, padded for delays.
+    """Recorded motions of the other robot, in the recordings' own frame, padded for delays.
 
     Attributes:
         q: (E, L, 7) rad, recorded joints per library episode; the first and last recorded rows are
             repeated ``pad`` times (a delayed ghost holds its first pose, a finished one its last).
-        descriptor: (E, L, D * 3) m, the placed centres of the descriptor spheres at every row, flat.
+        descriptor: (E, L, D * 3) m, the centres of the descriptor spheres at every row, flat, in the
+            recordings' frame (float32).
         descriptor_sq: (E, L) m^2, the squared norm of each row of ``descriptor``.
         step: (E, L, D * 3) m, ``descriptor[:, l] - descriptor[:, l - 1]`` (0 at l = 0): the motion per step.
         step_sq: (E, L) m^2, its squared norms.
         descriptor_index: (D,) indices of the descriptor spheres in the sphere model.
         episodes: (E,) the ghost dataset's episode index of each library episode.
-        placement, x_offset: how the recordings are placed (:func:`~hybrid_planner.mesh_distance.apply_placement`).
         sphere_model: the sphere model of the recordings.
     """
 
@@ -65,47 +80,29 @@ class MotionLibrary:
     step_sq: np.ndarray
     descriptor_index: np.ndarray
     episodes: np.ndarray
-    placement: str
-    x_offset: float
     sphere_model: object = field(repr=False)
 
     @property
     def n_episodes(self) -> int:
         return int(self.q.shape[0])
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the library's arrays."""
+        return int(sum(a.nbytes for a in (self.q, self.descriptor, self.descriptor_sq, self.step, self.step_sq)))
+
     def spheres(self, e: int, rows: np.ndarray) -> np.ndarray:
-        """(len(rows), N, 4) m, placed world spheres of library episode ``e`` at ``rows`` (clamped)."""
-        from .mesh_distance import apply_placement_spheres
+        """(len(rows), N, 4) m, spheres of library episode ``e`` at ``rows`` (clamped), in the recordings' frame."""
         from .spheres import sphere_positions
 
         r = np.clip(np.asarray(rows, dtype=int), 0, self.q.shape[1] - 1)
-        rec = sphere_positions(load_panda(), self.sphere_model, self.q[e, r], check_limits=False)
-        return apply_placement_spheres(rec, self.placement, self.x_offset)
+        return sphere_positions(load_panda(), self.sphere_model, self.q[e, r], check_limits=False)
 
 
-def build_library(recorded_q, *, placement: str = "mirror_x", x_offset: float = 1.0, sphere_model=None,
-                  episodes=None, pad: int = 17) -> MotionLibrary:
-    """A :class:`MotionLibrary` from recorded joints.
+def _descriptor_model(sm):
+    """The descriptor spheres' indices (D,) and the sphere model made of them alone."""
+    from .spheres import SphereModel
 
-    Args:
-        recorded_q: (E, R, 7) rad, recorded episodes of the other robot.
-        placement, x_offset: where the recordings are placed in the world.
-        sphere_model: the recordings' sphere model (default the shipped Panda model).
-        episodes: (E,) their ids (default 0..E-1).
-        pad: rows of the first and last pose added before and after each recording (>= 0): the
-            largest delay a replayed ghost may have (the collision-avoidance scene: 17 steps).
-    """
-    from .mesh_distance import apply_placement_spheres
-    from .spheres import load_sphere_model, sphere_positions
-
-    q = as_array("recorded_q", recorded_q, (None, None, N_JOINTS))
-    if q.shape[0] < 1 or q.shape[1] < 2:
-        raise ShapeError("recorded_q", f"expected (E >= 1, R >= 2, 7) recorded joints, got {q.shape}")
-    if isinstance(pad, bool) or not isinstance(pad, (int, np.integer)) or pad < 0:
-        raise OutOfRangeError("pad", f"expected an integer >= 0, got {pad!r}")
-    sm = load_sphere_model("panda") if sphere_model is None else sphere_model
-    idx = np.clip(np.arange(q.shape[1] + 2 * pad) - pad, 0, q.shape[1] - 1)
-    qp = np.ascontiguousarray(q[:, idx])
     links = list(sm.links)
     d_index = []
     for name in DESCRIPTOR_LINKS:
@@ -115,32 +112,68 @@ def build_library(recorded_q, *, placement: str = "mirror_x", x_offset: float = 
     if not d_index:
         raise InputError("sphere_model", f"has no spheres on any of {DESCRIPTOR_LINKS}")
     d_index = np.array(d_index, dtype=int)
-    E, L = qp.shape[:2]
-    rec = sphere_positions(load_panda(), sm, qp.reshape(-1, N_JOINTS), check_limits=False)[:, d_index]
-    desc = apply_placement_spheres(rec, placement, x_offset)[..., :3].reshape(E, L, 3 * len(d_index))
-    desc = np.ascontiguousarray(desc, dtype=np.float32)
+    sub = SphereModel(tuple(links[i] for i in d_index), sm.centers_link[d_index], sm.radii[d_index],
+                      name=f"{sm.name}-descriptor")
+    return d_index, sub
+
+
+def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17, chunk: int = 16384) -> MotionLibrary:
+    """A :class:`MotionLibrary` from recorded joints.
+
+    Only the descriptor spheres are computed (one per link, :data:`DESCRIPTOR_LINKS`), on the
+    recorded rows (the padding repeats rows), ``chunk`` configurations at a time, so that memory
+    stays at the size of the library itself.
+
+    Args:
+        recorded_q: (E, R, 7) rad, recorded episodes of the other robot.
+        sphere_model: the recordings' sphere model (default the shipped Panda model).
+        episodes: (E,) their ids (default 0..E-1).
+        pad: rows of the first and last pose added before and after each recording (>= 0): the
+            largest delay a replayed ghost may have (the collision-avoidance scene: 17 steps).
+        chunk: configurations per forward-kinematics batch (>= 1).
+    """
+    from .spheres import load_sphere_model, sphere_positions
+
+    q = as_array("recorded_q", recorded_q, (None, None, N_JOINTS))
+    if q.shape[0] < 1 or q.shape[1] < 2:
+        raise ShapeError("recorded_q", f"expected (E >= 1, R >= 2, 7) recorded joints, got {q.shape}")
+    if isinstance(pad, bool) or not isinstance(pad, (int, np.integer)) or pad < 0:
+        raise OutOfRangeError("pad", f"expected an integer >= 0, got {pad!r}")
+    check_positive_int("chunk", chunk)
+    sm = load_sphere_model("panda") if sphere_model is None else sphere_model
+    d_index, sub = _descriptor_model(sm)
+    E, R = q.shape[:2]
+    flat = q.reshape(-1, N_JOINTS)
+    D3 = 3 * len(d_index)
+    rec = np.empty((E * R, D3), dtype=np.float32)
+    robot = load_panda()
+    for a in range(0, flat.shape[0], chunk):
+        rec[a:a + chunk] = sphere_positions(robot, sub, flat[a:a + chunk], check_limits=False)[..., :3].reshape(-1, D3)
+    idx = np.clip(np.arange(R + 2 * pad) - pad, 0, R - 1)
+    desc = np.ascontiguousarray(rec.reshape(E, R, D3)[:, idx])
+    qp = np.ascontiguousarray(q[:, idx])
     ids = np.arange(E) if episodes is None else np.asarray(episodes, dtype=int)
     if ids.shape != (E,):
         raise ShapeError("episodes", f"expected ({E},) ids, got {ids.shape}")
     step = np.zeros_like(desc)
     step[:, 1:] = desc[:, 1:] - desc[:, :-1]
     return MotionLibrary(qp, desc, np.einsum("eld,eld->el", desc, desc), step, np.einsum("eld,eld->el", step, step),
-                         d_index, ids, placement, float(x_offset), sm)
+                         d_index, ids, sm)
 
 
-def default_library(placement: str = "mirror_x", x_offset: float = 1.0, hold_out_split: str = "eval") -> MotionLibrary:
+def default_library(hold_out_split: str = "eval") -> MotionLibrary:
     """The shipped ghost dataset as a library, without the ghost episodes that the
     collision-avoidance dataset's ``hold_out_split`` (``"eval"``, ``"train"`` or ``"none"``) replays.
-    Built once per process and setting (about 8 s on 2 cores), then cached."""
+    Built once per process and setting (about 2 s), then cached. Where the recordings stand in the
+    world is the forecast's business (:class:`MotionLibraryForecast` ``placement``)."""
     from ._validate import check_choice
 
     check_choice("hold_out_split", hold_out_split, ("eval", "train", "none"))
-    check_choice("placement", placement, ("mirror_x", "rotate_180"))
-    return _default_library(str(placement), float(x_offset), str(hold_out_split))
+    return _default_library(str(hold_out_split))
 
 
-@functools.lru_cache(maxsize=4)
-def _default_library(placement: str, x_offset: float, hold_out_split: str) -> MotionLibrary:
+@functools.lru_cache(maxsize=3)
+def _default_library(hold_out_split: str) -> MotionLibrary:
     from .datasets.storage import load_dataset
 
     ca = load_dataset("collision_avoidance")
@@ -150,8 +183,45 @@ def _default_library(placement: str, x_offset: float, hold_out_split: str) -> Mo
     if hold_out_split != "none":
         held = {int(ca.arrays["ghost_episode"][e]) for e in np.asarray(ca.split(hold_out_split))}
     keep = np.array([e for e in range(ghost.episodes) if e not in held], dtype=int)
-    return build_library(q[keep], placement=placement, x_offset=x_offset, sphere_model=ghost.sphere_model,
-                         episodes=keep)
+    return build_library(q[keep], sphere_model=ghost.sphere_model, episodes=keep)
+
+
+#: Placements :func:`detect_placement` tries (see :func:`~hybrid_planner.mesh_distance.placement_matrix`).
+NAMED_PLACEMENTS = ("mirror_x", "rotate_180")
+
+
+def detect_placement(observed_now, sphere_model=None, *, x_offset: float = 1.0, tolerance_m: float = 1e-3):
+    """Which named placement puts the recordings' base where the robot is seen, or None.
+
+    The spheres on :data:`BASE_LINK` never move, so their observed centres identify the placement:
+    each of :data:`NAMED_PLACEMENTS` (with ``x_offset``) is tried and the one whose placed base
+    centres all lie within ``tolerance_m`` of the observed ones is returned.
+
+    Args:
+        observed_now: (N, 4) m, the other robot's spheres now (the sphere model's order).
+        sphere_model: its sphere model (default the shipped Panda model).
+    """
+    from .mesh_distance import apply_placement
+    from .spheres import load_sphere_model, sphere_positions
+
+    sm = load_sphere_model("panda") if sphere_model is None else sphere_model
+    obs = as_array("observed_now", observed_now, (sm.n_spheres, 4))
+    base = np.array([i for i, ln in enumerate(sm.links) if ln == BASE_LINK], dtype=int)
+    if base.size == 0:
+        return None
+    rec = _base_centres(sm)[base]
+    for name in NAMED_PLACEMENTS:
+        if np.max(np.linalg.norm(apply_placement(rec, name, x_offset) - obs[base, :3], axis=1)) <= tolerance_m:
+            return name
+    return None
+
+
+@functools.lru_cache(maxsize=4)
+def _base_centres(sm) -> np.ndarray:
+    from .robot import HOME_Q
+    from .spheres import sphere_positions
+
+    return sphere_positions(load_panda(), sm, np.asarray(HOME_Q), check_limits=False)[:, :3]
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,6 +239,12 @@ class MotionLibraryForecast:
             shipped library, the worst sphere's error 0.8 s ahead (the next replan) is 4.6 cm at p90.
         radius_growth_max_m: the added radius stops growing here (m, >= 0): later steps are replanned
             before they are reached, and a ghost swollen without bound would block every target.
+        placement: where the recordings stand in the world: ``"auto"`` (default: detected at every
+            call from the observed base spheres, :func:`detect_placement`; an observation that
+            matches no named placement raises :class:`PlacementNotRecognisedError`), one of
+            :data:`NAMED_PLACEMENTS`, or a (4, 4) placement matrix
+            (:func:`~hybrid_planner.mesh_distance.placement_matrix`).
+        x_offset: m, the named placements' x shift.
         dt: step duration, s.
     """
 
@@ -178,10 +254,14 @@ class MotionLibraryForecast:
     motion_horizon_s: float = 1.0
     radius_growth_m_per_s: float = 0.1
     radius_growth_max_m: float = 0.06
+    placement: object = "auto"
+    x_offset: float = 1.0
     dt: float = DT
     name: str = field(default="library", init=False)
 
     def __post_init__(self):
+        from .mesh_distance import placement_matrix
+
         if not isinstance(self.library, MotionLibrary):
             raise InputError("library", f"expected a MotionLibrary, got {type(self.library).__name__}")
         check_positive_int("k", self.k)
@@ -190,11 +270,27 @@ class MotionLibraryForecast:
         check_range("motion_horizon_s", self.motion_horizon_s, 0.0)
         check_range("radius_growth_max_m", self.radius_growth_max_m, 0.0)
         check_range("dt", self.dt, 0.0, lo_open=True)
+        check_range("x_offset", self.x_offset)
+        if not (isinstance(self.placement, str) and self.placement == "auto"):
+            placement_matrix(self.placement, self.x_offset)  # validates names and matrices
 
     @classmethod
-    def default(cls, *, placement: str = "mirror_x", x_offset: float = 1.0, **kwargs) -> "MotionLibraryForecast":
+    def default(cls, *, hold_out_split: str = "eval", **kwargs) -> "MotionLibraryForecast":
         """With :func:`default_library` (the shipped ghost recordings, evaluation ghosts held out)."""
-        return cls(default_library(placement, float(x_offset)), **kwargs)
+        return cls(default_library(hold_out_split), **kwargs)
+
+    def placement_for(self, observed) -> np.ndarray:
+        """(4, 4) placement matrix for an observation ``(t+1, N, 4)`` (detected when ``placement="auto"``)."""
+        from .mesh_distance import placement_matrix
+
+        if isinstance(self.placement, str) and self.placement == "auto":
+            name = detect_placement(np.asarray(observed)[-1], self.library.sphere_model, x_offset=self.x_offset)
+            if name is None:
+                raise PlacementNotRecognisedError(
+                    f"the robot's {BASE_LINK} spheres match none of the placements {NAMED_PLACEMENTS} "
+                    f"(x_offset {self.x_offset} m): the motion library cannot be placed on it")
+            return placement_matrix(name, self.x_offset)
+        return placement_matrix(self.placement, self.x_offset)
 
     def neighbours(self, observed) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The ``k`` best matches of the last observed steps, from distinct library episodes:
@@ -206,14 +302,21 @@ class MotionLibraryForecast:
         from .forecast import check_observed
 
         obs = check_observed(observed, np.asarray(observed).shape[0])
+        self._check_model(obs)
+        return self._neighbours(obs, self.placement_for(obs))
+
+    def _check_model(self, obs):
+        if obs.shape[1] != self.library.sphere_model.n_spheres:
+            raise ShapeError("observed", f"the library's sphere model has {self.library.sphere_model.n_spheres} "
+                                         f"spheres, the observation {obs.shape[1]}")
+
+    def _neighbours(self, obs, M):
         lib = self.library
-        if obs.shape[1] != lib.sphere_model.n_spheres:
-            raise ShapeError("observed", f"the library's sphere model has {lib.sphere_model.n_spheres} spheres, "
-                                         f"the observation {obs.shape[1]}")
         w = min(self.window, obs.shape[0])
         D = lib.descriptor
         L = D.shape[1]
-        seen = obs[-w:, lib.descriptor_index, :3].reshape(w, -1).astype(np.float64)  # (w, D * 3)
+        # back into the recordings' frame (orthogonal A: distances are unchanged)
+        seen = ((obs[-w:, lib.descriptor_index, :3] - M[:3, 3]) @ M[:3, :3]).reshape(w, -1)  # (w, D * 3)
         now = seen[-1].astype(np.float32)
         # |a - b|^2 = |a|^2 - 2 a.b + |b|^2: one matrix product per term
         cost = lib.descriptor_sq[:, w - 1:] - 2.0 * (D[:, w - 1:] @ now) + float(now @ now)
@@ -239,8 +342,10 @@ class MotionLibraryForecast:
         from .forecast import check_observed
 
         obs = check_observed(observed, horizon)
+        self._check_model(obs)
         n = obs.shape[0]
-        e, i, _ = self.neighbours(obs)
+        M = self.placement_for(obs)
+        e, i, _ = self._neighbours(obs, M)
         N = obs.shape[1]
         out = np.empty((horizon, len(e) * N, 4))
         out[:n] = np.tile(obs, (1, len(e), 1))
@@ -249,10 +354,11 @@ class MotionLibraryForecast:
         ahead = np.arange(1, horizon - n + 1) * self.dt  # (H,) s
         for m, (ee, ii) in enumerate(zip(e, i)):
             rows = ii + np.arange(0, horizon - n + 1)
-            sp = self.library.spheres(int(ee), rows)  # (H + 1, N, 4), row 0 = the match
-            shift = obs[-1, :, :3] - sp[0, :, :3]
+            sp = self.library.spheres(int(ee), rows)  # (H + 1, N, 4), row 0 = the match, recordings' frame
+            c = sp[..., :3] @ M[:3, :3].T + M[:3, 3]
+            shift = obs[-1, :, :3] - c[0]
             block = out[n:, m * N:(m + 1) * N]
-            block[..., :3] = sp[1:, :, :3] + shift
+            block[..., :3] = c[1:] + shift
             block[..., 3] = obs[-1, :, 3] + np.minimum(self.radius_growth_m_per_s * ahead[:, None],
                                                        self.radius_growth_max_m)
         return out

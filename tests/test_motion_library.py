@@ -6,7 +6,8 @@ import pytest
 
 from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError
 from hybrid_planner.forecast import FORECAST_NAMES, make_forecast
-from hybrid_planner.motion_library import MotionLibraryForecast, build_library, default_library
+from hybrid_planner.motion_library import (MotionLibraryForecast, PlacementNotRecognisedError, build_library,
+                                          default_library, detect_placement)
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.spheres import load_sphere_model, sphere_positions
 from hybrid_planner.mesh_distance import apply_placement_spheres
@@ -53,14 +54,32 @@ def test_a_recorded_motion_is_found_and_continued_exactly(rec, lib):
 
 
 def test_a_translated_motion_is_predicted_translated(rec, lib):
-    # the prediction starts where the ghost was last seen: a shifted copy is continued shifted
-    f = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0)
+    # the prediction starts where the ghost was last seen: a shifted copy is continued shifted (its
+    # base moved too, so the placement is given: detection would not recognise it)
+    f = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0, placement="mirror_x")
+    with pytest.raises(PlacementNotRecognisedError, match="panda_link0"):
+        MotionLibraryForecast(lib, k=1)(placed(rec[1])[30:34] + np.array([0.03, 0, 0, 0]), horizon=10)
     truth = placed(rec[1])
     shift = np.array([0.03, -0.02, 0.01])
     seen = truth[30:34].copy()
     seen[..., :3] += shift
     pred = f(seen, horizon=10)
     np.testing.assert_allclose(pred[4:, :, :3], truth[34:40, :, :3] + shift, atol=1e-4)
+
+
+def test_placement_is_detected_from_the_base_spheres(rec, lib):
+    # the same recording seen under both named placements: detected, and continued exactly in each
+    for name in ("mirror_x", "rotate_180"):
+        truth = apply_placement_spheres(sphere_positions(ROBOT, SPHERES, rec[3], check_limits=False), name, 1.0)
+        assert detect_placement(truth[7]) == name
+        pred = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0)(truth[20:24], horizon=12)
+        np.testing.assert_allclose(pred[4:], truth[24:32], atol=1e-5)
+    own = sphere_positions(ROBOT, SPHERES, rec[3, 0], check_limits=False)  # not placed: an unknown base
+    assert detect_placement(own) is None
+    assert detect_placement(apply_placement_spheres(own, "mirror_x", 1.2)) is None
+    assert detect_placement(apply_placement_spheres(own, "mirror_x", 1.2), x_offset=1.2) == "mirror_x"
+    with pytest.raises(InputError, match="placement.*mirror_x"):
+        MotionLibraryForecast(lib, placement="sideways")
 
 
 def test_union_of_distinct_recordings_and_growing_radii(rec, lib):
