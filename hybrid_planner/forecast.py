@@ -15,7 +15,16 @@ that grows with look-ahead.
 * :class:`~hybrid_planner.motion_library.MotionLibraryForecast` (``"library"``): the union of the
   nearest continuations in a library of the other robot's recorded motions (the shipped ghost
   recordings, with the evaluation's held out).
+* :class:`CommittedPlanForecast` (``"committed"``): the other arm's own committed plan
+  (``Observation.other_plan``), as a controller that runs both arms knows it.
+* :class:`BoundedForecast` (``"bounded"``): constant velocity, with radii grown by what the other
+  arm's acceleration limits let it deviate — for an arm with no recordings in the library.
 * :class:`OracleForecast` (``"oracle"``): the true future — for evaluation only.
+
+``"auto"`` (the planner's default) is not a forecast of its own: :class:`~hybrid_planner.planner.Planner`
+takes the best the observation allows — ``committed`` when the other arm's plan is given, else
+``library`` when the observed arm stands where the library's recordings can be placed
+(:func:`~hybrid_planner.motion_library.detect_placement`), else ``bounded`` — and the result says which.
 
 Example::
 
@@ -35,11 +44,14 @@ from ._validate import as_array, check_choice, check_positive_int, check_range
 from .errors import InputError, OutOfRangeError, ShapeError
 from .limits import DT, STEPS_PER_PHASE
 
-__all__ = ["Forecast", "StaticForecast", "ConstantVelocityForecast", "OracleForecast", "FORECAST_NAMES",
-           "make_forecast", "check_observed", "with_terminal_hold"]
+__all__ = ["Forecast", "StaticForecast", "ConstantVelocityForecast", "BoundedForecast", "CommittedPlanForecast",
+           "OracleForecast", "FORECAST_NAMES", "PLANNER_FORECASTS", "make_forecast", "check_observed",
+           "with_terminal_hold"]
 
 #: Names accepted by :func:`make_forecast`.
-FORECAST_NAMES = ("static", "constant_velocity", "library", "oracle")
+FORECAST_NAMES = ("static", "constant_velocity", "bounded", "library", "committed", "oracle")
+#: What :class:`~hybrid_planner.planner.Planner` accepts by name: the forecasts and ``"auto"``.
+PLANNER_FORECASTS = ("auto",) + FORECAST_NAMES
 
 
 def check_observed(observed, horizon: int) -> np.ndarray:
@@ -147,6 +159,114 @@ class ConstantVelocityForecast:
         return out
 
 
+@dataclass(frozen=True)
+class BoundedForecast:
+    """Constant velocity, radii grown by the deviation the other arm's acceleration limits allow.
+
+    Each sphere centre keeps the velocity of its last two observations; its radius grows with
+    look-ahead ``τ`` by ``A_s τ (τ + dt) / 2``, where ``A_s = Σ_j L[s, j] a_j`` is what the joint
+    accelerations ``a_j`` (the datasheet's) can add to the sphere's acceleration (``L``: the
+    arc-length coefficients of the Panda's sphere model). The growth stops at ``max_growth_m`` and
+    the centres stop after ``max_extrapolation_s``.
+
+    Not a proof: the velocity-product (centripetal, Coriolis) part of the sphere acceleration is
+    left out and the growth is capped. The strict bound is :mod:`hybrid_planner.reachability`'s,
+    which needs the other arm's joints. This forecast needs only its spheres (the shipped Panda
+    sphere model's 61).
+
+    Attributes:
+        max_growth_m: radius added at most (m, >= 0).
+        max_extrapolation_s: centres move on for at most this long (s, >= 0).
+        dt: step duration, s.
+    """
+
+    max_growth_m: float = 0.15
+    max_extrapolation_s: float = 0.5
+    dt: float = DT
+    name: str = field(default="bounded", init=False)
+
+    def __post_init__(self):
+        check_range("max_growth_m", self.max_growth_m, 0.0)
+        check_range("max_extrapolation_s", self.max_extrapolation_s, 0.0)
+        check_range("dt", self.dt, 0.0, lo_open=True)
+
+    @staticmethod
+    def sphere_acceleration_bound() -> np.ndarray:
+        """(61,) m/s^2: ``A_s`` of the shipped Panda sphere model under the datasheet accelerations."""
+        return _panda_acceleration_bound()
+
+    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+        obs = check_observed(observed, horizon)
+        A = self.sphere_acceleration_bound()
+        if obs.shape[1] != A.size:
+            raise ShapeError("observed", f"the bounded forecast knows the Panda's {A.size} spheres, got {obs.shape[1]}")
+        n = obs.shape[0]
+        out = np.empty((horizon,) + obs.shape[1:])
+        out[:n] = obs
+        if horizon == n:
+            return out
+        v = (obs[-1, :, :3] - obs[-2, :, :3]) / self.dt if n >= 2 else np.zeros((obs.shape[1], 3))
+        ahead = np.arange(1, horizon - n + 1)[:, None] * self.dt  # (H, 1) s
+        moving = np.minimum(ahead, self.max_extrapolation_s)
+        out[n:, :, :3] = obs[-1, :, :3] + moving[:, :, None] * v[None]
+        grow = np.minimum(0.5 * A[None] * ahead * (ahead + self.dt), self.max_growth_m)
+        out[n:, :, 3] = obs[-1, :, 3] + grow
+        return out
+
+
+def _panda_acceleration_bound() -> np.ndarray:
+    from .limits import DATASHEET_LIMITS
+    from .refinement.geometry import arc_length_coefficients
+    from .robot import load_panda
+    from .spheres import load_sphere_model
+
+    global _ACC_BOUND
+    if _ACC_BOUND is None:
+        _ACC_BOUND = arc_length_coefficients(load_panda(), load_sphere_model("panda")) @ DATASHEET_LIMITS.a_max
+        _ACC_BOUND.setflags(write=False)
+    return _ACC_BOUND
+
+
+_ACC_BOUND = None
+
+
+@dataclass(frozen=True, eq=False)
+class CommittedPlanForecast:
+    """The other arm's committed plan: rows after the observed ones are the plan's.
+
+    Attributes:
+        plan: (R, N, 4) m, the other arm's world spheres at every phase step of its committed plan
+            (and possibly steps after the phase).
+        tracking_margin_m: added to every planned radius (m, >= 0): how far the other arm's controller
+            may lag its plan.
+    """
+
+    plan: np.ndarray
+    tracking_margin_m: float = 0.0
+    name: str = field(default="committed", init=False)
+
+    def __post_init__(self):
+        arr = as_array("plan", self.plan)
+        if arr.ndim != 3 or arr.shape[-1] != 4:
+            raise ShapeError("plan", f"expected (steps, N, 4) spheres, got {arr.shape}")
+        if arr.size and np.any(arr[..., 3] < 0):
+            raise OutOfRangeError("plan", f"radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
+        check_range("tracking_margin_m", self.tracking_margin_m, 0.0)
+        arr = arr.copy()
+        arr.setflags(write=False)
+        object.__setattr__(self, "plan", arr)
+
+    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+        obs = check_observed(observed, horizon)
+        if horizon > self.plan.shape[0] or obs.shape[1:] != self.plan.shape[1:]:
+            raise ShapeError("observed", f"the committed plan holds {self.plan.shape}; asked for {horizon} steps of "
+                                         f"{obs.shape[1:]}")
+        out = np.array(self.plan[:horizon], copy=True)
+        out[: obs.shape[0]] = obs
+        out[obs.shape[0]:, :, 3] += self.tracking_margin_m
+        return out
+
+
 @dataclass(frozen=True, eq=False)
 class OracleForecast:
     """The true phase, for evaluation only: a planner that uses it knows the future.
@@ -213,8 +333,9 @@ def make_forecast(name: str | Forecast, *, truth=None, **kwargs) -> Forecast:
     """A forecast by name (one of :data:`FORECAST_NAMES`), or ``name`` itself if it is one already.
 
     Args:
-        truth: (horizon, N, 4), required for ``"oracle"``.
-        kwargs: settings of :class:`ConstantVelocityForecast`, or of
+        truth: (horizon, N, 4), required for ``"oracle"`` (the true future) and ``"committed"`` (the plan).
+        kwargs: settings of :class:`ConstantVelocityForecast`, :class:`BoundedForecast`,
+            :class:`CommittedPlanForecast`, or of
             :meth:`~hybrid_planner.motion_library.MotionLibraryForecast.default` for ``"library"``.
     """
     if not isinstance(name, str):
@@ -226,6 +347,12 @@ def make_forecast(name: str | Forecast, *, truth=None, **kwargs) -> Forecast:
         if truth is None:
             raise InputError("truth", "the oracle forecast needs the true future (e.g. Observation.ghost_future)")
         return OracleForecast(truth)
+    if name == "committed":
+        if truth is None:
+            raise InputError("truth", "the committed forecast needs the other arm's plan (e.g. Observation.other_plan)")
+        return CommittedPlanForecast(truth, **kwargs)
+    if name == "bounded":
+        return BoundedForecast(**kwargs)
     if name == "constant_velocity":
         return ConstantVelocityForecast(**kwargs)
     if name == "library":

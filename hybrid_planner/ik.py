@@ -359,7 +359,7 @@ def _validated_seed(robot, seed_q) -> np.ndarray:
 # ---------------------------------------------------------------------------- public API
 def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = None, seed=0,
              obstacle_spheres=None, sphere_model=None, ee_frame: str | None = None,
-             q_preferred=None) -> IKResult:
+             q_preferred=None, deadline: float | None = None) -> IKResult:
     """Joint configuration that puts the end effector at ``target_pose``.
 
     Args:
@@ -375,6 +375,8 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
         sphere_model: the robot's sphere model (default ``spheres.load_sphere_model("panda")``).
         ee_frame: frame to place (default the robot's end effector, ``panda_grasptarget``).
         q_preferred: (7,) rad, the null-space pull target (default ``seed_q``).
+        deadline: ``time.perf_counter()`` seconds after which no further restart starts (the first
+            attempt always runs); None: no bound. The message says when it stopped the search.
 
     Returns:
         :class:`IKResult`. Unreachable or unsolved targets give ``success=False`` and a status; they
@@ -411,7 +413,14 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
     best_fail: _Attempt | None = None  # smallest error among non-converged attempts
     best_coll: tuple[_Attempt, float] | None = None  # largest clearance among converged, colliding ones
     iterations = 0
+    if deadline is not None and (isinstance(deadline, bool) or not isinstance(deadline, (int, float, np.floating))
+                                 or not math.isfinite(deadline)):
+        raise OutOfRangeError("deadline", f"expected a finite time.perf_counter() value in seconds, got {deadline!r}")
+    timed_out = False
     for attempt in range(n_attempts):
+        if attempt and deadline is not None and time.perf_counter() >= deadline:
+            n_attempts, timed_out = attempt, True
+            break
         if attempt == 1 and rng is None:
             rng = rng_from(seed)
         q_start = _restart_start(attempt, q_seed, best_fail, lo, hi, rng, cfg)
@@ -448,6 +457,8 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
             message = (f"no solution within tolerance_pos={cfg.tolerance_pos} m and tolerance_ang="
                        f"{cfg.tolerance_ang} rad after {restarts} restarts ({iterations} iterations); "
                        f"the target may be unreachable within the joint limits")
+    if timed_out:
+        message += f" (stopped at the deadline after {restarts} restarts)"
     return IKResult(res.q, False, status, message, res.pos_err, res.ang_err, iterations, restarts,
                     time.perf_counter() - t0, clearance)
 

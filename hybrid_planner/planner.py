@@ -5,8 +5,9 @@
     from hybrid_planner import plan, Planner, Observation
 
     obs = Observation.from_parts(joints=q_seen, target=target, ghost_spheres=ghost_seen)
-    res = plan(obs)                        # shipped default policy, refinement on, static forecast
-    res.q, res.certified, res.status, res.timings   # {diffusion_s, ik_s, forecast_s, refine_s, total_s}
+    res = plan(obs)           # shipped policy, refinement, "auto" forecast, 80 ms deadline
+    res.q, res.status, res.certified, res.reachable_safe, res.forecast, res.timings
+    print(res.certificate.assumption)   # what "certified" assumes about the other arm
 
     planner = Planner(policy=LinearInterpolationPolicy(), refine=RefineConfig(margin_m=0.02),
                       forecast="constant_velocity")
@@ -15,8 +16,10 @@
 Pipeline of :meth:`Planner.plan`: the policy proposes ``n_samples`` whole-phase trajectories
 from the (34, 509) history; the rows already executed are replaced by the measured joints; a
 forecast completes the ghost's future; each proposal is refined (or, with ``refine=False``,
-only certified) until one is certified; the best is returned with its certificate. Every
-flag comes from :func:`hybrid_planner.refine.certify`, never from a solver.
+only certified) until one is certified, within the deadline; when nothing safe was found the plan
+is a verified stopping trajectory; the best is returned with its certificate, the assumption the
+certificate holds under, and the stricter reachable-set flag. Every flag comes from
+:func:`hybrid_planner.refine.certify` or :mod:`hybrid_planner.reachability`, never from a solver.
 
 A policy is any object with ``sample(history, n, generator)`` returning ``(n, 34, 7)`` joints
 or an object with a ``joints`` attribute of that shape (:class:`hybrid_planner.policies.Proposals`);
@@ -27,23 +30,23 @@ policy, split its time into diffusion and IK.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ._validate import as_array, check_choice, check_positive_int, rng_from
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
-from .forecast import FORECAST_NAMES, Forecast, make_forecast, with_terminal_hold
+from .forecast import PLANNER_FORECASTS, BoundedForecast, Forecast, make_forecast, with_terminal_hold
 from .limits import N_JOINTS, STEPS_PER_PHASE
 from .observation import HISTORY_SHAPE, make_history, split_history
 from .pose import validate_pose
-from .refinement.certificate import Certificate
+from .refinement.certificate import Certificate, SafetyAssumption
 from .refinement.config import RefineConfig, RefineResult
 from .refinement.scp import Refiner, get_refiner
 
 __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError", "plan",
-           "DEFAULT_POLICY", "PLAN_STATUSES"]
+           "DEFAULT_POLICY", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS", "PLAN_STATUSES"]
 
 #: The shipped policy :func:`plan` uses.
 DEFAULT_POLICY = "joint-transformer"
@@ -51,9 +54,20 @@ DEFAULT_POLICY = "joint-transformer"
 #: Statuses of a :class:`PlanResult`: the refinement's (see
 #: :data:`~hybrid_planner.refine.REFINE_STATUSES`), or for unrefined plans the certificate's verdict
 #: (``certified``, ``uncertified_collision``, ``uncertified_limits``, ``uncertified_target``),
-#: or ``proposal_failed`` (the policy returned no finite proposal).
+#: ``fallback_stop`` (no safe plan was found in time; the plan is a verified stopping trajectory:
+#: collision-free against the forecast and within the limits, target not reached), or
+#: ``proposal_failed`` (the policy returned no finite proposal).
 PLAN_STATUSES = ("certified", "uncertified_collision", "uncertified_limits", "uncertified_target", "infeasible",
-                 "solver_failed", "proposal_failed")
+                 "solver_failed", "fallback_stop", "proposal_failed")
+
+#: :class:`Planner`'s default wall-clock budget per call (s). Chosen on the validation split
+#: (docs/refinement.md → Deadline): it keeps p99 of the closed-loop calls under 100 ms.
+DEFAULT_DEADLINE_S = 0.08
+#: :class:`Planner`'s default receding horizon (steps): clearance is enforced and certified over the
+#: next 1.6 s (two replans at the executor's every-8-steps); chosen on the validation split.
+DEFAULT_HORIZON_STEPS = 16
+#: Of the budget, this much is kept for the stopping trajectory (s).
+STOP_RESERVE_S = 0.012
 
 
 class PolicyNotAvailableError(HybridPlannerError, RuntimeError):
@@ -83,6 +97,11 @@ class Observation:
             first; the row after the last one is ``joints[0]``), or None. Not part of the policy's
             history; the refinement keeps the plan's first differences continuous with them
             (``Planner(history_steps=...)``), since a phase starts while the arm still settles.
+        other_plan: (34 + a, N, 4) m, the other arm's **committed plan** for this phase as world spheres
+            at every phase step (row s = step s; rows after 33: ``a >= 0`` steps after the phase), as a
+            controller that runs both arms knows it; None when the other arm is not ours. The
+            ``"auto"`` forecast then plans against it (``"committed"``) instead of guessing. Rows up to
+            ``t`` are replaced by what was seen.
     """
 
     t: int
@@ -95,6 +114,7 @@ class Observation:
     velocity: np.ndarray | None = None
     ghost_before: np.ndarray | None = None
     joints_before: np.ndarray | None = None
+    other_plan: np.ndarray | None = None
 
     def __post_init__(self):
         t = self.t
@@ -126,6 +146,17 @@ class Observation:
             jb = as_array("joints_before", self.joints_before, (None, N_JOINTS)).copy()
             jb.setflags(write=False)
             object.__setattr__(self, "joints_before", jb)
+        for name in ("ghost_future", "ghost_before", "other_plan"):
+            arr = getattr(self, name)
+            if name == "other_plan" and arr is not None:
+                arr = as_array("other_plan", arr, (None,) + self.ghost_spheres.shape[1:]).copy()
+                if arr.shape[0] < STEPS_PER_PHASE:
+                    raise ShapeError("other_plan", f"expected (34 + a, {self.ghost_spheres.shape[1]}, 4) spheres with at "
+                                                   f"least {STEPS_PER_PHASE} rows (the phase, then a >= 0 after it), got {arr.shape}")
+                arr.setflags(write=False)
+                object.__setattr__(self, "other_plan", arr)
+            if arr is not None and arr.size and np.any(arr[..., 3] < 0):
+                raise OutOfRangeError(name, f"sphere radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
         if self.velocity is not None:
             v = as_array("velocity", self.velocity, (N_JOINTS,)).copy()
             v.setflags(write=False)
@@ -145,7 +176,7 @@ class Observation:
     # ------------------------------------------------------------------ constructors
     @classmethod
     def from_parts(cls, joints, target, ghost_spheres, *, ee_pose=None, panda_spheres=None, t: int | None = None,
-                   ghost_future=None, velocity=None, robot=None, spheres=None) -> "Observation":
+                   ghost_future=None, velocity=None, other_plan=None, robot=None, spheres=None) -> "Observation":
         """From named parts; end-effector poses and Panda spheres are computed by FK when omitted.
 
         Args:
@@ -154,6 +185,7 @@ class Observation:
             ghost_spheres: (t+1, 61, 4) m seen so far (or (61, 4) at the phase start).
             ee_pose, panda_spheres: optional; FK of ``joints`` by default.
             t: the current step (default ``len(joints) - 1``).
+            other_plan: the other arm's committed plan (see the class attributes), or None.
         """
         from .robot import load_panda
         from .spheres import load_sphere_model, sphere_positions
@@ -171,13 +203,14 @@ class Observation:
         ee = robot.ee_pose(q) if ee_pose is None else ee_pose
         if panda_spheres is None:
             panda_spheres = sphere_positions(robot, load_sphere_model("panda") if spheres is None else spheres, q)
-        return cls(t, q, ee, target, g, panda_spheres, ghost_future, velocity)
+        return cls(t, q, ee, target, g, panda_spheres, ghost_future, velocity, other_plan=other_plan)
 
     @classmethod
-    def from_history(cls, history, *, ghost_future=None, velocity=None) -> "Observation":
+    def from_history(cls, history, *, ghost_future=None, velocity=None, other_plan=None) -> "Observation":
         """From a (34, 509) masked history (:func:`hybrid_planner.observation.split_history`)."""
         p = split_history(history)
-        return cls(p.t, p.joints, p.ee_pose, p.target, p.ghost_spheres, p.panda_spheres, ghost_future, velocity)
+        return cls(p.t, p.joints, p.ee_pose, p.target, p.ghost_spheres, p.panda_spheres, ghost_future, velocity,
+                   other_plan=other_plan)
 
     @classmethod
     def from_rows(cls, rows, *, t: int | None = None, layout: TableLayout = COLLISION_AVOIDANCE_TABLE,
@@ -267,14 +300,18 @@ class PlanResult:
         q: (34, 7) rad, the plan (rows 0..t are the executed joints).
         status: one of :data:`PLAN_STATUSES`.
         certified: collision-free with margin against the forecast, within limits, target reached
-            (see :class:`~hybrid_planner.refine.Certificate`).
+            (see :class:`~hybrid_planner.refine.Certificate`). It holds under ``certificate.assumption``:
+            "safe if the forecast is right".
         message: why, in words.
         proposal: (34, 7) the chosen proposal (after the executed rows were filled in), or None.
         refine_result: the :class:`~hybrid_planner.refine.RefineResult` (None without refinement).
-        certificate: the :class:`~hybrid_planner.refine.Certificate` of ``q`` (None if no proposal).
+        certificate: the :class:`~hybrid_planner.refine.Certificate` of ``q`` (None if no proposal), with
+            its ``assumption`` (the forecast, the steps covered, the margins) and the stricter
+            ``reachable_safe``.
         timings: seconds: ``diffusion_s`` (the policy's sampling), ``ik_s`` (Cartesian proposals,
             the baseline's and the goal's IK), ``forecast_s``, ``refine_s`` (all refinement and
-            certification), ``total_s``.
+            certification), ``stop_s`` (the stopping trajectory), ``reachable_s`` (the strict check),
+            ``total_s``.
         obstacles: (34, N, 4) the obstacles planned against (observed + forecast).
         candidate: index of the chosen proposal among the ``n_samples``.
         proposal_clipped: the chosen proposal had joints outside the position limits and was
@@ -282,6 +319,12 @@ class PlanResult:
         history_rows: rows of ``Observation.joints_before`` the refinement and the certificate saw
             before row 0 (``Planner(history_steps=...)``); ``refine_result.q`` has that many rows more
             than ``q``, and certificate times are shifted by it.
+        forecast: the forecast the obstacles came from (``"committed"``, ``"library"``, ``"bounded"``, ...;
+            with ``Planner(forecast="auto")`` the one it chose for this observation).
+        reachable_safe: the stricter flag: safe against *anything* the other arm can do within its
+            datasheet limits over the next ``Planner(reachable_steps=...)`` steps (sphere model), or
+            None where it cannot be computed (the other arm's placement not recognised, or the check off).
+        out_of_time: the deadline ended the search; the result is the best found by then.
     """
 
     q: np.ndarray
@@ -296,9 +339,20 @@ class PlanResult:
     candidate: int = 0
     proposal_clipped: bool = False
     history_rows: int = 0
+    forecast: str = ""
+    reachable_safe: bool | None = None
+    out_of_time: bool = False
+
+    @property
+    def safe(self) -> bool:
+        """Collision-free against the forecast and within the limits (the target may be missed)."""
+        return bool(self.certificate is not None and self.certificate.safe)
 
     def summary(self) -> dict:
-        return {"status": self.status, "certified": self.certified, "message": self.message,
+        return {"status": self.status, "certified": self.certified, "safe": self.safe, "message": self.message,
+                "forecast": self.forecast, "reachable_safe": self.reachable_safe, "out_of_time": self.out_of_time,
+                "assumption": None if self.certificate is None or self.certificate.assumption is None
+                else str(self.certificate.assumption),
                 "timings": dict(self.timings), "candidate": self.candidate, "proposal_clipped": self.proposal_clipped,
                 "refine": None if self.refine_result is None else self.refine_result.summary()}
 
@@ -315,6 +369,29 @@ def _generator_for(policy, seed: int):
             return None
         return torch.Generator().manual_seed(int(seed))
     return rng_from(int(seed))
+
+
+class _TorchThreads:
+    """Within the block torch runs on ``n`` threads (restored after); a no-op without torch or n None."""
+
+    def __init__(self, n: int | None):
+        self.n = n
+        self._torch = None
+        self._before = None
+
+    def __enter__(self):
+        import sys
+
+        torch = sys.modules.get("torch")
+        if self.n is not None and torch is not None:
+            self._torch, self._before = torch, torch.get_num_threads()
+            if self._before != self.n:
+                torch.set_num_threads(self.n)
+        return self
+
+    def __exit__(self, *exc):
+        if self._torch is not None and self._before != self.n:
+            self._torch.set_num_threads(self._before)
 
 
 def load_default_policy():
@@ -343,8 +420,32 @@ def _certificate_status(cert: Certificate) -> str:
     return "uncertified_target"
 
 
+def _describe(f, name: str) -> str:
+    """The assumption a forecast makes about the other robot, in words."""
+    if name == "committed":
+        return (f"it follows its committed plan (Observation.other_plan), radii +{f.tracking_margin_m * 100:.1f} cm "
+                f"for tracking")
+    if name == "library":
+        return (f"it continues like one of the {f.k} nearest of {f.library.n_episodes} recorded motions of it "
+                f"(radii +{f.radius_growth_m_per_s * 100:.0f} cm/s of look-ahead, up to +{f.radius_growth_max_m * 100:.0f} cm)")
+    if name == "bounded":
+        return (f"every sphere keeps its last velocity (for {f.max_extrapolation_s:g} s), radii grown by what the "
+                f"datasheet accelerations can add, up to +{f.max_growth_m * 100:.0f} cm")
+    if name == "constant_velocity":
+        return (f"every sphere keeps its fitted velocity (for {f.max_extrapolation_s} s), radii "
+                f"+{f.radius_growth_m_per_s * 100:.0f} cm/s and +{f.speed_growth:g} per metre travelled")
+    if name == "static":
+        return "it stands still where it was last seen"
+    if name == "oracle":
+        return "it moves exactly as recorded (the true future: evaluation only)"
+    return f"it moves as the custom forecast {name!r} predicts"
+
+
+_AUTO_KEYS = ("library", "bounded", "committed")
+
+
 class Planner:
-    """Propose, forecast, refine, certify.
+    """Propose, forecast, refine, certify — within a deadline.
 
     Args:
         policy: a proposal source with ``sample(history, n, generator)`` (see the module docstring);
@@ -352,30 +453,48 @@ class Planner:
             when none is installed).
         refine: True (default :class:`~hybrid_planner.refine.RefineConfig`), False (certify only), or
             a ``RefineConfig``.
-        forecast: ``"static"``, ``"constant_velocity"``, ``"library"``, ``"oracle"`` (needs
-            ``Observation.ghost_future``) or a :class:`~hybrid_planner.forecast.Forecast`.
+        forecast: ``"auto"`` (default: per call the best the observation allows — ``"committed"`` when
+            ``Observation.other_plan`` is given, else ``"library"`` when the other arm stands where the
+            shipped recordings of it can be placed, else ``"bounded"``; ``PlanResult.forecast`` says
+            which), one of :data:`~hybrid_planner.forecast.FORECAST_NAMES` (``"oracle"`` needs
+            ``Observation.ghost_future``, ``"committed"`` needs ``Observation.other_plan``) or a
+            :class:`~hybrid_planner.forecast.Forecast`.
         n_samples: proposals drawn per call; they are refined in order until one is certified.
-        seed: the policy's sampling seed (the same observation gives the same plan).
+        seed: the policy's sampling seed (the same observation gives the same plan, deadline permitting).
         target_mode: ``"pose"`` (the QP reaches the target pose, linearised; a blocked end gets a
             collision-aware IK goal inside the refinement) or ``"ik"`` (collision-aware IK against the
             obstacles at the last step, seeded at the proposal's end; the QP's last step equals it).
         static_obstacles: (N, 4) world spheres that never move (added to the ghost), or None.
         hold_steps: steps after the phase (>= 0) during which the plan's last configuration must stay
             clear of the forecast ghost: the arm waits there until the next phase's first plan moves it
-            (:func:`~hybrid_planner.forecast.with_terminal_hold`). The oracle needs ``ghost_future``
-            rows after the phase for it; missing rows repeat the last one given.
+            (:func:`~hybrid_planner.forecast.with_terminal_hold`). The oracle and committed forecasts
+            need rows after the phase for it; missing rows repeat the last one given.
         history_steps: up to this many rows of ``Observation.joints_before`` (0..3) are prepended to
             the refinement's fixed prefix while fewer than 3 steps of the phase were executed, so the
             velocity, acceleration and jerk rows that span the phase handover are measured from where
             the arm really came from instead of from rest. The refine result and certificate then
             cover those rows too (``PlanResult.history_rows`` says how many); ``q`` never does.
-        forecast_kwargs: settings for a forecast given by name.
+        forecast_kwargs: settings for a forecast given by name; with ``"auto"``, a dict per forecast it
+            may choose (keys ``"library"``, ``"bounded"``, ``"committed"``).
+        deadline_s: wall-clock budget of one call (s, in (0, 10]; None: no budget, results then do not
+            depend on the machine's speed). Anytime: the refinement returns the best iterate when the
+            budget ends (:data:`STOP_RESERVE_S` of it is kept back); when nothing safe was found, the
+            plan is a verified stopping trajectory (status ``"fallback_stop"``).
+        reachable_steps: steps (0..8) over which ``PlanResult.reachable_safe`` is checked (0: off).
+        horizon_steps: receding horizon (1..33, or None for the whole phase): clearance against the
+            forecast is enforced and certified from the current step ``t`` to step ``t + horizon_steps``
+            only. The plan is replanned every few steps long before its far end is reached, and a
+            forecast seconds ahead is a guess; the certificate's assumption states the steps covered.
+        torch_threads: torch threads for the policy's sampling (restored afterwards; batch-1 sampling
+            is fastest on 1); None leaves torch's setting alone.
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
-    def __init__(self, policy=None, refine: bool | RefineConfig = True, forecast: str | Forecast = "static", *,
+    def __init__(self, policy=None, refine: bool | RefineConfig = True, forecast: str | Forecast = "auto", *,
                  n_samples: int = 1, seed: int = 0, target_mode: str = "pose", static_obstacles=None,
-                 hold_steps: int = 1, history_steps: int = 3, forecast_kwargs: dict | None = None, robot=None,
+                 hold_steps: int = 1, history_steps: int = 3, forecast_kwargs: dict | None = None,
+                 deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
+                 horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1, robot=None,
                  spheres=None):
         self.policy = load_default_policy() if policy is None else policy
         if not hasattr(self.policy, "sample"):
@@ -388,12 +507,23 @@ class Planner:
             raise InputError("refine", f"expected True, False or a RefineConfig, got {type(refine).__name__}")
         self.refine_config = cfg
         if isinstance(forecast, str):
-            check_choice("forecast", forecast, FORECAST_NAMES)
+            check_choice("forecast", forecast, PLANNER_FORECASTS)
         elif not isinstance(forecast, Forecast):
             raise InputError("forecast", f"expected a forecast name or a Forecast, got {type(forecast).__name__}")
         self.forecast = forecast
+        if forecast_kwargs is not None and not isinstance(forecast_kwargs, dict):
+            raise InputError("forecast_kwargs", f"expected a dict or None, got {type(forecast_kwargs).__name__}")
         self.forecast_kwargs = dict(forecast_kwargs or {})
-        self._forecast_obj = None if forecast == "oracle" else make_forecast(forecast, **self.forecast_kwargs)
+        if forecast == "auto":
+            for key, val in self.forecast_kwargs.items():
+                check_choice("forecast_kwargs", key, _AUTO_KEYS)
+                if not isinstance(val, dict):
+                    raise InputError(f"forecast_kwargs[{key!r}]", f"expected a dict of settings, got {type(val).__name__}")
+            BoundedForecast(**self.forecast_kwargs.get("bounded", {}))  # validates now
+        self._forecast_obj = (None if forecast in ("oracle", "committed", "auto")
+                              else make_forecast(forecast, **self.forecast_kwargs))
+        self._library = None  # "auto": the motion-library forecast, built on first use (False: unavailable)
+        self._bounded = BoundedForecast(**self.forecast_kwargs.get("bounded", {})) if forecast == "auto" else None
         self.n_samples = check_positive_int("n_samples", n_samples)
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise OutOfRangeError("seed", f"expected an integer, got {seed!r}")
@@ -405,6 +535,24 @@ class Planner:
         if isinstance(history_steps, bool) or not isinstance(history_steps, (int, np.integer)) or not 0 <= history_steps <= 3:
             raise OutOfRangeError("history_steps", f"expected an integer in [0, 3], got {history_steps!r}")
         self.history_steps = int(history_steps)
+        if deadline_s is not None:
+            if isinstance(deadline_s, bool) or not isinstance(deadline_s, (int, float, np.floating)) \
+                    or not np.isfinite(deadline_s) or not 0 < deadline_s <= 10:
+                raise OutOfRangeError("deadline_s", f"expected seconds in (0, 10] or None (no deadline), got {deadline_s!r}")
+            deadline_s = float(deadline_s)
+        self.deadline_s = deadline_s
+        if isinstance(reachable_steps, bool) or not isinstance(reachable_steps, (int, np.integer)) \
+                or not 0 <= reachable_steps <= 8:
+            raise OutOfRangeError("reachable_steps", f"expected an integer in [0, 8] (0: off), got {reachable_steps!r}")
+        self.reachable_steps = int(reachable_steps)
+        if horizon_steps is not None and (isinstance(horizon_steps, bool) or not isinstance(horizon_steps, (int, np.integer))
+                                          or not 1 <= horizon_steps <= STEPS_PER_PHASE - 1):
+            raise OutOfRangeError("horizon_steps", f"expected an integer in [1, {STEPS_PER_PHASE - 1}] or None (the whole "
+                                                   f"phase), got {horizon_steps!r}")
+        self.horizon_steps = None if horizon_steps is None else int(horizon_steps)
+        if torch_threads is not None:
+            torch_threads = check_positive_int("torch_threads", torch_threads)
+        self.torch_threads = torch_threads
         self.static_obstacles = None
         if static_obstacles is not None:
             so = as_array("static_obstacles", static_obstacles, (None, 4))
@@ -412,6 +560,9 @@ class Planner:
                 raise OutOfRangeError("static_obstacles", "radii must be >= 0 m")
             self.static_obstacles = so.copy()
         self.refiner: Refiner = get_refiner(cfg, robot, spheres)
+        self._arc = None
+        if forecast == "auto":  # build the library now (about 1 s), so that no plan() call pays for it
+            self._library_forecast()
 
     def reset(self) -> None:
         """Nothing to reset: a plan depends only on its observation (kept for executors that call it)."""
@@ -419,7 +570,8 @@ class Planner:
     # ------------------------------------------------------------------ pieces
     def _proposals(self, obs: Observation, timings: dict) -> np.ndarray:
         t0 = time.perf_counter()
-        out = self.policy.sample(obs.history.copy(), self.n_samples, _generator_for(self.policy, self.seed))
+        with _TorchThreads(self.torch_threads):
+            out = self.policy.sample(obs.history.copy(), self.n_samples, _generator_for(self.policy, self.seed))
         elapsed = time.perf_counter() - t0
         joints = getattr(out, "joints", out)
         props = np.asarray(joints, dtype=float)
@@ -434,18 +586,54 @@ class Planner:
         timings["ik_s"] += ik_s
         return props
 
-    def _obstacles(self, obs: Observation) -> np.ndarray:
+    def _library_forecast(self):
+        """The motion-library forecast for ``"auto"`` (built once; None where no recordings are installed)."""
+        if self._library is None:
+            from .motion_library import MotionLibraryForecast
+
+            try:
+                self._library = MotionLibraryForecast.default(**self.forecast_kwargs.get("library", {}))
+            except (FileNotFoundError, ImportError, OSError):
+                self._library = False
+        return self._library or None
+
+    def _placement(self, observed_now) -> np.ndarray | None:
+        """(4, 4) placement of the other arm if it is recognised (explicit library setting or detected), else None."""
+        from .mesh_distance import placement_matrix
+        from .motion_library import detect_placement
+
+        kw = self.forecast_kwargs.get("library", {}) if self.forecast == "auto" else self.forecast_kwargs
+        placement, x_offset = kw.get("placement", "auto"), float(kw.get("x_offset", 1.0))
+        if not (isinstance(placement, str) and placement == "auto"):
+            return placement_matrix(placement, x_offset)
+        if observed_now.shape[0] != N_SPHERES:
+            return None
+        name = detect_placement(observed_now, x_offset=x_offset)
+        return None if name is None else placement_matrix(name, x_offset)
+
+    def _choose_forecast(self, obs: Observation):
+        """The forecast for this call and its name."""
+        need = STEPS_PER_PHASE + self.hold_steps
         if self.forecast == "oracle":
             if obs.ghost_future is None:
                 raise InputError("forecast", "the oracle forecast needs Observation.ghost_future (evaluation only)")
-            truth = obs.ghost_future
-            need = STEPS_PER_PHASE + self.hold_steps
-            if truth.shape[0] < need:  # documented: the ghost is taken to stay where the truth ends
-                truth = np.concatenate([truth, np.repeat(truth[-1:], need - truth.shape[0], axis=0)])
-            f = make_forecast("oracle", truth=truth)
-        else:
-            f = self._forecast_obj
-        before = obs.ghost_before if (obs.ghost_before is not None and self.forecast != "oracle") else None
+            return make_forecast("oracle", truth=_pad_rows(obs.ghost_future, need)), "oracle"
+        if self.forecast == "committed" or (self.forecast == "auto" and obs.other_plan is not None):
+            if obs.other_plan is None:
+                raise InputError("forecast", "the committed forecast needs Observation.other_plan (the other arm's plan)")
+            kw = self.forecast_kwargs.get("committed", {}) if self.forecast == "auto" else self.forecast_kwargs
+            return make_forecast("committed", truth=_pad_rows(obs.other_plan, need), **kw), "committed"
+        if self.forecast == "auto":
+            lib = self._library_forecast()
+            if lib is not None and self._placement(obs.ghost_spheres[-1]) is not None:
+                return lib, "library"
+            return self._bounded, "bounded"
+        f = self._forecast_obj
+        return f, getattr(f, "name", type(f).__name__)
+
+    def _obstacles(self, obs: Observation) -> tuple[np.ndarray, Forecast, str]:
+        f, name = self._choose_forecast(obs)
+        before = obs.ghost_before if (obs.ghost_before is not None and name not in ("oracle", "committed")) else None
         if before is not None and before.shape[0]:  # the forecast sees the steps before the phase too
             k = before.shape[0]
             seen = np.concatenate([before, obs.ghost_spheres])
@@ -456,7 +644,65 @@ class Planner:
         if self.static_obstacles is not None and self.static_obstacles.shape[0]:
             st = np.broadcast_to(self.static_obstacles, (STEPS_PER_PHASE,) + self.static_obstacles.shape)
             ghost = np.concatenate([ghost, st], axis=1)
-        return ghost
+        return ghost, f, name
+
+    def _until(self, t: int) -> int | None:
+        """The last phase step whose clearance is enforced (None: the phase's last, with its hold)."""
+        if self.horizon_steps is None or t + self.horizon_steps >= STEPS_PER_PHASE - 1:
+            return None
+        return t + self.horizon_steps
+
+    def _assumption(self, f, name: str, t: int) -> SafetyAssumption:
+        cfg = self.refiner.config
+        until = self._until(t)
+        return SafetyAssumption(name, _describe(f, name), t, STEPS_PER_PHASE - 1 if until is None else until,
+                                self.hold_steps if until is None else 0, cfg.margin_m, cfg.path_margin_m)
+
+    def _reachable(self, obs: Observation, q: np.ndarray) -> tuple[bool | None, float]:
+        """The strict flag for plan ``q (34, 7)``: clear of everything the other arm can reach within its
+        datasheet limits over the next ``reachable_steps`` steps (None where it cannot be computed)."""
+        from .reachability import JOINT_FIT_TOLERANCE_M, joints_from_spheres, reachable_check, reachable_covers
+
+        k = min(self.reachable_steps, STEPS_PER_PHASE - 1 - obs.t)
+        if k < 1 or obs.ghost_spheres.shape[1] != N_SPHERES:
+            return None, float("nan")
+        M = self._placement(obs.ghost_spheres[-1])
+        if M is None:
+            return None, float("nan")
+        q_now, res = joints_from_spheres(obs.ghost_spheres[-1], M)
+        if res > JOINT_FIT_TOLERANCE_M:
+            return None, float("nan")
+        prev = obs.ghost_spheres[-2] if obs.t >= 1 else (obs.ghost_before[-1] if obs.ghost_before is not None
+                                                         and obs.ghost_before.shape[0] else None)
+        q_before = None
+        if prev is not None:
+            q_before, res_b = joints_from_spheres(prev, M, seeds=q_now[None])
+            if res_b > JOINT_FIT_TOLERANCE_M:
+                q_before = None  # velocity unknown: the velocity limit alone bounds the motion
+        if self._arc is None:
+            from .refinement.geometry import arc_length_coefficients
+
+            self._arc = arc_length_coefficients(self.refiner.robot, self.refiner.spheres)
+        covers = reachable_covers(q_now, q_before, k, M, arc=self._arc if self.refiner.spheres.n_spheres == N_SPHERES
+                                  else None)
+        if self.static_obstacles is not None and self.static_obstacles.shape[0]:
+            covers = np.concatenate([covers, np.broadcast_to(self.static_obstacles, (k,) + self.static_obstacles.shape)],
+                                    axis=1)
+        safe, lb = reachable_check(self.refiner.geometry, q, obs.t + 1, covers)
+        return safe, lb
+
+    def _stop(self, obs: Observation, hist: np.ndarray, executed: np.ndarray, obst_x: np.ndarray, deadline):
+        """A verified stopping trajectory (refined braking; certified against the target, honestly)."""
+        from .refinement.stopping import braking_proposal
+
+        h = hist.shape[0]
+        prop = braking_proposal(executed, h + STEPS_PER_PHASE, self.refiner.config.limits, self.refiner.config.dt)
+        until = self._until(obs.t)
+        until = None if until is None else h + until
+        rr = self.refiner.refine(prop, obst_x, q_executed=executed, deadline=deadline, collision_horizon=until)
+        cert = self.refiner.certify(rr.q, obst_x, n_fixed=executed.shape[0], target_pose=obs.target,
+                                    collision_horizon=until)
+        return rr, cert
 
     # ------------------------------------------------------------------ plan
     def plan(self, obs: Observation) -> PlanResult:
@@ -464,11 +710,15 @@ class Planner:
         if not isinstance(obs, Observation):
             raise InputError("obs", f"expected an Observation, got {type(obs).__name__}")
         t_start = time.perf_counter()
-        timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "total_s": 0.0}
+        hard = None if self.deadline_s is None else t_start + self.deadline_s
+        soft = None if hard is None else hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)
+        timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
+                   "reachable_s": 0.0, "total_s": 0.0}
         props = self._proposals(obs, timings)
         t0 = time.perf_counter()
-        obstacles = self._obstacles(obs)
+        obstacles, f, fname = self._obstacles(obs)
         timings["forecast_s"] = time.perf_counter() - t0
+        assumption = self._assumption(f, fname, obs.t)
         lim = self.refiner.robot.limits
         n_fixed = obs.t + 1
         hist = self._history(obs)
@@ -476,8 +726,14 @@ class Planner:
         # the refinement sees the history rows first (fixed; their obstacle rows are never checked)
         obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
         executed = np.vstack([hist, obs.joints]) if h else obs.joints
+        until = self._until(obs.t)
+        until = None if until is None else h + until
         best = None
+        out_of_time = False
         for k, p in enumerate(props):
+            if k and soft is not None and time.perf_counter() >= soft:
+                out_of_time = True
+                break
             prop = p.copy()
             prop[:n_fixed] = obs.joints
             if not np.all(np.isfinite(prop)):
@@ -498,19 +754,23 @@ class Planner:
 
                     t0 = time.perf_counter()
                     ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot,
-                                  sphere_model=self.refiner.spheres, obstacle_spheres=obstacles[-1])
+                                  sphere_model=self.refiner.spheres, obstacle_spheres=obstacles[-1], deadline=soft)
                     if not ik.success:  # no collision-free goal: the closest IK solution, honestly certified
-                        ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot)
+                        ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot,
+                                      deadline=soft)
                     timings["ik_s"] += time.perf_counter() - t0
                     goal_q = ik.q
                 t0 = time.perf_counter()
-                rr = self.refiner.refine(prop_x, obst_x, q_executed=executed, target_pose=obs.target, goal_q=goal_q)
+                rr = self.refiner.refine(prop_x, obst_x, q_executed=executed, target_pose=obs.target, goal_q=goal_q,
+                                         deadline=soft, collision_horizon=until)
+                out_of_time = out_of_time or rr.out_of_time
                 cert = rr.certificate
                 timings["refine_s"] += time.perf_counter() - t0
                 cand = (rr.q[h:], prop, rr, cert, rr.status, rr.message, k, clipped)
             else:
                 t0 = time.perf_counter()
-                cert = self.refiner.certify(prop_x, obst_x, n_fixed=h + n_fixed, target_pose=obs.target)
+                cert = self.refiner.certify(prop_x, obst_x, n_fixed=h + n_fixed, target_pose=obs.target,
+                                            collision_horizon=until)
                 timings["refine_s"] += time.perf_counter() - t0
                 cand = (prop, prop, None, cert, _certificate_status(cert),
                         "unrefined proposal: " + ("; ".join(cert.reasons) or "certified"), k, clipped)
@@ -518,14 +778,38 @@ class Planner:
                 best = cand
             if cand[3].certified:
                 break
-        timings["total_s"] = time.perf_counter() - t_start
         if best is None:
+            timings["total_s"] = time.perf_counter() - t_start
             q = np.vstack([obs.joints, np.repeat(obs.joints[-1:], STEPS_PER_PHASE - n_fixed, axis=0)])
             return PlanResult(q, "proposal_failed", False, "the policy returned no finite proposal", None, None, None,
-                              timings, obstacles)
+                              timings, obstacles, forecast=fname)
+        if self.refine_enabled and not best[3].safe and n_fixed < STEPS_PER_PHASE:
+            # nothing safe in time: brake along the current motion and hold, verified against the forecast
+            t0 = time.perf_counter()
+            rr_s, cert_s = self._stop(obs, hist, executed, obst_x, hard)
+            timings["stop_s"] = time.perf_counter() - t0
+            if cert_s.safe:
+                best = (rr_s.q[h:], best[1], rr_s, cert_s, "fallback_stop",
+                        f"no safe plan found ({best[4]}: {best[5]}); stopping: braking along the current motion within "
+                        f"the limits, clear of the forecast", best[6], best[7])
+            elif cert_s.rank() < best[3].rank():
+                best = (rr_s.q[h:], best[1], rr_s, cert_s, _certificate_status(cert_s),
+                        f"no safe plan and no safe stop found; the stopping trajectory is the least bad: "
+                        + "; ".join(cert_s.reasons), best[6], best[7])
         q, prop, rr, cert, status, message, k, clipped = best
+        reachable, reach_lb = None, float("nan")
+        if self.reachable_steps and n_fixed < STEPS_PER_PHASE:
+            t0 = time.perf_counter()
+            reachable, reach_lb = self._reachable(obs, np.asarray(q))
+            timings["reachable_s"] = time.perf_counter() - t0
+        cert = replace(cert, assumption=assumption, reachable_safe=reachable,
+                       reachable_steps=0 if reachable is None else min(self.reachable_steps, STEPS_PER_PHASE - n_fixed),
+                       reachable_clearance_lb_m=reach_lb)
+        timings["total_s"] = time.perf_counter() - t_start
+        if out_of_time:
+            message += f" (deadline {self.deadline_s * 1e3:.0f} ms reached)"
         return PlanResult(np.array(q, copy=True), status, bool(cert.certified), message, prop, rr, cert, timings,
-                          obstacles, k, clipped, h)
+                          obstacles, k, clipped, h, fname, reachable, bool(out_of_time))
 
     def _history(self, obs: Observation) -> np.ndarray:
         """(h, 7) rows of ``obs.joints_before`` that the refinement prepends (h = 0 when none apply)."""
@@ -534,16 +818,26 @@ class Planner:
         return jb[jb.shape[0] - h:] if h else np.zeros((0, N_JOINTS))
 
 
+def _pad_rows(arr: np.ndarray, need: int) -> np.ndarray:
+    """``arr (R, N, 4)`` with its last row repeated up to ``need`` rows (documented: the other robot is
+    taken to stay where the given rows end)."""
+    if arr.shape[0] >= need:
+        return arr
+    return np.concatenate([arr, np.repeat(arr[-1:], need - arr.shape[0], axis=0)])
+
+
 _DEFAULT_PLANNER: Planner | None = None
 
 
 def plan(obs: Observation) -> PlanResult:
-    """Plan with the shipped default policy (:data:`DEFAULT_POLICY`), refinement on, static forecast.
+    """Plan with the shipped default: :data:`DEFAULT_POLICY`, refinement on, the ``"auto"`` forecast
+    (the other arm's committed plan when given, else the motion library of its recordings, else the
+    bounded forecast), a :data:`DEFAULT_DEADLINE_S` deadline with a verified stop as the fallback.
 
     Raises:
         PolicyNotAvailableError: no shipped diffusion policy is installed yet.
     """
     global _DEFAULT_PLANNER
     if _DEFAULT_PLANNER is None:
-        _DEFAULT_PLANNER = Planner(policy=None, refine=True, forecast="static")
+        _DEFAULT_PLANNER = Planner()
     return _DEFAULT_PLANNER.plan(obs)

@@ -15,11 +15,11 @@ Example::
         print(res.status, res.message)   # res.q is the best iterate, flagged
 """
 
-from .refinement.certificate import Certificate
+from .refinement.certificate import Certificate, SafetyAssumption
 from .refinement.config import REFINE_STATUSES, TARGET_MODES, RefineConfig, RefineResult
 from .refinement.qp import Linearization, RefinementQP
 from .refinement.scp import Refiner, build_refinement_qp, certify, get_refiner, refine
 from .solvers import SOLVER_CHOICES
 
 __all__ = ["refine", "build_refinement_qp", "certify", "Refiner", "get_refiner", "RefineConfig", "RefineResult",
-           "Certificate", "RefinementQP", "Linearization", "REFINE_STATUSES", "TARGET_MODES", "SOLVER_CHOICES"]
+           "Certificate", "SafetyAssumption", "RefinementQP", "Linearization", "REFINE_STATUSES", "TARGET_MODES", "SOLVER_CHOICES"]

@@ -83,7 +83,7 @@ def test_observation_constructors_agree(prob):
 
 
 def test_planner_refines_to_a_certified_plan(prob):
-    planner = Planner(policy=LinearInterpolationPolicy(), refine=True, forecast="oracle")
+    planner = Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), refine=True, forecast="oracle")
     for t in (0, 6):
         obs = observation(prob, t)
         res = planner.plan(obs)
@@ -93,14 +93,14 @@ def test_planner_refines_to_a_certified_plan(prob):
         d = signed_distances(sphere_positions(ROBOT, SPHERES, res.q[t:]), prob.obstacles[t:]).min()
         assert d >= RefineConfig().margin_m - 1e-9
         assert check_limits(res.q[max(0, t - 2):], rest_start=t <= 2, rest_end=True).within
-        assert set(res.timings) == {"diffusion_s", "ik_s", "forecast_s", "refine_s", "total_s"}
+        assert set(res.timings) == {"diffusion_s", "ik_s", "forecast_s", "refine_s", "stop_s", "reachable_s", "total_s"}
         parts = res.timings["diffusion_s"] + res.timings["ik_s"] + res.timings["forecast_s"] + res.timings["refine_s"]
         assert parts <= res.timings["total_s"] + 1e-6
         assert res.refine_result is not None and res.certificate.certified
 
 
 def test_unrefined_plan_is_reported_honestly(prob):
-    res = Planner(policy=LinearInterpolationPolicy(), refine=False, forecast="oracle").plan(observation(prob, 0))
+    res = Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), refine=False, forecast="oracle").plan(observation(prob, 0))
     assert not res.certified and res.status == "uncertified_collision"
     np.testing.assert_array_equal(res.q, res.proposal)
     assert res.refine_result is None and res.timings["refine_s"] > 0
@@ -109,7 +109,7 @@ def test_unrefined_plan_is_reported_honestly(prob):
 def test_static_forecast_does_not_see_the_future(prob):
     # at t = 0 the static forecast keeps the ghost at home: the plan is certified against that forecast
     # only; checked against the truth it may collide, and the result's obstacles say what was used
-    res = Planner(policy=LinearInterpolationPolicy(), forecast="static").plan(observation(prob, 0, future=False))
+    res = Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), forecast="static").plan(observation(prob, 0, future=False))
     # (34, 61 (1 + hold_steps), 4): the hold copies of a static ghost are the same spheres again
     assert res.obstacles.shape == (34, 2 * prob.obstacles.shape[1], 4)
     np.testing.assert_array_equal(res.obstacles, np.broadcast_to(np.tile(prob.obstacles[0], (2, 1)), res.obstacles.shape))
@@ -121,7 +121,7 @@ def test_terminal_hold_sees_the_ghost_after_the_phase(prob):
     # it ends: with hold_steps=1 that plan must not be certified; hold_steps=0 ignores the row after
     far = np.zeros((34, 61, 4))
     far[..., :3], far[..., 3] = (3.0, 3.0, 3.0), 0.05
-    base = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", hold_steps=0)
+    base = Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), forecast="oracle", hold_steps=0)
     obs0 = Observation.from_parts(joints=prob.proposal[:1], target=prob.target_pose, ghost_spheres=far[:1],
                                   ghost_future=far)
     ok = base.plan(obs0)
@@ -133,7 +133,7 @@ def test_terminal_hold_sees_the_ghost_after_the_phase(prob):
     obs = Observation.from_parts(joints=prob.proposal[:1], target=prob.target_pose, ghost_spheres=far[:1],
                                  ghost_future=np.concatenate([far, after]))
     assert base.plan(obs).certified  # the row after the phase is not looked at
-    held = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", hold_steps=1).plan(obs)
+    held = Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), forecast="oracle", hold_steps=1).plan(obs)
     # the ball sits on the target: no plan reaches it clear, so the plan stays clear and misses it
     assert not held.certified and held.status == "uncertified_target"
     assert held.certificate.safe and not held.certificate.target_reached
@@ -142,11 +142,11 @@ def test_terminal_hold_sees_the_ghost_after_the_phase(prob):
     assert held.obstacles.shape == (34, 122, 4)
     np.testing.assert_array_equal(held.obstacles[-1], np.concatenate([far[-1], after[0]]))
     with pytest.raises(OutOfRangeError, match="hold_steps"):
-        Planner(policy=LinearInterpolationPolicy(), hold_steps=-1)
+        Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), hold_steps=-1)
 
 
 def test_deterministic(prob):
-    planner = Planner(policy=LinearInterpolationPolicy(), forecast="constant_velocity")
+    planner = Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), forecast="constant_velocity")
     obs = observation(prob, 10)
     a, b = planner.plan(obs), planner.plan(obs)
     np.testing.assert_array_equal(a.q, b.q)
@@ -168,11 +168,11 @@ class _Overshoot:
 
 
 def test_out_of_limit_and_failed_proposals(prob):
-    res = Planner(policy=_Overshoot(prob.proposal), forecast="oracle").plan(observation(prob, 0))
+    res = Planner(deadline_s=None, horizon_steps=None, policy=_Overshoot(prob.proposal), forecast="oracle").plan(observation(prob, 0))
     assert res.proposal_clipped
     assert np.all(res.q <= ROBOT.limits.q_max + 1e-9)
     assert res.certified == res.certificate.certified
-    bad = Planner(policy=_Overshoot(prob.proposal, nan=True)).plan(observation(prob, 0))
+    bad = Planner(deadline_s=None, horizon_steps=None, policy=_Overshoot(prob.proposal, nan=True)).plan(observation(prob, 0))
     assert bad.status == "proposal_failed" and not bad.certified
 
 
@@ -192,19 +192,19 @@ def test_plan_uses_the_shipped_policy_or_says_none_is_installed(prob):
 
 def test_planner_errors(prob):
     with pytest.raises(InputError, match="refine"):
-        Planner(policy=LinearInterpolationPolicy(), refine="yes")
+        Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), refine="yes")
     with pytest.raises(UnknownNameError, match="constant_velocity"):
-        Planner(policy=LinearInterpolationPolicy(), forecast="kalman")
+        Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), forecast="kalman")
     with pytest.raises(InputError, match="policy"):
-        Planner(policy=object())
+        Planner(deadline_s=None, horizon_steps=None, policy=object())
     with pytest.raises(InputError, match="ghost_future"):
-        Planner(policy=LinearInterpolationPolicy(), forecast="oracle").plan(observation(prob, 0, future=False))
+        Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), forecast="oracle").plan(observation(prob, 0, future=False))
     with pytest.raises(InputError, match="Observation"):
-        Planner(policy=LinearInterpolationPolicy()).plan(prob.proposal)
+        Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy()).plan(prob.proposal)
 
 
 def test_ik_target_mode(prob):
-    res = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", target_mode="ik").plan(observation(prob, 0))
+    res = Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), forecast="oracle", target_mode="ik").plan(observation(prob, 0))
     assert res.certified, res.message
     assert res.timings["ik_s"] > 0
     assert res.certificate.target_pos_err_m <= RefineConfig().target_tol_pos_m
@@ -226,7 +226,7 @@ def test_handover_history_keeps_the_plan_continuous(prob):
                       sphere_positions(ROBOT, SPHERES, prob.proposal[:1]), ghost_future=far, joints_before=before)
     lim = RefineConfig().limits
     for h, ok in ((0, False), (3, True)):
-        res = Planner(policy=LinearInterpolationPolicy(), forecast="oracle", history_steps=h).plan(obs)
+        res = Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), forecast="oracle", history_steps=h).plan(obs)
         assert res.certified and res.history_rows == h, res.message
         assert res.refine_result.q.shape == (34 + h, 7)
         np.testing.assert_array_equal(res.refine_result.q[h:], res.q)
@@ -235,4 +235,4 @@ def test_handover_history_keeps_the_plan_continuous(prob):
         within = np.all(np.abs(a[2:4]) <= lim.a_max * (1 + 1e-6)) and np.all(np.abs(j[1:4]) <= lim.j_max * (1 + 1e-6))
         assert bool(within) is ok
     with pytest.raises(OutOfRangeError, match="history_steps"):
-        Planner(policy=LinearInterpolationPolicy(), history_steps=4)
+        Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), history_steps=4)

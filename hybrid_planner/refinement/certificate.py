@@ -24,7 +24,40 @@ from ..smoothness import LimitReport, check_limits
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry
 
-__all__ = ["Certificate", "certify_trajectory", "planned_limits", "target_clearance_bound"]
+__all__ = ["Certificate", "SafetyAssumption", "certify_trajectory", "planned_limits", "target_clearance_bound"]
+
+
+@dataclass(frozen=True)
+class SafetyAssumption:
+    """What a certificate's collision claim assumes about the obstacles (the other robot).
+
+    The certificate proves clearance against the obstacle spheres it was given; whether that means
+    "safe" depends on how well they describe the other robot. This says what they were.
+
+    Attributes:
+        forecast: the forecast that made the obstacles: ``"committed"`` (the other arm's own
+            committed plan), ``"library"``, ``"bounded"``, ``"constant_velocity"``, ``"static"``,
+            ``"oracle"`` (the true future; evaluation only), a custom forecast's ``name``, or
+            ``"given"`` (obstacles passed in directly).
+        description: the assumption in words.
+        first_step, last_step: the phase steps the claim covers (the current step to the last).
+        hold_steps: steps after the phase during which the last configuration is also kept clear.
+        margin_m: clearance at every step and sample (m).
+        path_margin_m: clearance proven between samples (m).
+    """
+
+    forecast: str
+    description: str
+    first_step: int
+    last_step: int
+    hold_steps: int
+    margin_m: float
+    path_margin_m: float
+
+    def __str__(self) -> str:
+        return (f"clear by {self.margin_m * 100:.2f} cm at the samples and {self.path_margin_m * 100:.2f} cm proven "
+                f"between them over steps {self.first_step}..{self.last_step} (+{self.hold_steps} held), "
+                f"if the other robot moves as the {self.forecast!r} forecast says: {self.description}")
 
 
 @dataclass(frozen=True)
@@ -42,6 +75,13 @@ class Certificate:
         limit_report, outer_limit_report: :class:`~hybrid_planner.smoothness.LimitReport`.
         reasons: one line per failed check.
         violation: a nonnegative score of how far from certified (0 when certified), to rank iterates.
+        assumption: what the collision claim assumes about the obstacles (:class:`SafetyAssumption`;
+            set by the planner, None when the obstacles were passed in directly).
+        reachable_safe: the stricter claim, where it was computed: the plan provably keeps clear of
+            *every* configuration the other arm can reach within its datasheet limits over the next
+            ``reachable_steps`` steps (:mod:`hybrid_planner.reachability`); None when not computable.
+        reachable_steps: the steps ``reachable_safe`` covers (0 when not computed).
+        reachable_clearance_lb_m: its proven clearance bound (m; NaN when not computed).
     """
 
     certified: bool
@@ -59,6 +99,10 @@ class Certificate:
     outer_limit_report: LimitReport
     reasons: tuple[str, ...]
     violation: float
+    assumption: SafetyAssumption | None = None
+    reachable_safe: bool | None = None
+    reachable_steps: int = 0
+    reachable_clearance_lb_m: float = float("nan")
 
     @property
     def safe(self) -> bool:

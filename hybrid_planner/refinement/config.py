@@ -285,6 +285,8 @@ class RefineResult:
             Searched when the proposal's end is blocked at the last step (``terminal_ik``) or when the
             result misses the target; None when not searched. False is evidence, not proof, that the
             target is occupied (``target_blocked`` is the proof).
+        out_of_time: the time budget (``max_time_s`` or the call's ``deadline``) ended the search
+            before it finished: the result is the best iterate found by then.
     """
 
     q: np.ndarray
@@ -313,6 +315,7 @@ class RefineResult:
     certificate: object = field(default=None, repr=False)
     target_blocked: bool | None = None
     target_ik_clear: bool | None = None
+    out_of_time: bool = False
 
     def summary(self) -> dict:
         """JSON-ready scalars (no arrays)."""
@@ -325,4 +328,5 @@ class RefineResult:
             "iterations": self.iterations, "time_s": self.time_s, "solve_times_s": list(self.solve_times_s),
             "proposal_certified": self.proposal_certified, "n_fixed": self.n_fixed, "solver": self.solver,
             "target_blocked": self.target_blocked, "target_ik_clear": self.target_ik_clear,
+            "out_of_time": self.out_of_time,
         }

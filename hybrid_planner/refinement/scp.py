@@ -79,6 +79,16 @@ def _check_problem(robot: RobotModel, proposal, obstacles, q_executed, target_po
     return prop, qe, obs, tp, gq
 
 
+def _check_horizon(horizon, n_fixed: int, T: int) -> int | None:
+    """The last step whose collisions are checked (None: the last one, ``T - 1``)."""
+    if horizon is None:
+        return None
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or not n_fixed <= horizon:
+        raise OutOfRangeError("collision_horizon", f"expected an integer step >= {n_fixed} (the first planned step) "
+                                                   f"or None, got {horizon!r}")
+    return None if horizon >= T - 1 else int(horizon)
+
+
 def _config_key(cfg: RefineConfig) -> tuple:
     out = []
     for k, v in cfg.__dict__.items():
@@ -141,12 +151,15 @@ class Refiner:
             return ws["backend"], True
         return ws["backend"], False
 
-    def _evaluate(self, q, obstacles, n_fixed):
+    def _evaluate(self, q, obstacles, n_fixed, until=None, *, full: bool = False):
+        """The path evaluation of ``q`` from step ``n_fixed - 1`` to step ``until`` (None: the last);
+        ``full``: without stopping at the first sample below the margin (for reports)."""
         cfg = self.config
-        return self.geometry.evaluate(q, obstacles, n_fixed, threshold=cfg.activation_distance_m,
+        end = q.shape[0] if until is None else int(until) + 1
+        return self.geometry.evaluate(q[:end], obstacles[:end], n_fixed, threshold=cfg.activation_distance_m,
                                       resolve_lb=cfg.path_margin_m, spacing=cfg.spacing_m,
                                       min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections,
-                                      stop_below=cfg.margin_m)
+                                      stop_below=-np.inf if full else cfg.margin_m)
 
     def _merit(self, st: QPStructure, q, x_prop, ev: PathEvaluation, target_pose, mode, scale: float = 1.0) -> float:
         cfg = self.config
@@ -167,13 +180,15 @@ class Refiner:
             merit += scale * cfg.w_target_slack * float(np.abs(r).sum())
         return merit
 
-    def _terminal_goal(self, q_end: np.ndarray, target_pose: np.ndarray, obstacles_last: np.ndarray):
+    def _terminal_goal(self, q_end: np.ndarray, target_pose: np.ndarray, obstacles_last: np.ndarray,
+                       deadline: float = np.inf):
         """A joint goal for ``target_pose`` clear of ``obstacles_last`` by the QP margin, or None.
 
         Two deterministic searches of 20 restarts each: the first pulls every solution's null space
         towards ``q_end`` (a goal near the proposal's end is preferred); when all of those collide,
         the second has no pull, so its random restarts land on other IK branches and elbow angles
-        (with the pull, every restart slid back to the same blocked self-motion).
+        (with the pull, every restart slid back to the same blocked self-motion). The restarts stop
+        at ``deadline`` (``time.perf_counter()`` seconds).
         """
         from ..ik import IKConfig, solve_ik
 
@@ -184,8 +199,11 @@ class Refiner:
         ik_cfg = IKConfig(collision_margin=cfg.margin_m + cfg.plan_margin_extra_m, max_restarts=20,
                           tolerance_pos=min(1e-4, cfg.target_tol_pos_m), tolerance_ang=min(1e-3, cfg.target_tol_ang_rad))
         for c in (ik_cfg, replace(ik_cfg, nullspace_gain=0.0)):
+            if time.perf_counter() >= deadline:
+                break
             ik = solve_ik(target_pose, seed_q=seed_q, robot=self.robot, sphere_model=self.spheres,
-                          obstacle_spheres=obstacles_last, seed=0, config=c)
+                          obstacle_spheres=obstacles_last, seed=0, config=c,
+                          deadline=None if not np.isfinite(deadline) else deadline)
             if ik.success:
                 return ik.q
         return None
@@ -210,7 +228,8 @@ class Refiner:
         return val
 
     # ------------------------------------------------------------------ public
-    def certify(self, q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None) -> Certificate:
+    def certify(self, q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None,
+                collision_horizon: int | None = None) -> Certificate:
         """The certificate of any finite trajectory ``q (T, 7)`` (see :func:`certify`)."""
         arr = as_array("q", q, (None, N_JOINTS))
         if arr.shape[0] < 2:
@@ -222,7 +241,9 @@ class Refiner:
         if tp is None and goal_q is not None:
             gq = as_array("goal_q", goal_q, (N_JOINTS,))
             tp = self.robot.ee_pose(gq, check_limits=False)
-        cert, _ = certify_trajectory(self.geometry, arr, obs, int(n_fixed), tp, self.config)
+        until = _check_horizon(collision_horizon, int(n_fixed), arr.shape[0])
+        ev = None if until is None else self._evaluate(arr, obs, int(n_fixed), until, full=True)
+        cert, _ = certify_trajectory(self.geometry, arr, obs, int(n_fixed), tp, self.config, ev)
         return cert
 
     def build_qp(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, iterate=None,
@@ -244,22 +265,36 @@ class Refiner:
         return RefinementQP(st.qp(consts, Ax, l, u), dict(st.var), dict(st.rows), n_fixed, st.K, mode, x, trust, lin,
                             qe.copy(), st)
 
-    def refine(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None) -> RefineResult:
+    def refine(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None,
+               deadline: float | None = None, collision_horizon: int | None = None) -> RefineResult:
         """Refine ``proposal (T, 7)`` against ``obstacles (T, N, 4)`` (see :func:`refine`)."""
-        return self._refine(proposal, obstacles, q_executed, target_pose, goal_q, time.perf_counter())
+        t_start = time.perf_counter()
+        if deadline is not None:
+            if isinstance(deadline, bool) or not isinstance(deadline, (int, float, np.floating)) \
+                    or not np.isfinite(deadline):
+                raise OutOfRangeError("deadline", f"expected a finite time.perf_counter() value in seconds, got {deadline!r}")
+        t_end = np.inf if deadline is None else float(deadline)
+        if self.config.max_time_s is not None:
+            t_end = min(t_end, t_start + self.config.max_time_s)
+        return self._refine(proposal, obstacles, q_executed, target_pose, goal_q, t_start, t_end, collision_horizon)
 
-    def _refine(self, proposal, obstacles, q_executed, target_pose, goal_q, t_start: float) -> RefineResult:
-        """:meth:`refine` with the call's start time (a nested re-plan shares its caller's ``max_time_s``)."""
+    def _refine(self, proposal, obstacles, q_executed, target_pose, goal_q, t_start: float,
+                t_end: float = np.inf, horizon: int | None = None) -> RefineResult:
+        """:meth:`refine` with the call's start time and end of budget (a nested re-plan shares its
+        caller's budget)."""
         cfg = self.config
         prop, qe, obs, tp, gq = _check_problem(self.robot, proposal, obstacles, q_executed, target_pose, goal_q)
         T, n_fixed = prop.shape[0], qe.shape[0]
+        until = _check_horizon(horizon, n_fixed, T)  # None: collisions checked to the last step
+        end_checked = until is None
         mode = self._mode(tp, gq)
         tp_cert = tp if tp is not None else (self.robot.ee_pose(gq, check_limits=False) if gq is not None else None)
-        bound = None if tp_cert is None else target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg)
+        bound = (None if tp_cert is None or not end_checked
+                 else target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg))
         blocked = None if bound is None else bool(bound < cfg.margin_m)
         x0 = prop.copy()
         x0[:n_fixed] = qe
-        ev0 = self._evaluate(x0, obs, n_fixed)
+        ev0 = self._evaluate(x0, obs, n_fixed, until)
         cert0, _ = certify_trajectory(self.geometry, x0, obs, n_fixed, tp_cert, cfg, ev0)
         ws = self._workspace(T, n_fixed, mode)
         st: QPStructure = ws["structure"]
@@ -270,7 +305,7 @@ class Refiner:
 
         consts = st.call_constants(prop, qe)
         ctx = dict(st=st, ws=ws, consts=consts, prop=prop, qe=qe, obs=obs, tp=tp, gq=gq, tp_cert=tp_cert, mode=mode,
-                   n_fixed=n_fixed, t_start=t_start)
+                   n_fixed=n_fixed, t_start=t_start, t_end=t_end, until=until)
         # A proposal whose last configuration is blocked at the last step (a forecast, or the true
         # ghost, standing where the arm must end) cannot be repaired locally: the pose target pins the
         # end to one IK branch. Then a collision-aware IK goal for the target is sought and the proposal
@@ -278,14 +313,14 @@ class Refiner:
         start_note, new_goal = "", None
         ik_clear = None  # whether collision-aware IK found a configuration at the target clear of the last step
         x_start, ev_start, cert_start = x0, ev0, cert0
-        if tp is not None and gq is None and cfg.terminal_ik:
+        if tp is not None and gq is None and cfg.terminal_ik and end_checked:
             end_clear = ev0.sample_lb[ev0.time >= T - 1 - 1e-9]
             if end_clear.size and end_clear.min() < cfg.margin_m + cfg.plan_margin_extra_m:
-                new_goal = self._terminal_goal(x0[-1], tp, obs[-1])
-                ik_clear = new_goal is not None
+                new_goal = self._terminal_goal(x0[-1], tp, obs[-1], t_end)
+                ik_clear = new_goal is not None if time.perf_counter() < t_end else (True if new_goal is not None else None)
                 if new_goal is not None:
                     x_start = self._bend(x0, new_goal, n_fixed)
-                    ev_start = self._evaluate(x_start, obs, n_fixed)
+                    ev_start = self._evaluate(x_start, obs, n_fixed, until)
                     cert_start, _ = certify_trajectory(self.geometry, x_start, obs, n_fixed, tp_cert, cfg, ev_start,
                                                        outer=False)
                     start_note = (" (the proposal's end was blocked at the last step: bent towards a collision-aware "
@@ -311,7 +346,7 @@ class Refiner:
             best = (x0, cert0, m0)
         fallback_note = start_note
         def in_budget() -> bool:
-            return cfg.max_time_s is None or time.perf_counter() - t_start < cfg.max_time_s
+            return time.perf_counter() < t_end
 
         if (cfg.fallback_cold_start and not best[1].certified and failure is None and in_budget()
                 and n_fixed < T - 1):
@@ -321,7 +356,7 @@ class Refiner:
         else:
             x1 = None
         if x1 is not None and np.max(np.abs(x1 - x_start)) > 1e-6:
-            ev1 = self._evaluate(x1, obs, n_fixed)
+            ev1 = self._evaluate(x1, obs, n_fixed, until)
             cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1, outer=False)
             b2 = extra_run(ctx, x1, ev1, cert1, "fallback")
             if self._better(b2[1], b2[2], best):
@@ -338,7 +373,7 @@ class Refiner:
             q_scaled = ctx["consts"]["q"].copy()
             q_scaled[st.nx + st.ns:] *= cfg.target_push
             ctx3 = dict(ctx, consts=dict(ctx["consts"], q=q_scaled), target_scale=cfg.target_push)
-            b3 = extra_run(ctx3, xb, self._evaluate(xb, obs, n_fixed), cb, "target_push")
+            b3 = extra_run(ctx3, xb, self._evaluate(xb, obs, n_fixed, until), cb, "target_push")
             if b3[1].rank() < cb.rank():  # certified, or safe and closer to certified
                 best = b3
                 fallback_note += f" (then pushed to the target: target slack weight x{cfg.target_push:g})"
@@ -349,15 +384,15 @@ class Refiner:
             # last step's obstacles (maybe on another IK branch than the proposal's) and plan to it as a
             # joint goal, from the proposal bent towards it, then from the minimum-jerk path to it.
             if ik_clear is None:  # not searched at the start
-                new_goal = self._terminal_goal(best[0][-1], tp, obs[-1])
-                ik_clear = new_goal is not None
+                new_goal = self._terminal_goal(best[0][-1], tp, obs[-1], t_end)
+                ik_clear = new_goal is not None if time.perf_counter() < t_end else (True if new_goal is not None else None)
             goal = new_goal
             if goal is not None:
                 for x_try in (self._bend(x0, goal, n_fixed), np.vstack([qe, min_jerk(qe[-1], goal, T - n_fixed + 1)[1:]])):
                     if not in_budget():
                         out_of_time = True
                         break
-                    sub = self._refine(x_try, obs, qe, tp, goal, t_start)
+                    sub = self._refine(x_try, obs, qe, tp, goal, t_start, t_end, horizon)
                     log.extend({**e, "ik_goal": True} for e in sub.log)
                     solve_times.extend(sub.solve_times_s)
                     statuses.extend(sub.qp_statuses)
@@ -369,8 +404,10 @@ class Refiner:
                     if c.certified:
                         break
         q_best, cert_best, _ = best
-        if not cert_best.certified:  # report failures at full sampling resolution
-            cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg)
+        out_of_time = out_of_time or not in_budget()
+        if not cert_best.certified and not out_of_time:  # report failures at full sampling resolution
+            cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg,
+                                              self._evaluate(q_best, obs, n_fixed, until, full=True))
         elif cert_best.outer_limit_report is cert_best.limit_report:  # add the outer-limit report
             outer = planned_limits(q_best, n_fixed, cfg.outer_limits, cfg)
             cert_best = replace(cert_best, outer_limit_report=outer, within_outer_limits=bool(outer.within))
@@ -391,7 +428,7 @@ class Refiner:
             if q_best is x0:
                 message += "; no QP solve improved on the proposal, which is returned"
             if out_of_time:
-                message += f"; stopped by max_time_s={cfg.max_time_s}"
+                message += "; stopped by the time budget (max_time_s or deadline)"
         if ik_clear is False and not cert_best.certified:
             message += ("; collision-aware IK (two searches of 20 restarts) found no configuration at the target that clears the "
                         "obstacles at the last step by the QP margin: the other robot probably stands where the arm "
@@ -401,15 +438,16 @@ class Refiner:
                         f"is at most {bound:.4f} m from the obstacles (margin {cfg.margin_m} m), so no plan that "
                         f"reaches it can be certified")
         return self._result(q_best, cert_best, status, message, n_iter, t_start, solve_times, statuses,
-                            cert0.certified, n_fixed, log, blocked, ik_clear)
+                            cert0.certified, n_fixed, log, blocked, ik_clear, out_of_time)
 
     def _scp(self, ctx: dict, x0, ev0, cert0, max_iterations: int):
         """One SCP run from ``x0``; returns (best, log, solve_times, statuses, failure, out_of_time, n_iter)."""
         cfg = self.config
         st, ws, consts, prop, qe, obs = ctx["st"], ctx["ws"], ctx["consts"], ctx["prop"], ctx["qe"], ctx["obs"]
-        tp, gq, tp_cert, mode, n_fixed, t_start = (ctx["tp"], ctx["gq"], ctx["tp_cert"], ctx["mode"], ctx["n_fixed"],
-                                                   ctx["t_start"])
+        tp, gq, tp_cert, mode, n_fixed, t_end = (ctx["tp"], ctx["gq"], ctx["tp_cert"], ctx["mode"], ctx["n_fixed"],
+                                                 ctx["t_end"])
         scale = float(ctx.get("target_scale", 1.0))
+        until = ctx["until"]
         restore = not st.linear_feasible(consts, x0, gq)
         xk, evk, certk = x0, ev0, cert0
         merit_k = self._merit(st, xk, prop, evk, tp, mode, scale)
@@ -424,17 +462,29 @@ class Refiner:
         goal_ok = gq is None or np.max(np.abs(x0[-1] - gq)) <= 1e-9
         if cert0.certified and cfg.stop_when_certified and goal_ok:
             return best, log, solve_times, statuses, failure, out_of_time, n_iter
+        t_loop = time.perf_counter()
         for it in range(max_iterations):
+            now = time.perf_counter()
+            # anytime: stop before an iteration that would likely end past the budget (its expected
+            # cost is the mean of this run's iterations so far); the best iterate so far is returned
+            if now >= t_end or (it and now + (now - t_loop) / it > t_end):
+                out_of_time = True
+                break
             box = np.inf if restore else trust
             lin = linearize(self.geometry, evk, n_fixed, st.K, cfg, xk, tp, mode, obs, extra=ev_rejected)
             Ax, l, u = st.values(consts, xk, box, lin, gq)
             backend, fresh = self._backend(ws, st.qp(consts, Ax, l, u))
             if not fresh:
                 backend.update(q=consts["q"], l=l, u=u, Ax=Ax)
-            if it == 0 and hasattr(backend, "reset_rho"):
-                sol = backend.solve(st.warm_x(xk), np.zeros(st.m), reset_rho=True)
+            kw = {}
+            if hasattr(backend, "reset_rho"):  # OSQP's own API: bound the solve by the budget too
+                kw["time_limit_s"] = None if not np.isfinite(t_end) else max(t_end - time.perf_counter(), 1e-4)
+                if it == 0:
+                    kw["reset_rho"] = True
+            if it == 0:
+                sol = backend.solve(st.warm_x(xk), np.zeros(st.m), **kw)
             else:
-                sol = backend.solve(st.warm_x(xk), y_warm if y_warm is not None else np.zeros(st.m))
+                sol = backend.solve(st.warm_x(xk), y_warm if y_warm is not None else np.zeros(st.m), **kw)
             n_iter += 1
             solve_times.append(sol.solve_time_s)
             statuses.append(sol.status)
@@ -454,7 +504,7 @@ class Refiner:
                 continue
             y_warm = sol.y
             x_new = st.trajectory(sol.x, qe)
-            ev_new = self._evaluate(x_new, obs, n_fixed)
+            ev_new = self._evaluate(x_new, obs, n_fixed, until)
             cert_new, _ = certify_trajectory(self.geometry, x_new, obs, n_fixed, tp_cert, cfg, ev_new, outer=False)
             merit_new = self._merit(st, x_new, prop, ev_new, tp, mode, scale)
             z = sol.x
@@ -493,9 +543,6 @@ class Refiner:
                 break  # converged: no move, or no real progress
             if trust < cfg.trust_region_min_rad:
                 break
-            if cfg.max_time_s is not None and time.perf_counter() - t_start > cfg.max_time_s:
-                out_of_time = True
-                break
         return best, log, solve_times, statuses, failure, out_of_time, n_iter
 
     @staticmethod
@@ -509,7 +556,7 @@ class Refiner:
         return merit < mb
 
     def _result(self, q, cert: Certificate, status, message, n_iter, t_start, solve_times, statuses, prop_cert,
-                n_fixed, log, target_blocked=None, target_ik_clear=None) -> RefineResult:
+                n_fixed, log, target_blocked=None, target_ik_clear=None, out_of_time=False) -> RefineResult:
         return RefineResult(
             q=np.array(q, copy=True), status=status, message=message, certified=cert.certified,
             collision_free=cert.collision_free, within_limits=cert.within_limits,
@@ -520,7 +567,7 @@ class Refiner:
             solve_times_s=tuple(solve_times), limit_report=cert.limit_report,
             outer_limit_report=cert.outer_limit_report, proposal_certified=bool(prop_cert), n_fixed=n_fixed,
             solver=self.config.solver, qp_statuses=tuple(statuses), log=tuple(log), certificate=cert,
-            target_blocked=target_blocked, target_ik_clear=target_ik_clear)
+            target_blocked=target_blocked, target_ik_clear=target_ik_clear, out_of_time=bool(out_of_time))
 
 
 # ---------------------------------------------------------------------------- module functions
@@ -548,7 +595,8 @@ def get_refiner(config: RefineConfig | None = None, robot: RobotModel | None = N
 
 
 def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, config: RefineConfig | None = None,
-           robot: RobotModel | None = None, spheres: SphereModel | None = None) -> RefineResult:
+           robot: RobotModel | None = None, spheres: SphereModel | None = None,
+           deadline: float | None = None, collision_horizon: int | None = None) -> RefineResult:
     """Make a proposal collision-free and executable by SCP, and say truthfully whether it is.
 
     Args:
@@ -563,6 +611,14 @@ def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=Non
             too, the pose only measures the target error.
         config: :class:`RefineConfig`.
         robot, spheres: the robot and its sphere model (default the Panda's).
+        deadline: absolute end of the call's budget in ``time.perf_counter()`` seconds (with
+            ``config.max_time_s`` the earlier one counts). Anytime: no QP solve, IK restart or
+            fallback starts when it would likely end after it, OSQP's own solves are bounded by it,
+            and the best iterate so far is returned, flagged as usual.
+        collision_horizon: the last step (index) whose clearance is enforced and certified (>= the
+            first planned step; None: every step to the end). A receding-horizon planner replans long
+            before the far steps are reached; beyond the horizon the forecast is not trusted and the
+            plan is free. The certificate's collision claim then covers the steps up to it only.
 
     Returns:
         :class:`RefineResult`. Its flags come from :func:`certify` on the returned trajectory, never
@@ -572,20 +628,23 @@ def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=Non
         InputError: wrong shapes, NaN, joints outside the position limits, negative radii.
     """
     return get_refiner(config, robot, spheres).refine(proposal, obstacles, q_executed=q_executed,
-                                                      target_pose=target_pose, goal_q=goal_q)
+                                                      target_pose=target_pose, goal_q=goal_q, deadline=deadline,
+                                                      collision_horizon=collision_horizon)
 
 
 def certify(q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None, config: RefineConfig | None = None,
-            robot: RobotModel | None = None, spheres: SphereModel | None = None) -> Certificate:
+            robot: RobotModel | None = None, spheres: SphereModel | None = None,
+            collision_horizon: int | None = None) -> Certificate:
     """Independent certificate of a trajectory ``q (T, 7)`` (any finite joints; nothing raises for violations).
 
     Checks steps ``n_fixed - 1 .. T-1`` (and the finite differences involving steps >= n_fixed) for
     clearance >= ``config.margin_m`` against ``obstacles`` at the steps and adaptive samples between
     them, a proven clearance bound along the whole path, ``config.limits``, and the terminal pose error
-    against ``target_pose`` (or the pose of ``goal_q``).
+    against ``target_pose`` (or the pose of ``goal_q``). With ``collision_horizon`` the clearance is
+    checked up to that step only (see :func:`refine`).
     """
     return get_refiner(config, robot, spheres).certify(q, obstacles, n_fixed=n_fixed, target_pose=target_pose,
-                                                       goal_q=goal_q)
+                                                       goal_q=goal_q, collision_horizon=collision_horizon)
 
 
 def build_refinement_qp(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, iterate=None,

@@ -19,6 +19,8 @@ from .base import QPData, QPSolution, _require
 
 __all__ = ["OSQPBackend"]
 
+_NO_TIME_LIMIT = 1e10  # OSQP's default time_limit (s): none
+
 
 class OSQPBackend:
     """:class:`~hybrid_planner.solvers.base.QPBackend` on ``osqp.OSQP``.
@@ -57,6 +59,7 @@ class OSQPBackend:
     def setup(self, qp: QPData) -> None:
         self._bad_bounds = bool(np.any(qp.l > qp.u))
         self._solver = self._osqp.OSQP()
+        self._time_limit = _NO_TIME_LIMIT
         self._P = qp.P.copy()
         self._q = np.array(qp.q, dtype=float, copy=True)
         l = np.minimum(qp.l, qp.u) if self._bad_bounds else np.array(qp.l, dtype=float, copy=True)
@@ -75,8 +78,10 @@ class OSQPBackend:
                             u=np.array(u, dtype=float, copy=True), Ax=np.array(Ax, dtype=float, copy=True))
 
     def solve(self, x0: np.ndarray | None = None, y0: np.ndarray | None = None, *,
-              reset_rho: bool | None = None) -> QPSolution:
-        """Solve, warm-started from ``x0``/``y0``; ``reset_rho`` overrides the backend's setting once."""
+              reset_rho: bool | None = None, time_limit_s: float | None = None) -> QPSolution:
+        """Solve, warm-started from ``x0``/``y0``; ``reset_rho`` overrides the backend's setting once;
+        ``time_limit_s`` (> 0) bounds this solve's run time (OSQP's ``time_limit``; status ``failed``
+        when it is reached), None lifts the bound."""
         if self._solver is None:
             raise RuntimeError("OSQPBackend.solve called before setup")
         t0 = time.perf_counter()
@@ -85,6 +90,10 @@ class OSQPBackend:
             return QPSolution(np.full(n, np.nan), None, "infeasible", "bounds with l > u", time.perf_counter() - t0)
         if self.reset_rho if reset_rho is None else reset_rho:
             self._solver.update_settings(rho=self.settings["rho"])
+        limit = _NO_TIME_LIMIT if time_limit_s is None else min(max(float(time_limit_s), 1e-4), _NO_TIME_LIMIT)
+        if limit != self._time_limit:
+            self._solver.update_settings(time_limit=limit)
+            self._time_limit = limit
         if x0 is not None or y0 is not None:
             self._solver.warm_start(x=None if x0 is None else np.array(x0, dtype=float, copy=True),
                                     y=None if y0 is None else np.array(y0, dtype=float, copy=True))
