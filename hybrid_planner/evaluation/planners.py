@@ -23,8 +23,8 @@ __all__ = ["SimplePlan", "ReferencePlanner", "PlannerAdapter", "Unavailable", "m
 MODELS = ("joint-unet", "joint-transformer", "cartesian-unet", "cartesian-transformer")
 #: What ``make_planner`` accepts: the expert reference, the non-learned baseline, the policies.
 MODEL_CHOICES = ("expert", "linear") + MODELS
-#: The refinement's forecasts of the ghost.
-FORECASTS = ("static", "constant_velocity", "library", "oracle")
+#: The refinement's forecasts of the ghost (``auto``: the Planner's default choice per call).
+FORECASTS = ("auto", "static", "constant_velocity", "bounded", "library", "oracle")
 
 
 class Unavailable(Exception):
@@ -32,10 +32,19 @@ class Unavailable(Exception):
 
 
 def config_name(model: str, refine: bool, forecast: str | None, *, blend: bool = True, replan_every: int = 8,
-                blend_smooth: bool = False) -> str:
+                blend_smooth: bool = False, deadline_s: float | None | str = "default",
+                horizon_steps: int | None | str = "default") -> str:
     """The label of a configuration: ``model``, ``model+refine(forecast)``, ``...+noblend`` (no blending),
-    ``...+blendall`` (blend every replan, as the thesis), ``...+replan1``."""
+    ``...+blendall`` (blend every replan, as the thesis), ``...+replan1``; a refined configuration
+    whose deadline or horizon differ from the Planner's defaults says so: ``...+nodeadline``,
+    ``...+deadline120ms``, ``...+fullhorizon``, ``...+horizon8``."""
+    from ..planner import DEFAULT_DEADLINE_S, DEFAULT_HORIZON_STEPS
+
     name = model if not refine else f"{model}+refine({forecast})"
+    if refine and deadline_s != "default" and deadline_s != DEFAULT_DEADLINE_S:
+        name += "+nodeadline" if deadline_s is None else f"+deadline{round(deadline_s * 1e3)}ms"
+    if refine and horizon_steps != "default" and horizon_steps != DEFAULT_HORIZON_STEPS:
+        name += "+fullhorizon" if horizon_steps is None else f"+horizon{horizon_steps}"
     if not blend:
         name += "+noblend"
     elif blend_smooth:
@@ -124,7 +133,8 @@ def set_torch_threads(n: int | None) -> None:
 
 
 def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed=0, refine_config=None,
-                 sphere_model=None, ghost_placement: str = "mirror_x", ghost_x_offset: float = 1.0):
+                 sphere_model=None, ghost_placement: str = "mirror_x", ghost_x_offset: float = 1.0,
+                 planner_kwargs: dict | None = None):
     """The planner of one configuration.
 
     Args:
@@ -137,7 +147,9 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
             certifies the arm with (default the shipped one); the evaluation passes the episodes'
             model, so that planner, observations and the sphere metric agree.
         ghost_placement, ghost_x_offset: where the episodes place the ghost (the ``library`` forecast
-            places its recordings the same way).
+            places its recordings the same way; ``auto`` detects it, as a user's planner does).
+        planner_kwargs: further :class:`~hybrid_planner.planner.Planner` settings (``deadline_s``,
+            ``horizon_steps``, ``reachable_steps``, ...); default the Planner's own.
 
     Raises:
         Unavailable: the configuration cannot run here, with the reason (e.g. no shipped checkpoint).
@@ -171,9 +183,12 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
             policy = load_policy(model)
         except FileNotFoundError:  # CheckpointNotShippedError: the name is valid, no checkpoint is shipped
             raise Unavailable("no shipped checkpoint") from None
+    kw = dict(planner_kwargs or {})
+    if not refine:  # an unrefined proposal is certified only: nothing to bound, stop or check strictly
+        kw.setdefault("deadline_s", None)
     planner = planner_mod.Planner(policy=policy, refine=refine_config if (refine and refine_config is not None)
                                   else bool(refine), forecast=forecast or "static", seed=int(seed),
                                   spheres=sphere_model,
                                   forecast_kwargs={"placement": ghost_placement, "x_offset": float(ghost_x_offset)}
-                                  if forecast == "library" else None)
+                                  if forecast == "library" else None, **kw)
     return PlannerAdapter(planner, name=model, refine=refine, forecast=forecast if refine else None)
