@@ -807,7 +807,7 @@ class Planner:
                        reachable_clearance_lb_m=reach_lb)
         timings["total_s"] = time.perf_counter() - t_start
         if out_of_time:
-            message += f" (deadline {self.deadline_s * 1e3:.0f} ms reached)"
+            message += f" (deadline {self.deadline_s * 1e3:g} ms reached)"
         return PlanResult(np.array(q, copy=True), status, bool(cert.certified), message, prop, rr, cert, timings,
                           obstacles, k, clipped, h, fname, reachable, bool(out_of_time))
 
