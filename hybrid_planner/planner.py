@@ -41,6 +41,8 @@ from .forecast import PLANNER_FORECASTS, BoundedForecast, Forecast, make_forecas
 from .limits import N_JOINTS, STEPS_PER_PHASE
 from .observation import HISTORY_SHAPE, make_history, split_history
 from .pose import validate_pose
+from .robot import HOME_Q
+from .spheres import load_sphere_model
 from .refinement.certificate import Certificate, SafetyAssumption
 from .refinement.config import RefineConfig, RefineResult
 from .refinement.scp import Refiner, get_refiner
@@ -561,6 +563,7 @@ class Planner:
             self.static_obstacles = so.copy()
         self.refiner: Refiner = get_refiner(cfg, robot, spheres)
         self._arc = None
+        self._ghost_seed = None  # the other arm's last joint estimate: a seed for the next fit
         if forecast == "auto":  # build the library now (about 1 s), so that no plan() call pays for it
             self._library_forecast()
 
@@ -658,20 +661,26 @@ class Planner:
         return SafetyAssumption(name, _describe(f, name), t, STEPS_PER_PHASE - 1 if until is None else until,
                                 self.hold_steps if until is None else 0, cfg.margin_m, cfg.path_margin_m)
 
-    def _reachable(self, obs: Observation, q: np.ndarray) -> tuple[bool | None, float]:
-        """The strict flag for plan ``q (34, 7)``: clear of everything the other arm can reach within its
-        datasheet limits over the next ``reachable_steps`` steps (None where it cannot be computed)."""
-        from .reachability import JOINT_FIT_TOLERANCE_M, joints_from_spheres, reachable_check, reachable_covers
+    def _reachable_covers(self, obs: Observation) -> np.ndarray | None:
+        """(k, N, 4) covers of everything the other arm can reach within its datasheet limits over the
+        next ``reachable_steps`` steps (:func:`~hybrid_planner.reachability.reachable_covers`), or None
+        where they cannot be computed (no recognised placement, or spheres no configuration explains)."""
+        from .reachability import JOINT_FIT_TOLERANCE_M, joints_from_spheres, reachable_covers
 
         k = min(self.reachable_steps, STEPS_PER_PHASE - 1 - obs.t)
         if k < 1 or obs.ghost_spheres.shape[1] != N_SPHERES:
-            return None, float("nan")
+            return None
         M = self._placement(obs.ghost_spheres[-1])
         if M is None:
-            return None, float("nan")
-        q_now, res = joints_from_spheres(obs.ghost_spheres[-1], M)
+            return None
+        # the previous call's estimate only seeds the fit (the fit is verified by its residual)
+        seeds = None if self._ghost_seed is None else np.vstack([self._ghost_seed, HOME_Q])
+        q_now, res = joints_from_spheres(obs.ghost_spheres[-1], M, seeds=seeds)
+        if res > JOINT_FIT_TOLERANCE_M and seeds is not None:
+            q_now, res = joints_from_spheres(obs.ghost_spheres[-1], M)
         if res > JOINT_FIT_TOLERANCE_M:
-            return None, float("nan")
+            return None
+        self._ghost_seed = q_now
         prev = obs.ghost_spheres[-2] if obs.t >= 1 else (obs.ghost_before[-1] if obs.ghost_before is not None
                                                          and obs.ghost_before.shape[0] else None)
         q_before = None
@@ -682,14 +691,12 @@ class Planner:
         if self._arc is None:
             from .refinement.geometry import arc_length_coefficients
 
-            self._arc = arc_length_coefficients(self.refiner.robot, self.refiner.spheres)
-        covers = reachable_covers(q_now, q_before, k, M, arc=self._arc if self.refiner.spheres.n_spheres == N_SPHERES
-                                  else None)
+            self._arc = arc_length_coefficients(self.refiner.robot, load_sphere_model("panda"))
+        covers = reachable_covers(q_now, q_before, k, M, arc=self._arc)
         if self.static_obstacles is not None and self.static_obstacles.shape[0]:
             covers = np.concatenate([covers, np.broadcast_to(self.static_obstacles, (k,) + self.static_obstacles.shape)],
                                     axis=1)
-        safe, lb = reachable_check(self.refiner.geometry, q, obs.t + 1, covers)
-        return safe, lb
+        return covers
 
     def _stop(self, obs: Observation, hist: np.ndarray, executed: np.ndarray, obst_x: np.ndarray, deadline):
         """A verified stopping trajectory (refined braking; certified against the target, honestly)."""
@@ -719,6 +726,11 @@ class Planner:
         obstacles, f, fname = self._obstacles(obs)
         timings["forecast_s"] = time.perf_counter() - t0
         assumption = self._assumption(f, fname, obs.t)
+        covers = None
+        if self.reachable_steps and obs.t < STEPS_PER_PHASE - 1:
+            t0 = time.perf_counter()
+            covers = self._reachable_covers(obs)
+            timings["reachable_s"] = time.perf_counter() - t0
         lim = self.refiner.robot.limits
         n_fixed = obs.t + 1
         hist = self._history(obs)
@@ -798,10 +810,12 @@ class Planner:
                         + "; ".join(cert_s.reasons), best[6], best[7])
         q, prop, rr, cert, status, message, k, clipped = best
         reachable, reach_lb = None, float("nan")
-        if self.reachable_steps and n_fixed < STEPS_PER_PHASE:
+        if covers is not None:
+            from .reachability import reachable_check
+
             t0 = time.perf_counter()
-            reachable, reach_lb = self._reachable(obs, np.asarray(q))
-            timings["reachable_s"] = time.perf_counter() - t0
+            reachable, reach_lb = reachable_check(self.refiner.geometry, np.asarray(q), n_fixed, covers)
+            timings["reachable_s"] += time.perf_counter() - t0
         cert = replace(cert, assumption=assumption, reachable_safe=reachable,
                        reachable_steps=0 if reachable is None else min(self.reachable_steps, STEPS_PER_PHASE - n_fixed),
                        reachable_clearance_lb_m=reach_lb)

@@ -271,3 +271,95 @@ def test_observations_are_snapped_onto_a_limit_only_within_the_tolerance():
         q[2, 3] = D.q_min[3] - 1e-3  # really past the limit: passed on as measured
         seen, n = ex._snap(q)
     assert n == 1 and seen[1, 3] == D.q_min[3] and seen[2, 3] == q[2, 3]
+
+
+# ---------------------------------------------------------------- substeps (issue 13, item 5)
+def test_the_executor_records_the_arm_at_every_substep(episodes):
+    ep = episodes[0]
+    with Executor(EvalConfig(mesh_check=False)) as ex:
+        rec = ex.run_episode(ReferencePlanner(), ep)
+    QS = rec.q_sub
+    assert QS.shape == (3, 34, 20, 7)
+    np.testing.assert_array_equal(QS[:, :, -1], rec.q)  # the last substep is the row
+    np.testing.assert_array_equal(QS[0, 0], np.tile(rec.q[0, 0], (20, 1)))  # the start: no step
+    # on a smooth plan a substep lies between its step's two rows (to the servo's 0.1 mrad)
+    lo = np.minimum(rec.q[:, :-1], rec.q[:, 1:])[:, :, None] - 1e-4
+    hi = np.maximum(rec.q[:, :-1], rec.q[:, 1:])[:, :, None] + 1e-4
+    assert np.all((QS[:, 1:] >= lo) & (QS[:, 1:] <= hi))
+    # a replayed step in a fresh simulator gives the same substeps (PyBullet is deterministic)
+    from hybrid_planner.evaluation.sim import PandaSim
+
+    with PandaSim(EvalConfig()) as sim:
+        sim.reset(ep.q_start)
+        for s in range(1, 4):
+            sim.step(rec.phases[0].q_cmd[s])
+            np.testing.assert_allclose(sim.last_substeps, QS[0, s], atol=1e-12)
+
+
+def test_substep_check_of_executed_phases_matches_a_brute_force_check():
+    """The linear baseline on a dataset episode where it collides: the bounded mesh check finds the
+    same colliding substeps as coal at every substep, and the step-wise collisions are among them."""
+    from hybrid_planner.datasets.storage import load_dataset
+    from hybrid_planner.evaluation import episodes_from_dataset
+    from hybrid_planner.evaluation.metrics import ghost_substeps, mesh_substep_collision
+    from hybrid_planner.evaluation.planners import make_planner
+
+    ds = load_dataset("collision_avoidance")
+    ep = episodes_from_dataset(ds, indices=[1])
+    res = run_config("linear", make_planner("linear"), ep, EvalConfig(), progress=False)
+    m = res.episodes[0]
+    A = res.arrays
+    assert m["mesh"]["pick"]["collides"]  # the case this test is about
+    from hybrid_planner.mesh_distance import MeshDistanceChecker
+
+    checker = MeshDistanceChecker(load_panda(), placement="mirror_x", x_offset=1.0, check_limits=False)
+    QS, Q, G = A["q_sub"].astype(float)[0], A["q"][0], ep[0].ghost_q
+    for ph, key in enumerate(("pick", "place", "retract")):
+        gs = ghost_substeps(G[ph], G[ph - 1, -1] if ph else G[0, 0], 20)
+        # the run keeps q_sub as float32: recompute both checks from the stored joints
+        args = (checker, QS[ph], gs, Q[ph - 1, -1] if ph else Q[0, 0], G[ph - 1, -1] if ph else G[0, 0])
+        fast = mesh_substep_collision(*args, start_step=ph > 0)
+        brute = mesh_substep_collision(*args, start_step=ph > 0, exhaustive=True)
+        assert (fast.collides, fast.first_step, fast.colliding_substeps) == \
+               (brute.collides, brute.first_step, brute.colliding_substeps)
+        sub = m["mesh_substep"][key]
+        assert sub["collides"] == brute.collides and sub["colliding_substeps"] == brute.colliding_substeps
+        # every colliding step is a colliding substep (the rows are substeps too)
+        assert m["mesh"][key]["colliding_steps"] <= sub["colliding_steps"]
+        assert m["sphere"][key]["colliding_steps"] <= m["sphere_substep"][key]["colliding_steps"]
+        assert A["mesh_sub_collides"][0, ph] == brute.collides
+    s = res.summary
+    assert s["collisions_mesh_substep"] >= s["collisions_mesh"] >= 1
+    assert s["success_rate_substep"] <= s["success_rate"]
+    assert s["substep_checks"]["mesh_exact"] < s["substep_checks"]["points"]
+
+
+def test_old_run_files_load_with_the_new_columns_none(episodes, tmp_path):
+    from hybrid_planner.evaluation.cli import format_row
+
+    res = run_config("expert", ReferencePlanner(), episodes[:1], EvalConfig(), out_dir=tmp_path, progress=False)
+    s = res.summary
+    assert s["collisions_sphere_substep"] == 0 and s["collisions_mesh_substep"] == 0
+    assert s["collision_free"]["substep"] == {"spheres": 1.0, "meshes": 1.0, "both": 1.0}
+    assert res.arrays["q_sub"].shape == (1, 3, 34, 20, 7) and res.arrays["mesh_sub_min_dist"].shape == (1, 3, 34)
+    assert "substeps: 100.0 % spheres" in format_row(s)
+    # make it look like a run file written before the substep check
+    js = tmp_path / "expert.json"
+    meta = json.loads(js.read_text())
+    for k in list(meta["summary"]):
+        if "substep" in k or k in ("collision_free", "plan_calls_fallback_stop", "episodes_with_fallback_stop"):
+            del meta["summary"][k]
+    for e in meta["episodes"]:
+        for k in ("sphere_substep", "mesh_substep", "success_substep", "success_mesh_substep", "substep_seconds"):
+            del e[k]
+    del meta["config"]["substep_check"]
+    js.write_text(json.dumps(meta))
+    with np.load(tmp_path / "expert.npz") as z:
+        kept = {k: z[k] for k in z.files if "_sub" not in k}
+    np.savez_compressed(tmp_path / "expert.npz", **kept)
+    old = load_run(js)
+    assert old.summary["collisions_mesh_substep"] is None and old.summary["success_rate_substep"] is None
+    assert old.summary["collision_free"]["per_step"]["meshes"] == 1.0
+    assert old.summary["plan_calls_fallback_stop"] == 0
+    assert old.episodes[0]["mesh_substep"] is None and "q_sub" not in old.arrays
+    assert "substeps: - spheres" in format_row(old.summary)

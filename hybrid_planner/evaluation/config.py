@@ -73,6 +73,9 @@ class EvalConfig:
         realtime: in the GUI, sleep so that one step takes ``dt`` of wall time.
         collision_margin: m; a phase collides when a signed distance (spheres, or meshes) is below it.
         mesh_check: also run the exact-mesh collision check (coal).
+        substep_check: also count collisions at every physics substep (the arm's measured joints,
+            the ghost interpolated linearly in joint space between its rows), spheres and — with
+            ``mesh_check`` — meshes (``docs/evaluation.md`` → Protocol).
         mesh_geometry: ``"convex"`` (signed distances on the links' convex hulls) or ``"mesh"``.
         steps_per_phase: 34.
         oracle_after_steps: rows of the next phase's ghost appended to ``ghost_future`` (what the
@@ -105,6 +108,7 @@ class EvalConfig:
     realtime: bool = False
     collision_margin: float = 0.0
     mesh_check: bool = True
+    substep_check: bool = True
     mesh_geometry: str = "convex"
     steps_per_phase: int = STEPS_PER_PHASE
     oracle_after_steps: int = 8
@@ -150,7 +154,7 @@ class EvalConfig:
                 or not 0 <= self.oracle_after_steps <= STEPS_PER_PHASE):
             raise OutOfRangeError("oracle_after_steps", f"expected an integer in [0, {STEPS_PER_PHASE}], "
                                                         f"got {self.oracle_after_steps!r}")
-        for name in ("gui", "realtime", "mesh_check", "blend_smooth", "soft_limits"):
+        for name in ("gui", "realtime", "mesh_check", "substep_check", "blend_smooth", "soft_limits"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OutOfRangeError(name, f"expected True or False, got {getattr(self, name)!r}")
         check_range("collision_margin", self.collision_margin, -0.1, 0.5)

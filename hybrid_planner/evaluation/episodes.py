@@ -9,6 +9,11 @@ expert's ground-truth joints when known. Two sources:
   episode's ghost episode and time offset, placed by ``EvalConfig.ghost_placement``.
 * :func:`synthetic_episodes` — built on the fly from the scenes, IK and the expert optimiser,
   for tests and for machines without the dataset files.
+
+**Episode sets** (:func:`load_episode_set`, ``docs/evaluation.md`` → Protocol): ``"validation"``
+and ``"test"`` split the dataset's 101 eval episodes by a fixed rule (:func:`validation_test_split`);
+``"eval"`` is all of them; ``"fresh"`` and ``"fresh_rotate180"`` are synthetic episodes from unseen
+seeds (:data:`FRESH_SETS`) with freshly generated ghost recordings, cached on disk.
 """
 
 from __future__ import annotations
@@ -18,11 +23,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validate import as_array, check_choice, check_positive_int, rng_from
-from ..errors import InputError, OutOfRangeError, ShapeError
+from ..errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
 from ..limits import N_JOINTS, STEPS_PER_PHASE
 
 __all__ = ["PHASES", "EvalEpisode", "episodes_from_dataset", "synthetic_episodes", "place_ghost",
-           "load_eval_episodes"]
+           "load_eval_episodes", "EPISODE_SETS", "FRESH_SETS", "FreshSet", "SPLIT_RULE", "validation_test_split",
+           "load_episode_set", "fresh_episodes", "episode_cache_dir", "fresh_code_version", "UnknownEpisodeSetError"]
 
 #: Phase names in order.
 PHASES = ("pick", "place", "retract")
@@ -246,3 +252,248 @@ def load_eval_episodes(n: int | None = None, *, seed=0, config=None, prefer: str
             return eps, f"dataset {ds.path} (eval split, {len(ds.split('eval'))} episodes; {len(eps)} used)"
     eps = synthetic_episodes(n or 2, seed, config=config)
     return eps, f"synthetic ({len(eps)} episodes from scenes + IK + expert, seed {seed})"
+
+
+# ============================================================================ episode sets (the protocol)
+#: Names accepted by :func:`load_episode_set`.
+EPISODE_SETS = ("validation", "test", "eval", "fresh", "fresh_rotate180")
+
+#: The validation/test rule's key: eval episode ``e`` goes by ``sha256(f"{SPLIT_RULE}:{e}")``.
+SPLIT_RULE = "hybrid_planner/eval-split/v1"
+
+
+class UnknownEpisodeSetError(UnknownNameError):
+    """An episode set name that :func:`load_episode_set` does not know."""
+
+
+@dataclass(frozen=True)
+class FreshSet:
+    """A set of fresh synthetic episodes: its seed (episode ``i`` is built from
+    ``numpy.random.default_rng([seed, i])``), ghost placement and default size."""
+
+    seed: int
+    placement: str
+    n: int = 50
+
+
+#: The fresh sets. Their seeds are used nowhere else (tests use 0..12 and 1234, the CLI's default is 0).
+FRESH_SETS: dict = {
+    "fresh": FreshSet(seed=1_300_001, placement="mirror_x"),
+    "fresh_rotate180": FreshSet(seed=1_300_002, placement="rotate_180"),
+}
+
+
+def validation_test_split(episode_ids) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of the validation and the test half of the eval split.
+
+    The rule: sort the eval episodes by ``sha256(f"{SPLIT_RULE}:{episode_id}")`` (hex digest); the
+    first ``floor(E / 2)`` are validation, the rest test (101 -> 50 validation, 51 test). It depends
+    on the episode ids only (no random generator, so no numpy version can change it).
+
+    Args:
+        episode_ids: (E,) the eval split's dataset episode ids, in split order.
+
+    Returns:
+        ``(validation (E // 2,), test (E - E // 2,))`` positions into ``episode_ids``, each ascending.
+    """
+    import hashlib
+
+    ids = np.asarray(episode_ids)
+    if ids.ndim != 1 or ids.size < 2 or not np.issubdtype(ids.dtype, np.integer):
+        raise ShapeError("episode_ids", f"expected (E >= 2,) integer episode ids, got shape {ids.shape} {ids.dtype}")
+    if len(np.unique(ids)) != len(ids):
+        raise InputError("episode_ids", "must be distinct")
+    keys = [hashlib.sha256(f"{SPLIT_RULE}:{int(e)}".encode()).hexdigest() for e in ids]
+    order = sorted(range(len(ids)), key=lambda i: keys[i])
+    h = len(ids) // 2
+    return np.sort(np.array(order[:h], dtype=int)), np.sort(np.array(order[h:], dtype=int))
+
+
+def episode_cache_dir(cache_dir=None):
+    """Where generated episode sets are kept: ``cache_dir``, else ``$HYBRID_PLANNER_CACHE/episode_sets``,
+    else ``~/.cache/hybrid_planner/episode_sets``."""
+    import os
+    from pathlib import Path
+
+    if cache_dir is not None:
+        return Path(cache_dir)
+    root = os.environ.get("HYBRID_PLANNER_CACHE")
+    return (Path(root) if root else Path.home() / ".cache" / "hybrid_planner") / "episode_sets"
+
+
+#: The sources that decide what :func:`synthetic_episodes` builds (relative to the package).
+_GENERATION_SOURCES = ("expert", "solvers", "scenes.py", "ik.py", "robot.py", "spheres.py", "collision.py",
+                       "mesh_distance.py", "limits.py", "smoothness.py", "pose.py", "_validate.py",
+                       "data/panda_spheres.json")
+
+
+def fresh_code_version() -> str:
+    """Short hash of the code that generates fresh episodes: the package's generation sources
+    (expert, solvers, scenes, IK, robot, spheres, ...), the source of :func:`synthetic_episodes` and
+    :func:`place_ghost`, and the versions of numpy, pinocchio and the solvers. A cached set made by
+    other code is not reused."""
+    import hashlib
+    import inspect
+    from importlib import metadata
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for rel in _GENERATION_SOURCES:
+        p = root / rel
+        files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
+        for f in files:
+            if f.is_file():
+                h.update(f.relative_to(root).as_posix().encode())
+                h.update(f.read_bytes())
+    for fn in (synthetic_episodes, place_ghost):
+        h.update(inspect.getsource(fn).encode())
+    for dist in ("numpy", "pin", "piqp", "osqp", "casadi"):
+        try:
+            h.update(f"{dist}={metadata.version(dist)}".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{dist}=none".encode())
+    return h.hexdigest()[:12]
+
+
+_EPISODE_ARRAYS = ("q_start", "targets", "ghost_q", "ghost_spheres", "reference_q", "pick_area", "place_area")
+
+
+def _save_episodes(path, episodes: list, meta: dict) -> None:
+    import json
+
+    from .._atomic import atomic_open
+
+    arrays = {k: np.stack([getattr(ep, k) for ep in episodes]) for k in _EPISODE_ARRAYS}
+    arrays["episode_id"] = np.array([ep.episode_id for ep in episodes], dtype=np.int64)
+    arrays["ghost_offset"] = np.array([ep.ghost_offset for ep in episodes], dtype=np.int64)
+    arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
+    with atomic_open(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+
+
+def _load_episodes(path, meta: dict) -> list | None:
+    """The cached episodes, or None when the file is unreadable or was made for other settings."""
+    import json
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if json.loads(str(z["meta"])) != meta:
+                return None
+            a = {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError):
+        return None
+    return [EvalEpisode(episode_id=int(a["episode_id"][i]), q_start=a["q_start"][i], targets=a["targets"][i],
+                        ghost_q=a["ghost_q"][i], ghost_spheres=a["ghost_spheres"][i], placement=meta["placement"],
+                        x_offset=meta["x_offset"], reference_q=a["reference_q"][i], pick_area=a["pick_area"][i],
+                        place_area=a["place_area"][i], ghost_episode=-1, ghost_offset=int(a["ghost_offset"][i]),
+                        source="synthetic")
+            for i in range(len(a["episode_id"]))]
+
+
+def _progress_line(name: str, i: int, n: int, t0: float, stream=None) -> None:
+    import sys
+    import time
+
+    stream = stream or sys.stderr
+    el = time.perf_counter() - t0
+    eta = el / max(i, 1) * (n - i)
+    bar = "#" * int(20 * i / n) + "." * (20 - int(20 * i / n))
+    stream.write(f"\r  {name}: generating [{bar}] {i}/{n}  {el:6.1f} s, ~{eta:5.0f} s left ")
+    if i == n:
+        stream.write("\n")
+    stream.flush()
+
+
+def fresh_episodes(name: str, n: int | None = None, *, config=None, cache_dir=None, use_cache: bool = True,
+                   progress: bool = False) -> list[EvalEpisode]:
+    """The fresh set ``name`` (a key of :data:`FRESH_SETS`): ``n`` (default the set's 50) synthetic
+    episodes, episode ``i`` built by :func:`synthetic_episodes` from ``default_rng([seed, i])`` with
+    the set's placement (so the first ``n`` of a larger set are the same episodes), ids ``0..n-1``.
+
+    Generated once (a few seconds per episode) and cached in :func:`episode_cache_dir` under a file
+    keyed by (set, seed, n, placement, x offset, :func:`fresh_code_version`), written atomically.
+    ``config``: an :class:`~hybrid_planner.evaluation.config.EvalConfig` whose ``ghost_placement`` must
+    be the set's (default: ``EvalConfig(ghost_placement=<the set's>)``). ``progress``: a progress line on stderr.
+    """
+    import dataclasses
+    import hashlib
+    import json
+    import time
+
+    from .config import EvalConfig
+
+    if name not in FRESH_SETS:
+        raise UnknownEpisodeSetError("name", f"unknown fresh set {name!r}; fresh sets: {', '.join(FRESH_SETS)}")
+    spec = FRESH_SETS[name]
+    n = spec.n if n is None else check_positive_int("n", n)
+    cfg = config or EvalConfig(ghost_placement=spec.placement)
+    if not isinstance(cfg, EvalConfig):
+        raise InputError("config", f"expected an EvalConfig, got {type(cfg).__name__}")
+    if cfg.ghost_placement != spec.placement:
+        raise OutOfRangeError("config.ghost_placement", f"the {name!r} set is placed by {spec.placement!r}, "
+                                                        f"the config says {cfg.ghost_placement!r}")
+    meta = {"set": name, "seed": spec.seed, "n": n, "placement": spec.placement, "x_offset": float(cfg.ghost_x_offset),
+            "code": fresh_code_version()}
+    key = hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()[:12]
+    path = episode_cache_dir(cache_dir) / f"{name}_seed{spec.seed}_n{n}_{key}.npz"
+    if use_cache and path.is_file():
+        eps = _load_episodes(path, meta)
+        if eps is not None:
+            return eps
+    out, t0 = [], time.perf_counter()
+    for i in range(n):
+        ep = synthetic_episodes(1, np.random.default_rng([spec.seed, i]), config=cfg)[0]
+        out.append(dataclasses.replace(ep, episode_id=i))
+        if progress:
+            _progress_line(name, i + 1, n, t0)
+    if use_cache:
+        _save_episodes(path, out, meta)
+    return out
+
+
+def load_episode_set(name: str, n: int | None = None, config=None, *, cache_dir=None, dataset=None,
+                     progress: bool = False) -> tuple[list[EvalEpisode], str]:
+    """The episodes of a named set and a description of where they came from.
+
+    Args:
+        name: one of :data:`EPISODE_SETS` — ``"validation"`` (50 of the dataset's eval split: tune
+            here), ``"test"`` (the other 51: report only), ``"eval"`` (all 101), ``"fresh"`` (50
+            synthetic episodes from an unseen seed, ``mirror_x``), ``"fresh_rotate180"`` (50,
+            ``rotate_180``); see ``docs/evaluation.md`` → Protocol.
+        n: the first ``n`` of the set (default all; fresh sets: that many are generated).
+        config: :class:`~hybrid_planner.evaluation.config.EvalConfig` (the ghost placement; a fresh set
+            needs its own placement, which is the default there).
+        cache_dir: for the fresh sets (:func:`episode_cache_dir`).
+        dataset: a loaded collision-avoidance dataset (default ``load_dataset("collision_avoidance")``).
+        progress: a progress line while a fresh set is generated.
+
+    Returns:
+        ``(episodes, description)``.
+    """
+    if not isinstance(name, str) or name not in EPISODE_SETS:
+        raise UnknownEpisodeSetError("name", f"unknown episode set {name!r}; valid names: {', '.join(EPISODE_SETS)}")
+    if n is not None:
+        n = check_positive_int("n", n)
+    if name in FRESH_SETS:
+        spec = FRESH_SETS[name]
+        eps = fresh_episodes(name, n, config=config, cache_dir=cache_dir, progress=progress)
+        return eps, (f"fresh set {name!r} ({len(eps)} synthetic episodes from scenes + IK + expert with fresh ghost "
+                     f"recordings, seed {spec.seed}, placement {spec.placement})")
+    if dataset is None:
+        from ..datasets.storage import load_dataset
+
+        dataset = load_dataset("collision_avoidance")
+    ids = np.asarray(dataset.split("eval"))
+    if name == "eval":
+        pos = np.arange(len(ids))
+    else:
+        val, test = validation_test_split(ids)
+        pos = val if name == "validation" else test
+    if n is not None:
+        if n > len(pos):
+            raise OutOfRangeError("n", f"the {name!r} set has {len(pos)} episodes, asked for {n}")
+        pos = pos[:n]
+    eps = episodes_from_dataset(dataset, indices=pos, config=config)
+    rule = "" if name == "eval" else f", {name} half by {SPLIT_RULE!r}"
+    return eps, f"dataset {dataset.path} (eval split{rule}: {len(pos)} of {len(ids)} episodes)"

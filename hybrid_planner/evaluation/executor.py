@@ -14,6 +14,10 @@ configuration but not the ghost's row): the ghost moves to the next phase's row 
 held at its last command for one simulated step (the terminal hold; ``Planner(hold_steps=1)`` keeps
 the last configuration clear of the ghost during it). The next phase's row 0 is measured after it.
 
+**Substeps.** Besides the measured joints at the end of each step, every phase records the arm's
+measured joints after each of the ``substeps`` physics steps (``PhaseRecord.q_sub``), for the
+substep collision check (:mod:`hybrid_planner.evaluation.metrics`).
+
 **Blending** (thesis 4.2.2). After a replan the first ``len(blend_weights)`` commands mix the new
 plan with the old one at the same step: ``cmd_s = w_k new_s + (1 - w_k) old_s`` with
 ``w = (1/3, 2/3)`` — 1/3 new + 2/3 old on the first step, 2/3 new + 1/3 old on the second. The
@@ -145,12 +149,17 @@ class PhaseRecord:
         q_cmd: (34, 7) rad, the command sent for each step (row 0: the hold command between phases;
             the start configuration in the first phase, not commanded).
         plans: the planner calls, in order.
+        q_sub: (34, S, 7) rad, the measured joints after each of the ``S = substeps`` physics steps
+            of the step that ended at each row (``q_sub[r, -1] == q[r]``); row 0 of a later phase holds
+            the handover step's substeps, row 0 of the first phase (no step: the start) ``q[0]``
+            repeated. None for records made without it.
     """
 
     q: np.ndarray
     qd: np.ndarray
     q_cmd: np.ndarray
     plans: list = field(default_factory=list)
+    q_sub: np.ndarray | None = None
 
 
 @dataclass(eq=False)
@@ -165,6 +174,13 @@ class EpisodeRecord:
     def q(self) -> np.ndarray:
         """(3, 34, 7) rad, measured joints per phase."""
         return np.stack([p.q for p in self.phases])
+
+    @property
+    def q_sub(self) -> np.ndarray | None:
+        """(3, 34, S, 7) rad, measured joints at every physics substep (see :class:`PhaseRecord`), or None."""
+        if any(p.q_sub is None for p in self.phases):
+            return None
+        return np.stack([p.q_sub for p in self.phases])
 
 
 def blend_command(new: np.ndarray, old: np.ndarray | None, k: int, weights) -> np.ndarray:
@@ -249,6 +265,7 @@ class Executor:
             q = np.empty((T, N_JOINTS))
             qd = np.zeros((T, N_JOINTS))
             q_cmd = np.empty((T, N_JOINTS))
+            q_sub = np.empty((T, cfg.substeps, N_JOINTS))
             ghost = episode.ghost_spheres[ph]
             after = (episode.ghost_spheres[ph + 1][:cfg.oracle_after_steps] if ph < 2
                      else np.repeat(ghost[-1:], cfg.oracle_after_steps, axis=0))
@@ -264,8 +281,10 @@ class Executor:
                 hold = phases[-1].q_cmd[T - 1]
                 q_now = sim.step(hold)
                 q[0], qd[0], q_cmd[0] = q_now, sim.joint_velocities(), hold
+                q_sub[0] = sim.last_substeps
             else:
                 q[0], qd[0], q_cmd[0] = q_now, sim.joint_velocities(), q_now
+                q_sub[0] = q_now  # the start: no step, the arm stands there
             ee = np.empty((T, 7))
             panda = np.empty((T,) + ghost.shape[1:])
             ee[0] = self.robot.ee_pose(q[0], check_limits=False)
@@ -293,13 +312,14 @@ class Executor:
                     sim.set_ghost(ghost[s], episode.ghost_q[ph, s])
                     q_cmd[s] = cmd
                     q[s] = sim.step(cmd)
+                    q_sub[s] = sim.last_substeps
                     qd[s] = sim.joint_velocities()
                     ee[s] = self.robot.ee_pose(q[s], check_limits=False)
                     panda[s] = sphere_positions(self.robot, sm, q[s], check_limits=False)
                 old = call.q
                 t += n_exec
             q_now = q[T - 1]
-            phases.append(PhaseRecord(q=q, qd=qd, q_cmd=q_cmd, plans=plans))
+            phases.append(PhaseRecord(q=q, qd=qd, q_cmd=q_cmd, plans=plans, q_sub=q_sub))
             if progress is not None:
                 progress(ph)
         return EpisodeRecord(episode=episode, phases=phases, wall_s=time.perf_counter() - t_start)

@@ -21,7 +21,7 @@ from ..errors import InputError, ShapeError
 from ..limits import N_JOINTS
 from .config import EvalConfig
 from .episodes import EvalEpisode
-from .metrics import EpisodeMetrics, episode_metrics, summarize
+from .metrics import EpisodeMetrics, episode_metrics, link_reach, summarize, upgrade_summary
 
 __all__ = ["RUN_FORMAT", "RunResult", "run_config", "save_run", "load_run", "run_arrays", "safe_name",
            "episodes_fingerprint", "planner_fingerprint", "code_fingerprint"]
@@ -193,7 +193,28 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
                             else np.full((E, 3), -1, dtype=np.int64)),
         "mesh_min_dist": (np.stack([np.stack([c.min_distance for c in m.mesh]) for m in metrics]) if mesh_ok
                           else np.full((E, 3, T), np.nan)),
+        **_substep_arrays(records, metrics),
     }
+
+
+def _substep_arrays(records, metrics: list[EpisodeMetrics]) -> dict:
+    """The substep arrays of a run (absent where no episode was checked at its substeps): ``q_sub``
+    and, per check (``sphere_sub_*``, ``mesh_sub_*``), ``collides``, ``first_step``, ``first_time``,
+    ``min_dist`` and ``exact_checks``."""
+    out = {}
+    qs = [getattr(r, "q_sub", None) for r in records]
+    if all(q is not None for q in qs):
+        out["q_sub"] = np.stack(qs).astype(np.float32)
+    for key, attr in (("sphere_sub", "sphere_sub"), ("mesh_sub", "mesh_sub")):
+        if not all(getattr(m, attr) is not None for m in metrics):
+            continue
+        cs = [getattr(m, attr) for m in metrics]
+        out[f"{key}_collides"] = np.array([[c.collides for c in row] for row in cs])
+        out[f"{key}_first_step"] = np.array([[c.first_step for c in row] for row in cs], dtype=np.int64)
+        out[f"{key}_first_time"] = np.array([[c.first_time for c in row] for row in cs], dtype=np.float64)
+        out[f"{key}_min_dist"] = np.stack([np.stack([c.min_distance for c in row]) for row in cs])
+        out[f"{key}_exact_checks"] = np.array([[c.exact_checks for c in row] for row in cs], dtype=np.int64)
+    return out
 
 
 def _meta(result: RunResult, npz_name: str) -> dict:
@@ -249,6 +270,10 @@ def load_run(path, *, arrays: bool = True) -> RunResult:
     meta = json.loads(p.read_text())
     if meta.get("format") != RUN_FORMAT:
         raise InputError("path", f"{str(p)!r} is not a {RUN_FORMAT} file (format {meta.get('format')!r})")
+    meta["summary"] = upgrade_summary(meta["summary"])
+    for ep in meta["episodes"]:
+        for k in ("sphere_substep", "mesh_substep", "success_substep", "success_mesh_substep"):
+            ep.setdefault(k, None)
     data = {}
     if arrays:
         with np.load(p.parent / meta["arrays"], allow_pickle=False) as z:
@@ -320,12 +345,15 @@ def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConf
         raise InputError("episodes", f"episodes placed with {sorted(placements)} but the config says {cfg.ghost_placement!r}")
     checker = (MeshDistanceChecker(robot, placement=cfg.ghost_placement, x_offset=cfg.ghost_x_offset,
                                    geometry=cfg.mesh_geometry, check_limits=False) if cfg.mesh_check else None)
+    reach = None
+    if checker is not None and cfg.substep_check:
+        reach = (link_reach(checker.robot, checker.links_a.names), link_reach(checker.second, checker.links_b.names))
     records, metrics = [], []
     try:
         for i, ep in enumerate(episodes):
             rec = ex.run_episode(planner, ep)
             records.append(rec)
-            metrics.append(episode_metrics(rec, config=cfg, robot=robot, mesh_checker=checker))
+            metrics.append(episode_metrics(rec, config=cfg, robot=robot, mesh_checker=checker, reach=reach))
             if progress:
                 _progress(name, i + 1, len(episodes), t0)
     finally:

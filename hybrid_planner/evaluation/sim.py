@@ -10,7 +10,8 @@ Pinocchio model loads — standing at the origin with a fixed base. Its 7 arm jo
 linearly from the previous command to the new one over the substeps, as a robot's 1 kHz
 interpolator would; with ``"hold"`` the new target is set once and the servo converges to it
 (the thesis). The metrics are computed from the joint states PyBullet reports after those
-substeps, not from the plan.
+substeps, not from the plan; the arm's joints are also measured after every physics step
+(:attr:`PandaSim.last_substeps`) for the substep collision check.
 
 Why ``"linear"``: a held target jump asks the servo for a burst of speed at the start of every
 step, so under the real torque caps the arm falls behind on hard decelerations (25 mrad on a
@@ -86,6 +87,7 @@ class PandaSim:
         self._forces = list(self.config.max_forces)
         self._vmax = list(self.config.max_velocities)
         self._last_cmd: np.ndarray | None = None
+        self.last_substeps: np.ndarray | None = None  # (substeps, 7) rad, measured after each physics step
         self._ghost_display = self.config.resolved_ghost_display
         self._ghost_bodies: list[int] = []
         self._ghost_radii: np.ndarray | None = None
@@ -126,6 +128,7 @@ class PandaSim:
             p.resetJointState(self.robot_id, j, FINGER_OPENING, 0.0, physicsClientId=cid)
         self._command(q)
         self._last_cmd = q.copy()
+        self.last_substeps = None
         return self.joint_positions()
 
     def _command(self, q_target: np.ndarray) -> None:
@@ -141,7 +144,9 @@ class PandaSim:
     def step(self, q_target) -> np.ndarray:
         """Command ``q_target (7,)`` rad and run one trajectory step (``substeps`` physics steps).
 
-        Returns the measured joint positions (7,) rad afterwards.
+        Returns the measured joint positions (7,) rad afterwards. The arm's measured joints after
+        each physics step are kept in :attr:`last_substeps` ``(substeps, 7)`` rad (its last row is
+        the value returned); the substep collision metrics use them.
         """
         q = as_array("q_target", q_target, (N_JOINTS,))
         p, cid = self._p, self.client
@@ -151,17 +156,20 @@ class PandaSim:
         if not linear:
             self._command(q)
         t0 = time.perf_counter()
+        sub = np.empty((n, N_JOINTS))
         for i in range(n):
             if linear:
                 self._command(start + (q - start) * ((i + 1) / n))
             p.stepSimulation(physicsClientId=cid)
+            sub[i] = self.joint_positions()
+        self.last_substeps = sub
         self._last_cmd = q.copy()
         self.physics_steps += self.config.substeps
         if self.config.gui and self.config.realtime:
             rest = self.config.dt - (time.perf_counter() - t0)
             if rest > 0:
                 time.sleep(rest)
-        return self.joint_positions()
+        return sub[-1].copy()
 
     def joint_positions(self) -> np.ndarray:
         """(7,) rad, the arm's measured joint positions."""
