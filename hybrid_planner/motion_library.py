@@ -61,8 +61,10 @@ class MotionLibrary:
     """Recorded motions of the other robot, in the recordings' own frame, padded for delays.
 
     Attributes:
-        q: (E, L, 7) rad, recorded joints per library episode; the first and last recorded rows are
-            repeated ``pad`` times (a delayed ghost holds its first pose, a finished one its last).
+        q: (E, R, 7) rad (float32), the recorded joints per library episode, without the padding.
+        pad: rows of the first and last pose that every recording is padded with (a delayed ghost
+            holds its first pose, a finished one its last): library row ``l`` is recorded row
+            ``clip(l - pad, 0, R - 1)``; ``L = R + 2 pad``.
         descriptor: (E, L, D * 3) m, the centres of the descriptor spheres at every row, flat, in the
             recordings' frame (float32).
         descriptor_sq: (E, L) m^2, the squared norm of each row of ``descriptor``.
@@ -74,6 +76,7 @@ class MotionLibrary:
     """
 
     q: np.ndarray
+    pad: int
     descriptor: np.ndarray
     descriptor_sq: np.ndarray
     step: np.ndarray
@@ -95,8 +98,8 @@ class MotionLibrary:
         """(len(rows), N, 4) m, spheres of library episode ``e`` at ``rows`` (clamped), in the recordings' frame."""
         from .spheres import sphere_positions
 
-        r = np.clip(np.asarray(rows, dtype=int), 0, self.q.shape[1] - 1)
-        return sphere_positions(load_panda(), self.sphere_model, self.q[e, r], check_limits=False)
+        r = np.clip(np.asarray(rows, dtype=int) - self.pad, 0, self.q.shape[1] - 1)
+        return sphere_positions(load_panda(), self.sphere_model, self.q[e, r].astype(np.float64), check_limits=False)
 
 
 def _descriptor_model(sm):
@@ -117,7 +120,7 @@ def _descriptor_model(sm):
     return d_index, sub
 
 
-def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17, chunk: int = 16384) -> MotionLibrary:
+def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17, chunk: int = 4096) -> MotionLibrary:
     """A :class:`MotionLibrary` from recorded joints.
 
     Only the descriptor spheres are computed (one per link, :data:`DESCRIPTOR_LINKS`), on the
@@ -151,14 +154,14 @@ def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17
         rec[a:a + chunk] = sphere_positions(robot, sub, flat[a:a + chunk], check_limits=False)[..., :3].reshape(-1, D3)
     idx = np.clip(np.arange(R + 2 * pad) - pad, 0, R - 1)
     desc = np.ascontiguousarray(rec.reshape(E, R, D3)[:, idx])
-    qp = np.ascontiguousarray(q[:, idx])
+    del rec
     ids = np.arange(E) if episodes is None else np.asarray(episodes, dtype=int)
     if ids.shape != (E,):
         raise ShapeError("episodes", f"expected ({E},) ids, got {ids.shape}")
     step = np.zeros_like(desc)
-    step[:, 1:] = desc[:, 1:] - desc[:, :-1]
-    return MotionLibrary(qp, desc, np.einsum("eld,eld->el", desc, desc), step, np.einsum("eld,eld->el", step, step),
-                         d_index, ids, sm)
+    np.subtract(desc[:, 1:], desc[:, :-1], out=step[:, 1:])
+    return MotionLibrary(q.astype(np.float32), int(pad), desc, np.einsum("eld,eld->el", desc, desc), step,
+                         np.einsum("eld,eld->el", step, step), d_index, ids, sm)
 
 
 def default_library(hold_out_split: str = "eval") -> MotionLibrary:
@@ -178,12 +181,12 @@ def _default_library(hold_out_split: str) -> MotionLibrary:
 
     ca = load_dataset("collision_avoidance")
     ghost = ca.ghost_source
-    q = ghost.arrays["q"].astype(np.float64).reshape(ghost.episodes, -1, N_JOINTS)
+    q = ghost.arrays["q"].reshape(ghost.episodes, -1, N_JOINTS)
     held = set()
     if hold_out_split != "none":
         held = {int(ca.arrays["ghost_episode"][e]) for e in np.asarray(ca.split(hold_out_split))}
     keep = np.array([e for e in range(ghost.episodes) if e not in held], dtype=int)
-    return build_library(q[keep], sphere_model=ghost.sphere_model, episodes=keep)
+    return build_library(q[keep].astype(np.float64), sphere_model=ghost.sphere_model, episodes=keep)
 
 
 #: Placements :func:`detect_placement` tries (see :func:`~hybrid_planner.mesh_distance.placement_matrix`).
