@@ -70,6 +70,10 @@ DEFAULT_DEADLINE_S = 0.08
 DEFAULT_HORIZON_STEPS = 16
 #: Of the budget, this much is kept for the stopping trajectory (s).
 STOP_RESERVE_S = 0.012
+#: The refinement always gets at least this long (s), even when sampling and forecasting already used
+#: the budget (a machine under load): returning an unrefined proposal or a stop on every call would
+#: make no progress. A call may then overrun its deadline by about this much.
+MIN_REFINE_S = 0.015
 
 
 class PolicyNotAvailableError(HybridPlannerError, RuntimeError):
@@ -325,7 +329,8 @@ class PlanResult:
             with ``Planner(forecast="auto")`` the one it chose for this observation).
         reachable_safe: the stricter flag: safe against *anything* the other arm can do within its
             datasheet limits over the next ``Planner(reachable_steps=...)`` steps (sphere model), or
-            None where it cannot be computed (the other arm's placement not recognised, or the check off).
+            None where it was not computed (the other arm's placement not recognised, the check off, or
+            no time left before the deadline).
         out_of_time: the deadline ended the search; the result is the best found by then.
     """
 
@@ -480,8 +485,9 @@ class Planner:
             may choose (keys ``"library"``, ``"bounded"``, ``"committed"``).
         deadline_s: wall-clock budget of one call (s, in (0, 10]; None: no budget, results then do not
             depend on the machine's speed). Anytime: the refinement returns the best iterate when the
-            budget ends (:data:`STOP_RESERVE_S` of it is kept back); when nothing safe was found, the
-            plan is a verified stopping trajectory (status ``"fallback_stop"``).
+            budget ends (:data:`STOP_RESERVE_S` of it is kept back, and it always gets at least
+            :data:`MIN_REFINE_S`); when nothing safe was found, the plan is a verified stopping trajectory
+            (status ``"fallback_stop"``).
         reachable_steps: steps (0..8) over which ``PlanResult.reachable_safe`` is checked (0: off).
         horizon_steps: receding horizon (1..33, or None for the whole phase): clearance against the
             forecast is enforced and certified from the current step ``t`` to step ``t + horizon_steps``
@@ -726,11 +732,6 @@ class Planner:
         obstacles, f, fname = self._obstacles(obs)
         timings["forecast_s"] = time.perf_counter() - t0
         assumption = self._assumption(f, fname, obs.t)
-        covers = None
-        if self.reachable_steps and obs.t < STEPS_PER_PHASE - 1:
-            t0 = time.perf_counter()
-            covers = self._reachable_covers(obs)
-            timings["reachable_s"] = time.perf_counter() - t0
         lim = self.refiner.robot.limits
         n_fixed = obs.t + 1
         hist = self._history(obs)
@@ -742,6 +743,8 @@ class Planner:
         until = None if until is None else h + until
         best = None
         out_of_time = False
+        if soft is not None:
+            soft = max(soft, time.perf_counter() + MIN_REFINE_S)
         for k, p in enumerate(props):
             if k and soft is not None and time.perf_counter() >= soft:
                 out_of_time = True
@@ -810,12 +813,15 @@ class Planner:
                         + "; ".join(cert_s.reasons), best[6], best[7])
         q, prop, rr, cert, status, message, k, clipped = best
         reachable, reach_lb = None, float("nan")
-        if covers is not None:
+        if self.reachable_steps and n_fixed < STEPS_PER_PHASE and (hard is None or time.perf_counter() < hard):
+            # a report on the returned plan: computed when the deadline leaves time for it (else None)
             from .reachability import reachable_check
 
             t0 = time.perf_counter()
-            reachable, reach_lb = reachable_check(self.refiner.geometry, np.asarray(q), n_fixed, covers)
-            timings["reachable_s"] += time.perf_counter() - t0
+            covers = self._reachable_covers(obs)
+            if covers is not None:
+                reachable, reach_lb = reachable_check(self.refiner.geometry, np.asarray(q), n_fixed, covers)
+            timings["reachable_s"] = time.perf_counter() - t0
         cert = replace(cert, assumption=assumption, reachable_safe=reachable,
                        reachable_steps=0 if reachable is None else min(self.reachable_steps, STEPS_PER_PHASE - n_fixed),
                        reachable_clearance_lb_m=reach_lb)

@@ -1,0 +1,255 @@
+"""The default ``plan(obs)`` in closed loop, on the test split and the fresh sets — the headline numbers.
+
+Runs, in PyBullet through :mod:`hybrid_planner.evaluation` (replan every 8 steps, 20 physics
+substeps per step), on the episode sets of the protocol (``docs/evaluation.md`` → Protocol):
+``test`` (51 eval episodes no setting was tuned on), ``fresh`` (50 episodes from unseen seeds with
+freshly generated ghost recordings, ``mirror_x``) and ``fresh_rotate180`` (the same, ``rotate_180``):
+
+* ``default`` — what ``plan(obs)`` does: the shipped joint transformer, QP refinement, the ``auto``
+  forecast, the 80 ms deadline with the verified stop, the 16-step receding horizon;
+* ``static-before`` — ``plan(obs)`` before this change: the ``static`` forecast, no deadline, whole
+  phase;
+* ``library-before`` — the safe but slow configuration before: ``library``, no deadline, whole phase;
+* ``oracle-check`` — the default with the true future as its forecast: every plan it calls certified
+  is checked against the other arm's true motion (the claim "safe if the forecast is right" with a
+  right forecast), independently of the certificate.
+
+Reported per configuration and set: collision-free episodes under the sphere and the exact-mesh
+check, at the steps and at the substeps; the mean final position error over the phases whose
+target is free at the end (no configuration within the target tolerance clears the true ghost at
+the last step by the margin: :func:`~hybrid_planner.refinement.certificate.target_clearance_bound`);
+plan-call latency (median, p99, max; t = 0 calls and replans) with the stage split; statuses and
+``fallback_stop`` counts. Beside the times, the calibration workload's (``bench_plan.calibration_ms``).
+
+    python benchmarks/bench_closed_loop.py                        # everything (about 30 min on 2 cores)
+    python benchmarks/bench_closed_loop.py --sets test --configs default --n 5
+    python benchmarks/bench_closed_loop.py --markdown docs/results.md   # also rewrite the page's headline section
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_plan import calibration_ms  # noqa: E402  (the same calibration workload as bench_plan)
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SETS = ("test", "fresh", "fresh_rotate180")
+BEFORE = {"deadline_s": None, "horizon_steps": None, "reachable_steps": 0}
+CONFIGS = {
+    "default": dict(forecast="auto", kwargs={}),
+    "static-before": dict(forecast="static", kwargs=BEFORE),
+    "library-before": dict(forecast="library", kwargs=BEFORE),
+    "oracle-check": dict(forecast="oracle", kwargs={}),
+}
+BEGIN, END = "<!-- bench_closed_loop:begin -->", "<!-- bench_closed_loop:end -->"
+
+
+def free_targets(episodes, margin_m: float) -> np.ndarray:
+    """(E, 3) bool: the phase's target is not provably occupied by the true ghost at its last step."""
+    from hybrid_planner.refine import RefineConfig, get_refiner
+    from hybrid_planner.refinement.certificate import target_clearance_bound
+
+    r = get_refiner(RefineConfig(margin_m=margin_m))
+    out = np.zeros((len(episodes), 3), dtype=bool)
+    for e, ep in enumerate(episodes):
+        for ph in range(3):
+            out[e, ph] = target_clearance_bound(r.geometry, ep.targets[ph], ep.ghost_spheres[ph][-1], r.config) >= margin_m
+    return out
+
+
+def certified_violations(run, episodes, horizon: int | None, path_margin_m: float) -> dict:
+    """Plans the run called certified that come closer than ``path_margin_m`` to the ghost's *true*
+    spheres over the steps their certificate covers (at the steps and 8 samples between them)."""
+    from hybrid_planner.robot import load_panda
+    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+
+    robot, sm = load_panda(), load_sphere_model("panda")
+    A = run.arrays
+    steps = A["plan_steps"]
+    n_cert = n_bad = 0
+    worst = np.inf
+    for e, ep in enumerate(episodes):
+        for ph in range(3):
+            truth = ep.ghost_spheres[ph]
+            for k, t in enumerate(steps):
+                if not bool(A["plan_certified"][e, ph, k]):
+                    continue
+                n_cert += 1
+                q = A["plans"][e, ph, k].astype(np.float64)
+                end = 33 if horizon is None or t + horizon >= 33 else t + horizon
+                a = np.repeat(np.arange(t, end), 9)
+                w = np.tile(np.arange(9) / 9.0, end - t)[:, None]
+                qs = np.vstack([(1 - w) * q[a] + w * q[a + 1], q[end:end + 1]])
+                gs = np.concatenate([(1 - w[..., None]) * truth[a] + w[..., None] * truth[a + 1], truth[end:end + 1]])
+                own = sphere_positions(robot, sm, qs, check_limits=False)
+                d = (np.linalg.norm(own[:, :, None, :3] - gs[:, None, :, :3], axis=-1) - own[:, :, None, 3]
+                     - gs[:, None, :, 3]).min()
+                worst = min(worst, float(d))
+                n_bad += int(d < path_margin_m - 1e-6)
+    return {"certified_plans": n_cert, "violations": n_bad, "min_true_clearance_m": worst}
+
+
+def latency(run) -> dict:
+    A = run.arrays
+    ms = A["plan_ms"]
+    steps = A["plan_steps"]
+    ok = np.isfinite(ms)
+    t0 = ok & (steps[None, None, :] == 0)
+
+    def st(x):
+        x = x[np.isfinite(x)]
+        return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(x.max()), "calls": int(x.size)}
+
+    return {"all": st(ms[ok]), "t0": st(ms[t0]), "replans": st(ms[ok & ~t0]),
+            "stages": run.summary.get("plan_ms_parts", {})}
+
+
+def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool) -> dict:
+    from hybrid_planner.evaluation.config import EvalConfig
+    from hybrid_planner.evaluation.episodes import FRESH_SETS, load_episode_set
+    from hybrid_planner.evaluation.planners import config_name as label, make_planner, set_torch_threads
+    from hybrid_planner.evaluation.run import run_config
+    from hybrid_planner.planner import DEFAULT_HORIZON_STEPS
+    from hybrid_planner.refine import RefineConfig
+
+    set_torch_threads(1)
+    c = CONFIGS[config_name]
+    placement = FRESH_SETS[set_name].placement if set_name in FRESH_SETS else "mirror_x"
+    cfg = EvalConfig(ghost_placement=placement)
+    eps, desc = load_episode_set(set_name, n, cfg, progress=True)
+    planner = make_planner("joint-transformer", refine=True, forecast=c["forecast"], planner_kwargs=c["kwargs"],
+                           sphere_model=eps[0].sphere_model, ghost_placement=placement)
+    name = f"{config_name}:" + label("joint-transformer", True, c["forecast"],
+                                     deadline_s=c["kwargs"].get("deadline_s", "default"),
+                                     horizon_steps=c["kwargs"].get("horizon_steps", "default"))
+    cal0 = calibration_ms()
+    run = run_config(name, planner, eps, cfg, out_dir=out_dir / set_name, resume=resume, progress=True, source=desc)
+    s = run.summary
+    free = free_targets(eps, RefineConfig().margin_m)
+    pos = np.asarray(run.arrays["pos_err_m"])
+    row = {
+        "config": config_name, "set": set_name, "label": name, "episodes": len(eps), "source": desc,
+        "collision_free": s["collision_free"],
+        "collisions": {"spheres_per_step": s["collisions_sphere"], "meshes_per_step": s["collisions_mesh"],
+                       "spheres_substep": s["collisions_sphere_substep"], "meshes_substep": s["collisions_mesh_substep"]},
+        "final_error_mm": {"mean_free_targets": float(1e3 * pos[free].mean()) if free.any() else None,
+                           "median_free_targets": float(1e3 * np.median(pos[free])) if free.any() else None,
+                           "mean_all": float(1e3 * pos.mean()), "phases_free": int(free.sum()), "phases": int(free.size)},
+        "latency_ms": latency(run), "plan_statuses": s["plan_statuses"],
+        "fallback_stop_calls": s.get("plan_calls_fallback_stop"), "certified_fraction": s["certified_fraction"],
+        "limit_violations": s["limit_violations"], "calibration_ms": [cal0, calibration_ms()],
+        "wall_s": run.wall_s,
+    }
+    if config_name == "oracle-check":
+        row["certified_vs_truth"] = certified_violations(run, eps, DEFAULT_HORIZON_STEPS, RefineConfig().path_margin_m)
+    return row
+
+
+def pct(x):
+    return "—" if x is None else f"{100 * x:.1f} %"
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [BEGIN, "", "## The default `plan(obs)` on the test split and the fresh sets", "",
+             "Generated by `python benchmarks/bench_closed_loop.py --markdown docs/results.md` "
+             "(`benchmarks/results/closed_loop.json`). Protocol: `docs/evaluation.md` → Protocol — every setting of the "
+             "default (deadline, horizon, forecast choice) was chosen on the validation half; none of these episodes was "
+             "seen. Collision-free: episodes without any contact between the arm and the other Panda, under the sphere "
+             "model and the exact meshes, counted at the 0.1 s steps and at the 5 ms physics substeps. Final error: mean "
+             "over the phases whose target the true ghost does not occupy at the end.", "",
+             "| configuration | set | episodes | spheres, steps / substeps | meshes, steps / substeps | final error, free targets (mean / median) | plan ms median / p99 / max | fallback_stop calls | calibration ms |",
+             "|---|---|---:|---|---|---|---|---:|---:|"]
+    for r in rows:
+        cf = r["collision_free"]
+        lat = r["latency_ms"]["all"]
+        fe = r["final_error_mm"]
+        lines.append(
+            f"| {r['config']} | {r['set']} | {r['episodes']} | {pct(cf['per_step']['spheres'])} / {pct(cf['substep']['spheres'])} "
+            f"| {pct(cf['per_step']['meshes'])} / {pct(cf['substep']['meshes'])} "
+            f"| {fe['mean_free_targets']:.1f} / {fe['median_free_targets']:.1f} mm ({fe['phases_free']} of {fe['phases']}) "
+            f"| {lat['median']:.0f} / {lat['p99']:.0f} / {lat['max']:.0f} | {r['fallback_stop_calls']} "
+            f"| {np.median(r['calibration_ms']):.1f} |")
+    checks = [r for r in rows if "certified_vs_truth" in r]
+    if checks:
+        lines += ["", "**Certified plans against the true motion** (`oracle-check`: the default with the true future as "
+                  "its forecast; each certified plan checked against the other arm's true spheres at the steps and 8 "
+                  "samples between, over the steps its certificate covers):", ""]
+        for r in checks:
+            c = r["certified_vs_truth"]
+            lines.append(f"* {r['set']}: {c['violations']} of {c['certified_plans']} certified plans closer than the "
+                         f"proven path margin; least true clearance {100 * c['min_true_clearance_m']:.2f} cm.")
+    lines += ["", "Stage split of the default (median ms; p95 in brackets), all calls:", ""]
+    for r in rows:
+        if r["config"] != "default":
+            continue
+        parts = r["latency_ms"]["stages"]
+        txt = ", ".join(f"{k.replace('_ms', '')} {v['median']:.1f} ({v['p95']:.1f})" for k, v in parts.items())
+        lines.append(f"* {r['set']}: {txt}")
+    lines += ["", END]
+    return "\n".join(lines)
+
+
+def write_markdown(path: Path, block: str) -> None:
+    text = path.read_text() if path.exists() else ""
+    if BEGIN in text and END in text:
+        text = text[:text.index(BEGIN)] + block + text[text.index(END) + len(END):]
+    else:
+        head, _, rest = text.partition("\n")
+        text = head + "\n\n" + block + "\n" + rest
+    path.write_text(text)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sets", default=",".join(SETS), help=f"comma-separated, of {SETS} (or validation)")
+    ap.add_argument("--configs", default="default,static-before,oracle-check,library-before",
+                    help=f"comma-separated, of {sorted(CONFIGS)}")
+    ap.add_argument("--n", type=int, default=None, help="first n episodes of every set (default all)")
+    ap.add_argument("--before-sets", default="test", help="sets the *-before configurations run on")
+    ap.add_argument("--out", default="runs/closed_loop", help="run files go to OUT/<set>/")
+    ap.add_argument("--json", default=str(RESULTS / "closed_loop.json"))
+    ap.add_argument("--markdown", default=None, help="rewrite this page's generated section")
+    ap.add_argument("--no-resume", action="store_true")
+    args = ap.parse_args(argv)
+    sets = [s for s in args.sets.split(",") if s]
+    configs = [c for c in args.configs.split(",") if c]
+    bad = [c for c in configs if c not in CONFIGS]
+    if bad:
+        ap.error(f"unknown configs {bad}; choose from {sorted(CONFIGS)}")
+    before_sets = set(args.before_sets.split(","))
+    rows = []
+    t0 = time.perf_counter()
+    for c in configs:
+        for s in sets:
+            if c.endswith("-before") and s not in before_sets:
+                continue
+            print(f"== {c} on {s}", file=sys.stderr, flush=True)
+            rows.append(evaluate(c, s, args.n, Path(args.out), not args.no_resume))
+            r = rows[-1]
+            print(f"   collision-free substeps spheres {pct(r['collision_free']['substep']['spheres'])}, meshes "
+                  f"{pct(r['collision_free']['substep']['meshes'])}; final error (free) "
+                  f"{r['final_error_mm']['mean_free_targets']:.1f} mm; plan ms median "
+                  f"{r['latency_ms']['all']['median']:.0f} p99 {r['latency_ms']['all']['p99']:.0f} "
+                  f"max {r['latency_ms']['all']['max']:.0f}", file=sys.stderr, flush=True)
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps({"rows": rows, "load_average": os.getloadavg()}, indent=1, default=str))
+    print(f"wrote {args.json} ({time.perf_counter() - t0:.0f} s)")
+    if args.markdown:
+        write_markdown(Path(args.markdown), markdown(rows))
+        print(f"updated {args.markdown}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
