@@ -1,12 +1,23 @@
 """Compiled narrowphase of the sphere geometry (optional: ``pip install 'hybrid-planner[fast]'``).
 
-:func:`near_scan` is the loop form of :meth:`SphereGeometry._near_scan
-<hybrid_planner.refinement.geometry.SphereGeometry._near_scan>`: the same culling by group bounding
-spheres, the same exact scan of every close robot group against every obstacle sphere, the same
-tie rule (the lowest obstacle index) and the same pair order — compiled with numba, it does not
-build the large temporary arrays, and the path evaluation takes about half the time. The results
-agree with the numpy form to rounding (1e-14 m; tested). numba compiles it on first use and caches
-the machine code next to this file.
+Two kernels, one per numpy form of :class:`SphereGeometry <hybrid_planner.refinement.geometry.SphereGeometry>`:
+
+* :func:`near_scan` is the loop form of ``SphereGeometry._near_scan`` (up to ``SCAN_ALL_MAX``
+  obstacle spheres): the same culling of (sample, robot group) by group bounding spheres, the same
+  exact nearest obstacle sphere of every member of a close robot group over *all* obstacle spheres,
+  the same tie rule (the lowest obstacle index) and the same pair order. Inside the scan it skips
+  the obstacle groups whose bound already lies at or beyond a member's best distance (every sphere
+  of such a group is strictly farther, so the result is the same to the bit), visiting the nearest
+  obstacle group first: the scan costs about the close obstacle groups' spheres, not ``N``.
+* :func:`near_groups` is the loop form of ``SphereGeometry._near_groups`` (above ``SCAN_ALL_MAX``):
+  (sample, robot group, obstacle group) triples culled by their bounds, every close triple measured
+  exactly; the same lower bounds (the bounds of the culled triples count), the same pairs in the
+  same order, the same tie rule.
+
+Compiled with numba they do not build the large temporary arrays of the numpy forms. The results
+agree with the numpy forms to rounding (the group bounds are computed directly here and through a
+matrix product there: 1e-14 m; tested). numba compiles them on first use and caches the machine
+code next to this file.
 """
 
 from __future__ import annotations
@@ -15,7 +26,7 @@ import numpy as np
 
 from ..errors import OptionalDependencyError
 
-__all__ = ["HAVE_NUMBA", "require_numba", "near_scan"]
+__all__ = ["HAVE_NUMBA", "require_numba", "near_scan", "near_groups"]
 
 try:  # pragma: no cover - depends on the environment
     import numba as _numba
@@ -33,27 +44,31 @@ def require_numba():
     return _numba
 
 
-def _near_scan_loops(rob, rbound, groups, obst, obound, threshold):
+def _near_scan_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
     n, S = rob.shape[0], rob.shape[1]
-    Gr, Go, N = rbound.shape[1], obound.shape[1], obst.shape[1]
-    k = groups.shape[1]
+    Gr, Go = rbound.shape[1], obound.shape[1]
+    k, ko = groups.shape[1], ogroups.shape[1]
     lb = np.full(n, np.inf)
     ps = np.empty(n * S, np.int64)
     pr = np.empty(n * S, np.int64)
     po = np.empty(n * S, np.int64)
     pd = np.empty(n * S)
+    gdist = np.empty(Go)
     cnt = 0
     for m in range(n):
         for g in range(Gr):
             bx, by, bz, br = rbound[m, g, 0], rbound[m, g, 1], rbound[m, g, 2], rbound[m, g, 3]
             gmin = np.inf
+            hmin = 0
             for h in range(Go):  # group bounds: a lower bound on every member pair (1e-9 m kept as in numpy)
                 dx = bx - obound[m, h, 0]
                 dy = by - obound[m, h, 1]
                 dz = bz - obound[m, h, 2]
                 d = np.sqrt(dx * dx + dy * dy + dz * dz) - br - obound[m, h, 3] - 1e-9
+                gdist[h] = d
                 if d < gmin:
                     gmin = d
+                    hmin = h
             if gmin >= threshold:
                 if gmin < lb[m]:
                     lb[m] = gmin
@@ -65,14 +80,24 @@ def _near_scan_loops(rob, rbound, groups, obst, obound, threshold):
                 cx, cy, cz, cr = rob[m, i, 0], rob[m, i, 1], rob[m, i, 2], rob[m, i, 3]
                 best = np.inf
                 bj = -1
-                for j in range(N):
-                    dx = cx - obst[m, j, 0]
-                    dy = cy - obst[m, j, 1]
-                    dz = cz - obst[m, j, 2]
-                    d = np.sqrt(dx * dx + dy * dy + dz * dz) - cr - obst[m, j, 3]
-                    if d < best:  # strict: ties keep the lowest obstacle index
-                        best = d
-                        bj = j
+                # the nearest obstacle group first, then the others in index order, each skipped when
+                # its bound is at or beyond the best so far (its spheres are then strictly farther:
+                # the bound is 1e-9 m below the true one). Ties keep the lowest obstacle index.
+                for t in range(Go + 1):
+                    h = hmin if t == 0 else t - 1
+                    if t > 0 and (h == hmin or gdist[h] >= best):
+                        continue
+                    for b in range(ko):
+                        j = ogroups[h, b]
+                        if j < 0:
+                            continue
+                        dx = cx - obst[m, j, 0]
+                        dy = cy - obst[m, j, 1]
+                        dz = cz - obst[m, j, 2]
+                        d = np.sqrt(dx * dx + dy * dy + dz * dz) - cr - obst[m, j, 3]
+                        if d < best or (d == best and j < bj):
+                            best = d
+                            bj = j
                 if best < lb[m]:
                     lb[m] = best
                 if best < threshold:
@@ -84,26 +109,112 @@ def _near_scan_loops(rob, rbound, groups, obst, obound, threshold):
     return lb, ps[:cnt], pr[:cnt], po[:cnt], pd[:cnt]
 
 
-_COMPILED = None
+def _near_groups_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
+    n, S = rob.shape[0], rob.shape[1]
+    Gr, Go = rbound.shape[1], obound.shape[1]
+    k, ko = groups.shape[1], ogroups.shape[1]
+    lb = np.full(n, np.inf)
+    ps = np.empty(n * S, np.int64)
+    pr = np.empty(n * S, np.int64)
+    po = np.empty(n * S, np.int64)
+    pd = np.empty(n * S)
+    close = np.empty(Go, np.int64)
+    cnt = 0
+    for m in range(n):
+        lbm = np.inf
+        for g in range(Gr):
+            bx, by, bz, br = rbound[m, g, 0], rbound[m, g, 1], rbound[m, g, 2], rbound[m, g, 3]
+            nc = 0
+            for h in range(Go):  # culled triples count with their bound; close ones are listed in order
+                dx = bx - obound[m, h, 0]
+                dy = by - obound[m, h, 1]
+                dz = bz - obound[m, h, 2]
+                d = np.sqrt(dx * dx + dy * dy + dz * dz) - br - obound[m, h, 3] - 1e-9
+                if d < threshold:
+                    close[nc] = h
+                    nc += 1
+                elif d < lbm:
+                    lbm = d
+            if nc == 0:
+                continue
+            for a in range(k):
+                i = groups[g, a]
+                if i < 0:
+                    continue
+                cx, cy, cz, cr = rob[m, i, 0], rob[m, i, 1], rob[m, i, 2], rob[m, i, 3]
+                best = np.inf
+                bj = -1
+                for c in range(nc):  # close obstacle groups in index order: strict < keeps the lowest index
+                    h = close[c]
+                    for b in range(ko):
+                        j = ogroups[h, b]
+                        if j < 0:
+                            continue
+                        dx = cx - obst[m, j, 0]
+                        dy = cy - obst[m, j, 1]
+                        dz = cz - obst[m, j, 2]
+                        d = np.sqrt(dx * dx + dy * dy + dz * dz) - cr - obst[m, j, 3]
+                        if d < best:
+                            best = d
+                            bj = j
+                if best < lbm:
+                    lbm = best
+                if best < threshold:
+                    ps[cnt] = m
+                    pr[cnt] = i
+                    po[cnt] = bj
+                    pd[cnt] = best
+                    cnt += 1
+        lb[m] = lbm
+    return lb, ps[:cnt], pr[:cnt], po[:cnt], pd[:cnt]
+
+
+_COMPILED: dict = {}
+
+
+def _compiled(name: str):
+    fn = _COMPILED.get(name)
+    if fn is None:
+        loops = {"scan": _near_scan_loops, "groups": _near_groups_loops}[name]
+        fn = _COMPILED[name] = require_numba().njit(cache=True)(loops)
+    return fn
+
+
+def _call(name, rob, rbound, groups, obst, obound, ogroups, threshold):
+    c = np.ascontiguousarray
+    lb, ps, pr, po, pd = _compiled(name)(
+        c(rob, dtype=np.float64), c(rbound, dtype=np.float64), c(groups, dtype=np.int64),
+        c(obst, dtype=np.float64), c(obound, dtype=np.float64), c(ogroups, dtype=np.int64), float(threshold))
+    return lb, (ps, pr, po, pd)
 
 
 def near_scan(rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: np.ndarray, obound: np.ndarray,
-              threshold: float):
-    """Per-sample lower bounds (n,) and the nearest pairs below ``threshold``.
+              ogroups: np.ndarray, threshold: float):
+    """Per-sample lower bounds (n,) and the nearest pairs below ``threshold`` (``SphereGeometry._near_scan``).
 
     Args:
         rob: (n, S, 4) robot spheres per sample.  rbound: (n, Gr, 4) their group bounding spheres.
         groups: (Gr, k) int, sphere indices of each robot group (-1 = pad).
         obst: (n, N, 4) obstacle spheres.  obound: (n, Go, 4) their group bounding spheres.
+        ogroups: (Go, ko) int, obstacle indices of each obstacle group, increasing (-1 = pad).
         threshold: m.
 
     Returns:
-        ``lb, (sample, robot, obstacle, clearance)`` as :meth:`SphereGeometry._near_scan` returns them.
+        ``lb (n,), (sample, robot, obstacle, clearance) (P,)`` as ``SphereGeometry._near_scan`` returns
+        them: the lower bound of a sample is the least exact clearance of its close robot groups'
+        spheres and the least bound of its other robot groups.
     """
-    global _COMPILED
-    if _COMPILED is None:
-        _COMPILED = require_numba().njit(cache=True)(_near_scan_loops)
-    c = np.ascontiguousarray
-    lb, ps, pr, po, pd = _COMPILED(c(rob, dtype=np.float64), c(rbound, dtype=np.float64), c(groups, dtype=np.int64),
-                                   c(obst, dtype=np.float64), c(obound, dtype=np.float64), float(threshold))
-    return lb, (ps, pr, po, pd)
+    return _call("scan", rob, rbound, groups, obst, obound, ogroups, threshold)
+
+
+def near_groups(rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: np.ndarray, obound: np.ndarray,
+                ogroups: np.ndarray, threshold: float):
+    """Per-sample lower bounds (n,) and the nearest pairs below ``threshold`` (``SphereGeometry._near_groups``).
+
+    Arguments as :func:`near_scan`. A (sample, robot group, obstacle group) triple whose bound is
+    below ``threshold`` is measured exactly, the others count with their bound: ``lb`` is the least
+    of those, and each member of a robot group with a close triple gets its nearest obstacle sphere
+    among the close triples' (ties: the lowest index), listed when below ``threshold``, in the order
+    (sample, robot group, member).
+    """
+    return _call("groups", rob, rbound, groups, obst, obound, ogroups, threshold)

@@ -23,7 +23,7 @@ import numpy as np
 from .._validate import check_choice
 from ..robot import RobotModel
 from ..spheres import SphereModel, sphere_jacobians, sphere_point_jacobians, sphere_positions
-from ._kernels import HAVE_NUMBA, near_scan, require_numba
+from ._kernels import HAVE_NUMBA, near_groups, near_scan, require_numba
 
 __all__ = ["PathEvaluation", "SphereGeometry", "arc_length_coefficients", "GEOMETRY_BACKENDS"]
 
@@ -313,9 +313,11 @@ class SphereGeometry:
     def _near(self, rob, rbound, obst, obound, threshold):
         """Per-sample lower bounds and the nearest pairs below ``threshold`` of robot spheres
         ``rob (n, S, 4)`` (group bounds ``rbound``) against ``obst (n, N, 4)`` (group bounds ``obound``)."""
-        if obst.shape[1] <= self.SCAN_ALL_MAX:
-            if self.backend == "numba":
-                return near_scan(rob, rbound, self.groups, obst, obound, threshold)
+        N = obst.shape[1]
+        if self.backend == "numba":  # the same two forms, compiled (equal to rounding), for any N
+            kernel = near_scan if N <= self.SCAN_ALL_MAX else near_groups
+            return kernel(rob, rbound, self.groups, obst, obound, _obstacle_groups(N), threshold)
+        if N <= self.SCAN_ALL_MAX:
             return self._near_scan(rob, rbound, obst, obound, threshold)
         return self._near_groups(rob, rbound, obst, obound, threshold)
 
