@@ -135,7 +135,8 @@ def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17
             largest delay a replayed ghost may have (the collision-avoidance scene: 17 steps).
         chunk: configurations per forward-kinematics batch (>= 1).
     """
-    from .spheres import load_sphere_model, sphere_positions
+    from .fast_kinematics import compiled_sphere_positions
+    from .spheres import load_sphere_model
 
     q = as_array("recorded_q", recorded_q, (None, None, N_JOINTS))
     if q.shape[0] < 1 or q.shape[1] < 2:
@@ -150,8 +151,8 @@ def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17
     D3 = 3 * len(d_index)
     rec = np.empty((E * R, D3), dtype=np.float32)
     robot = load_panda()
-    for a in range(0, flat.shape[0], chunk):
-        rec[a:a + chunk] = sphere_positions(robot, sub, flat[a:a + chunk], check_limits=False)[..., :3].reshape(-1, D3)
+    for a in range(0, flat.shape[0], chunk):  # compiled FK when numba is installed (equal to 1e-12 m)
+        rec[a:a + chunk] = compiled_sphere_positions(robot, sub, flat[a:a + chunk])[..., :3].reshape(-1, D3)
     idx = np.clip(np.arange(R + 2 * pad) - pad, 0, R - 1)
     desc = np.ascontiguousarray(rec.reshape(E, R, D3)[:, idx])
     del rec
@@ -167,7 +168,7 @@ def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17
 def default_library(hold_out_split: str = "eval") -> MotionLibrary:
     """The shipped ghost dataset as a library, without the ghost episodes that the
     collision-avoidance dataset's ``hold_out_split`` (``"eval"``, ``"train"`` or ``"none"``) replays.
-    Built once per process and setting (about 2 s), then cached. Where the recordings stand in the
+    Built once per process and setting (about 0.5 s with numba, 1.5 s without), then cached. Where the recordings stand in the
     world is the forecast's business (:class:`MotionLibraryForecast` ``placement``)."""
     from ._validate import check_choice
 
