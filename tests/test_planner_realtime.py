@@ -224,3 +224,34 @@ def test_other_plan_is_validated():
     with pytest.raises(InputError, match="committed"):
         Planner(policy=LinearInterpolationPolicy(), forecast="committed").plan(
             Observation.from_parts(joints=HOME_Q[None], target=home_target(), ghost_spheres=g))
+
+
+# ---------------------------------------------------------------------------- budgets below the planner
+def test_refine_and_ik_stop_at_their_deadline():
+    import time
+
+    from hybrid_planner.ik import solve_ik
+    from hybrid_planner.refine import refine
+
+    obs, q, obstacle = moving_observation()
+    obst = np.repeat(obstacle[None], 34, axis=0)
+    past = time.perf_counter()  # already over: anytime means no QP solve starts
+    r = refine(q, obst, q_executed=q[:9], target_pose=ROBOT.ee_pose(q[-1]), deadline=past)
+    assert r.out_of_time and r.iterations == 0 and not r.certified
+    np.testing.assert_array_equal(r.q, q)  # the best so far: the proposal, flagged
+    free = refine(q, obst, q_executed=q[:9], target_pose=ROBOT.ee_pose(q[-1]))
+    assert not free.out_of_time and free.iterations > 0
+    for bad in (float("nan"), "soon", True):
+        with pytest.raises(OutOfRangeError, match="deadline"):
+            refine(q, obst, q_executed=q[:9], deadline=bad)
+    from hybrid_planner.ik import IKConfig
+
+    # every solution collides with a sphere around the whole arm: the search would use all restarts
+    blocker = np.array([[0.0, 0.0, 0.5, 1.5]])
+    cfg = IKConfig(max_restarts=6)
+    full = solve_ik(home_target(), obstacle_spheres=blocker, config=cfg)
+    cut = solve_ik(home_target(), obstacle_spheres=blocker, config=cfg, deadline=time.perf_counter())
+    assert not full.success and full.restarts == 6
+    assert not cut.success and cut.restarts == 0 and "deadline" in cut.message
+    with pytest.raises(OutOfRangeError, match="deadline"):
+        solve_ik(home_target(), deadline=float("inf"))
