@@ -322,16 +322,20 @@ class MotionLibraryForecast:
         # back into the recordings' frame (orthogonal A: distances are unchanged)
         seen = ((obs[-w:, lib.descriptor_index, :3] - M[:3, 3]) @ M[:3, :3]).reshape(w, -1)  # (w, D * 3)
         now = seen[-1].astype(np.float32)
-        # |a - b|^2 = |a|^2 - 2 a.b + |b|^2: one matrix product per term
-        cost = lib.descriptor_sq[:, w - 1:] - 2.0 * (D[:, w - 1:] @ now) + float(now @ now)
+        E, D3 = D.shape[0], D.shape[2]
+        # |a - b|^2 = |a|^2 - 2 a.b + |b|^2: matrix products over the whole (contiguous) library
+        dn = (D.reshape(E * L, D3) @ now).reshape(E, L)
+        cost = lib.descriptor_sq[:, w - 1:] - 2.0 * dn[:, w - 1:] + float(now @ now)
         if w > 1 and self.motion_horizon_s > 0:
             steps = np.diff(seen, axis=0).astype(np.float32)  # (w - 1, D * 3): observed motion per step
-            dots = lib.step @ steps.T  # (E, L, w - 1)
+            dots = np.ascontiguousarray((lib.step.reshape(E * L, D3) @ steps.T).T).reshape(w - 1, E, L)
             motion = np.zeros_like(cost)
             for j in range(w - 1):  # observed step j (rows j -> j + 1) against library row i - (w - 2 - j)
                 a, b = j + 1, L - w + 2 + j
-                motion += lib.step_sq[:, a:b] - 2.0 * dots[:, a:b, j] + float(steps[j] @ steps[j])
-            cost = cost + (self.motion_horizon_s / self.dt) ** 2 * motion / (w - 1)
+                motion += lib.step_sq[:, a:b]
+                motion -= 2.0 * dots[j, :, a:b]
+                motion += float(steps[j] @ steps[j])
+            cost += ((self.motion_horizon_s / self.dt) ** 2 / (w - 1)) * motion
         cost = np.maximum(cost, 0.0) / (seen.shape[1] // 3)
         # the best moment of each recording, then the k best recordings: neighbours from distinct
         # episodes (adjacent rows of one recording would predict the same future k times)
