@@ -316,8 +316,12 @@ class Refiner:
         if tp is not None and gq is None and cfg.terminal_ik and end_checked:
             end_clear = ev0.sample_lb[ev0.time >= T - 1 - 1e-9]
             if end_clear.size and end_clear.min() < cfg.margin_m + cfg.plan_margin_extra_m:
-                new_goal = self._terminal_goal(x0[-1], tp, obs[-1], t_end)
-                ik_clear = new_goal is not None if time.perf_counter() < t_end else (True if new_goal is not None else None)
+                # under a budget the search may use a third of what is left: the SCP that follows is
+                # what makes the plan safe, the goal only helps it reach the target
+                now = time.perf_counter()
+                ik_end = t_end if not np.isfinite(t_end) else now + (t_end - now) / 3.0
+                new_goal = self._terminal_goal(x0[-1], tp, obs[-1], ik_end)
+                ik_clear = new_goal is not None if time.perf_counter() < ik_end else (True if new_goal is not None else None)
                 if new_goal is not None:
                     x_start = self._bend(x0, new_goal, n_fixed)
                     ev_start = self._evaluate(x_start, obs, n_fixed, until)
