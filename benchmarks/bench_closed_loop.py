@@ -5,10 +5,12 @@ substeps per step), on the episode sets of the protocol (``docs/evaluation.md`` 
 ``test`` (51 eval episodes no setting was tuned on), ``fresh`` (50 episodes from unseen seeds with
 freshly generated ghost recordings, ``mirror_x``) and ``fresh_rotate180`` (the same, ``rotate_180``):
 
-* ``default`` — what ``plan(obs)`` does: the shipped joint transformer, QP refinement, the ``auto``
-  forecast, the 80 ms deadline with the verified stop, the 16-step receding horizon;
-* ``static-before`` — ``plan(obs)`` before this change: the ``static`` forecast, no deadline, whole
-  phase;
+* ``default`` — what ``plan(obs)`` does: the linear proposal (IK goal + minimum-jerk), QP
+  refinement, the ``auto`` forecast, the 80 ms deadline with the verified stop, the 8-step receding
+  horizon;
+* ``default-transformer`` — the same with the shipped joint transformer proposing;
+* ``static-before`` — ``plan(obs)`` before this change: the joint transformer, the ``static``
+  forecast, no deadline, whole phase;
 * ``library-before`` — the safe but slow configuration before: ``library``, no deadline, whole phase;
 * ``oracle-check`` — the default with the true future as its forecast: every plan it calls certified
   is checked against the other arm's true motion (the claim "safe if the forecast is right" with a
@@ -47,10 +49,11 @@ RESULTS = Path(__file__).resolve().parent / "results"
 SETS = ("test", "fresh", "fresh_rotate180")
 BEFORE = {"deadline_s": None, "horizon_steps": None, "reachable_steps": 0}
 CONFIGS = {
-    "default": dict(forecast="auto", kwargs={}),
-    "static-before": dict(forecast="static", kwargs=BEFORE),
-    "library-before": dict(forecast="library", kwargs=BEFORE),
-    "oracle-check": dict(forecast="oracle", kwargs={}),
+    "default": dict(model="linear", forecast="auto", kwargs={}),  # = Planner() (DEFAULT_POLICY is "linear")
+    "default-transformer": dict(model="joint-transformer", forecast="auto", kwargs={}),
+    "static-before": dict(model="joint-transformer", forecast="static", kwargs=BEFORE),
+    "library-before": dict(model="joint-transformer", forecast="library", kwargs=BEFORE),
+    "oracle-check": dict(model="linear", forecast="oracle", kwargs={}),
 }
 BEGIN, END = "<!-- bench_closed_loop:begin -->", "<!-- bench_closed_loop:end -->"
 
@@ -128,9 +131,9 @@ def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool) ->
     placement = FRESH_SETS[set_name].placement if set_name in FRESH_SETS else "mirror_x"
     cfg = EvalConfig(ghost_placement=placement)
     eps, desc = load_episode_set(set_name, n, cfg, progress=True)
-    planner = make_planner("joint-transformer", refine=True, forecast=c["forecast"], planner_kwargs=c["kwargs"],
+    planner = make_planner(c["model"], refine=True, forecast=c["forecast"], planner_kwargs=c["kwargs"],
                            sphere_model=eps[0].sphere_model, ghost_placement=placement)
-    name = f"{config_name}:" + label("joint-transformer", True, c["forecast"],
+    name = f"{config_name}:" + label(c["model"], True, c["forecast"],
                                      deadline_s=c["kwargs"].get("deadline_s", "default"),
                                      horizon_steps=c["kwargs"].get("horizon_steps", "default"))
     cal0 = calibration_ms()
@@ -213,10 +216,11 @@ def write_markdown(path: Path, block: str) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", default=",".join(SETS), help=f"comma-separated, of {SETS} (or validation)")
-    ap.add_argument("--configs", default="default,static-before,oracle-check,library-before",
+    ap.add_argument("--configs", default="default,oracle-check,default-transformer,static-before,library-before",
                     help=f"comma-separated, of {sorted(CONFIGS)}")
     ap.add_argument("--n", type=int, default=None, help="first n episodes of every set (default all)")
-    ap.add_argument("--before-sets", default="test", help="sets the *-before configurations run on")
+    ap.add_argument("--before-sets", default="test", help="sets the comparison configurations (*-before, "
+                                                          "default-transformer) run on")
     ap.add_argument("--out", default="runs/closed_loop", help="run files go to OUT/<set>/")
     ap.add_argument("--json", default=str(RESULTS / "closed_loop.json"))
     ap.add_argument("--markdown", default=None, help="rewrite this page's generated section")
@@ -232,7 +236,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     for c in configs:
         for s in sets:
-            if c.endswith("-before") and s not in before_sets:
+            if (c.endswith("-before") or c == "default-transformer") and s not in before_sets:
                 continue
             print(f"== {c} on {s}", file=sys.stderr, flush=True)
             rows.append(evaluate(c, s, args.n, Path(args.out), not args.no_resume))

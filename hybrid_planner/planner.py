@@ -48,10 +48,16 @@ from .refinement.config import RefineConfig, RefineResult
 from .refinement.scp import Refiner, get_refiner
 
 __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError", "plan",
-           "DEFAULT_POLICY", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS", "PLAN_STATUSES"]
+           "DEFAULT_POLICY", "POLICY_NAMES", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS", "PLAN_STATUSES"]
 
-#: The shipped policy :func:`plan` uses.
-DEFAULT_POLICY = "joint-transformer"
+#: The proposal :func:`plan` uses, chosen by measurement on the validation half (docs/refinement.md →
+#: The real-time default): ``"linear"`` (an IK goal + a minimum-jerk joint path) kept every
+#: validation episode collision-free within the deadline, the shipped joint transformer 90 %: its
+#: 25–30 ms of sampling leave the refinement too little of the 80 ms. ``Planner(policy="joint-transformer")``
+#: (or any name of :data:`POLICY_NAMES`) plans with a learned proposal.
+DEFAULT_POLICY = "linear"
+#: Names ``Planner(policy=...)`` accepts: the non-learned baseline and the shipped diffusion policies.
+POLICY_NAMES = ("linear", "joint-unet", "joint-transformer", "cartesian-unet", "cartesian-transformer")
 
 #: Statuses of a :class:`PlanResult`: the refinement's (see
 #: :data:`~hybrid_planner.refine.REFINE_STATUSES`), or for unrefined plans the certificate's verdict
@@ -66,8 +72,9 @@ PLAN_STATUSES = ("certified", "uncertified_collision", "uncertified_limits", "un
 #: (docs/refinement.md → Deadline): it keeps p99 of the closed-loop calls under 100 ms.
 DEFAULT_DEADLINE_S = 0.08
 #: :class:`Planner`'s default receding horizon (steps): clearance is enforced and certified over the
-#: next 1.6 s (two replans at the executor's every-8-steps); chosen on the validation split.
-DEFAULT_HORIZON_STEPS = 16
+#: next 0.8 s — what the executor runs before its next replan (every 8 steps); it must not be shorter
+#: than the replan period. Chosen on the validation half (8, 10, 12, 16 steps measured).
+DEFAULT_HORIZON_STEPS = 8
 #: Of the budget, this much is kept for the stopping trajectory (s).
 STOP_RESERVE_S = 0.012
 #: The refinement always gets at least this long (s), even when sampling and forecasting already used
@@ -401,20 +408,29 @@ class _TorchThreads:
             self._torch.set_num_threads(self._before)
 
 
-def load_default_policy():
-    """The shipped :data:`DEFAULT_POLICY`, or :class:`PolicyNotAvailableError` saying why not."""
+def load_named_policy(name: str):
+    """The proposal source called ``name`` (one of :data:`POLICY_NAMES`): ``"linear"`` is a
+    :class:`LinearInterpolationPolicy`, the others are shipped diffusion checkpoints
+    (:func:`hybrid_planner.policies.load_policy`; :class:`PolicyNotAvailableError` says why one is not available)."""
+    check_choice("policy", name, POLICY_NAMES)
+    if name == "linear":
+        return LinearInterpolationPolicy()
     try:
         from .policies import load_policy
     except ImportError as exc:
         raise PolicyNotAvailableError(
-            f"no shipped diffusion policy is installed yet (hybrid_planner.policies: {exc}); pass "
-            f"Planner(policy=...) — e.g. LinearInterpolationPolicy() — to plan without one") from None
+            f"the diffusion policies need torch (hybrid_planner.policies: {exc}); pip install 'hybrid-planner[torch]', "
+            f"or plan with policy='linear'") from None
     try:
-        return load_policy(DEFAULT_POLICY)
+        return load_policy(name)
     except (FileNotFoundError, ImportError, OSError) as exc:
         raise PolicyNotAvailableError(
-            f"the default policy {DEFAULT_POLICY!r} is not available ({exc}); pass Planner(policy=...) — e.g. "
-            f"LinearInterpolationPolicy() — to plan without one") from None
+            f"the policy {name!r} is not available ({exc}); plan with policy='linear' or another of {POLICY_NAMES}") from None
+
+
+def load_default_policy():
+    """:data:`DEFAULT_POLICY` (see :func:`load_named_policy`)."""
+    return load_named_policy(DEFAULT_POLICY)
 
 
 def _certificate_status(cert: Certificate) -> str:
@@ -455,9 +471,10 @@ class Planner:
     """Propose, forecast, refine, certify — within a deadline.
 
     Args:
-        policy: a proposal source with ``sample(history, n, generator)`` (see the module docstring);
-            None loads the shipped :data:`DEFAULT_POLICY` (raises :class:`PolicyNotAvailableError`
-            when none is installed).
+        policy: a proposal source with ``sample(history, n, generator)`` (see the module docstring),
+            a name of :data:`POLICY_NAMES` (``"linear"``, ``"joint-transformer"``, ...), or None for
+            :data:`DEFAULT_POLICY` (raises :class:`PolicyNotAvailableError` when a named checkpoint is
+            not installed).
         refine: True (default :class:`~hybrid_planner.refine.RefineConfig`), False (certify only), or
             a ``RefineConfig``.
         forecast: ``"auto"`` (default: per call the best the observation allows — ``"committed"`` when
@@ -504,9 +521,14 @@ class Planner:
                  deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
                  horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1, robot=None,
                  spheres=None):
-        self.policy = load_default_policy() if policy is None else policy
+        if policy is None:
+            policy = load_default_policy()
+        elif isinstance(policy, str):
+            policy = load_named_policy(policy)
+        self.policy = policy
         if not hasattr(self.policy, "sample"):
-            raise InputError("policy", f"expected an object with sample(history, n, generator), got {type(policy).__name__}")
+            raise InputError("policy", f"expected one of {POLICY_NAMES} or an object with sample(history, n, generator), "
+                                       f"got {type(policy).__name__}")
         if isinstance(refine, RefineConfig):
             cfg, self.refine_enabled = refine, True
         elif isinstance(refine, (bool, np.bool_)):
@@ -850,7 +872,7 @@ _DEFAULT_PLANNER: Planner | None = None
 
 
 def plan(obs: Observation) -> PlanResult:
-    """Plan with the shipped default: :data:`DEFAULT_POLICY`, refinement on, the ``"auto"`` forecast
+    """Plan with the default: :data:`DEFAULT_POLICY`, refinement on, the ``"auto"`` forecast
     (the other arm's committed plan when given, else the motion library of its recordings, else the
     bounded forecast), a :data:`DEFAULT_DEADLINE_S` deadline with a verified stop as the fallback.
 

@@ -177,17 +177,17 @@ def test_out_of_limit_and_failed_proposals(prob):
 
 
 def test_plan_uses_the_shipped_policy_or_says_none_is_installed(prob):
-    try:
-        from hybrid_planner.policies import shipped_models
-        shipped = "joint-transformer" in shipped_models()
-    except ImportError:
-        shipped = False
-    if shipped:
-        res = plan(observation(prob, 0, future=False))
-        assert res.q.shape == (34, 7)
-    else:
-        with pytest.raises(PolicyNotAvailableError, match="joint-transformer|policy"):
-            plan(observation(prob, 0, future=False))
+    from hybrid_planner.planner import DEFAULT_POLICY, POLICY_NAMES
+
+    res = plan(observation(prob, 0, future=False))  # the default: linear proposal, auto forecast
+    assert res.q.shape == (34, 7) and DEFAULT_POLICY == "linear"
+    assert res.forecast in ("library", "bounded") and res.certificate.assumption is not None
+    # a shipped learned proposal by name (the checkpoints are shipped: this must load, never skip)
+    learned = Planner(policy="joint-transformer", deadline_s=None)
+    assert type(learned.policy).__module__.startswith("hybrid_planner.policies")
+    with pytest.raises(UnknownNameError, match="joint-transformer"):
+        Planner(policy="joint-lstm")
+    assert set(POLICY_NAMES) >= {"linear", "joint-transformer"}
 
 
 def test_planner_errors(prob):
