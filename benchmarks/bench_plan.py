@@ -8,10 +8,11 @@ gives them). The configurations are timed alternately on each observation, so th
 drift hits both alike. Torch runs on 1 thread (batch-1 sampling). Closed-loop calls are timed by
 the results runs (``scripts/make_results.sh``); this covers the t = 0 calls.
 
-* ``default`` — ``Planner()``: the shipped joint transformer, ``"auto"`` forecast, 80 ms deadline,
-  16-step receding horizon, reachable-set flag.
-* ``library-full`` — the safe configuration before (session 4): ``Planner(forecast="library",
-  deadline_s=None, horizon_steps=None, reachable_steps=0)``.
+* ``default`` — ``Planner()``: the linear proposal (IK goal + minimum-jerk), ``"auto"`` forecast,
+  80 ms deadline, 8-step receding horizon, reachable-set flag.
+* ``default-transformer`` — the same with the shipped joint transformer proposing.
+* ``library-before`` — the safe configuration before (session 4): ``Planner(policy="joint-transformer",
+  forecast="library", deadline_s=None, horizon_steps=None, reachable_steps=0)``.
 
 Beside every absolute time the JSON has the time of a fixed calibration workload (twenty 256 x 256
 float64 matrix products on one thread): machines of this kind differ up to 4x in dense-math speed.
@@ -41,7 +42,9 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 CONFIGS = {
     "default": {},
-    "library-full": {"forecast": "library", "deadline_s": None, "horizon_steps": None, "reachable_steps": 0},
+    "default-transformer": {"policy": "joint-transformer"},
+    "library-before": {"policy": "joint-transformer", "forecast": "library", "deadline_s": None, "horizon_steps": None,
+                       "reachable_steps": 0},
 }
 
 
@@ -160,11 +163,12 @@ def main(argv=None) -> int:
             "reachable_safe_fraction": float(np.mean([r["reachable_safe"] is True for r in rs])),
             "forecasts": sorted({r["forecast"] for r in rs}),
         }
-    if len(names) > 1 and "default" in names:
-        base = out["configs"][names[1] if names[0] == "default" else names[0]]["wall"]
+    if "default" in names:
         d = out["configs"]["default"]["wall"]
-        out["ratio_default_over_" + (names[1] if names[0] == "default" else names[0])] = {
-            k: d[k] / base[k] for k in ("median_ms", "p99_ms", "max_ms")}
+        for other in names:
+            if other != "default":
+                base = out["configs"][other]["wall"]
+                out[f"ratio_default_over_{other}"] = {k: d[k] / base[k] for k in ("median_ms", "p99_ms", "max_ms")}
     if not args.no_rss:
         out["peak_rss_mb_default"] = peak_rss_mb()
     for c in names:
