@@ -118,7 +118,8 @@ def latency(run) -> dict:
             "stages": run.summary.get("plan_ms_parts", {})}
 
 
-def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool) -> dict:
+def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool, config: dict | None = None) -> dict:
+    """One configuration (a name of :data:`CONFIGS`, or ``config``: ``{model, forecast, kwargs}``) on one set."""
     from hybrid_planner.evaluation.config import EvalConfig
     from hybrid_planner.evaluation.episodes import FRESH_SETS, load_episode_set
     from hybrid_planner.evaluation.planners import config_name as label, make_planner, set_torch_threads
@@ -127,7 +128,7 @@ def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool) ->
     from hybrid_planner.refine import RefineConfig
 
     set_torch_threads(1)
-    c = CONFIGS[config_name]
+    c = CONFIGS[config_name] if config is None else config
     placement = FRESH_SETS[set_name].placement if set_name in FRESH_SETS else "mirror_x"
     cfg = EvalConfig(ghost_placement=placement)
     eps, desc = load_episode_set(set_name, n, cfg, progress=True)
