@@ -256,7 +256,8 @@ def load_eval_episodes(n: int | None = None, *, seed=0, config=None, prefer: str
 
 # ============================================================================ episode sets (the protocol)
 #: Names accepted by :func:`load_episode_set`.
-EPISODE_SETS = ("validation", "test", "eval", "fresh", "fresh_rotate180")
+EPISODE_SETS = ("validation", "test", "eval", "fresh", "fresh_rotate180", "fresh_validation",
+                "fresh_validation_rotate180")
 
 #: The validation/test rule's key: eval episode ``e`` goes by ``sha256(f"{SPLIT_RULE}:{e}")``.
 SPLIT_RULE = "hybrid_planner/eval-split/v1"
@@ -280,6 +281,9 @@ class FreshSet:
 FRESH_SETS: dict = {
     "fresh": FreshSet(seed=1_300_001, placement="mirror_x"),
     "fresh_rotate180": FreshSet(seed=1_300_002, placement="rotate_180"),
+    # fresh *validation* sets: settings may be tuned here (they share nothing with the sets above)
+    "fresh_validation": FreshSet(seed=1_300_011, placement="mirror_x", n=60),
+    "fresh_validation_rotate180": FreshSet(seed=1_300_012, placement="rotate_180", n=40),
 }
 
 
