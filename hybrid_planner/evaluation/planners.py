@@ -186,9 +186,10 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
     kw = dict(planner_kwargs or {})
     if not refine:  # an unrefined proposal is certified only: nothing to bound, stop or check strictly
         kw.setdefault("deadline_s", None)
+    fk = kw.pop("forecast_kwargs", None)
+    if fk is None and forecast == "library":
+        fk = {"placement": ghost_placement, "x_offset": float(ghost_x_offset)}
     planner = planner_mod.Planner(policy=policy, refine=refine_config if (refine and refine_config is not None)
                                   else bool(refine), forecast=forecast or "static", seed=int(seed),
-                                  spheres=sphere_model,
-                                  forecast_kwargs={"placement": ghost_placement, "x_offset": float(ghost_x_offset)}
-                                  if forecast == "library" else None, **kw)
+                                  spheres=sphere_model, forecast_kwargs=fk, **kw)
     return PlannerAdapter(planner, name=model, refine=refine, forecast=forecast if refine else None)
