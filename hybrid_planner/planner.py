@@ -29,6 +29,7 @@ policy, split its time into diffusion and IK.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field, replace
 
@@ -319,12 +320,10 @@ class PlanResult:
         proposal: (34, 7) the chosen proposal (after the executed rows were filled in), or None.
         refine_result: the :class:`~hybrid_planner.refine.RefineResult` (None without refinement).
         certificate: the :class:`~hybrid_planner.refine.Certificate` of ``q`` (None if no proposal), with
-            its ``assumption`` (the forecast, the steps covered, the margins) and the stricter
-            ``reachable_safe``.
+            its ``assumption`` (the forecast, the steps covered, the margins).
         timings: seconds: ``diffusion_s`` (the policy's sampling), ``ik_s`` (Cartesian proposals,
             the baseline's and the goal's IK), ``forecast_s``, ``refine_s`` (all refinement and
-            certification), ``stop_s`` (the stopping trajectory), ``reachable_s`` (the strict check),
-            ``total_s``.
+            certification), ``stop_s`` (the stopping trajectory), ``total_s``.
         obstacles: (34, N, 4) the obstacles planned against (observed + forecast).
         candidate: index of the chosen proposal among the ``n_samples``.
         proposal_clipped: the chosen proposal had joints outside the position limits and was
@@ -334,10 +333,12 @@ class PlanResult:
             than ``q``, and certificate times are shifted by it.
         forecast: the forecast the obstacles came from (``"committed"``, ``"library"``, ``"bounded"``, ...;
             with ``Planner(forecast="auto")`` the one it chose for this observation).
-        reachable_safe: the stricter flag: safe against *anything* the other arm can do within its
-            datasheet limits over the next ``Planner(reachable_steps=...)`` steps (sphere model), or
-            None where it was not computed (the other arm's placement not recognised, the check off, or
-            no time left before the deadline).
+        reachable: the stricter check (:class:`~hybrid_planner.reachability.ReachableCheck`): is the plan
+            safe against *anything* the other arm can do within its datasheet limits over the next
+            ``Planner(reachable_steps=...)`` steps (sphere model)? Computed on first access (about
+            5 ms, not part of the call's latency), then kept; None where it cannot be computed (the
+            other arm's placement not recognised, or the check off).
+        reachable_safe: ``reachable.safe`` (None where ``reachable`` is None).
         out_of_time: the deadline ended the search; the result is the best found by then.
     """
 
@@ -354,8 +355,19 @@ class PlanResult:
     proposal_clipped: bool = False
     history_rows: int = 0
     forecast: str = ""
-    reachable_safe: bool | None = None
     out_of_time: bool = False
+    _reachable_fn: object = field(default=None, repr=False, compare=False)
+
+    @functools.cached_property
+    def reachable(self):
+        """The :class:`~hybrid_planner.reachability.ReachableCheck` of ``q`` (computed once, on first access)."""
+        return None if self._reachable_fn is None else self._reachable_fn()
+
+    @property
+    def reachable_safe(self) -> bool | None:
+        """Safe against anything the other arm can do within its limits over the checked steps (or None)."""
+        r = self.reachable
+        return None if r is None else r.safe
 
     @property
     def safe(self) -> bool:
@@ -726,6 +738,20 @@ class Planner:
                                     axis=1)
         return covers
 
+    def _reachable(self, obs: Observation, q: np.ndarray):
+        """The :class:`~hybrid_planner.reachability.ReachableCheck` of plan ``q (34, 7)``, or None."""
+        from .reachability import ReachableCheck, reachable_check
+
+        t0 = time.perf_counter()
+        covers = self._reachable_covers(obs)
+        if covers is None:
+            return None
+        safe, lb = reachable_check(self.refiner.geometry, q, obs.t + 1, covers)
+        k = covers.shape[0]
+        return ReachableCheck(safe, k, lb, f"the other arm is the shipped Panda (sphere model), placed as recognised, "
+                                           f"within its datasheet velocity, acceleration and position limits, over "
+                                           f"steps {obs.t}..{obs.t + k}", time.perf_counter() - t0)
+
     def _stop(self, obs: Observation, hist: np.ndarray, executed: np.ndarray, obst_x: np.ndarray, deadline):
         """A verified stopping trajectory (refined braking; certified against the target, honestly)."""
         from .refinement.stopping import braking_proposal
@@ -748,7 +774,7 @@ class Planner:
         hard = None if self.deadline_s is None else t_start + self.deadline_s
         soft = None if hard is None else hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)
         timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
-                   "reachable_s": 0.0, "total_s": 0.0}
+                   "total_s": 0.0}
         props = self._proposals(obs, timings)
         t0 = time.perf_counter()
         obstacles, f, fname = self._obstacles(obs)
@@ -834,24 +860,16 @@ class Planner:
                         f"no safe plan and no safe stop found; the stopping trajectory is the least bad: "
                         + "; ".join(cert_s.reasons), best[6], best[7])
         q, prop, rr, cert, status, message, k, clipped = best
-        reachable, reach_lb = None, float("nan")
-        if self.reachable_steps and n_fixed < STEPS_PER_PHASE and (hard is None or time.perf_counter() < hard):
-            # a report on the returned plan: computed when the deadline leaves time for it (else None)
-            from .reachability import reachable_check
-
-            t0 = time.perf_counter()
-            covers = self._reachable_covers(obs)
-            if covers is not None:
-                reachable, reach_lb = reachable_check(self.refiner.geometry, np.asarray(q), n_fixed, covers)
-            timings["reachable_s"] = time.perf_counter() - t0
-        cert = replace(cert, assumption=assumption, reachable_safe=reachable,
-                       reachable_steps=0 if reachable is None else min(self.reachable_steps, STEPS_PER_PHASE - n_fixed),
-                       reachable_clearance_lb_m=reach_lb)
+        cert = replace(cert, assumption=assumption)
+        reach_fn = None
+        if self.reachable_steps and n_fixed < STEPS_PER_PHASE:  # a report, computed when asked for
+            q_plan = np.array(q, copy=True)
+            reach_fn = functools.partial(self._reachable, obs, q_plan)
         timings["total_s"] = time.perf_counter() - t_start
         if out_of_time:
             message += f" (deadline {self.deadline_s * 1e3:g} ms reached)"
         return PlanResult(np.array(q, copy=True), status, bool(cert.certified), message, prop, rr, cert, timings,
-                          obstacles, k, clipped, h, fname, reachable, bool(out_of_time))
+                          obstacles, k, clipped, h, fname, bool(out_of_time), reach_fn)
 
     def _history(self, obs: Observation) -> np.ndarray:
         """(h, 7) rows of ``obs.joints_before`` that the refinement prepends (h = 0 when none apply)."""

@@ -161,12 +161,14 @@ class ReachableCheck:
         steps: intervals checked (after the current step).
         clearance_lb_m: the proven lower bound on that clearance (m; -inf when no bound was computed).
         assumption: the assumption it holds under, in words.
+        time_s: what computing it took (s).
     """
 
     safe: bool
     steps: int
     clearance_lb_m: float
     assumption: str
+    time_s: float = 0.0
 
 
 def reachable_check(geometry, q_plan, n_fixed: int, covers, *, spacing_m: float = 0.005,

@@ -93,7 +93,7 @@ def test_planner_refines_to_a_certified_plan(prob):
         d = signed_distances(sphere_positions(ROBOT, SPHERES, res.q[t:]), prob.obstacles[t:]).min()
         assert d >= RefineConfig().margin_m - 1e-9
         assert check_limits(res.q[max(0, t - 2):], rest_start=t <= 2, rest_end=True).within
-        assert set(res.timings) == {"diffusion_s", "ik_s", "forecast_s", "refine_s", "stop_s", "reachable_s", "total_s"}
+        assert set(res.timings) == {"diffusion_s", "ik_s", "forecast_s", "refine_s", "stop_s", "total_s"}
         parts = res.timings["diffusion_s"] + res.timings["ik_s"] + res.timings["forecast_s"] + res.timings["refine_s"]
         assert parts <= res.timings["total_s"] + 1e-6
         assert res.refine_result is not None and res.certificate.certified

@@ -80,7 +80,7 @@ def test_reachable_flag_is_false_beside_the_other_arm_although_certified_against
     res = Planner(policy=LinearInterpolationPolicy(), forecast="static", deadline_s=None).plan(
         Observation.from_parts(joints=q, target=home_target(), ghost_spheres=g))
     assert res.certified and res.reachable_safe is False
-    assert res.certificate.reachable_steps == 1 and res.certificate.reachable_clearance_lb_m < 0
+    assert res.reachable.steps == 1 and res.reachable.clearance_lb_m < 0 and "datasheet" in res.reachable.assumption
 
 
 def test_reachable_flag_is_true_when_the_other_arm_is_out_of_reach():
@@ -90,8 +90,9 @@ def test_reachable_flag_is_true_when_the_other_arm_is_out_of_reach():
                       forecast_kwargs=None, reachable_steps=2)
     planner.forecast_kwargs = {"placement": "mirror_x", "x_offset": 2.5}  # where the other arm stands
     res = planner.plan(Observation.from_parts(joints=q, target=home_target(), ghost_spheres=g))
-    assert res.reachable_safe is True and res.certificate.reachable_steps == 2
-    assert res.certificate.reachable_clearance_lb_m > 0
+    assert res.reachable_safe is True and res.reachable.steps == 2
+    assert res.reachable.clearance_lb_m > 0
+    assert res.reachable is res.reachable  # computed once
 
 
 # ---------------------------------------------------------------------------- the stopping trajectory

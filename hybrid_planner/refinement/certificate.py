@@ -76,12 +76,8 @@ class Certificate:
         reasons: one line per failed check.
         violation: a nonnegative score of how far from certified (0 when certified), to rank iterates.
         assumption: what the collision claim assumes about the obstacles (:class:`SafetyAssumption`;
-            set by the planner, None when the obstacles were passed in directly).
-        reachable_safe: the stricter claim, where it was computed: the plan provably keeps clear of
-            *every* configuration the other arm can reach within its datasheet limits over the next
-            ``reachable_steps`` steps (:mod:`hybrid_planner.reachability`); None when not computable.
-        reachable_steps: the steps ``reachable_safe`` covers (0 when not computed).
-        reachable_clearance_lb_m: its proven clearance bound (m; NaN when not computed).
+            set by the planner, None when the obstacles were passed in directly). The stricter claim —
+            safe against anything the other arm can do — is ``PlanResult.reachable``.
     """
 
     certified: bool
@@ -100,9 +96,6 @@ class Certificate:
     reasons: tuple[str, ...]
     violation: float
     assumption: SafetyAssumption | None = None
-    reachable_safe: bool | None = None
-    reachable_steps: int = 0
-    reachable_clearance_lb_m: float = float("nan")
 
     @property
     def safe(self) -> bool:
