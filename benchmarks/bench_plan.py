@@ -16,7 +16,7 @@ the results runs (``scripts/make_results.sh``); this covers the t = 0 calls.
 
 Beside every absolute time the JSON has the time of a fixed calibration workload (twenty 256 x 256
 float64 matrix products on one thread): machines of this kind differ up to 4x in dense-math speed.
-Peak memory is measured in a fresh subprocess that builds ``Planner()`` and plans 20 calls.
+Peak memory is measured in a fresh subprocess that builds ``Planner()`` and plans 21 calls.
 
     python benchmarks/bench_plan.py                       # test split, JSON to benchmarks/results/plan.json
     python benchmarks/bench_plan.py --set fresh --n 20
@@ -86,17 +86,22 @@ def stats(x) -> dict:
             "p99_ms": float(np.percentile(x, 99)), "max_ms": float(x.max()), "mean_ms": float(x.mean())}
 
 
-def peak_rss_mb(n_calls: int = 20) -> float:
-    """Peak RSS (MB) of a fresh process that builds ``Planner()`` and plans ``n_calls`` t = 0 calls."""
+def peak_rss_mb(n_calls: int = 21) -> float:
+    """Peak RSS (MB) of a fresh process that imports only what a user of ``plan`` needs, builds
+    ``Planner()`` and plans ``n_calls`` t = 0 calls (observations from the dataset's histories; the
+    evaluation package, PyBullet and this benchmark's own imports stay out of the figure). The peak is
+    the kernel's ``VmHWM`` of the new process (``ru_maxrss`` would carry the forking parent's over)."""
     code = (
-        "import resource, sys; sys.path.insert(0, %r)\n"
-        "from bench_plan import observations\n"
-        "from hybrid_planner import Planner\n"
-        "obs, _ = observations('test', %d)\n"
+        "import resource\n"
+        "from hybrid_planner import Observation, Planner\n"
+        "from hybrid_planner.datasets import load_dataset\n"
+        "ds = load_dataset('collision_avoidance')\n"
+        "eps = [int(e) for e in ds.split('eval')[:%d]]\n"
         "p = Planner()\n"
-        "[p.plan(o) for o in obs]\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)\n"
-    ) % (str(Path(__file__).resolve().parent), max(1, n_calls // 3))
+        "[p.plan(Observation.from_history(ds.history(e, ph, t=0))) for e in eps for ph in range(3)]\n"
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+        "print(float(hwm[0].split()[1]) / 1024.0 if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)\n"
+    ) % max(1, n_calls // 3)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])
 
@@ -169,6 +174,8 @@ def main(argv=None) -> int:
             if other != "default":
                 base = out["configs"][other]["wall"]
                 out[f"ratio_default_over_{other}"] = {k: d[k] / base[k] for k in ("median_ms", "p99_ms", "max_ms")}
+    for c in names:  # the strict flag, computed on access after the timed calls
+        out["configs"][c]["reachable_safe_fraction"] = float(np.mean([r["reachable_safe"] is True for r in rows[c]]))
     if not args.no_rss:
         out["peak_rss_mb_default"] = peak_rss_mb()
     for c in names:
@@ -177,7 +184,7 @@ def main(argv=None) -> int:
               f"  certified {out['configs'][c]['certified_fraction']:.1%}  safe {out['configs'][c]['safe_fraction']:.1%}"
               f"  (calibration {out['calibration_ms']['median']:.1f} ms)")
     if "peak_rss_mb_default" in out:
-        print(f"peak RSS of Planner() + 20 calls: {out['peak_rss_mb_default']:.0f} MB")
+        print(f"peak RSS of Planner() + 21 calls: {out['peak_rss_mb_default']:.0f} MB")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=1))
     print(f"wrote {args.json}")
