@@ -184,6 +184,22 @@ def markdown(rows: list[dict]) -> str:
             f"| {fe['mean_free_targets']:.1f} / {fe['median_free_targets']:.1f} mm ({fe['phases_free']} of {fe['phases']}) "
             f"| {lat['median']:.0f} / {lat['p99']:.0f} / {lat['max']:.0f} | {r['fallback_stop_calls']} "
             f"| {np.median(r['calibration_ms']):.1f} |")
+    heads = [r for r in rows if r["config"] == "default" and r["set"] in SETS]
+    if heads:
+        def met(ok):
+            return "**met**" if ok else "**not met**"
+
+        cf = [(r["set"], min(r["collision_free"]["substep"]["spheres"], r["collision_free"]["substep"]["meshes"])) for r in heads]
+        fe = [(r["set"], r["final_error_mm"]["mean_free_targets"]) for r in heads]
+        lat = [(r["set"], r["latency_ms"]["all"]) for r in heads]
+        lines += ["", "**Targets (issue 13) for the default:**", "",
+                  f"* collision-free ≥ 99.5 % under spheres and meshes at the substeps, on each set: "
+                  + met(all(v >= 0.995 for _, v in cf)) + " — " + ", ".join(f"{s} {100 * v:.1f} %" for s, v in cf),
+                  f"* mean final error ≤ 5 mm over phases whose target is free: "
+                  + met(all(v <= 5.0 for _, v in fe)) + " — " + ", ".join(f"{s} {v:.1f} mm" for s, v in fe),
+                  f"* plan calls median ≤ 40 ms, p99 ≤ 100 ms, max ≤ 150 ms: "
+                  + met(all(x["median"] <= 40 and x["p99"] <= 100 and x["max"] <= 150 for _, x in lat)) + " — "
+                  + ", ".join(f"{s} {x['median']:.0f} / {x['p99']:.0f} / {x['max']:.0f} ms" for s, x in lat)]
     checks = [r for r in rows if "certified_vs_truth" in r]
     if checks:
         lines += ["", "**Certified plans against the true motion** (`oracle-check`: the default with the true future as "

@@ -321,7 +321,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=None, help=f"evaluation episodes (default {DEFAULT_EPISODES}; --full: all)")
     ap.add_argument("--full", action="store_true", help="all 101 eval episodes, every row, blending ablations for every model")
     ap.add_argument("--models", nargs="*", default=list(MODELS), choices=MODELS, help="diffusion policies (default all four)")
-    ap.add_argument("--forecasts", nargs="*", default=list(FORECASTS), choices=FORECASTS, help="refinement forecasts")
+    ap.add_argument("--forecasts", nargs="*", default=["auto", "static", "constant_velocity", "library", "oracle"],
+                    choices=FORECASTS, help="refinement forecasts (auto: the Planner's default choice)")
     ap.add_argument("--source", default="dataset", choices=("dataset", "synthetic"))
     ap.add_argument("--no-mesh", action="store_true", help="skip the exact-mesh check")
     ap.add_argument("--seed", type=int, default=0)

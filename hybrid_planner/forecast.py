@@ -246,24 +246,12 @@ class CommittedPlanForecast:
     name: str = field(default="committed", init=False)
 
     def __post_init__(self):
-        arr = as_array("plan", self.plan)
-        if arr.ndim != 3 or arr.shape[-1] != 4:
-            raise ShapeError("plan", f"expected (steps, N, 4) spheres, got {arr.shape}")
-        if arr.size and np.any(arr[..., 3] < 0):
-            raise OutOfRangeError("plan", f"radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
+        object.__setattr__(self, "plan", _known_spheres("plan", self.plan))
         check_range("tracking_margin_m", self.tracking_margin_m, 0.0)
-        arr = arr.copy()
-        arr.setflags(write=False)
-        object.__setattr__(self, "plan", arr)
 
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
-        obs = check_observed(observed, horizon)
-        if horizon > self.plan.shape[0] or obs.shape[1:] != self.plan.shape[1:]:
-            raise ShapeError("observed", f"the committed plan holds {self.plan.shape}; asked for {horizon} steps of "
-                                         f"{obs.shape[1:]}")
-        out = np.array(self.plan[:horizon], copy=True)
-        out[: obs.shape[0]] = obs
-        out[obs.shape[0]:, :, 3] += self.tracking_margin_m
+        out, n = _continue_known(self.plan, observed, horizon, "the committed plan")
+        out[n:, :, 3] += self.tracking_margin_m
         return out
 
 
@@ -280,21 +268,32 @@ class OracleForecast:
     name: str = field(default="oracle", init=False)
 
     def __post_init__(self):
-        arr = as_array("truth", self.truth)
-        if arr.ndim != 3 or arr.shape[-1] != 4:
-            raise ShapeError("truth", f"expected (horizon, N, 4) spheres, got {arr.shape}")
-        arr = arr.copy()
-        arr.setflags(write=False)
-        object.__setattr__(self, "truth", arr)
+        object.__setattr__(self, "truth", _known_spheres("truth", self.truth))
 
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
-        obs = check_observed(observed, horizon)
-        if horizon > self.truth.shape[0] or obs.shape[1:] != self.truth.shape[1:]:
-            raise ShapeError("observed", f"the oracle holds {self.truth.shape}; asked for {horizon} steps of "
-                                         f"{obs.shape[1:]}")
-        out = np.array(self.truth[:horizon], copy=True)
-        out[: obs.shape[0]] = obs
-        return out
+        return _continue_known(self.truth, observed, horizon, "the oracle")[0]
+
+
+def _known_spheres(name: str, value) -> np.ndarray:
+    """A read-only copy of ``value (steps, N, 4)`` spheres with radii >= 0 (typed errors name ``name``)."""
+    arr = as_array(name, value)
+    if arr.ndim != 3 or arr.shape[-1] != 4:
+        raise ShapeError(name, f"expected (steps, N, 4) spheres, got {arr.shape}")
+    if arr.size and np.any(arr[..., 3] < 0):
+        raise OutOfRangeError(name, f"radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
+    arr = arr.copy()
+    arr.setflags(write=False)
+    return arr
+
+
+def _continue_known(known: np.ndarray, observed, horizon: int, what: str) -> tuple[np.ndarray, int]:
+    """The first ``horizon`` rows of a known future with the observed rows in front: ``(out, n_observed)``."""
+    obs = check_observed(observed, horizon)
+    if horizon > known.shape[0] or obs.shape[1:] != known.shape[1:]:
+        raise ShapeError("observed", f"{what} holds {known.shape}; asked for {horizon} steps of {obs.shape[1:]}")
+    out = np.array(known[:horizon], copy=True)
+    out[: obs.shape[0]] = obs
+    return out, obs.shape[0]
 
 
 def with_terminal_hold(spheres, steps: int = STEPS_PER_PHASE) -> np.ndarray:
