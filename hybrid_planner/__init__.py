@@ -12,7 +12,7 @@ from .errors import (
 )
 from .limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, STEPS_PER_PHASE, JointLimits
 from .robot import EE_FRAME, HOME_Q, RobotModel, load_panda
-from .refine import Certificate, RefineConfig, RefineResult, build_refinement_qp, certify, refine
+from .refine import Certificate, RefineConfig, RefineResult, SafetyAssumption, build_refinement_qp, certify, refine
 from .forecast import make_forecast
 from .planner import LinearInterpolationPolicy, Observation, Planner, PlanResult, PolicyNotAvailableError, plan
 
@@ -24,6 +24,7 @@ __all__ = [
     "QuaternionError", "ShapeError", "UnknownNameError",
     "DATASHEET_LIMITS", "PLANNING_LIMITS", "DT", "STEPS_PER_PHASE", "JointLimits",
     "EE_FRAME", "HOME_Q", "RobotModel", "load_panda",
-    "refine", "build_refinement_qp", "certify", "RefineConfig", "RefineResult", "Certificate", "make_forecast",
+    "refine", "build_refinement_qp", "certify", "RefineConfig", "RefineResult", "Certificate", "SafetyAssumption",
+    "make_forecast",
     "plan", "Planner", "Observation", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError",
 ]
