@@ -45,7 +45,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import statistics  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -57,21 +56,9 @@ from hybrid_planner.refinement import _kernels  # noqa: E402
 from hybrid_planner.robot import load_panda  # noqa: E402
 from hybrid_planner.spheres import load_sphere_model, sphere_positions  # noqa: E402
 
+from calibration import calibration_ms  # noqa: E402  (the shared workload)
+
 MARGIN_M = 0.01
-
-
-def calibration_ms() -> float:
-    """A fixed workload: twenty 256 x 256 float64 matrix products (median of 5 runs, ms)."""
-    a = np.random.default_rng(0).standard_normal((256, 256))
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        b = a
-        for _ in range(20):
-            b = a @ b
-            b *= 1.0 / 16.0
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def numpy_min_clearance(robot, spheres, q, obstacles, chunk: int = 1024) -> np.ndarray:

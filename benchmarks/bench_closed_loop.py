@@ -21,7 +21,7 @@ check, at the steps and at the substeps; the mean final position error over the 
 target is free at the end (no configuration within the target tolerance clears the true ghost at
 the last step by the margin: :func:`~hybrid_planner.refinement.certificate.target_clearance_bound`);
 plan-call latency (median, p99, max; t = 0 calls and replans) with the stage split; statuses and
-``fallback_stop`` counts. Beside the times, the calibration workload's (``bench_plan.calibration_ms``).
+``fallback_stop`` counts. Beside the times, the calibration workload's (``benchmarks/calibration.py``).
 
     python benchmarks/bench_closed_loop.py                        # everything (about 30 min on 2 cores)
     python benchmarks/bench_closed_loop.py --sets test --configs default --n 5
@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_plan import calibration_ms  # noqa: E402  (the same calibration workload as bench_plan)
+from calibration import calibration_ms  # noqa: E402  (the shared workload)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SETS = ("test", "fresh", "fresh_rotate180")
@@ -193,11 +193,11 @@ def markdown(rows: list[dict]) -> str:
         fe = [(r["set"], r["final_error_mm"]["mean_free_targets"]) for r in heads]
         lat = [(r["set"], r["latency_ms"]["all"]) for r in heads]
         lines += ["", "**Targets (issue 13) for the default:**", "",
-                  f"* collision-free ≥ 99.5 % under spheres and meshes at the substeps, on each set: "
+                  "* collision-free ≥ 99.5 % under spheres and meshes at the substeps, on each set: "
                   + met(all(v >= 0.995 for _, v in cf)) + " — " + ", ".join(f"{s} {100 * v:.1f} %" for s, v in cf),
-                  f"* mean final error ≤ 5 mm over phases whose target is free: "
+                  "* mean final error ≤ 5 mm over phases whose target is free: "
                   + met(all(v <= 5.0 for _, v in fe)) + " — " + ", ".join(f"{s} {v:.1f} mm" for s, v in fe),
-                  f"* plan calls median ≤ 40 ms, p99 ≤ 100 ms, max ≤ 150 ms: "
+                  "* plan calls median ≤ 40 ms, p99 ≤ 100 ms, max ≤ 150 ms: "
                   + met(all(x["median"] <= 40 and x["p99"] <= 100 and x["max"] <= 150 for _, x in lat)) + " — "
                   + ", ".join(f"{s} {x['median']:.0f} / {x['p99']:.0f} / {x['max']:.0f} ms" for s, x in lat)]
     checks = [r for r in rows if "certified_vs_truth" in r]

@@ -38,6 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from calibration import calibration_ms  # noqa: E402  (the shared workload)
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 CONFIGS = {
@@ -46,19 +49,6 @@ CONFIGS = {
     "library-before": {"policy": "joint-transformer", "forecast": "library", "deadline_s": None, "horizon_steps": None,
                        "reachable_steps": 0},
 }
-
-
-def calibration_ms() -> float:
-    """Twenty 256 x 256 float64 matrix products on one thread (ms, best of 3)."""
-    rng = np.random.default_rng(0)
-    a, b = rng.standard_normal((256, 256)), rng.standard_normal((256, 256))
-    best = np.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for _ in range(20):
-            a @ b
-        best = min(best, time.perf_counter() - t0)
-    return best * 1e3
 
 
 def observations(set_name: str, n: int | None):

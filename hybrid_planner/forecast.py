@@ -75,12 +75,18 @@ class Forecast(Protocol):
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         """``observed (t+1, N, 4)`` -> ``(horizon, N, 4)``; rows 0..t are ``observed``."""
 
+    # optional: ``describe() -> str``, what the forecast assumes about the other robot, in words
+    # (certificates quote it, :class:`~hybrid_planner.refine.SafetyAssumption`)
+
 
 @dataclass(frozen=True)
 class StaticForecast:
     """The last seen spheres stay put."""
 
     name: str = field(default="static", init=False)
+
+    def describe(self) -> str:
+        return "it stands still where it was last seen"
 
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         obs = check_observed(observed, horizon)
@@ -116,6 +122,10 @@ class ConstantVelocityForecast:
     max_extrapolation_s: float | None = 1.0
     dt: float = DT
     name: str = field(default="constant_velocity", init=False)
+
+    def describe(self) -> str:
+        return (f"every sphere keeps its fitted velocity (for {self.max_extrapolation_s} s), radii "
+                f"+{self.radius_growth_m_per_s * 100:.0f} cm/s and +{self.speed_growth:g} per metre travelled")
 
     def __post_init__(self):
         check_positive_int("window", self.window)
@@ -185,6 +195,10 @@ class BoundedForecast:
     dt: float = DT
     name: str = field(default="bounded", init=False)
 
+    def describe(self) -> str:
+        return (f"every sphere keeps its last velocity (for {self.max_extrapolation_s:g} s), radii grown by what the "
+                f"datasheet accelerations can add, up to +{self.max_growth_m * 100:.0f} cm")
+
     def __post_init__(self):
         check_range("max_growth_m", self.max_growth_m, 0.0)
         check_range("max_extrapolation_s", self.max_extrapolation_s, 0.0)
@@ -245,6 +259,10 @@ class CommittedPlanForecast:
     tracking_margin_m: float = 0.0
     name: str = field(default="committed", init=False)
 
+    def describe(self) -> str:
+        return (f"it follows its committed plan (Observation.other_plan), radii +{self.tracking_margin_m * 100:.1f} cm "
+                f"for tracking")
+
     def __post_init__(self):
         object.__setattr__(self, "plan", _known_spheres("plan", self.plan))
         check_range("tracking_margin_m", self.tracking_margin_m, 0.0)
@@ -266,6 +284,9 @@ class OracleForecast:
 
     truth: np.ndarray
     name: str = field(default="oracle", init=False)
+
+    def describe(self) -> str:
+        return "it moves exactly as recorded (the true future: evaluation only)"
 
     def __post_init__(self):
         object.__setattr__(self, "truth", _known_spheres("truth", self.truth))

@@ -206,7 +206,7 @@ def detect_placement(observed_now, sphere_model=None, *, x_offset: float = 1.0, 
         sphere_model: its sphere model (default the shipped Panda model).
     """
     from .mesh_distance import apply_placement
-    from .spheres import load_sphere_model, sphere_positions
+    from .spheres import load_sphere_model
 
     sm = load_sphere_model("panda") if sphere_model is None else sphere_model
     obs = as_array("observed_now", observed_now, (sm.n_spheres, 4))
@@ -282,6 +282,12 @@ class MotionLibraryForecast:
     def default(cls, *, hold_out_split: str = "eval", **kwargs) -> "MotionLibraryForecast":
         """With :func:`default_library` (the shipped ghost recordings, evaluation ghosts held out)."""
         return cls(default_library(hold_out_split), **kwargs)
+
+    def describe(self) -> str:
+        """What this forecast assumes about the other robot, in words (for certificates)."""
+        return (f"it continues like one of the {self.k} nearest of {self.library.n_episodes} recorded motions of it "
+                f"(radii +{self.radius_growth_m_per_s * 100:.0f} cm/s of look-ahead, up to "
+                f"+{self.radius_growth_max_m * 100:.0f} cm)")
 
     def placement_for(self, observed) -> np.ndarray:
         """(4, 4) placement matrix for an observation ``(t+1, N, 4)`` (detected when ``placement="auto"``)."""

@@ -38,7 +38,8 @@ import numpy as np
 from ._validate import as_array, check_choice, check_positive_int, rng_from
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
-from .forecast import PLANNER_FORECASTS, BoundedForecast, Forecast, make_forecast, with_terminal_hold
+from .forecast import (PLANNER_FORECASTS, BoundedForecast, CommittedPlanForecast, Forecast, make_forecast,
+                       with_terminal_hold)
 from .limits import N_JOINTS, STEPS_PER_PHASE
 from .observation import HISTORY_SHAPE, make_history, split_history
 from .pose import validate_pose
@@ -456,27 +457,23 @@ def _certificate_status(cert: Certificate) -> str:
 
 
 def _describe(f, name: str) -> str:
-    """The assumption a forecast makes about the other robot, in words."""
-    if name == "committed":
-        return (f"it follows its committed plan (Observation.other_plan), radii +{f.tracking_margin_m * 100:.1f} cm "
-                f"for tracking")
-    if name == "library":
-        return (f"it continues like one of the {f.k} nearest of {f.library.n_episodes} recorded motions of it "
-                f"(radii +{f.radius_growth_m_per_s * 100:.0f} cm/s of look-ahead, up to +{f.radius_growth_max_m * 100:.0f} cm)")
-    if name == "bounded":
-        return (f"every sphere keeps its last velocity (for {f.max_extrapolation_s:g} s), radii grown by what the "
-                f"datasheet accelerations can add, up to +{f.max_growth_m * 100:.0f} cm")
-    if name == "constant_velocity":
-        return (f"every sphere keeps its fitted velocity (for {f.max_extrapolation_s} s), radii "
-                f"+{f.radius_growth_m_per_s * 100:.0f} cm/s and +{f.speed_growth:g} per metre travelled")
-    if name == "static":
-        return "it stands still where it was last seen"
-    if name == "oracle":
-        return "it moves exactly as recorded (the true future: evaluation only)"
-    return f"it moves as the custom forecast {name!r} predicts"
+    """The assumption a forecast makes about the other robot, in words (its ``describe()``)."""
+    describe = getattr(f, "describe", None)
+    return describe() if callable(describe) else f"it moves as the custom forecast {name!r} predicts"
 
 
 _AUTO_KEYS = ("library", "bounded", "committed")
+
+
+def _auto_settings(key: str) -> tuple[str, ...]:
+    """The settings ``Planner(forecast="auto", forecast_kwargs={key: {...}})`` accepts for ``key``."""
+    import dataclasses
+
+    from .motion_library import MotionLibraryForecast
+
+    cls = {"library": MotionLibraryForecast, "bounded": BoundedForecast, "committed": CommittedPlanForecast}[key]
+    names = tuple(f.name for f in dataclasses.fields(cls) if f.init and f.name not in ("library", "plan"))
+    return names + (("hold_out_split",) if key == "library" else ())
 
 
 class Planner:
@@ -561,10 +558,13 @@ class Planner:
                 check_choice("forecast_kwargs", key, _AUTO_KEYS)
                 if not isinstance(val, dict):
                     raise InputError(f"forecast_kwargs[{key!r}]", f"expected a dict of settings, got {type(val).__name__}")
-            BoundedForecast(**self.forecast_kwargs.get("bounded", {}))  # validates now
+                for setting in val:
+                    check_choice(f"forecast_kwargs[{key!r}]", setting, _auto_settings(key))
+            if "committed" in self.forecast_kwargs:  # validated now, used when a plan is given
+                CommittedPlanForecast(np.zeros((1, 1, 4)), **self.forecast_kwargs["committed"])
         self._forecast_obj = (None if forecast in ("oracle", "committed", "auto")
                               else make_forecast(forecast, **self.forecast_kwargs))
-        self._library = None  # "auto": the motion-library forecast, built on first use (False: unavailable)
+        self._library = None  # "auto": the motion-library forecast (False: no recordings installed)
         self._bounded = BoundedForecast(**self.forecast_kwargs.get("bounded", {})) if forecast == "auto" else None
         self.n_samples = check_positive_int("n_samples", n_samples)
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -857,7 +857,7 @@ class Planner:
                         f"the limits, clear of the forecast", best[6], best[7])
             elif cert_s.rank() < best[3].rank():
                 best = (rr_s.q[h:], best[1], rr_s, cert_s, _certificate_status(cert_s),
-                        f"no safe plan and no safe stop found; the stopping trajectory is the least bad: "
+                        "no safe plan and no safe stop found; the stopping trajectory is the least bad: "
                         + "; ".join(cert_s.reasons), best[6], best[7])
         q, prop, rr, cert, status, message, k, clipped = best
         cert = replace(cert, assumption=assumption)

@@ -86,10 +86,10 @@ def test_reachable_flag_is_false_beside_the_other_arm_although_certified_against
 def test_reachable_flag_is_true_when_the_other_arm_is_out_of_reach():
     g = np.repeat(ghost_at(HOME_Q, x_offset=2.5)[None], 2, axis=0)
     q = np.repeat(HOME_Q[None], 2, axis=0)
-    planner = Planner(policy=LinearInterpolationPolicy(), forecast="static", deadline_s=None,
-                      forecast_kwargs=None, reachable_steps=2)
-    planner.forecast_kwargs = {"placement": "mirror_x", "x_offset": 2.5}  # where the other arm stands
+    where = {"library": {"placement": "mirror_x", "x_offset": 2.5}}  # where the other arm stands
+    planner = Planner(policy=LinearInterpolationPolicy(), deadline_s=None, forecast_kwargs=where, reachable_steps=2)
     res = planner.plan(Observation.from_parts(joints=q, target=home_target(), ghost_spheres=g))
+    assert res.forecast == "library"
     assert res.reachable_safe is True and res.reachable.steps == 2
     assert res.reachable.clearance_lb_m > 0
     assert res.reachable is res.reachable  # computed once
@@ -205,6 +205,9 @@ def test_committed_forecast_uses_the_plan_after_the_seen_rows():
     ({"torch_threads": 0}, "torch_threads"), ({"forecast": "kalman"}, "forecast"),
     ({"forecast_kwargs": {"oracle": {}}}, "forecast_kwargs"), ({"forecast_kwargs": {"bounded": 3}}, "bounded"),
     ({"forecast_kwargs": {"bounded": {"max_growth_m": -1}}}, "max_growth_m"),
+    ({"forecast_kwargs": {"library": {"radius": 0.1}}}, "radius_growth_m_per_s"),
+    ({"forecast_kwargs": {"committed": {"tracking_margin_m": -0.01}}}, "tracking_margin_m"),
+    ({"forecast_kwargs": {"committed": {"margin": 0.01}}}, "tracking_margin_m"),
 ])
 def test_new_options_are_validated(kwargs, field):
     with pytest.raises(InputError, match=field):

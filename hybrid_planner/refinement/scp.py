@@ -79,6 +79,14 @@ def _check_problem(robot: RobotModel, proposal, obstacles, q_executed, target_po
     return prop, qe, obs, tp, gq
 
 
+def _ik_verdict(goal, end: float) -> bool | None:
+    """``RefineResult.target_ik_clear`` of a terminal-goal search that ended by ``end``: True (found),
+    False (searched in full, nothing clear), None (cut short by the budget: no verdict)."""
+    if goal is not None:
+        return True
+    return False if time.perf_counter() < end else None
+
+
 def _check_horizon(horizon, n_fixed: int, T: int) -> int | None:
     """The last step whose collisions are checked (None: the last one, ``T - 1``)."""
     if horizon is None:
@@ -321,7 +329,7 @@ class Refiner:
                 now = time.perf_counter()
                 ik_end = t_end if not np.isfinite(t_end) else now + (t_end - now) / 3.0
                 new_goal = self._terminal_goal(x0[-1], tp, obs[-1], ik_end)
-                ik_clear = new_goal is not None if time.perf_counter() < ik_end else (True if new_goal is not None else None)
+                ik_clear = _ik_verdict(new_goal, ik_end)
                 if new_goal is not None:
                     x_start = self._bend(x0, new_goal, n_fixed)
                     ev_start = self._evaluate(x_start, obs, n_fixed, until)
@@ -389,7 +397,7 @@ class Refiner:
             # joint goal, from the proposal bent towards it, then from the minimum-jerk path to it.
             if ik_clear is None:  # not searched at the start
                 new_goal = self._terminal_goal(best[0][-1], tp, obs[-1], t_end)
-                ik_clear = new_goal is not None if time.perf_counter() < t_end else (True if new_goal is not None else None)
+                ik_clear = _ik_verdict(new_goal, t_end)
             goal = new_goal
             if goal is not None:
                 for x_try in (self._bend(x0, goal, n_fixed), np.vstack([qe, min_jerk(qe[-1], goal, T - n_fixed + 1)[1:]])):
