@@ -6,7 +6,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from .errors import NonFiniteError, OutOfRangeError, ShapeError, UnknownNameError
+from .errors import CapExceededError, NonFiniteError, OutOfRangeError, ShapeError, UnknownNameError
 
 
 def as_array(
@@ -21,8 +21,11 @@ def as_array(
     """Convert ``value`` to a float array and check its shape and finiteness.
 
     ``shape`` entries that are ``None`` match any length. Raises :class:`ShapeError`
-    or :class:`NonFiniteError` naming ``name``.
+    or :class:`NonFiniteError` naming ``name``; complex input to a real ``dtype`` raises
+    :class:`ShapeError` too (numpy would drop the imaginary part with a mere warning).
     """
+    if not np.issubdtype(np.dtype(dtype), np.complexfloating) and _is_complex(value):
+        raise ShapeError(name, "complex values are not allowed (the imaginary part would be dropped); pass real numbers")
     try:
         arr = np.asarray(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
@@ -38,6 +41,29 @@ def as_array(
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise NonFiniteError(name, f"contains NaN or inf (first at index {tuple(int(i) for i in bad)})")
     return arr
+
+
+def _is_complex(value) -> bool:
+    """Whether ``value`` holds complex numbers (an array of complex dtype, a complex scalar, or a
+    sequence with one), without converting it."""
+    if isinstance(value, (complex, np.complexfloating)):
+        return True
+    dt = getattr(value, "dtype", None)
+    if dt is not None:
+        return np.issubdtype(dt, np.complexfloating)
+    if isinstance(value, (list, tuple)):
+        try:
+            return np.asarray(value).dtype.kind == "c"
+        except (TypeError, ValueError):  # ragged: the conversion that follows reports it
+            return False
+    return False
+
+
+def check_cap(name: str, value: int, cap_name: str, cap: int, what: str = "") -> int:
+    """Check a count ``value`` is at most ``cap``; :class:`CapExceededError` names ``name`` and ``cap_name``."""
+    if int(value) > int(cap):
+        raise CapExceededError(name, int(value), cap_name, int(cap), what)
+    return int(value)
 
 
 def check_range(name: str, value: float, lo: float | None = None, hi: float | None = None, *, lo_open=False, hi_open=False) -> float:

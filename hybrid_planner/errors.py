@@ -16,11 +16,33 @@ __all__ = [
     "UnknownNameError",
     "QuaternionError",
     "OptionalDependencyError",
+    "FileFormatError",
+    "MissingFileError",
+    "DeviceUnavailableError",
+    "CapExceededError",
 ]
 
 
+def _rebuild(cls, args, state):
+    """Unpickle a :class:`HybridPlannerError` without calling its ``__init__`` (whose signature varies)."""
+    # the allocator of the most derived built-in base that has one (OSError's for FileNotFoundError
+    # mixins: its instance layout differs from ValueError's)
+    solid = max((b for b in cls.__mro__ if b.__module__ == "builtins"), key=lambda b: b.__basicsize__)
+    obj = solid.__new__(cls, *args)
+    BaseException.__init__(obj, *args)
+    obj.__dict__.update(state)
+    return obj
+
+
 class HybridPlannerError(Exception):
-    """Base class of every error raised on purpose by hybrid_planner."""
+    """Base class of every error raised on purpose by hybrid_planner.
+
+    Picklable whatever a subclass's ``__init__`` takes, so an error raised in a worker process
+    reaches its parent intact (``multiprocessing`` re-raises it there).
+    """
+
+    def __reduce__(self):
+        return (_rebuild, (type(self), self.args, dict(self.__dict__)))
 
 
 class InputError(HybridPlannerError, ValueError):
@@ -52,6 +74,39 @@ class UnknownNameError(InputError, KeyError):
 
 class QuaternionError(InputError):
     """A quaternion is not of unit norm (within tolerance)."""
+
+
+class CapExceededError(OutOfRangeError):
+    """A count (obstacle spheres, samples, ...) is above a fixed cap that bounds time and memory;
+    the message names the cap (e.g. ``MAX_OBSTACLE_SPHERES``) and its value, ``cap`` / ``limit`` hold them."""
+
+    def __init__(self, field: str, value: int, cap: str, limit: int, what: str = ""):
+        self.cap, self.limit, self.value = cap, int(limit), int(value)
+        super().__init__(field, f"{int(value)}{' ' + what if what else ''} exceeds the cap {cap} = {int(limit)}")
+
+
+class FileFormatError(InputError):
+    """A file is missing, truncated, damaged or not of the expected kind.
+
+    The message names the file and what is wrong; ``path`` holds the file, ``reason`` what is wrong,
+    ``field`` the argument that named the file (``"checkpoint"``, ``"dataset"``, ``"resume"``, ...).
+    """
+
+    def __init__(self, field: str, path, reason: str):
+        self.path = str(path)
+        self.reason = reason
+        super().__init__(field, f"{self.path!r}: {reason}")
+
+
+class MissingFileError(FileFormatError, FileNotFoundError):
+    """A file that should be there is not (also a ``FileNotFoundError``)."""
+
+    def __str__(self) -> str:
+        return ValueError.__str__(self)
+
+
+class DeviceUnavailableError(InputError):
+    """A torch device was asked for that this machine does not have (e.g. ``"cuda"`` without CUDA)."""
 
 
 class OptionalDependencyError(HybridPlannerError, ImportError):

@@ -18,8 +18,9 @@ Example::
 from .refinement.certificate import Certificate, SafetyAssumption
 from .refinement.config import REFINE_STATUSES, TARGET_MODES, RefineConfig, RefineResult
 from .refinement.qp import Linearization, RefinementQP
-from .refinement.scp import Refiner, build_refinement_qp, certify, get_refiner, refine
+from .refinement.scp import MAX_OBSTACLE_SPHERES, Refiner, build_refinement_qp, certify, get_refiner, refine
 from .solvers import SOLVER_CHOICES
 
 __all__ = ["refine", "build_refinement_qp", "certify", "Refiner", "get_refiner", "RefineConfig", "RefineResult",
-           "Certificate", "SafetyAssumption", "RefinementQP", "Linearization", "REFINE_STATUSES", "TARGET_MODES", "SOLVER_CHOICES"]
+           "Certificate", "SafetyAssumption", "RefinementQP", "Linearization", "REFINE_STATUSES", "TARGET_MODES", "SOLVER_CHOICES",
+           "MAX_OBSTACLE_SPHERES"]

@@ -237,8 +237,9 @@ def test_two_workers_give_the_same_episodes(data_dir, tmp_path):
 def test_cli(data_dir, tmp_path, capsys):
     from hybrid_planner.cli import main
 
-    assert main(["data", "generate", "--dataset", "ghost", "--episodes", "0", "--out-dir", str(tmp_path)]) == 2
-    assert "--episodes" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as ei:  # argparse's usage error, before any work
+        main(["data", "generate", "--dataset", "ghost", "--episodes", "0", "--out-dir", str(tmp_path)])
+    assert ei.value.code == 2 and "--episodes" in capsys.readouterr().err
     assert main(["data", "verify", "--out-dir", str(data_dir), "--json", str(tmp_path / "v.json"),
                  "--mesh-episodes", "1"]) == 0
     report = json.loads((tmp_path / "v.json").read_text())

@@ -339,17 +339,40 @@ _WORKER_CTX: dict = {}
 
 
 def _worker_init(cfg_dict_bytes: bytes):
+    """Set up a worker. An exception here is kept and raised by the worker's first task: raised from
+    the initializer, ``multiprocessing.Pool`` would only replace the dead worker, forever."""
     import pickle
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    cfg = pickle.loads(cfg_dict_bytes)
-    _WORKER_CTX["cfg"] = cfg
-    _WORKER_CTX["ctx"] = _Context(cfg)
+    _WORKER_CTX.clear()
+    try:
+        cfg = pickle.loads(cfg_dict_bytes)
+        _WORKER_CTX["cfg"] = cfg
+        _WORKER_CTX["ctx"] = _Context(cfg)
+    except BaseException as exc:  # noqa: BLE001 — re-raised in the parent through the first task
+        _WORKER_CTX["error"] = exc
 
 
 def _worker_run(args):
+    if "error" in _WORKER_CTX:
+        raise _WORKER_CTX["error"]
     work_dir, chunk = args
     return run_chunk(_WORKER_CTX["cfg"], work_dir, chunk, _WORKER_CTX["ctx"])
+
+
+def _preflight(cfg: GenerationConfig) -> None:
+    """What every worker needs, checked once in the parent before any worker starts (typed errors)."""
+    if cfg.name == "collision_avoidance":
+        from ..errors import FileFormatError, MissingFileError
+
+        try:
+            load_dataset("ghost", cfg.ghost_dir)
+        except MissingFileError as exc:
+            raise GenerationError("ghost_dir", f"collision-avoidance episodes move against the ghost dataset, and there "
+                                  f"is no {exc.path!r}: generate it first (`hybrid-planner data generate --dataset "
+                                  f"ghost --out-dir ...`) or point --ghost-dir at a folder that holds ghost.npz") from None
+        except FileFormatError as exc:
+            raise GenerationError("ghost_dir", f"the ghost dataset cannot be used: {exc}") from None
 
 
 def _done_chunks(cfg: GenerationConfig, work_dir) -> dict[int, dict]:
@@ -380,6 +403,7 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
     """
     workers = check_positive_int("workers", workers)
     _check_reachable(cfg)
+    _preflight(cfg)
     work = chunk_dir(work_dir, cfg)
     work.mkdir(parents=True, exist_ok=True)
     write_json_atomic(work / "config.json", {"fingerprint": cfg.fingerprint(), "config": cfg.to_dict()})
@@ -444,7 +468,7 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
                             break
                         time.sleep(0.2)
                         for c in [c for c in pending if asyncs[c].ready()]:
-                            r = asyncs.pop(c).get()
+                            r = asyncs.pop(c).get()  # a worker's exception is raised here (the pool is then terminated)
                             pending.discard(c)
                             done[c] = r
                             new_phases += r["phases"]

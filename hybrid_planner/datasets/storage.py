@@ -36,7 +36,7 @@ import numpy as np
 
 from .._validate import check_choice
 from .._atomic import atomic_open
-from ..errors import InputError, OutOfRangeError, ShapeError
+from ..errors import FileFormatError, InputError, MissingFileError, OutOfRangeError, ShapeError
 from ..limits import N_JOINTS, STEPS_PER_PHASE
 
 __all__ = ["DATASET_NAMES", "FORMAT", "PHASES", "PhaseData", "Dataset", "load_dataset", "dataset_path",
@@ -270,18 +270,85 @@ class Dataset:
         return export(self, path, "parquet", episodes)
 
 
+#: The arrays every dataset file holds, and those only one of the two holds (see the module docstring).
+REQUIRED_ARRAYS = ("q", "targets", "pick_area", "place_area", "attempt")
+DATASET_ARRAYS = {"ghost": ("static_sphere",), "collision_avoidance": ("ghost_episode", "ghost_offset", "split")}
+_TRAILING_SHAPES = {"q": (N_PHASES, STEPS_PER_PHASE, N_JOINTS), "targets": (N_PHASES, 7), "pick_area": (4,),
+                    "place_area": (4,), "attempt": (), "static_sphere": (4,), "ghost_episode": (),
+                    "ghost_offset": (), "split": ()}
+
+
+def _read_npz(p: Path, field: str) -> tuple[dict, dict]:
+    """(arrays, meta) of a dataset file; :class:`FileFormatError` naming the file for a damaged or
+    foreign one (not a zip, truncated, a member that does not decompress, pickled objects, bad JSON)."""
+    import zipfile
+    import zlib
+
+    try:
+        z = np.load(p, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise FileFormatError(field, p, f"is a single .npy array {getattr(z, 'shape', '')}, not an .npz archive "
+                                            "of a dataset")
+        with z:
+            files = list(z.files)
+            arrays = {k: z[k] for k in files if k != "meta"}
+            raw = z["meta"] if "meta" in files else None
+    except FileFormatError:
+        raise
+    except zipfile.BadZipFile as exc:
+        raise FileFormatError(field, p, f"is not a readable .npz (zip) file ({exc}): truncated or damaged?") from None
+    except (EOFError, zlib.error) as exc:
+        raise FileFormatError(field, p, f"is truncated or damaged ({type(exc).__name__}: {exc})") from None
+    except ValueError as exc:  # pickled object arrays, or a member that is not a .npy array
+        raise FileFormatError(field, p, f"holds an array that cannot be read without pickle, or is not an .npy "
+                                        f"member ({exc})") from None
+    except (OSError, KeyError) as exc:
+        raise FileFormatError(field, p, f"cannot be read as .npz ({type(exc).__name__}: {exc})") from None
+    if raw is None:
+        raise FileFormatError(field, p, f"is not a {FORMAT} file (no 'meta' entry)")
+    try:
+        meta = json.loads(str(raw))
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(field, p, f"its 'meta' entry is not valid JSON ({exc.msg})") from None
+    if not isinstance(meta, dict):
+        raise FileFormatError(field, p, "its 'meta' entry is not a JSON object")
+    return arrays, meta
+
+
+def _check_arrays(name: str, arrays: dict, p: Path, field: str) -> None:
+    """Every array the dataset needs is there, numeric, with one row per episode and its trailing shape."""
+    need = REQUIRED_ARRAYS + DATASET_ARRAYS[name]
+    missing = [k for k in need if k not in arrays]
+    if missing:
+        raise FileFormatError(field, p, f"lacks the array(s) {', '.join(map(repr, missing))} of a {name!r} dataset")
+    E = arrays["q"].shape[0] if arrays["q"].ndim else -1
+    for k in need:
+        a = arrays[k]
+        if a.dtype.kind not in "biuf":
+            raise FileFormatError(field, p, f"array {k!r} has dtype {a.dtype}, expected numbers")
+        if a.ndim < 1 or a.shape[0] != E or a.shape[1:] != _TRAILING_SHAPES[k]:
+            want = "(E, " + ", ".join(map(str, _TRAILING_SHAPES[k])) + ")" if _TRAILING_SHAPES[k] else "(E,)"
+            raise FileFormatError(field, p, f"array {k!r} has shape {a.shape}, expected {want} with E = {E}")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise FileFormatError(field, p, f"array {k!r} contains NaN or inf")
+
+
 def load_dataset(name: str, directory: str | os.PathLike | None = None, *, path: str | os.PathLike | None = None) -> Dataset:
     """Load ``"ghost"`` or ``"collision_avoidance"`` from ``directory`` (default: the shipped
-    ``hybrid_planner/data/datasets``) or an explicit ``path``."""
+    ``hybrid_planner/data/datasets``) or an explicit ``path``.
+
+    Raises :class:`~hybrid_planner.errors.MissingFileError` when the file is absent and
+    :class:`~hybrid_planner.errors.FileFormatError` naming the file when it is damaged (truncated,
+    not a zip, bad JSON), foreign (another format or dataset) or lacks an array.
+    """
     check_choice("name", name, DATASET_NAMES)
     p = Path(path) if path is not None else dataset_path(name, directory)
     if not p.is_file():
-        raise InputError("path", f"no dataset file {str(p)!r}; generate it with `hybrid-planner data generate`")
-    with np.load(p, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if k != "meta"}
-        meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
+        raise MissingFileError("path", p, "no dataset file; generate it with `hybrid-planner data generate`")
+    arrays, meta = _read_npz(p, "path")
     if meta.get("format") != FORMAT:
-        raise InputError("path", f"{str(p)!r} is not a {FORMAT} file (format {meta.get('format')!r})")
+        raise FileFormatError("path", p, f"is not a {FORMAT} file (format {meta.get('format')!r})")
     if meta.get("name") != name:
-        raise InputError("name", f"{str(p)!r} holds dataset {meta.get('name')!r}, not {name!r}")
+        raise FileFormatError("name", p, f"holds dataset {meta.get('name')!r}, not {name!r}")
+    _check_arrays(name, arrays, p, "path")
     return Dataset(name, arrays, meta, path=p)

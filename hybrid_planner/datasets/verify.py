@@ -204,8 +204,10 @@ def verify_all(directory=None, *, mesh_check: bool = True, max_mesh_episodes: in
     for name in ("ghost", "collision_avoidance"):
         try:
             ds = load_dataset(name, directory)
-        except Exception as exc:  # noqa: BLE001 — report the missing dataset
-            report["datasets"][name] = {"error": str(exc)}
+        except Exception as exc:  # noqa: BLE001 — report the missing or damaged dataset
+            from ..errors import MissingFileError
+
+            report["datasets"][name] = {"error": str(exc), "missing": isinstance(exc, MissingFileError)}
             continue
         r = verify_dataset(ds, mesh_check=mesh_check, max_mesh_episodes=max_mesh_episodes)
         r["generation"] = ds.meta.get("stats", {})

@@ -27,6 +27,7 @@ __all__ = ["add_arguments", "run", "format_row"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from .._cli_args import output_dir, output_file, positive_int, seed_int
     from .episodes import EPISODE_SETS
     from .planners import FORECASTS, MODEL_CHOICES
 
@@ -39,18 +40,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=_episodes_arg, default=5, metavar="N|NAME",
                         help="a number: the first N episodes of the eval split (default 5; 101 = all); or a set: "
                              f"{', '.join(EPISODE_SETS)} (docs/evaluation.md, Protocol)")
-    parser.add_argument("--n", type=int, default=None, metavar="N",
+    parser.add_argument("--n", type=positive_int, default=None, metavar="N",
                         help="with a set name: its first N episodes (default all; fresh sets: 50)")
     parser.add_argument("--source", default="dataset", choices=("dataset", "synthetic"),
                         help="with a number: episodes from the shipped dataset's eval split (falls back to synthetic) "
                              "or built on the fly")
-    parser.add_argument("--cache-dir", default=None,
+    parser.add_argument("--cache-dir", type=output_dir, default=None,
                         help="where generated fresh sets are cached (default $HYBRID_PLANNER_CACHE/episode_sets or "
                              "~/.cache/hybrid_planner/episode_sets)")
     parser.add_argument("--no-blend", action="store_true", help="ablation: no blending after a replan")
     parser.add_argument("--blend-all", action="store_true",
                         help="blend after every replan, also plans certified within limits (the thesis)")
-    parser.add_argument("--replan-every", type=int, default=8, help="steps between replans (default 8)")
+    parser.add_argument("--replan-every", type=positive_int, default=8, help="steps between replans (default 8)")
     parser.add_argument("--ghost-placement", default=None, choices=("mirror_x", "rotate_180"),
                         help="how the ghost's recording is placed (rotate_180 shows it as a second Panda); default "
                              "mirror_x, or the set's placement for a fresh set")
@@ -58,12 +59,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-substeps", action="store_true",
                         help="count collisions only at the 0.1 s steps (skip the check at every physics substep)")
     parser.add_argument("--gui", action="store_true", help="open the PyBullet GUI (real time)")
-    parser.add_argument("--seed", type=int, default=0, help="seed (policy sampling, synthetic episodes)")
-    parser.add_argument("--out", default=None,
+    parser.add_argument("--seed", type=seed_int, default=0, help="seed (policy sampling, synthetic episodes)")
+    parser.add_argument("--out", type=output_dir, default=None,
                         help="folder for the run file (default runs/eval; with a set name runs/eval/<set>)")
     parser.add_argument("--no-resume", action="store_true", help="re-run even if a matching run file exists")
-    parser.add_argument("--json", metavar="PATH", help="also write the summary row as JSON")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads for the policies (default 1)")
+    parser.add_argument("--json", type=output_file, metavar="PATH", help="also write the summary row as JSON")
+    parser.add_argument("--threads", type=positive_int, default=1, help="torch threads for the policies, >= 1 (default 1)")
 
 
 def _episodes_arg(text: str):
@@ -127,6 +128,10 @@ def run(args: argparse.Namespace) -> int:
     if args.n is not None and not by_name:
         print("hybrid-planner eval: --n goes with a set name (--episodes validation --n 10)", file=sys.stderr)
         return 2
+    from .._cli_args import check_output
+
+    out = args.out if args.out is not None else ("runs/eval/" + args.episodes if by_name else "runs/eval")
+    check_output(out, "dir", "--out")  # before any episode runs
     cfg = EvalConfig(blend=not args.no_blend, blend_smooth=args.blend_all, replan_every=args.replan_every, ghost_placement=placement,
                      mesh_check=not args.no_mesh, substep_check=not args.no_substeps, gui=args.gui, realtime=args.gui,
                      seed=args.seed)
@@ -151,7 +156,6 @@ def run(args: argparse.Namespace) -> int:
     name = config_name(args.model, refine, forecast, blend=cfg.blend, replan_every=cfg.replan_every,
                        blend_smooth=cfg.blend_smooth)
     print(f"episodes: {source}")
-    out = args.out if args.out is not None else ("runs/eval/" + args.episodes if by_name else "runs/eval")
     res = run_config(name, planner, episodes, cfg, out_dir=out, resume=not args.no_resume, source=source)
     print(format_row(res.summary))
     if res.paths:

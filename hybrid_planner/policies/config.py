@@ -30,6 +30,7 @@ from .actions import ROTATIONS
 
 __all__ = [
     "MODEL_NAMES",
+    "MAX_SAMPLES",
     "SIZES",
     "SPACES",
     "ARCHS",
@@ -45,6 +46,11 @@ __all__ = [
 
 #: The four shipped models: ``<space>-<arch>``.
 MODEL_NAMES = ("joint-unet", "joint-transformer", "cartesian-unet", "cartesian-transformer")
+#: Most trajectories one sampling call draws (histories x ``n``; ``DiffusionPolicy.sample``): it bounds
+#: memory (about 0.5 MB each in the reverse diffusion; ``n = 10**6`` allocated 1.9 GB before this
+#: cap) and time. The planner draws 1 per call, the offline metrics 4; more raises
+#: :class:`~hybrid_planner.errors.CapExceededError`.
+MAX_SAMPLES = 4096
 #: Size presets.
 SIZES = ("cpu-small", "thesis")
 #: Action spaces: 34 x 7 joints (rad) or 34 x 7 poses (x, y, z, w, i, j, k), w >= 0.

@@ -16,17 +16,20 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from .._cli_args import device_arg, input_dir, int_in, nonneg_int, output_file, positive_int, seed_int
+    from .config import MAX_SAMPLES
+
     p.add_argument("--models", nargs="*", default=None, choices=MODEL_NAMES, help="shipped models (default: all shipped)")
-    p.add_argument("--path", default=None, help="a model folder instead of a shipped model")
-    p.add_argument("--n", type=int, default=4, help="proposals per observation")
-    p.add_argument("--steps", type=int, nargs="*", default=[0, 8, 16, 24, 32], help="observation steps t")
-    p.add_argument("--max-phases", type=int, default=None, help="use only the first eval phases")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--dataset-dir", default=None)
-    p.add_argument("--synthetic", type=int, default=0, metavar="N", help="evaluate on N synthetic phases (smoke tests)")
-    p.add_argument("--json", default=None, help="write the metrics (a list, one entry per model) here")
+    p.add_argument("--path", type=input_dir, default=None, help="a model folder instead of a shipped model")
+    p.add_argument("--n", type=int_in(1, MAX_SAMPLES), default=4, help="proposals per observation")
+    p.add_argument("--steps", type=int_in(0, 33), nargs="*", default=[0, 8, 16, 24, 32], help="observation steps t")
+    p.add_argument("--max-phases", type=positive_int, default=None, help="use only the first eval phases")
+    p.add_argument("--seed", type=seed_int, default=0)
+    p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads, >= 1 (default 2)")
+    p.add_argument("--device", type=device_arg, default="cpu", help="cpu, cuda, cuda:N or mps (one this machine has)")
+    p.add_argument("--dataset-dir", type=input_dir, default=None)
+    p.add_argument("--synthetic", type=nonneg_int, default=0, metavar="N", help="evaluate on N synthetic phases (smoke tests)")
+    p.add_argument("--json", type=output_file, default=None, help="write the metrics (a list, one entry per model) here")
 
 
 def run(args) -> int:

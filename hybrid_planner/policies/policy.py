@@ -21,16 +21,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validate import as_array, check_positive_int
+from .._validate import as_array, check_cap, check_positive_int
 from ..errors import OutOfRangeError, ShapeError
 from ..limits import N_JOINTS, STEPS_PER_PHASE
 from ..observation import HISTORY_SHAPE, OBS_LAYOUT
 from ._deps import require_torch
 from .actions import decode_actions
+from .config import MAX_SAMPLES
 
 torch = require_torch()
 
-__all__ = ["Proposals", "DiffusionPolicy", "validate_histories", "canonical_poses"]
+__all__ = ["Proposals", "DiffusionPolicy", "validate_histories", "canonical_poses", "MAX_SAMPLES", "MAX_SEED"]
+
+#: Largest seed :meth:`DiffusionPolicy.make_generator` accepts (what both torch and numpy take).
+MAX_SEED = 2**63 - 1
 
 _EE_Q = slice(OBS_LAYOUT["ee_pose"].start + 3, OBS_LAYOUT["ee_pose"].stop)
 _JOINTS = OBS_LAYOUT["joints"]
@@ -110,7 +114,9 @@ class DiffusionPolicy:
     """
 
     def __init__(self, model, meta: dict | None = None, device="cpu", ik_kwargs: dict | None = None):
-        self.device = torch.device(device)
+        from ._deps import resolve_device
+
+        self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
         self.meta = dict(meta or {})
         self.ik_kwargs = dict(ik_kwargs or {})
@@ -154,7 +160,9 @@ class DiffusionPolicy:
     # ------------------------------------------------------------------ sampling
     @staticmethod
     def make_generator(seed: int) -> "torch.Generator":
-        """The CPU ``torch.Generator`` that :meth:`sample` expects, seeded."""
+        """The CPU ``torch.Generator`` that :meth:`sample` expects, seeded (an integer in [0, :data:`MAX_SEED`])."""
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED:
+            raise OutOfRangeError("seed", f"expected an integer in [0, 2**63 - 1], got {seed!r}")
         return torch.Generator().manual_seed(int(seed))
 
     def sample_actions(self, history, n: int = 1, generator: "torch.Generator | None" = None,
@@ -170,6 +178,7 @@ class DiffusionPolicy:
 
     def _sample(self, batch: np.ndarray, n: int, generator, num_inference_steps):
         check_positive_int("n", n)
+        check_cap("n", n * batch.shape[0], "MAX_SAMPLES", MAX_SAMPLES, "trajectories (histories x n)")
         if num_inference_steps is not None:
             check_positive_int("num_inference_steps", num_inference_steps)
             if num_inference_steps > self.config.diffusion.num_train_timesteps:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import FileFormatError, InputError
 from ..limits import CUROBO_JERK, DT, STEPS_PER_PHASE
 from ._deps import require_diffusers, require_torch
 from .actions import decode_actions, encode_actions
@@ -86,10 +86,9 @@ def eval_steps(n: int) -> np.ndarray:
 
 
 def _device(device) -> "torch.device":
-    dev = torch.device(device)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise InputError("device", "CUDA was requested but torch.cuda.is_available() is False")
-    return dev
+    from ._deps import resolve_device
+
+    return resolve_device(device)
 
 
 def _tensors(phases: PhaseSet, model, device):
@@ -234,6 +233,31 @@ def _check_resume_config(saved: dict, config: PolicyConfig) -> None:
                                    "use another --out or pass resume=False / --no-resume to start over")
 
 
+def _restore(tensors, state, model, ema, optimizer, lr_sched, gen, dev):
+    """Load a resume file's tensors and state into a fresh run; (epoch0, step, train_time, history, resumed_from)."""
+    model.net.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    ema.model.net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("ema.")})
+    ema.load_state_dict(state["ema"])
+    opt_state = {"state": {}, "param_groups": state["optim_param_groups"]}
+    for k, v in tensors.items():
+        if k.startswith("optim."):
+            _, pid, key = k.split(".", 2)
+            opt_state["state"].setdefault(int(pid), {})[key] = v.to(dev) if key != "step" else v
+    optimizer.load_state_dict(opt_state)
+    lr_sched.load_state_dict({**state["lr_scheduler"], "lr_lambdas": [None] * len(optimizer.param_groups)})
+    torch.set_rng_state(tensors["rng.torch"])
+    gen.set_state(tensors["rng.generator"])
+    if dev.type == "cuda" and "rng.cuda" in tensors:
+        torch.cuda.set_rng_state(tensors["rng.cuda"])
+    epoch0, step, train_time = int(state["epoch"]), int(state["step"]), float(state["train_time_s"])
+    history = state["history"]
+    if not isinstance(history, dict) or not isinstance(history.get("epochs"), list) \
+            or not isinstance(history.get("evals"), list):
+        raise ValueError("its 'history' lacks the 'epochs' / 'evals' lists")
+    resumed_from = epoch0
+    return epoch0, step, train_time, history, resumed_from
+
+
 def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, out_dir, *, device="cpu",
           resume: bool = True, progress: bool = True, log=print, stop_after_epochs: int | None = None) -> TrainResult:
     """Train (or resume training) one policy; see the module docstring for what is written.
@@ -264,9 +288,14 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
     state = None
     if resume and resume_path.is_file():
         tensors, state = load_train_state(resume_path)
+        if not isinstance(state["config"], dict) or not isinstance(state["config"].get("train"), dict):
+            raise FileFormatError("resume", resume_path, "its 'config' is not a policy config (no 'train' part)")
         _check_resume_config(state["config"], config)
-        obs_norm = MinMaxNormalizer.from_dict(state["normalizer"]["obs"])
-        act_norm = MinMaxNormalizer.from_dict(state["normalizer"]["action"])
+        try:
+            obs_norm = MinMaxNormalizer.from_dict(state["normalizer"]["obs"])
+            act_norm = MinMaxNormalizer.from_dict(state["normalizer"]["action"])
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise FileFormatError("resume", resume_path, f"holds invalid normalisers ({type(exc).__name__}: {exc})") from None
     else:
         obs_norm, act_norm = fit_normalizers(train_set, config.space, config.rotation)
 
@@ -295,23 +324,13 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
                "threads": torch.get_num_threads()}
     epoch0, step, train_time, resumed_from = 0, 0, 0.0, None
     if state is not None:
-        model.net.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-        ema.model.net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("ema.")})
-        ema.load_state_dict(state["ema"])
-        opt_state = {"state": {}, "param_groups": state["optim_param_groups"]}
-        for k, v in tensors.items():
-            if k.startswith("optim."):
-                _, pid, key = k.split(".", 2)
-                opt_state["state"].setdefault(int(pid), {})[key] = v.to(dev) if key != "step" else v
-        optimizer.load_state_dict(opt_state)
-        lr_sched.load_state_dict({**state["lr_scheduler"], "lr_lambdas": [None] * len(optimizer.param_groups)})
-        torch.set_rng_state(tensors["rng.torch"])
-        gen.set_state(tensors["rng.generator"])
-        if dev.type == "cuda" and "rng.cuda" in tensors:
-            torch.cuda.set_rng_state(tensors["rng.cuda"])
-        epoch0, step, train_time = int(state["epoch"]), int(state["step"]), float(state["train_time_s"])
-        history = state["history"]
-        resumed_from = epoch0
+        try:
+            epoch0, step, train_time, history, resumed_from = _restore(
+                tensors, state, model, ema, optimizer, lr_sched, gen, dev)
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError) as exc:
+            raise FileFormatError("resume", resume_path, f"cannot be restored into this run ({type(exc).__name__}: "
+                                                         f"{str(exc).splitlines()[0][:300] if str(exc) else ''}); "
+                                                         "delete it or pass --no-resume") from None
         log(f"resuming {config.name} after epoch {epoch0} (step {step}) from {resume_path}")
 
     def facts(epoch):

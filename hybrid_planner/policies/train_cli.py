@@ -21,24 +21,28 @@ __all__ = ["add_arguments", "run", "load_phase_sets"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from .._cli_args import device_or_auto, nonneg_int, output_dir, positive_float, positive_int, seed_int
+
     p.add_argument("--model", required=True, choices=MODEL_NAMES, help="which of the four policies")
     p.add_argument("--size", default="cpu-small", choices=SIZES, help="size preset (default cpu-small)")
-    p.add_argument("--out", default=None, help="run folder (default runs/<model>)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs (each visits every (phase, step) pair once)")
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None, help="peak learning rate")
-    p.add_argument("--warmup-steps", type=int, default=None)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: the preset's)")
-    p.add_argument("--device", default="auto", help="cpu, cuda, or auto (cuda if available)")
-    p.add_argument("--eval-every", type=int, default=None, help="epochs between reverse-diffusion evaluations")
-    p.add_argument("--eval-phases", type=int, default=None, help="eval phases per evaluation (0: all)")
-    p.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this wall time")
+    p.add_argument("--out", type=output_dir, default=None, help="run folder (default runs/<model>)")
+    p.add_argument("--epochs", type=positive_int, default=None, help="epochs (each visits every (phase, step) pair once)")
+    p.add_argument("--batch-size", type=positive_int, default=None)
+    p.add_argument("--lr", type=positive_float, default=None, help="peak learning rate")
+    p.add_argument("--warmup-steps", type=nonneg_int, default=None)
+    p.add_argument("--seed", type=seed_int, default=None)
+    p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads, >= 1 (default: the preset's)")
+    p.add_argument("--device", type=device_or_auto, default="auto",
+                   help="cpu, cuda, cuda:N, mps, or auto (cuda if available); one this machine has")
+    p.add_argument("--eval-every", type=positive_int, default=None,
+                   help="epochs between reverse-diffusion evaluations, >= 1 (default: the preset's)")
+    p.add_argument("--eval-phases", type=nonneg_int, default=None, help="eval phases per evaluation (0: all)")
+    p.add_argument("--max-minutes", type=positive_float, default=None, help="stop (resumably) after this wall time")
     p.add_argument("--no-resume", action="store_true", help="start over even if <out>/last.safetensors exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--dataset-dir", default=None, help="folder of collision_avoidance.npz (default: the package's)")
-    p.add_argument("--max-episodes", type=int, default=None, help="use only the first episodes of each split")
-    p.add_argument("--synthetic", type=int, default=0, metavar="N",
+    p.add_argument("--max-episodes", type=positive_int, default=None, help="use only the first episodes of each split")
+    p.add_argument("--synthetic", type=nonneg_int, default=0, metavar="N",
                    help="train on N synthetic phases instead of the dataset (smoke tests)")
     p.add_argument("--estimate", action="store_true", help="time a few training steps, print the time per epoch, exit")
 
@@ -73,6 +77,11 @@ def run(args) -> int:
 
     torch = require_torch()
     cfg = _config(args)
+    out = args.out or f"runs/{cfg.name}"
+    if not args.estimate:
+        from .._cli_args import check_output
+
+        check_output(out, "dir", "--out")  # before the data is loaded
     device = args.device
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -89,7 +98,6 @@ def run(args) -> int:
         return 0
     from .train import train
 
-    out = args.out or f"runs/{cfg.name}"
     res = train(cfg, train_set, eval_set, out, device=device, resume=not args.no_resume, progress=not args.no_progress)
     print(f"{res.status}: {res.epochs_done} epochs, {res.steps} steps, {res.n_parameters:,} parameters, "
           f"{res.seconds_per_epoch:.1f} s/epoch, train loss {res.train_loss:.4f}"

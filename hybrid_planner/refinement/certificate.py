@@ -10,6 +10,9 @@
   end, against ``config.limits`` (and, reported, ``config.outer_limits``); positions of the
   planned steps.
 * **Target**: terminal position and orientation error by forward kinematics.
+* **Joint goal** (when the caller gave ``goal_q``): the last configuration within
+  ``config.goal_tol_rad`` of ``goal_q`` on every joint. Every goal the caller gave is checked: with
+  both ``target_pose`` and ``goal_q`` a certified plan meets both.
 """
 
 from __future__ import annotations
@@ -44,6 +47,9 @@ class SafetyAssumption:
         hold_steps: steps after the phase during which the last configuration is also kept clear.
         margin_m: clearance at every step and sample (m).
         path_margin_m: clearance proven between samples (m).
+        between_steps: how the other robot is taken to move between two forecast steps — on the arcs
+            of a joint-linear motion, with the radii grown by their deviation from the straight lines
+            the certificate interpolates (:mod:`hybrid_planner.arcs`), or on those straight lines.
     """
 
     forecast: str
@@ -53,11 +59,13 @@ class SafetyAssumption:
     hold_steps: int
     margin_m: float
     path_margin_m: float
+    between_steps: str = "each sphere moves on the straight line between its positions at two steps"
 
     def __str__(self) -> str:
         return (f"clear by {self.margin_m * 100:.2f} cm at the samples and {self.path_margin_m * 100:.2f} cm proven "
                 f"between them over steps {self.first_step}..{self.last_step} (+{self.hold_steps} held), "
-                f"if the other robot moves as the {self.forecast!r} forecast says: {self.description}")
+                f"if the other robot moves as the {self.forecast!r} forecast says: {self.description}; "
+                f"between steps: {self.between_steps}")
 
 
 @dataclass(frozen=True)
@@ -65,7 +73,8 @@ class Certificate:
     """What a trajectory satisfies (see the module docstring).
 
     Attributes:
-        certified: collision_free and within_limits and (target_reached is not False).
+        certified: collision_free and within_limits and (target_reached is not False) and
+            (goal_reached is not False).
         collision_free, within_limits, within_outer_limits: the three checks.
         target_reached: None when there is no target.
         min_clearance_m, min_clearance_time: least sample clearance (m) and where (steps).
@@ -78,6 +87,10 @@ class Certificate:
         assumption: what the collision claim assumes about the obstacles (:class:`SafetyAssumption`;
             set by the planner, None when the obstacles were passed in directly). The stricter claim —
             safe against anything the other arm can do — is ``PlanResult.reachable``.
+        goal_reached: the last configuration is within ``config.goal_tol_rad`` of the joint goal
+            ``goal_q`` on every joint; None when no joint goal was given.
+        goal_err_rad: the largest joint deviation of the last configuration from ``goal_q`` (rad; NaN
+            without a joint goal).
     """
 
     certified: bool
@@ -96,6 +109,8 @@ class Certificate:
     reasons: tuple[str, ...]
     violation: float
     assumption: SafetyAssumption | None = None
+    goal_reached: bool | None = None
+    goal_err_rad: float = float("nan")
 
     @property
     def safe(self) -> bool:
@@ -161,8 +176,11 @@ def planned_limits(q: np.ndarray, n_fixed: int, limits, cfg: RefineConfig) -> Li
 def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarray, n_fixed: int,
                        target_pose: np.ndarray | None, cfg: RefineConfig,
                        evaluation: PathEvaluation | None = None, *,
-                       outer: bool = True) -> tuple[Certificate, PathEvaluation]:
+                       outer: bool = True, goal_q: np.ndarray | None = None) -> tuple[Certificate, PathEvaluation]:
     """Certificate of ``q (T, 7)`` (validated arrays; see :func:`hybrid_planner.refine.certify`).
+
+    ``goal_q (7,)``: a joint goal the last configuration must meet within ``cfg.goal_tol_rad``
+    (checked in addition to ``target_pose``).
 
     ``outer=False`` skips the (reported, never certified) outer-limit report: the SCP's intermediate
     certificates do not need it (its ``outer_limit_report`` is then the planning-limit report).
@@ -212,10 +230,20 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
             reasons.append(f"target missed by {pe * 100:.2f} cm / {np.degrees(ae):.2f} deg "
                            f"(tolerance {cfg.target_tol_pos_m * 100:.2f} cm / {np.degrees(cfg.target_tol_ang_rad):.2f} deg)")
             violation += max(0.0, pe - cfg.target_tol_pos_m) + 0.1 * max(0.0, ae - cfg.target_tol_ang_rad)
-    certified = bool(collision_free and rep.within and reached is not False)
+    goal_reached, goal_err = None, float("nan")
+    if goal_q is not None:
+        dev = np.abs(q[-1] - goal_q)
+        goal_err = float(dev.max())
+        goal_reached = bool(goal_err <= cfg.goal_tol_rad)
+        if not goal_reached:
+            j = int(np.argmax(dev))
+            reasons.append(f"joint goal missed: the last configuration is {goal_err:.4f} rad from goal_q "
+                           f"(joint {j + 1}; tolerance {cfg.goal_tol_rad:g} rad)")
+            violation += goal_err - cfg.goal_tol_rad
+    certified = bool(collision_free and rep.within and reached is not False and goal_reached is not False)
     cert = Certificate(certified, collision_free, bool(rep.within), bool(outer.within), reached, float(mc),
                        float(evaluation.min_time), float(plb), evaluation.n_samples, pe, ae, rep, outer,
-                       tuple(reasons), float(violation))
+                       tuple(reasons), float(violation), goal_reached=goal_reached, goal_err_rad=goal_err)
     return cert, evaluation
 
 

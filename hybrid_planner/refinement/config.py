@@ -92,6 +92,9 @@ class RefineConfig:
         dt: step duration, s.
         rest_start, rest_end: the phase starts / ends at rest (rest padding of the differences).
         target_tol_pos_m, target_tol_ang_rad: the target counts as reached within these.
+        goal_tol_rad: a joint goal (``goal_q``) counts as reached when no joint of the last
+            configuration is further than this from it (rad, > 0). The QP holds the last step equal to
+            the goal, so a refined plan meets it to the solver's tolerance; the certificate checks it.
         solver: one of :data:`~hybrid_planner.solvers.SOLVER_CHOICES`.
         solver_tolerance: primal/dual tolerance handed to the solver (None: the solver's entry in
             :data:`~hybrid_planner.solvers.DEFAULT_TOLERANCES` — 1e-4 for OSQP, which polishes, 1e-6
@@ -152,6 +155,7 @@ class RefineConfig:
     rest_end: bool = True
     target_tol_pos_m: float = 0.005
     target_tol_ang_rad: float = 0.05
+    goal_tol_rad: float = 1e-3
     solver: str = "osqp"
     solver_tolerance: float | None = None
     solver_max_iter: int = 4000
@@ -210,6 +214,7 @@ class RefineConfig:
         check_range("target_push", self.target_push, 1.0, 1e4)
         check_range("target_tol_pos_m", self.target_tol_pos_m, 0.0, 1.0, lo_open=True)
         check_range("target_tol_ang_rad", self.target_tol_ang_rad, 0.0, math.pi, lo_open=True)
+        check_range("goal_tol_rad", self.goal_tol_rad, 0.0, math.pi, lo_open=True)
         check_choice("solver", self.solver, SOLVER_CHOICES)
         if self.solver_tolerance is not None:
             check_range("solver_tolerance", self.solver_tolerance, 0.0, 1e-2, lo_open=True)
@@ -254,12 +259,14 @@ class RefineResult:
         q: (T, 7) rad, the refined trajectory — or the best iterate when not certified (flagged).
         status: one of :data:`REFINE_STATUSES`.
         message: why, in words.
-        certified: collision_free and within_limits and target reached (when there is a target).
+        certified: collision_free and within_limits and target reached (when there is a target) and at
+            the joint goal (when ``goal_q`` was given).
         collision_free: clearance >= margin at every step and interpolated sample after the fixed
             prefix, and (proven by the sample spacing) no contact in between.
         within_limits: positions, velocities, accelerations and jerks within ``config.limits``.
         within_outer_limits: the same against ``config.outer_limits`` (the datasheet).
         target_reached: position and angle errors within tolerance; None without a target.
+        goal_reached: the last step within ``config.goal_tol_rad`` of ``goal_q``; None without a joint goal.
         min_clearance_m: least sphere-pair clearance over the samples (m); +inf without obstacles.
         min_clearance_time: where it occurs, in steps (fractional between steps).
         path_clearance_lb_m: proven lower bound on the clearance along the whole joint-linear path.
@@ -316,6 +323,7 @@ class RefineResult:
     target_blocked: bool | None = None
     target_ik_clear: bool | None = None
     out_of_time: bool = False
+    goal_reached: bool | None = None
 
     def summary(self) -> dict:
         """JSON-ready scalars (no arrays)."""
@@ -328,5 +336,5 @@ class RefineResult:
             "iterations": self.iterations, "time_s": self.time_s, "solve_times_s": list(self.solve_times_s),
             "proposal_certified": self.proposal_certified, "n_fixed": self.n_fixed, "solver": self.solver,
             "target_blocked": self.target_blocked, "target_ik_clear": self.target_ik_clear,
-            "out_of_time": self.out_of_time,
+            "out_of_time": self.out_of_time, "goal_reached": self.goal_reached,
         }

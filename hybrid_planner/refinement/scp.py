@@ -23,7 +23,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .._validate import as_array
+from .._validate import as_array, check_cap
 from ..errors import OutOfRangeError, ShapeError
 from ..limits import N_JOINTS
 from ..pose import validate_pose
@@ -36,7 +36,13 @@ from .geometry import PathEvaluation, SphereGeometry
 from .crafted import min_jerk
 from .qp import Linearization, QPStructure, RefinementQP, candidate_key, linearize
 
-__all__ = ["Refiner", "refine", "certify", "build_refinement_qp", "get_refiner"]
+__all__ = ["Refiner", "refine", "certify", "build_refinement_qp", "get_refiner", "MAX_OBSTACLE_SPHERES"]
+
+#: Most obstacle spheres per step that :func:`refine` / :func:`certify` accept. It bounds time and
+#: memory (the path evaluation is linear in it: 5,000 spheres took 34 s per call). The planner's
+#: largest use is the motion-library forecast with its terminal hold, 2 x 183 = 366 spheres, plus
+#: the static obstacles; more raises :class:`~hybrid_planner.errors.CapExceededError`.
+MAX_OBSTACLE_SPHERES = 2048
 
 
 # ---------------------------------------------------------------------------- input validation
@@ -44,6 +50,7 @@ def _check_obstacles(obstacles, T: int) -> np.ndarray:
     arr = as_array("obstacles", obstacles, ndim_options=(2, 3))
     if arr.shape[-1] != 4:
         raise ShapeError("obstacles", f"expected (T, N, 4) or (N, 4) spheres (x, y, z, r) m, got {arr.shape}")
+    check_cap("obstacles", arr.shape[-2], "MAX_OBSTACLE_SPHERES", MAX_OBSTACLE_SPHERES, "obstacle spheres per step")
     if arr.ndim == 2:
         arr = np.broadcast_to(arr, (T,) + arr.shape)
     elif arr.shape[0] != T:
@@ -105,6 +112,16 @@ def _config_key(cfg: RefineConfig) -> tuple:
             v = tuple((kk, tuple(vv) if isinstance(vv, list) else vv) for kk, vv in d.items())
         out.append((k, v))
     return tuple(out)
+
+
+def _without_goal(cert: Certificate) -> Certificate:
+    """``cert`` without its joint-goal check (for a goal the refiner chose itself, e.g. from IK)."""
+    if cert.goal_reached is None:
+        return cert
+    reasons = tuple(r for r in cert.reasons if not r.startswith("joint goal missed"))
+    certified = bool(cert.collision_free and cert.within_limits and cert.target_reached is not False)
+    return replace(cert, certified=certified, reasons=reasons, goal_reached=None, goal_err_rad=float("nan"),
+                   violation=0.0 if certified else cert.violation)
 
 
 # ---------------------------------------------------------------------------- the refiner
@@ -246,12 +263,12 @@ class Refiner:
             raise OutOfRangeError("n_fixed", f"expected an integer in [1, {arr.shape[0] - 1}], got {n_fixed!r}")
         obs = _check_obstacles(obstacles, arr.shape[0])
         tp = None if target_pose is None else validate_pose("target_pose", target_pose)
-        if tp is None and goal_q is not None:
-            gq = as_array("goal_q", goal_q, (N_JOINTS,))
+        gq = None if goal_q is None else as_array("goal_q", goal_q, (N_JOINTS,))
+        if tp is None and gq is not None:
             tp = self.robot.ee_pose(gq, check_limits=False)
         until = _check_horizon(collision_horizon, int(n_fixed), arr.shape[0])
         ev = None if until is None else self._evaluate(arr, obs, int(n_fixed), until, full=True)
-        cert, _ = certify_trajectory(self.geometry, arr, obs, int(n_fixed), tp, self.config, ev)
+        cert, _ = certify_trajectory(self.geometry, arr, obs, int(n_fixed), tp, self.config, ev, goal_q=gq)
         return cert
 
     def build_qp(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, iterate=None,
@@ -300,10 +317,20 @@ class Refiner:
         bound = (None if tp_cert is None or not end_checked
                  else target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg))
         blocked = None if bound is None else bool(bound < cfg.margin_m)
+        conflict = None  # both goals given and no configuration meets both
+        if tp is not None and gq is not None:
+            from .certificate import _target_error
+
+            pe, ae = _target_error(self.robot, gq, tp)
+            if pe > cfg.target_tol_pos_m or ae > cfg.target_tol_ang_rad:
+                conflict = (f"; goal_q and target_pose disagree: the pose of goal_q is {pe * 100:.2f} cm / "
+                            f"{np.degrees(ae):.2f} deg from target_pose (tolerance {cfg.target_tol_pos_m * 100:.2f} cm / "
+                            f"{np.degrees(cfg.target_tol_ang_rad):.2f} deg), so no plan can be certified for both; the "
+                            f"plan pursues goal_q")
         x0 = prop.copy()
         x0[:n_fixed] = qe
         ev0 = self._evaluate(x0, obs, n_fixed, until)
-        cert0, _ = certify_trajectory(self.geometry, x0, obs, n_fixed, tp_cert, cfg, ev0)
+        cert0, _ = certify_trajectory(self.geometry, x0, obs, n_fixed, tp_cert, cfg, ev0, goal_q=gq)
         ws = self._workspace(T, n_fixed, mode)
         st: QPStructure = ws["structure"]
         goal_ok = gq is None or np.max(np.abs(x0[-1] - gq)) <= 1e-9
@@ -334,7 +361,7 @@ class Refiner:
                     x_start = self._bend(x0, new_goal, n_fixed)
                     ev_start = self._evaluate(x_start, obs, n_fixed, until)
                     cert_start, _ = certify_trajectory(self.geometry, x_start, obs, n_fixed, tp_cert, cfg, ev_start,
-                                                       outer=False)
+                                                       outer=False, goal_q=gq)
                     start_note = (" (the proposal's end was blocked at the last step: bent towards a collision-aware "
                                   "IK goal)")
                     # the bent proposal is the reference the cost stays near: the original end is unusable
@@ -369,7 +396,7 @@ class Refiner:
             x1 = None
         if x1 is not None and np.max(np.abs(x1 - x_start)) > 1e-6:
             ev1 = self._evaluate(x1, obs, n_fixed, until)
-            cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1, outer=False)
+            cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1, outer=False, goal_q=gq)
             b2 = extra_run(ctx, x1, ev1, cert1, "fallback")
             if self._better(b2[1], b2[2], best):
                 best = b2
@@ -409,7 +436,7 @@ class Refiner:
                     solve_times.extend(sub.solve_times_s)
                     statuses.extend(sub.qp_statuses)
                     n_iter += sub.iterations
-                    c = sub.certificate
+                    c = _without_goal(sub.certificate)  # the IK goal is this call's own, not the caller's
                     if c.rank() < best[1].rank():  # certified, then safe, then closer to certified
                         best = (sub.q, c, np.inf)
                         fallback_note += " (then planned to a collision-aware IK goal for the target, held as a joint goal)"
@@ -419,7 +446,7 @@ class Refiner:
         out_of_time = out_of_time or not in_budget()
         if not cert_best.certified and not out_of_time:  # report failures at full sampling resolution
             cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg,
-                                              self._evaluate(q_best, obs, n_fixed, until, full=True))
+                                              self._evaluate(q_best, obs, n_fixed, until, full=True), goal_q=gq)
         elif cert_best.outer_limit_report is cert_best.limit_report:  # add the outer-limit report
             outer = planned_limits(q_best, n_fixed, cfg.outer_limits, cfg)
             cert_best = replace(cert_best, outer_limit_report=outer, within_outer_limits=bool(outer.within))
@@ -445,6 +472,8 @@ class Refiner:
             message += ("; collision-aware IK (two searches of 20 restarts) found no configuration at the target that clears the "
                         "obstacles at the last step by the QP margin: the other robot probably stands where the arm "
                         "must end (a search, not a proof; see target_blocked)")
+        if conflict is not None and not cert_best.certified:
+            message += conflict
         if blocked and not cert_best.certified:
             message += (f"; the target is occupied at the last step: any configuration within the target tolerance "
                         f"is at most {bound:.4f} m from the obstacles (margin {cfg.margin_m} m), so no plan that "
@@ -517,7 +546,8 @@ class Refiner:
             y_warm = sol.y
             x_new = st.trajectory(sol.x, qe)
             ev_new = self._evaluate(x_new, obs, n_fixed, until)
-            cert_new, _ = certify_trajectory(self.geometry, x_new, obs, n_fixed, tp_cert, cfg, ev_new, outer=False)
+            cert_new, _ = certify_trajectory(self.geometry, x_new, obs, n_fixed, tp_cert, cfg, ev_new, outer=False,
+                                             goal_q=gq)
             merit_new = self._merit(st, x_new, prop, ev_new, tp, mode, scale)
             z = sol.x
             predicted = st.cost(x_new, prop) + cfg.w_collision_slack * float(z[st.var["collision_slack"]].sum()) \
@@ -579,7 +609,8 @@ class Refiner:
             solve_times_s=tuple(solve_times), limit_report=cert.limit_report,
             outer_limit_report=cert.outer_limit_report, proposal_certified=bool(prop_cert), n_fixed=n_fixed,
             solver=self.config.solver, qp_statuses=tuple(statuses), log=tuple(log), certificate=cert,
-            target_blocked=target_blocked, target_ik_clear=target_ik_clear, out_of_time=bool(out_of_time))
+            target_blocked=target_blocked, target_ik_clear=target_ik_clear, out_of_time=bool(out_of_time),
+            goal_reached=cert.goal_reached)
 
 
 # ---------------------------------------------------------------------------- module functions
@@ -619,8 +650,12 @@ def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=Non
         q_executed: (n, 7) rad, the steps already executed (row n-1 is the current state), held fixed;
             default the proposal's first row (n = 1, planning at the phase start).
         target_pose: (7,) (x, y, z, w, i, j, k): the terminal pose, linearised with the frame Jacobian.
-        goal_q: (7,) rad: the last step equals this joint goal (e.g. from IK); with ``target_pose``
-            too, the pose only measures the target error.
+        goal_q: (7,) rad: the last step equals this joint goal (e.g. from IK): the QP holds it as an
+            equality and the certificate checks it (within ``config.goal_tol_rad``). With
+            ``target_pose`` too, both are goals and a certified plan meets both; when the pose of
+            ``goal_q`` is outside the target tolerance of ``target_pose`` the plan still pursues
+            ``goal_q`` and is not certified (``status="uncertified_target"``, the message says they
+            disagree).
         config: :class:`RefineConfig`.
         robot, spheres: the robot and its sphere model (default the Panda's).
         deadline: absolute end of the call's budget in ``time.perf_counter()`` seconds (with
@@ -637,7 +672,9 @@ def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=Non
         from the solver; a failure returns the best iterate (or the proposal), flagged, with a message.
 
     Raises:
-        InputError: wrong shapes, NaN, joints outside the position limits, negative radii.
+        InputError: wrong shapes, NaN, complex numbers, joints outside the position limits, negative
+            radii; :class:`~hybrid_planner.errors.CapExceededError` for more than
+            :data:`MAX_OBSTACLE_SPHERES` obstacle spheres per step.
     """
     return get_refiner(config, robot, spheres).refine(proposal, obstacles, q_executed=q_executed,
                                                       target_pose=target_pose, goal_q=goal_q, deadline=deadline,
@@ -651,9 +688,11 @@ def certify(q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None, co
 
     Checks steps ``n_fixed - 1 .. T-1`` (and the finite differences involving steps >= n_fixed) for
     clearance >= ``config.margin_m`` against ``obstacles`` at the steps and adaptive samples between
-    them, a proven clearance bound along the whole path, ``config.limits``, and the terminal pose error
-    against ``target_pose`` (or the pose of ``goal_q``). With ``collision_horizon`` the clearance is
-    checked up to that step only (see :func:`refine`).
+    them, a proven clearance bound along the whole path, ``config.limits``, the terminal pose error
+    against ``target_pose`` (or the pose of ``goal_q``), and, with ``goal_q``, the last configuration
+    within ``config.goal_tol_rad`` of it: every goal given is checked. With ``collision_horizon`` the
+    clearance is checked up to that step only (see :func:`refine`). At most
+    :data:`MAX_OBSTACLE_SPHERES` obstacle spheres per step.
     """
     return get_refiner(config, robot, spheres).certify(q, obstacles, n_fixed=n_fixed, target_pose=target_pose,
                                                        goal_q=goal_q, collision_horizon=collision_horizon)
