@@ -1,6 +1,9 @@
 """hybrid_planner: collision-free motion planning of a Franka Panda beside a second, moving Panda."""
 
 from .errors import (
+    CapExceededError,
+    DeviceUnavailableError,
+    FileFormatError,
     HybridPlannerError,
     InputError,
     NonFiniteError,
@@ -21,7 +24,8 @@ __version__ = "0.1.0"
 __all__ = [
     "__version__",
     "HybridPlannerError", "InputError", "NonFiniteError", "OptionalDependencyError", "OutOfRangeError",
-    "QuaternionError", "ShapeError", "UnknownNameError",
+    "QuaternionError", "ShapeError", "UnknownNameError", "CapExceededError", "FileFormatError",
+    "DeviceUnavailableError",
     "DATASHEET_LIMITS", "PLANNING_LIMITS", "DT", "STEPS_PER_PHASE", "JointLimits",
     "EE_FRAME", "HOME_Q", "RobotModel", "load_panda",
     "refine", "build_refinement_qp", "certify", "RefineConfig", "RefineResult", "Certificate", "SafetyAssumption",

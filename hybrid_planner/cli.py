@@ -14,7 +14,7 @@ __all__ = ["main", "build_parser"]
 
 # subcommand -> (module, one-line help). Each module defines add_arguments(parser) and run(args) -> int.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("hybrid_planner.demo", "show the scene, sampled targets, an IK solution and sphere clearances"),
+    "check-ik": ("hybrid_planner.check_ik", "IK and clearances for one episode's sampled targets (was: demo)"),
     "viz": ("hybrid_planner.viz.cli", "show a dataset episode or an evaluation run in Meshcat"),
     "eval": ("hybrid_planner.evaluation.cli", "closed-loop evaluation in PyBullet"),
     "data": ("hybrid_planner.datasets.cli", "generate, verify and export the datasets"),
@@ -43,7 +43,17 @@ def _version() -> str:
     return __version__
 
 
+#: old subcommand names -> the current ones (still accepted, with a note on stderr)
+DEPRECATED: dict[str, str] = {"demo": "check-ik"}
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in DEPRECATED:
+        new = DEPRECATED[argv[0]]
+        print(f"hybrid-planner: `{argv[0]}` is now `{new}` (the old name will go; the library's demo is "
+              f"examples/compare_refinement.py)", file=sys.stderr)
+        argv[0] = new
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):

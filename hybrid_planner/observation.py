@@ -18,8 +18,8 @@ import numpy as np
 
 from ._validate import as_array
 from .columns import N_SPHERES, TableLayout
-from .errors import OutOfRangeError, ShapeError
-from .limits import N_JOINTS, STEPS_PER_PHASE
+from .errors import NonFiniteError, OutOfRangeError, ShapeError
+from .limits import DATASHEET_LIMITS, N_JOINTS, STEPS_PER_PHASE, JointLimits
 from .pose import validate_pose
 
 __all__ = [
@@ -32,6 +32,9 @@ __all__ = [
     "make_history",
     "split_history",
     "history_mask",
+    "describe_column",
+    "check_joints",
+    "state_parts",
 ]
 
 #: Named parts of one observation step, in order.
@@ -149,7 +152,8 @@ def split_history(history) -> HistoryParts:
     A seen row always has a unit end-effector quaternion, an unseen row has zeros there,
     which is how ``t`` is recovered. Raises if the history is not of that form.
     """
-    h = as_array("history", history, HISTORY_SHAPE)
+    h = as_array("history", history, HISTORY_SHAPE, finite=False)
+    _check_finite_parts("history", h)
     ee_q = h[:, _SLICES["ee_pose"]][:, 3:7]
     seen = np.linalg.norm(ee_q, axis=1) > 0.5
     if not seen[0]:
@@ -166,3 +170,123 @@ def split_history(history) -> HistoryParts:
     parts = unpack_step(h[: t + 1])
     return HistoryParts(t=t, joints=parts["joints"].copy(), ee_pose=parts["ee_pose"].copy(), target=target.copy(),
                         ghost_spheres=parts["ghost_spheres"].copy(), panda_spheres=parts["panda_spheres"].copy())
+
+
+_XYZR = ("x", "y", "z", "r")
+_POSE = ("x", "y", "z", "w", "i", "j", "k")
+
+
+def describe_column(col: int) -> str:
+    """Which part of a 509-dim step column ``col`` is, in words (e.g. ``"ghost_spheres (sphere 19, z)"``)."""
+    for part, sl in _SLICES.items():
+        if sl.start <= col < sl.stop:
+            k = col - sl.start
+            if part == "joints":
+                return f"joints (joint {k + 1})"
+            if part in ("ee_pose", "target"):
+                return f"{part} ({_POSE[k]})"
+            return f"{part} (sphere {k // 4}, {_XYZR[k % 4]})"
+    raise OutOfRangeError("col", f"must be in [0, {OBS_DIM - 1}], got {col}")
+
+
+def _check_finite_parts(name: str, h: np.ndarray) -> None:
+    """Raise :class:`NonFiniteError` naming the part (joints, target, ghost spheres, ...) of the first
+    NaN or inf of a (34, 509) history, not a raw index."""
+    bad = ~np.isfinite(h)
+    if not bad.any():
+        return
+    parts = [part for part, sl in _SLICES.items() if bad[:, sl].any()]
+    row, col = (int(i) for i in np.argwhere(bad)[0])
+    raise NonFiniteError(name, f"contains NaN or inf in {', '.join(parts)}; the first at step {row}: "
+                               f"{describe_column(col)}")
+
+
+def check_joints(name: str, q, *, limits: JointLimits = DATASHEET_LIMITS, shape=(None, N_JOINTS),
+                 what: str = "joints", tol: float = 1e-9) -> np.ndarray:
+    """Validate joint states: the right shape, finite, within the Panda's position limits.
+
+    Errors (:class:`~hybrid_planner.errors.ShapeError`, :class:`~hybrid_planner.errors.NonFiniteError`,
+    :class:`~hybrid_planner.errors.OutOfRangeError`) name the field ``name``, the part ``what``, the
+    joint and the step, e.g. ``other_q: joint 4 = 0.5000 rad at step 0 is outside [-3.0718, -0.0698]
+    rad (the Panda's position limits)``.
+
+    Args:
+        name: the public field (``"q"``, ``"other_q"``, ``"history"``, ...).
+        q: the joints, rad.
+        limits: the position limits (default the datasheet's, which the planner enforces too).
+        shape: the expected shape (``None`` entries match any length).
+        what: the part, in words, for the messages.
+        tol: rad allowed beyond a limit (the refinement's own check uses the same).
+    """
+    arr = as_array(name, q, finite=False)
+    want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise ShapeError(name, f"expected {what} of shape {want} rad, got {arr.shape}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = f" at step {idx[0]}" if arr.ndim == 2 else ""
+        raise NonFiniteError(name, f"{what}: joint {idx[-1] + 1} is {arr[idx]}{where}; joints must be finite rad")
+    out = (arr < limits.q_min - tol) | (arr > limits.q_max + tol)
+    if out.any():
+        idx = tuple(int(i) for i in np.argwhere(out)[0])
+        j = idx[-1]
+        where = f" at step {idx[0]}" if arr.ndim == 2 else ""
+        raise OutOfRangeError(name, f"{what}: joint {j + 1} = {arr[idx]:.4f} rad{where} is outside "
+                                    f"[{limits.q_min[j]:.4f}, {limits.q_max[j]:.4f}] rad (the Panda's position limits)")
+    return arr
+
+
+def state_parts(q, target_pose, other_q, *, placement="mirror_x", x_offset: float = 1.0, other_history=None,
+                q_history=None, other_plan_q=None, velocity=None, robot=None, spheres=None) -> dict:
+    """The keyword arguments of an :class:`~hybrid_planner.planner.Observation` built from joint states
+    (what :meth:`Observation.from_state <hybrid_planner.planner.Observation.from_state>` uses; see there).
+
+    The other arm is a Panda like ours: its spheres are the shipped sphere model at ``other_q`` (our FK),
+    mapped to where it stands by :func:`~hybrid_planner.mesh_distance.apply_placement_spheres` — the
+    same construction as the datasets' and the evaluation's ghost.
+    """
+    from .mesh_distance import apply_placement_spheres, placement_matrix
+    from .robot import load_panda
+    from .spheres import load_sphere_model, sphere_positions
+
+    robot = load_panda() if robot is None else robot
+    model = load_sphere_model("panda") if spheres is None else spheres
+    lim = robot.limits
+    Q = _joint_rows("q", q, "(7,) rad now, or (t+1, 7) executed this phase")
+    n = Q.shape[0]
+    if n > STEPS_PER_PHASE:
+        raise ShapeError("q", f"at most {STEPS_PER_PHASE} rows (one phase), got {n}")
+    Q = check_joints("q", Q, limits=lim)
+    target = validate_pose("target_pose", target_pose)
+    OQ = _joint_rows("other_q", other_q, f"(7,) rad, or ({n}, 7): one row per row of q")
+    if OQ.shape[0] != n:
+        raise ShapeError("other_q", f"expected one row per row of q: ({n}, 7) rad, got {np.shape(other_q)}")
+    OQ = check_joints("other_q", OQ, limits=lim, what="the other arm's joints")
+    M = placement_matrix(placement, x_offset)
+
+    def other_spheres(joints) -> np.ndarray:
+        return apply_placement_spheres(sphere_positions(robot, model, joints, check_limits=False), M)
+
+    out = dict(t=n - 1, joints=Q, ee_pose=robot.ee_pose(Q), target=target, ghost_spheres=other_spheres(OQ),
+               panda_spheres=sphere_positions(robot, model, Q, check_limits=False), velocity=velocity)
+    if other_history is not None:
+        H = check_joints("other_history", other_history, limits=lim, what="the other arm's joints")
+        out["ghost_before"] = other_spheres(H) if H.shape[0] else np.zeros((0,) + out["ghost_spheres"].shape[1:])
+    if q_history is not None:
+        out["joints_before"] = check_joints("q_history", q_history, limits=lim)
+    if other_plan_q is not None:
+        P = check_joints("other_plan_q", other_plan_q, limits=lim, what="the other arm's committed plan")
+        if P.shape[0] < STEPS_PER_PHASE:
+            raise ShapeError("other_plan_q", f"expected (34 + a, 7) joints with at least {STEPS_PER_PHASE} rows "
+                                             f"(the phase, then a >= 0 after it), got {P.shape}")
+        out["other_plan"] = other_spheres(P)
+    return out
+
+
+def _joint_rows(name: str, value, allowed: str) -> np.ndarray:
+    """``value`` as (n, 7) rows (a (7,) vector is one row); a wrong shape raises naming ``allowed``."""
+    arr = as_array(name, value, finite=False)
+    if arr.ndim not in (1, 2) or arr.shape[-1] != N_JOINTS or arr.shape[0] == 0:
+        raise ShapeError(name, f"expected {allowed}, got shape {arr.shape}")
+    return arr[None] if arr.ndim == 1 else arr

@@ -6,7 +6,7 @@
 
     obs = Observation.from_parts(joints=q_seen, target=target, ghost_spheres=ghost_seen)
     res = plan(obs)           # shipped policy, refinement, "auto" forecast, 80 ms deadline
-    res.q, res.status, res.certified, res.reachable_safe, res.forecast, res.timings
+    print(res)                # a one-screen summary; res.q, res.status, res.certified, res.timings, ...
     print(res.certificate.assumption)   # what "certified" assumes about the other arm
 
     planner = Planner(policy=LinearInterpolationPolicy(), refine=RefineConfig(margin_m=0.02),
@@ -38,8 +38,8 @@ import numpy as np
 from ._validate import as_array, check_choice, check_positive_int, rng_from
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
-from .forecast import (PLANNER_FORECASTS, BoundedForecast, CommittedPlanForecast, Forecast, make_forecast,
-                       with_terminal_hold)
+from .forecast import (PLANNER_FORECASTS, STRAIGHT_LINES, BoundedForecast, CommittedPlanForecast, Forecast,
+                       make_forecast, with_terminal_hold)
 from .limits import N_JOINTS, STEPS_PER_PHASE
 from .observation import HISTORY_SHAPE, make_history, split_history
 from .pose import validate_pose
@@ -222,10 +222,47 @@ class Observation:
 
     @classmethod
     def from_history(cls, history, *, ghost_future=None, velocity=None, other_plan=None) -> "Observation":
-        """From a (34, 509) masked history (:func:`hybrid_planner.observation.split_history`)."""
+        """From a (34, 509) masked history (:func:`hybrid_planner.observation.split_history`).
+
+        Its joints are checked against the Panda's position limits here (the error names ``history``),
+        NaN or inf by the part they are in (joints, target, ghost spheres, ...)."""
+        from .observation import check_joints
+
         p = split_history(history)
+        check_joints("history", p.joints, what="the joints (columns 0..6)")
         return cls(p.t, p.joints, p.ee_pose, p.target, p.ghost_spheres, p.panda_spheres, ghost_future, velocity,
                    other_plan=other_plan)
+
+    @classmethod
+    def from_state(cls, q, target_pose, other_q, *, placement="mirror_x", x_offset: float = 1.0, other_history=None,
+                   q_history=None, other_plan_q=None, velocity=None, robot=None, spheres=None) -> "Observation":
+        """From joint states — what a controller of two robots has — instead of a thesis history.
+
+        The other arm is a Panda: its spheres are the shipped sphere model at ``other_q``, placed by
+        ``placement`` (as the datasets' and the evaluation's ghost; ``placement="mirror_x"``, 1 m away,
+        is the shipped recordings' setup, so the ``"auto"`` forecast can use them). Every joint array is
+        checked here (shape, finite, within the Panda's position limits); errors name the argument.
+
+        Args:
+            q: (7,) rad, the arm's joints now (the phase's first step), or (t+1, 7) executed this phase.
+            target_pose: (7,) the phase's target pose (x, y, z, w, i, j, k).
+            other_q: (7,) rad, the other arm's joints now, or (t+1, 7): one row per row of ``q``.
+            placement: where the other arm stands: ``"mirror_x"``, ``"rotate_180"`` or a (4, 4) map of
+                world points (:func:`~hybrid_planner.mesh_distance.placement_matrix`).
+            x_offset: m, the x shift of the named placements.
+            other_history: (k, 7) rad, the other arm's joints at the ``k`` steps (``DT`` apart) before
+                ``other_q``'s first row, oldest first, or None: lets the forecast see how it moves now.
+            q_history: (k, 7) rad, our joints before ``q``'s first row (``joints_before``), or None.
+            other_plan_q: (34 + a, 7) rad, the other arm's committed plan for this phase, or None
+                (the ``"auto"`` forecast then plans against it).
+            velocity: (7,) rad/s now, or None.
+            robot, spheres: the robot and sphere model of both arms (default the Panda's).
+        """
+        from .observation import state_parts
+
+        return cls(**state_parts(q, target_pose, other_q, placement=placement, x_offset=x_offset,
+                                 other_history=other_history, q_history=q_history, other_plan_q=other_plan_q,
+                                 velocity=velocity, robot=robot, spheres=spheres))
 
     @classmethod
     def from_rows(cls, rows, *, t: int | None = None, layout: TableLayout = COLLISION_AVOIDANCE_TABLE,
@@ -375,6 +412,48 @@ class PlanResult:
         """Collision-free against the forecast and within the limits (the target may be missed)."""
         return bool(self.certificate is not None and self.certificate.safe)
 
+    def __str__(self) -> str:
+        """A one-screen summary for people (``print(result)``); :meth:`summary` gives the same as a dict."""
+        import textwrap
+
+        def yes(b) -> str:
+            return "yes" if b else "no"
+
+        c = self.certificate
+        lines = [f"PlanResult: {self.status} — {self.q.shape[0]} x {self.q.shape[1]} joint plan"]
+        if c is None:
+            lines.append("  safe: no, certified: no (no finite proposal to check)")
+        else:
+            lines.append(f"  certified: {yes(self.certified)} (collision-free with margin, within limits, target reached)")
+            lines.append(f"  safe: {yes(self.safe)} (collision-free and within limits; the target may be missed)")
+            a = c.assumption
+            under = str(a) if a is not None else "the obstacles as given (no forecast assumption recorded)"
+            lines += textwrap.wrap(under, 100, initial_indent="  under: ", subsequent_indent="    ")[:4]
+            if np.isfinite(c.min_clearance_m):
+                lines.append(f"  least clearance: {c.min_clearance_m * 100:.2f} cm at step {c.min_clearance_time:.1f}; "
+                             f"proven along the path: {c.path_clearance_lb_m * 100:.2f} cm")
+            if np.isfinite(c.target_pos_err_m):
+                lines.append(f"  final target error: {c.target_pos_err_m * 1e3:.2f} mm, "
+                             f"{np.degrees(c.target_ang_err_rad):.2f} deg")
+            if c.reasons:
+                lines.append("  not met: " + "; ".join(c.reasons)[:200])
+        lines.append(f"  forecast: {self.forecast or '-'}")
+        if "reachable" in self.__dict__:  # computed already (printing never triggers the check)
+            r = self.reachable
+            lines.append(f"  reachable_safe: {'-' if r is None else yes(r.safe)} (against anything the other arm can "
+                         f"do within its limits)")
+        else:
+            lines.append("  reachable_safe: not computed yet (result.reachable_safe checks it, about 5 ms)")
+        order = ("diffusion_s", "ik_s", "forecast_s", "refine_s", "stop_s")
+        stages = [k for k in order if k in self.timings] + [k for k in self.timings if k not in order + ("total_s",)]
+        lines.append("  time (ms): " + ", ".join(f"{k[:-2] if k.endswith('_s') else k} {self.timings[k] * 1e3:.1f}"
+                                                 for k in stages)
+                     + (f"; total {self.timings['total_s'] * 1e3:.1f}" if "total_s" in self.timings else ""))
+        lines.append(f"  out of time: {yes(self.out_of_time)}"
+                     + ("; proposal clipped to the joint limits" if self.proposal_clipped else ""))
+        lines += textwrap.wrap(self.message, 100, initial_indent="  message: ", subsequent_indent="    ")[:2]
+        return "\n".join(lines)
+
     def summary(self) -> dict:
         return {"status": self.status, "certified": self.certified, "safe": self.safe, "message": self.message,
                 "forecast": self.forecast, "reachable_safe": self.reachable_safe, "out_of_time": self.out_of_time,
@@ -425,7 +504,8 @@ def load_named_policy(name: str):
     """The proposal source called ``name`` (one of :data:`POLICY_NAMES`): ``"linear"`` is a
     :class:`LinearInterpolationPolicy`, the others are shipped diffusion checkpoints
     (:func:`hybrid_planner.policies.load_policy`; :class:`PolicyNotAvailableError` says why one is not available)."""
-    check_choice("policy", name, POLICY_NAMES)
+    if name not in POLICY_NAMES:
+        raise _policy_error(name)
     if name == "linear":
         return LinearInterpolationPolicy()
     try:
@@ -439,6 +519,37 @@ def load_named_policy(name: str):
     except (FileNotFoundError, ImportError, OSError) as exc:
         raise PolicyNotAvailableError(
             f"the policy {name!r} is not available ({exc}); plan with policy='linear' or another of {POLICY_NAMES}") from None
+
+
+_POLICY_HINT = ("or pass a policy object: LinearInterpolationPolicy(), a checkpoint of your own with "
+                "hybrid_planner.policies.load_policy(name, path=FOLDER), or any object with "
+                "sample(history, n, generator) returning (n, 34, 7) joints")
+
+
+def _policy_error(policy) -> InputError:
+    """The error for a ``policy`` that :class:`Planner` cannot use: the valid names and a hint."""
+    import difflib
+    from pathlib import Path
+
+    from .errors import UnknownNameError
+
+    names = ", ".join(map(repr, POLICY_NAMES))
+    if isinstance(policy, str):
+        close = difflib.get_close_matches(policy.lower().replace("_", "-").replace(" ", "-"), POLICY_NAMES, n=1)
+        if close and close[0] != policy:
+            hint = f"did you mean {close[0]!r}? "
+        elif policy.endswith((".safetensors", ".json", ".pt")) or Path(policy).exists():
+            return UnknownNameError("policy", f"{policy!r} is not a policy name (valid names: {names}); to plan with a "
+                                              f"checkpoint folder, pass hybrid_planner.policies.load_policy(name, "
+                                              f"path={policy!r})")
+        else:
+            hint = ""
+        return UnknownNameError("policy", f"unknown policy {policy!r}; valid names: {names}; {hint}{_POLICY_HINT}")
+    if isinstance(policy, type):
+        return InputError("policy", f"got the class {policy.__name__}, not an instance: pass {policy.__name__}(), "
+                                    f"or one of the names {names}")
+    return InputError("policy", f"{type(policy).__name__} has no sample(history, n, generator); pass one of the names "
+                                f"{names}, {_POLICY_HINT}")
 
 
 def load_default_policy():
@@ -530,14 +641,14 @@ class Planner:
                  deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
                  horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1, robot=None,
                  spheres=None):
+        t_init = time.perf_counter()
         if policy is None:
             policy = load_default_policy()
         elif isinstance(policy, str):
             policy = load_named_policy(policy)
         self.policy = policy
-        if not hasattr(self.policy, "sample"):
-            raise InputError("policy", f"expected one of {POLICY_NAMES} or an object with sample(history, n, generator), "
-                                       f"got {type(policy).__name__}")
+        if isinstance(policy, type) or not callable(getattr(policy, "sample", None)):
+            raise _policy_error(policy)
         if isinstance(refine, RefineConfig):
             cfg, self.refine_enabled = refine, True
         elif isinstance(refine, (bool, np.bool_)):
@@ -567,8 +678,8 @@ class Planner:
         self._library = None  # "auto": the motion-library forecast (False: no recordings installed)
         self._bounded = BoundedForecast(**self.forecast_kwargs.get("bounded", {})) if forecast == "auto" else None
         self.n_samples = check_positive_int("n_samples", n_samples)
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise OutOfRangeError("seed", f"expected an integer, got {seed!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**63 - 1:
+            raise OutOfRangeError("seed", f"expected an integer in [0, 2**63 - 1], got {seed!r}")
         self.seed = int(seed)
         self.target_mode = check_choice("target_mode", target_mode, ("pose", "ik"))
         if isinstance(hold_steps, bool) or not isinstance(hold_steps, (int, np.integer)) or not 0 <= hold_steps <= 34:
@@ -606,9 +717,49 @@ class Planner:
         self._ghost_seed = None  # the other arm's last joint estimate: a seed for the next fit
         if forecast == "auto":  # build the library now (about 1 s), so that no plan() call pays for it
             self._library_forecast()
+        #: seconds this constructor took (loading the policy, building the motion library); see warmup()
+        self.init_s = time.perf_counter() - t_init
+        #: what :meth:`warmup` measured (None until it ran)
+        self.warmup_timings: dict | None = None
 
     def reset(self) -> None:
         """Nothing to reset: a plan depends only on its observation (kept for executors that call it)."""
+
+    def warmup(self, obs: Observation | None = None) -> dict:
+        """Pay the cold start now instead of in the first :meth:`plan` call, and say what it cost.
+
+        The constructor already loaded the policy and built the motion library (``init_s``); this
+        plans once — compiling the refinement's numba kernels (several seconds without numba's cache),
+        and running the policy's first, slow sample — and runs the reachable-set check once
+        (compiled on first use). Results do not change: a plan depends only on its observation.
+
+        Args:
+            obs: the observation to plan once (default: a small one built here, the arm and the other
+                Panda at home, ``mirror_x`` 1 m away, a target in the pick area).
+
+        Returns:
+            seconds (also kept as ``self.warmup_timings``): ``init_s`` (the constructor), ``plan_s``
+            (the first plan), ``reachable_s`` (the first reachable-set check), ``total_s`` (their sum:
+            the cold cost a first ``plan()`` would otherwise have hidden).
+        """
+        t0 = time.perf_counter()
+        if obs is None:
+            from .scenes import get_scene, sample_target
+
+            area = get_scene("collision_avoidance").pick_area
+            target = sample_target(area, np.random.default_rng(0))
+            obs = Observation.from_state(HOME_Q, target, HOME_Q, placement="mirror_x", robot=self.refiner.robot)
+        elif not isinstance(obs, Observation):
+            raise InputError("obs", f"expected an Observation or None, got {type(obs).__name__}")
+        seed = self._ghost_seed
+        res = self.plan(obs)
+        t2 = time.perf_counter()
+        _ = res.reachable
+        t3 = time.perf_counter()
+        self._ghost_seed = seed  # the warm-up leaves no trace in later plans
+        out = {"init_s": self.init_s, "plan_s": t2 - t0, "reachable_s": t3 - t2, "total_s": self.init_s + t3 - t0}
+        self.warmup_timings = out
+        return dict(out)
 
     # ------------------------------------------------------------------ pieces
     def _proposals(self, obs: Observation, timings: dict) -> np.ndarray:
@@ -699,7 +850,8 @@ class Planner:
         cfg = self.refiner.config
         until = self._until(t)
         return SafetyAssumption(name, _describe(f, name), t, STEPS_PER_PHASE - 1 if until is None else until,
-                                self.hold_steps if until is None else 0, cfg.margin_m, cfg.path_margin_m)
+                                self.hold_steps if until is None else 0, cfg.margin_m, cfg.path_margin_m,
+                                getattr(f, "between_steps", STRAIGHT_LINES))
 
     def _reachable_covers(self, obs: Observation) -> np.ndarray | None:
         """(k, N, 4) covers of everything the other arm can reach within its datasheet limits over the

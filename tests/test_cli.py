@@ -1,4 +1,4 @@
-"""The command line: help, the demo, and clear errors."""
+"""The command line: help, check-ik (formerly demo), and clear errors."""
 
 import json
 import subprocess
@@ -10,14 +10,14 @@ from hybrid_planner.cli import main
 def test_help_lists_subcommands(capsys):
     assert main([]) == 0
     out = capsys.readouterr().out
-    assert "demo" in out
+    assert "check-ik" in out and "demo" not in out.replace("(was: demo)", "")
     proc = subprocess.run([sys.executable, "-m", "hybrid_planner.cli", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "usage: hybrid-planner" in proc.stdout
 
 
-def test_demo_reaches_targets_and_reports_clearances(tmp_path, capsys):
-    path = tmp_path / "demo.json"
-    assert main(["demo", "--seed", "3", "--json", str(path)]) == 0
+def test_check_ik_reaches_targets_and_reports_clearances(tmp_path, capsys):
+    path = tmp_path / "check.json"
+    assert main(["check-ik", "--seed", "3", "--json", str(path)]) == 0
     res = json.loads(path.read_text())
     assert set(res["phases"]) == {"pick", "place", "retract"}
     for row in res["phases"].values():
@@ -26,12 +26,16 @@ def test_demo_reaches_targets_and_reports_clearances(tmp_path, capsys):
         # spheres cover the meshes, so the sphere clearance can't exceed the exact mesh distance
         assert row["sphere_clearance_m"] <= row["mesh_distance_m"] + 1e-3
     # same seed, same result
+    capsys.readouterr()
+    # the old name still runs it, says it was renamed, and gives the same result
     assert main(["demo", "--seed", "3", "--json", str(tmp_path / "again.json")]) == 0
+    err = capsys.readouterr().err
+    assert "`demo` is now `check-ik`" in err
     again = json.loads((tmp_path / "again.json").read_text())
     assert [r["q"] for r in again["phases"].values()] == [r["q"] for r in res["phases"].values()]
 
 
 def test_unknown_scene_is_a_clear_error(capsys):
-    assert main(["demo", "--scene", "moon"]) == 2
+    assert main(["check-ik", "--scene", "moon"]) == 2
     err = capsys.readouterr().err
     assert "moon" in err and "collision_avoidance" in err

@@ -1,7 +1,8 @@
 """The viewer in a real browser: headless Chromium (WebGL via SwiftShader) renders the offline page
 and the live viewer; the pictures must show the scene, not a blank canvas.
 
-Skipped only when no Chromium is installed (``.ci/run`` installs Debian's ``chromium``).
+Skipped only when no Chromium is installed (``scripts/setup.sh`` installs Debian's ``chromium`` through
+``scripts/system_deps.sh`` when run as root; the skip reason says what to run otherwise).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from hybrid_planner.viz.html import write_html  # noqa: E402
 from hybrid_planner.viz.screenshot import find_chromium, screenshot  # noqa: E402
 
 pytestmark = pytest.mark.skipif(find_chromium() is None,
-                                reason="no Chromium: install Debian's chromium package (scripts/system_deps.sh)")
+                                reason="no Chromium (headless, for the page tests): run 'sudo bash scripts/system_deps.sh' "
+                                       "(scripts/setup.sh runs it when root) or set CHROMIUM=/path/to/chromium")
 
 SIZE = (1280, 800)
 

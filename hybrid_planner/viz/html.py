@@ -16,10 +16,10 @@ import base64
 import html as _html
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 
+from .._atomic import atomic_open
 from ..errors import OptionalDependencyError
 from .colors import BACKGROUND
 from .scene import Scene, SceneOptions, build_scene
@@ -71,14 +71,21 @@ _TEMPLATE = """<!DOCTYPE html>
   #hp-status {{ margin-top: 6px; font-variant-numeric: tabular-nums; }}
   #hp-status .hit {{ color: #ff5050; font-weight: bold; }}
   #hp-keys {{ margin-top: 4px; color: #aaa; font-size: 11px; }}
+  #hp-notes {{ margin-top: 6px; }}
+  #hp-notes div {{ margin-top: 2px; }}
+  #hp-chart {{ margin-top: 6px; }}
+  #hp-chart svg {{ display: block; }}
+  body.hp-wide #hp-panel {{ max-width: 460px; }}
 </style>
 </head>
-<body>
+<body class="{body_class}">
 <div id="meshcat-pane"></div>
 <div id="hp-panel">
   <h1>{title}</h1>
   <div>{info}</div>
   <div id="hp-legend">{legend}</div>
+  <div id="hp-notes">{notes}</div>
+  <div id="hp-chart">{chart}</div>
   <div id="hp-status"></div>
   <div id="hp-keys">space: play/pause &middot; &larr; &rarr;: step &middot; home: first step</div>
 </div>
@@ -113,10 +120,15 @@ var HP = {meta};
     var s = step(), info = HP.steps[s] || {{}};
     var hit = info.collisions > 0;
     status.innerHTML = "step " + s + " / " + (HP.n_steps - 1) + " &middot; t = " + (s * HP.dt).toFixed(2) +
-      " s &middot; " + info.phase + "<br>" +
+      " s &middot; " + (info.note || info.phase) + "<br>" +
       (info.clearance === null ? "" : ("least clearance " + (100 * info.clearance).toFixed(1) + " cm &middot; ")) +
       (hit ? "<span class=hit>" + info.collisions + " colliding pairs</span>" : "no collision");
     document.body.dataset.step = s;
+    var cur = document.getElementById("hp-cursor");
+    if (cur && HP.n_steps > 1) {{
+      var x = (HP.chart_x0 + s * HP.chart_dx).toFixed(1);
+      cur.setAttribute("x1", x); cur.setAttribute("x2", x);
+    }}
   }}
   setInterval(show, 100);
   show();
@@ -139,6 +151,66 @@ var HP = {meta};
 """
 
 
+_CHART_W, _CHART_H, _CHART_PAD = 300, 96, 26
+
+
+def clearance_chart(scene: Scene) -> tuple[str, dict]:
+    """An inline SVG of ``scene.curves`` (clearance per step, cm) with the zero line, the margin and a
+    cursor at the current step; ``("", {})`` when there are no curves. Returns the SVG and the
+    cursor's geometry for the page's script."""
+    from .colors import COLORS, hex_color
+
+    curves = {k: v for k, v in scene.curves.items() if any(x is not None for x in v)}
+    if not curves or scene.n_steps < 1:
+        return "", {}
+    vals = [100 * x for v in curves.values() for x in v if x is not None]
+    lo = max(min(min(vals), -1.0), -20.0)
+    hi = min(max(max(vals), 100 * (scene.margin_m or 0) + 1.0, 5.0), 40.0)
+    x0, W, H = _CHART_PAD, _CHART_W - _CHART_PAD - 4, _CHART_H - 16
+    dx = W / max(scene.n_steps - 1, 1)
+
+    def y(cm):
+        cm = min(max(cm, lo), hi)
+        return 4 + (hi - cm) / (hi - lo) * (H - 8)
+
+    parts = [f'<svg width="{_CHART_W}" height="{_CHART_H}" viewBox="0 0 {_CHART_W} {_CHART_H}" '
+             f'xmlns="http://www.w3.org/2000/svg" font-size="9" fill="#ccc">',
+             f'<rect x="{x0}" y="4" width="{W:.1f}" height="{H - 8}" fill="rgba(255,255,255,0.04)"/>',
+             f'<line x1="{x0}" x2="{x0 + W:.1f}" y1="{y(0):.1f}" y2="{y(0):.1f}" stroke="#ff5050" stroke-width="1"/>',
+             f'<text x="{x0 - 3}" y="{y(0) + 3:.1f}" text-anchor="end">0</text>',
+             f'<text x="{x0 - 3}" y="{y(hi) + 6:.1f}" text-anchor="end">{hi:.0f}</text>',
+             f'<text x="{x0 - 3}" y="{y(lo):.1f}" text-anchor="end">{lo:.0f}</text>']
+    if scene.window is not None:
+        a, b = scene.window
+        parts.append(f'<rect data-window="{a}-{b}" x="{x0 + a * dx:.1f}" y="4" width="{max((b - a) * dx, 1.0):.1f}" '
+                     f'height="{H - 8}" fill="rgba(46,204,64,0.16)"/>')
+    if scene.margin_m:
+        ym = y(100 * scene.margin_m)
+        parts.append(f'<line x1="{x0}" x2="{x0 + W:.1f}" y1="{ym:.1f}" y2="{ym:.1f}" stroke="#ddd" '
+                     f'stroke-dasharray="3,3" stroke-width="1"/>')
+    for kind, v in curves.items():
+        pts, runs = [], []
+        for t, x in enumerate(v):
+            if x is None:
+                if pts:
+                    runs.append(pts)
+                pts = []
+            else:
+                pts.append(f"{x0 + t * dx:.1f},{y(100 * x):.1f}")
+        if pts:
+            runs.append(pts)
+        color = hex_color(COLORS.get(kind, 0xFFFFFF))
+        for r in runs:
+            parts.append(f'<polyline data-kind="{_html.escape(kind)}" points="{" ".join(r)}" fill="none" '
+                         f'stroke="{color}" stroke-width="1.6"/>')
+    parts.append(f'<line id="hp-cursor" x1="{x0}" x2="{x0}" y1="4" y2="{H - 4}" stroke="#fff" stroke-width="1"/>')
+    caption = "least clearance to the other arm (cm) per step" + ("; dashed: margin" if scene.margin_m else "")
+    caption += "; shaded: certified steps" if scene.window is not None else ""
+    parts.append(f'<text x="{x0}" y="{_CHART_H - 2}">{caption}</text>')
+    parts.append("</svg>")
+    return "".join(parts), {"chart_x0": x0, "chart_dx": dx}
+
+
 def page_html(scene: Scene) -> str:
     """The page of ``scene`` as one HTML string."""
     if not isinstance(scene, Scene):
@@ -149,8 +221,11 @@ def page_html(scene: Scene) -> str:
     legend = "\n".join(f'<div class="row"><span class="sw" style="background:{c}"></span>{_html.escape(label)}</div>'
                        for label, c in scene.legend)
     info = " &middot; ".join(f"{_html.escape(str(k))}: {_html.escape(str(v))}" for k, v in scene.info.items())
-    meta = {"n_steps": scene.n_steps, "dt": scene.dt, "fps": scene.fps, "steps": scene.steps}
+    notes = "\n".join(f"<div>{_html.escape(line)}</div>" for line in scene.notes)
+    chart, geom = clearance_chart(scene)
+    meta = {"n_steps": scene.n_steps, "dt": scene.dt, "fps": scene.fps, "steps": scene.steps, **geom}
     return _TEMPLATE.format(bg_top=BACKGROUND[0], bg_bottom=BACKGROUND[1], title=_html.escape(scene.title or "hybrid_planner episode"), info=info, legend=legend,
+                            notes=notes, chart=chart, body_class="hp-wide" if (notes or chart) else "",
                             meshcat_js=meshcat_js(), commands=lines,
                             meta=json.dumps(meta, separators=(",", ":")).replace("</", "<\\/"))
 
@@ -187,16 +262,7 @@ def write_html(view_or_scene, path: str | os.PathLike, options: SceneOptions | N
     scene = view_or_scene if isinstance(view_or_scene, Scene) else build_scene(view_or_scene, options, robot=robot)
     text = page_html(scene)
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".viz-", suffix=".html", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     data = text.encode("utf-8")
+    with atomic_open(path, "wb") as f:  # mode 644, like every file the package writes
+        f.write(data)
     return HtmlReport(path, len(data), len(meshcat_js().encode("utf-8")), time.perf_counter() - t0, scene)

@@ -1,6 +1,7 @@
-"""``hybrid-planner demo``: what the library can do today, on the shipped defaults.
+"""``hybrid-planner check-ik``: IK and clearances for one episode's targets, on the shipped defaults.
 
-Samples an episode's targets in the collision-avoidance scene, solves collision-aware IK for
+(It was called ``hybrid-planner demo``; that name still runs it, with a deprecation note. The demo of
+the library is ``examples/compare_refinement.py``.) Samples an episode's targets in the collision-avoidance scene, solves collision-aware IK for
 each, and reports sphere clearances to the ghost Panda standing opposite (sphere proxy and exact
 meshes through coal). Deterministic for a given ``--seed``.
 """
@@ -11,7 +12,7 @@ import argparse
 import json
 import time
 
-__all__ = ["add_arguments", "run", "run_demo"]
+__all__ = ["add_arguments", "run", "check_ik"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,8 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON")
 
 
-def run_demo(seed: int = 0, scene_name: str = "collision_avoidance") -> dict:
-    """Run the demo and return its results as a dict (printed by :func:`run`)."""
+def check_ik(seed: int = 0, scene_name: str = "collision_avoidance") -> dict:
+    """Run the check and return its results as a dict (printed by :func:`run`)."""
     import numpy as np
 
     from .collision import closest_pair
@@ -68,8 +69,8 @@ def run_demo(seed: int = 0, scene_name: str = "collision_avoidance") -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    res = run_demo(args.seed, args.scene)
-    print(f"hybrid_planner demo — scene {res['scene']!r}, seed {res['seed']}, {res['n_spheres']} spheres per Panda")
+    res = check_ik(args.seed, args.scene)
+    print(f"hybrid-planner check-ik — scene {res['scene']!r}, seed {res['seed']}, {res['n_spheres']} spheres per Panda")
     print(f"{'phase':8s} {'target (x, y, z) m':>24s} {'IK':>10s} {'err mm':>7s} {'err deg':>8s} {'ms':>6s} "
           f"{'sphere clr m':>12s} {'mesh dist m':>11s}  closest link")
     for phase, r in res["phases"].items():
