@@ -71,20 +71,24 @@ def free_targets(episodes, margin_m: float) -> np.ndarray:
     return out
 
 
-def certified_violations(run, episodes, horizon: int | None, path_margin_m: float) -> dict:
+def certified_violations(run, episodes, horizon: int | None, path_margin_m: float, placement: str) -> dict:
     """Plans the run called certified that come closer than ``path_margin_m`` to the ghost's *true*
-    spheres over the steps their certificate covers (at the steps and 8 samples between them)."""
+    spheres over the steps their certificate covers, at the steps and 8 samples between them — where
+    both arms move as real arms do, joint-linearly (the ghost's spheres from its recorded joints by
+    forward kinematics, on their arcs: not the chords the certificate interpolates)."""
+    from hybrid_planner.mesh_distance import placement_matrix
     from hybrid_planner.robot import load_panda
     from hybrid_planner.spheres import load_sphere_model, sphere_positions
 
     robot, sm = load_panda(), load_sphere_model("panda")
+    M = placement_matrix(placement)
     A = run.arrays
     steps = A["plan_steps"]
     n_cert = n_bad = 0
     worst = np.inf
     for e, ep in enumerate(episodes):
         for ph in range(3):
-            truth = ep.ghost_spheres[ph]
+            gq = np.asarray(ep.ghost_q[ph], dtype=np.float64)
             for k, t in enumerate(steps):
                 if not bool(A["plan_certified"][e, ph, k]):
                     continue
@@ -94,7 +98,9 @@ def certified_violations(run, episodes, horizon: int | None, path_margin_m: floa
                 a = np.repeat(np.arange(t, end), 9)
                 w = np.tile(np.arange(9) / 9.0, end - t)[:, None]
                 qs = np.vstack([(1 - w) * q[a] + w * q[a + 1], q[end:end + 1]])
-                gs = np.concatenate([(1 - w[..., None]) * truth[a] + w[..., None] * truth[a + 1], truth[end:end + 1]])
+                gs = sphere_positions(robot, sm, np.vstack([(1 - w) * gq[a] + w * gq[a + 1], gq[end:end + 1]]),
+                                      check_limits=False)
+                gs[..., :3] = gs[..., :3] @ M[:3, :3].T + M[:3, 3]
                 own = sphere_positions(robot, sm, qs, check_limits=False)
                 d = (np.linalg.norm(own[:, :, None, :3] - gs[:, None, :, :3], axis=-1) - own[:, :, None, 3]
                      - gs[:, None, :, 3]).min()
@@ -156,7 +162,8 @@ def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool, co
         "wall_s": run.wall_s,
     }
     if config_name == "oracle-check":
-        row["certified_vs_truth"] = certified_violations(run, eps, DEFAULT_HORIZON_STEPS, RefineConfig().path_margin_m)
+        row["certified_vs_truth"] = certified_violations(run, eps, DEFAULT_HORIZON_STEPS, RefineConfig().path_margin_m,
+                                                        placement)
     return row
 
 

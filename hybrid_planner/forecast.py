@@ -2,9 +2,14 @@
 
 A forecast takes the ghost spheres observed so far, ``observed: (t+1, N, 4)`` (x, y, z, r) m
 (rows 0..t of the phase, row t = now), and returns the whole phase ``(horizon, N, 4)``: rows
-0..t are the observations unchanged, rows t+1.. the prediction. The refinement keeps the
+0..t are the observations, rows t+1.. the prediction. The refinement keeps the
 robot clear of these spheres at every step, so a forecast's radius inflation is a safety margin
-that grows with look-ahead.
+that grows with look-ahead. Between two steps the refinement moves each sphere on the straight
+line between its positions; a real arm's spheres move on arcs. The forecasts that know the other
+arm's joints (``library`` from its recordings; ``oracle`` and ``committed`` by recovering them
+from the spheres) grow the radii of the rows from the current one on by the arcs' deviation from
+those lines (:mod:`hybrid_planner.arcs`), and every forecast says in ``between_steps`` what it
+assumes there (the certificate's :class:`~hybrid_planner.refine.SafetyAssumption` repeats it).
 
 * :class:`StaticForecast` (``"static"``): the last seen spheres stay where they are.
 * :class:`ConstantVelocityForecast` (``"constant_velocity"``): every sphere centre keeps its
@@ -45,8 +50,8 @@ from .errors import InputError, OutOfRangeError, ShapeError
 from .limits import DT, STEPS_PER_PHASE
 
 __all__ = ["Forecast", "StaticForecast", "ConstantVelocityForecast", "BoundedForecast", "CommittedPlanForecast",
-           "OracleForecast", "FORECAST_NAMES", "PLANNER_FORECASTS", "make_forecast", "check_observed",
-           "with_terminal_hold"]
+           "OracleForecast", "FORECAST_NAMES", "PLANNER_FORECASTS", "STRAIGHT_LINES", "make_forecast",
+           "check_observed", "with_terminal_hold"]
 
 #: Names accepted by :func:`make_forecast`.
 FORECAST_NAMES = ("static", "constant_velocity", "bounded", "library", "committed", "oracle")
@@ -87,6 +92,9 @@ class StaticForecast:
 
     def describe(self) -> str:
         return "it stands still where it was last seen"
+
+    #: How the other arm is taken to move between steps.
+    between_steps = "it does not move"
 
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         obs = check_observed(observed, horizon)
@@ -199,6 +207,10 @@ class BoundedForecast:
         return (f"every sphere keeps its last velocity (for {self.max_extrapolation_s:g} s), radii grown by what the "
                 f"datasheet accelerations can add, up to +{self.max_growth_m * 100:.0f} cm")
 
+    #: How the other arm is taken to move between steps.
+    between_steps = ("straight lines; the radii's growth by the datasheet accelerations also bounds the arcs' "
+                     "deviation from them, except the velocity-product terms (not a proof)")
+
     def __post_init__(self):
         check_range("max_growth_m", self.max_growth_m, 0.0)
         check_range("max_extrapolation_s", self.max_extrapolation_s, 0.0)
@@ -253,15 +265,23 @@ class CommittedPlanForecast:
             (and possibly steps after the phase).
         tracking_margin_m: added to every planned radius (m, >= 0): how far the other arm's controller
             may lag its plan.
+        arcs: grow the radii by the arcs' deviation from the straight lines between steps, from the
+            joints recovered from the plan's spheres (:mod:`hybrid_planner.arcs`; default True).
     """
 
     plan: np.ndarray
     tracking_margin_m: float = 0.0
+    arcs: bool = True
     name: str = field(default="committed", init=False)
 
     def describe(self) -> str:
         return (f"it follows its committed plan (Observation.other_plan), radii +{self.tracking_margin_m * 100:.1f} cm "
                 f"for tracking")
+
+    @property
+    def between_steps(self) -> str:
+        """How the other arm is taken to move between the plan's steps (see :mod:`hybrid_planner.arcs`)."""
+        return _arc_growth(self.plan)[1] if self.arcs else STRAIGHT_LINES + " (arcs=False)"
 
     def __post_init__(self):
         object.__setattr__(self, "plan", _known_spheres("plan", self.plan))
@@ -270,7 +290,7 @@ class CommittedPlanForecast:
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         out, n = _continue_known(self.plan, observed, horizon, "the committed plan")
         out[n:, :, 3] += self.tracking_margin_m
-        return out
+        return _with_arcs(out, self.plan, n) if self.arcs else out
 
 
 @dataclass(frozen=True, eq=False)
@@ -280,19 +300,78 @@ class OracleForecast:
     Attributes:
         truth: (R, N, 4) the spheres over the whole phase (and possibly steps after it); a forecast
             for ``horizon <= R`` steps returns its first ``horizon`` rows.
+        arcs: grow the radii by the arcs' deviation from the straight lines between steps, from the
+            joints recovered from the spheres (:mod:`hybrid_planner.arcs`; default True).
     """
 
     truth: np.ndarray
+    arcs: bool = True
     name: str = field(default="oracle", init=False)
 
     def describe(self) -> str:
         return "it moves exactly as recorded (the true future: evaluation only)"
 
+    @property
+    def between_steps(self) -> str:
+        """How the other arm is taken to move between the steps (see :mod:`hybrid_planner.arcs`)."""
+        return _arc_growth(self.truth)[1] if self.arcs else STRAIGHT_LINES + " (arcs=False)"
+
     def __post_init__(self):
         object.__setattr__(self, "truth", _known_spheres("truth", self.truth))
 
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
-        return _continue_known(self.truth, observed, horizon, "the oracle")[0]
+        out, n = _continue_known(self.truth, observed, horizon, "the oracle")
+        return _with_arcs(out, self.truth, n) if self.arcs else out
+
+
+#: What a forecast that gives no joints assumes between its steps.
+STRAIGHT_LINES = "each sphere moves on the straight line between its positions at two steps (not bounded for a real arm)"
+
+
+def _with_arcs(out: np.ndarray, known: np.ndarray, n_observed: int) -> np.ndarray:
+    """``out`` with the radii of its rows from the current one (``n_observed - 1``) on grown by the
+    chord deviation of ``known``'s joint path (when its joints can be recovered)."""
+    growth = _arc_growth(known)[0]
+    if growth is not None:
+        first = max(n_observed - 1, 0)
+        out[first:, :, 3] += growth[first:out.shape[0]]
+    return out
+
+
+_ARC_CACHE: dict = {}
+
+
+def _arc_growth(known: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """``(growth (R, S) m or None, what it assumes)`` for known future spheres ``(R, S, 4)``: when
+    they are the shipped Panda's at a recognised placement, its joints are recovered row by row
+    and every row's radii grow by the chord deviation of the intervals next to it
+    (:func:`hybrid_planner.arcs.chord_deviation`, :func:`~hybrid_planner.arcs.grow_radii`); else None.
+    Cached per array content (a planner builds these forecasts at every call of a phase)."""
+    import hashlib
+
+    key = hashlib.sha1(np.ascontiguousarray(known).tobytes()).hexdigest() + str(known.shape)
+    hit = _ARC_CACHE.get(key)
+    if hit is not None:
+        return hit
+    from .arcs import chord_deviation, grow_radii, joint_path_from_spheres
+    from .mesh_distance import placement_matrix
+    from .motion_library import detect_placement
+
+    result: tuple[np.ndarray | None, str] = (None, STRAIGHT_LINES + ": the spheres are not the shipped Panda's "
+                                                                  "at a recognised placement")
+    if known.shape[0] >= 2 and known.shape[1] == 61:
+        name = detect_placement(known[0])
+        q = None if name is None else joint_path_from_spheres(known, placement_matrix(name))
+        if q is not None:
+            dev = chord_deviation(q)
+            growth = grow_radii(known, dev)[..., 3] - known[..., 3]
+            growth.setflags(write=False)
+            result = (growth, f"it moves joint-linearly between steps (its joints recovered from the spheres); radii "
+                              f"grown by the arcs' deviation from the chords, up to {growth.max() * 1e3:.1f} mm")
+    if len(_ARC_CACHE) > 64:
+        _ARC_CACHE.clear()
+    _ARC_CACHE[key] = result
+    return result
 
 
 def _known_spheres(name: str, value) -> np.ndarray:
@@ -366,7 +445,7 @@ def make_forecast(name: str | Forecast, *, truth=None, **kwargs) -> Forecast:
     if name == "oracle":
         if truth is None:
             raise InputError("truth", "the oracle forecast needs the true future (e.g. Observation.ghost_future)")
-        return OracleForecast(truth)
+        return OracleForecast(truth, **kwargs)
     if name == "committed":
         if truth is None:
             raise InputError("truth", "the committed forecast needs the other arm's plan (e.g. Observation.other_plan)")

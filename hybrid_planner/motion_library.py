@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._validate import as_array, check_positive_int, check_range
+from .arcs import chord_deviation, grow_radii
 from .errors import InputError, OutOfRangeError, ShapeError
 from .limits import DT, N_JOINTS, STEPS_PER_PHASE
 from .robot import load_panda
@@ -93,6 +94,11 @@ class MotionLibrary:
     def nbytes(self) -> int:
         """Bytes held by the library's arrays."""
         return int(sum(a.nbytes for a in (self.q, self.descriptor, self.descriptor_sq, self.step, self.step_sq)))
+
+    def joints(self, e: int, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), 7) rad, the joints of library episode ``e`` at library ``rows`` (clamped)."""
+        r = np.clip(np.asarray(rows, dtype=int) - self.pad, 0, self.q.shape[1] - 1)
+        return self.q[e, r].astype(np.float64)
 
     def spheres(self, e: int, rows: np.ndarray) -> np.ndarray:
         """(len(rows), N, 4) m, spheres of library episode ``e`` at ``rows`` (clamped), in the recordings' frame."""
@@ -250,6 +256,9 @@ class MotionLibraryForecast:
             (:func:`~hybrid_planner.mesh_distance.placement_matrix`).
         x_offset: m, the named placements' x shift.
         dt: step duration, s.
+        arcs: grow the radii of the current and the forecast rows by the deviation of the recorded
+            arcs from the straight lines between steps (:mod:`hybrid_planner.arcs`; default True —
+            without it the certificate holds only for an arm whose spheres move on those lines).
     """
 
     library: MotionLibrary = field(repr=False)
@@ -261,6 +270,7 @@ class MotionLibraryForecast:
     placement: object = "auto"
     x_offset: float = 1.0
     dt: float = DT
+    arcs: bool = True
     name: str = field(default="library", init=False)
 
     def __post_init__(self):
@@ -375,4 +385,24 @@ class MotionLibraryForecast:
             block[..., :3] = c[1:] + shift
             block[..., 3] = obs[-1, :, 3] + np.minimum(self.radius_growth_m_per_s * ahead[:, None],
                                                        self.radius_growth_max_m)
+        if self.arcs:
+            # between steps the recorded arm turns on arcs: grow the current row and the forecast rows
+            # by their chords' deviation (hybrid_planner.arcs), from the recordings' own joints — one
+            # batched call for all neighbours (the intervals between two neighbours' blocks are dropped)
+            H1 = horizon - n + 1
+            q = np.concatenate([self.library.joints(int(ee), ii + np.arange(H1)) for ee, ii in zip(e, i)])
+            dev = chord_deviation(q)
+            for m in range(len(e)):
+                rows_now = out[n - 1:, m * N:(m + 1) * N]
+                rows_now[:] = grow_radii(rows_now, dev[m * H1:m * H1 + H1 - 1])
         return out
+
+    @property
+    def between_steps(self) -> str:
+        """How the other arm is taken to move between steps (see :mod:`hybrid_planner.arcs`)."""
+        if not self.arcs:
+            from .forecast import STRAIGHT_LINES
+
+            return STRAIGHT_LINES + " (arcs=False)"
+        return ("it moves joint-linearly between steps as its recordings do; radii grown by the arcs' deviation "
+                "from the chords")

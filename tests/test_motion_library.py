@@ -49,8 +49,14 @@ def test_a_recorded_motion_is_found_and_continued_exactly(rec, lib):
     assert cost[0] < 1e-8
     pred = f(seen, horizon=15)
     assert pred.shape == (15, 61, 4)
-    np.testing.assert_array_equal(pred[:5], seen)
-    np.testing.assert_allclose(pred[5:], truth[25:35], atol=1e-5)
+    np.testing.assert_array_equal(pred[:4], seen[:4])
+    np.testing.assert_allclose(pred[4:, :, :3], truth[24:35, :, :3], atol=1e-5)
+    # from the current row on, the radii grow by the recorded arcs' deviation from their chords
+    from hybrid_planner.arcs import chord_deviation, grow_radii
+
+    want = grow_radii(truth[24:35], chord_deviation(rec[2][24:35]))[..., 3]
+    np.testing.assert_allclose(pred[4:, :, 3], want, atol=1e-5)
+    assert np.all(want >= truth[24:35, :, 3])
 
 
 def test_a_translated_motion_is_predicted_translated(rec, lib):
@@ -69,11 +75,18 @@ def test_a_translated_motion_is_predicted_translated(rec, lib):
 
 def test_placement_is_detected_from_the_base_spheres(rec, lib):
     # the same recording seen under both named placements: detected, and continued exactly in each
+    grown = {}
     for name in ("mirror_x", "rotate_180"):
         truth = apply_placement_spheres(sphere_positions(ROBOT, SPHERES, rec[3], check_limits=False), name, 1.0)
         assert detect_placement(truth[7]) == name
         pred = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0)(truth[20:24], horizon=12)
-        np.testing.assert_allclose(pred[4:], truth[24:32], atol=1e-5)
+        np.testing.assert_allclose(pred[4:, :, :3], truth[24:32, :, :3], atol=1e-5)
+        grown[name] = pred[3:, :, 3] - truth[23:32, :, 3]
+        straight = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0, arcs=False)(truth[20:24], horizon=12)
+        np.testing.assert_allclose(straight[4:], truth[24:32], atol=1e-5)
+    # the arcs' deviation does not depend on where the arm stands
+    np.testing.assert_allclose(grown["mirror_x"], grown["rotate_180"], atol=1e-9)
+    assert grown["mirror_x"].min() >= 0 and grown["mirror_x"].max() > 0
     own = sphere_positions(ROBOT, SPHERES, rec[3, 0], check_limits=False)  # not placed: an unknown base
     assert detect_placement(own) is None
     assert detect_placement(apply_placement_spheres(own, "mirror_x", 1.2)) is None
@@ -83,7 +96,7 @@ def test_placement_is_detected_from_the_base_spheres(rec, lib):
 
 
 def test_union_of_distinct_recordings_and_growing_radii(rec, lib):
-    f = MotionLibraryForecast(lib, k=3, radius_growth_m_per_s=0.1, radius_growth_max_m=0.25)
+    f = MotionLibraryForecast(lib, k=3, radius_growth_m_per_s=0.1, radius_growth_max_m=0.25, arcs=False)
     seen = placed(rec[0])[10:14]
     e, _, cost = f.neighbours(seen)
     assert len(set(e.tolist())) == 3 and np.all(np.diff(cost) >= 0)
@@ -92,7 +105,8 @@ def test_union_of_distinct_recordings_and_growing_radii(rec, lib):
     np.testing.assert_array_equal(pred[:4], np.tile(seen, (1, 3, 1)))
     grow = pred[4:, :61, 3] - seen[-1, :, 3]
     np.testing.assert_allclose(grow, np.tile(0.1 * 0.1 * np.arange(1, 7)[:, None], (1, 61)), atol=1e-12)
-    capped = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=1.0, radius_growth_max_m=0.05)(seen, horizon=10)
+    capped = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=1.0, radius_growth_max_m=0.05,
+                                   arcs=False)(seen, horizon=10)
     assert np.allclose(capped[4:, :, 3] - seen[-1, :, 3], np.minimum(0.1 * np.arange(1, 7), 0.05)[:, None])
 
 
