@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ._validate import as_array, check_choice, check_positive_int, rng_from
+from ._validate import as_array, check_cap, check_choice, check_positive_int, rng_from
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
 from .forecast import (PLANNER_FORECASTS, STRAIGHT_LINES, BoundedForecast, CommittedPlanForecast, Forecast,
@@ -146,6 +146,9 @@ class Observation:
             object.__setattr__(self, name, a)
         object.__setattr__(self, "_history", hist)
         hist.setflags(write=False)
+        gr = self.ghost_spheres[..., 3]  # finite already (make_history); a radius must not be negative
+        if gr.size and np.any(gr < 0):
+            raise OutOfRangeError("ghost_spheres", f"sphere radii (column 3) must be >= 0 m, got min {gr.min():.6g}")
         if self.ghost_future is not None:
             gf = as_array("ghost_future", self.ghost_future, (None, None, 4)).copy()
             if gf.shape[0] < STEPS_PER_PHASE:
@@ -477,6 +480,22 @@ def _generator_for(policy, seed: int):
     return rng_from(int(seed))
 
 
+@functools.lru_cache(maxsize=1)
+def _threadpool_controller():
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def _blas_threads(n: int | None):
+    """A context in which BLAS runs on ``n`` threads (restored after); a no-op for None."""
+    import contextlib
+
+    if n is None:
+        return contextlib.nullcontext()
+    return _threadpool_controller().limit(limits=int(n), user_api="blas")
+
+
 class _TorchThreads:
     """Within the block torch runs on ``n`` threads (restored after); a no-op without torch or n None."""
 
@@ -632,6 +651,10 @@ class Planner:
             forecast seconds ahead is a guess; the certificate's assumption states the steps covered.
         torch_threads: torch threads for the policy's sampling (restored afterwards; batch-1 sampling
             is fastest on 1); None leaves torch's setting alone.
+        blas_threads: BLAS threads (numpy's OpenBLAS, through ``threadpoolctl``) within a call
+            (restored afterwards); None leaves them alone. The motion library's nearest-neighbour
+            search is a few small matrix products: on 2 busy cores OpenBLAS's default 2 threads made
+            it about 4x slower than 1 (43 vs 11 ms of CPU per call).
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
@@ -639,7 +662,8 @@ class Planner:
                  n_samples: int = 1, seed: int = 0, target_mode: str = "pose", static_obstacles=None,
                  hold_steps: int = 1, history_steps: int = 3, forecast_kwargs: dict | None = None,
                  deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
-                 horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1, robot=None,
+                 horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1,
+                 blas_threads: int | None = 1, robot=None,
                  spheres=None):
         t_init = time.perf_counter()
         if policy is None:
@@ -677,7 +701,10 @@ class Planner:
                               else make_forecast(forecast, **self.forecast_kwargs))
         self._library = None  # "auto": the motion-library forecast (False: no recordings installed)
         self._bounded = BoundedForecast(**self.forecast_kwargs.get("bounded", {})) if forecast == "auto" else None
-        self.n_samples = check_positive_int("n_samples", n_samples)
+        from .policies.config import MAX_SAMPLES
+
+        self.n_samples = check_cap("n_samples", check_positive_int("n_samples", n_samples), "MAX_SAMPLES", MAX_SAMPLES,
+                                   "proposals per call")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**63 - 1:
             raise OutOfRangeError("seed", f"expected an integer in [0, 2**63 - 1], got {seed!r}")
         self.seed = int(seed)
@@ -706,6 +733,7 @@ class Planner:
         if torch_threads is not None:
             torch_threads = check_positive_int("torch_threads", torch_threads)
         self.torch_threads = torch_threads
+        self.blas_threads = None if blas_threads is None else check_positive_int("blas_threads", blas_threads)
         self.static_obstacles = None
         if static_obstacles is not None:
             so = as_array("static_obstacles", static_obstacles, (None, 4))
@@ -922,6 +950,10 @@ class Planner:
         """Plan the rest of the phase from ``obs`` (an :class:`Observation`)."""
         if not isinstance(obs, Observation):
             raise InputError("obs", f"expected an Observation, got {type(obs).__name__}")
+        with _blas_threads(self.blas_threads):
+            return self._plan(obs)
+
+    def _plan(self, obs: Observation) -> PlanResult:
         t_start = time.perf_counter()
         hard = None if self.deadline_s is None else t_start + self.deadline_s
         soft = None if hard is None else hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)

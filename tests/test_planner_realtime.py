@@ -202,7 +202,7 @@ def test_committed_forecast_uses_the_plan_after_the_seen_rows():
     ({"deadline_s": 11}, "deadline_s"), ({"deadline_s": float("nan")}, "deadline_s"),
     ({"horizon_steps": 0}, "horizon_steps"), ({"horizon_steps": 34}, "horizon_steps"),
     ({"reachable_steps": 9}, "reachable_steps"), ({"reachable_steps": True}, "reachable_steps"),
-    ({"torch_threads": 0}, "torch_threads"), ({"forecast": "kalman"}, "forecast"),
+    ({"torch_threads": 0}, "torch_threads"), ({"blas_threads": 0}, "blas_threads"), ({"forecast": "kalman"}, "forecast"),
     ({"forecast_kwargs": {"oracle": {}}}, "forecast_kwargs"), ({"forecast_kwargs": {"bounded": 3}}, "bounded"),
     ({"forecast_kwargs": {"bounded": {"max_growth_m": -1}}}, "max_growth_m"),
     ({"forecast_kwargs": {"library": {"radius": 0.1}}}, "radius_growth_m_per_s"),
@@ -212,6 +212,28 @@ def test_committed_forecast_uses_the_plan_after_the_seen_rows():
 def test_new_options_are_validated(kwargs, field):
     with pytest.raises(InputError, match=field):
         Planner(policy=LinearInterpolationPolicy(), **kwargs)
+
+
+def test_plan_runs_blas_on_the_threads_asked_and_restores_them():
+    from threadpoolctl import threadpool_info
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    seen = []
+
+    class Recording(LinearInterpolationPolicy):
+        def sample(self, history, n=1, generator=None):
+            seen.append(blas_threads())
+            return super().sample(history, n, generator)
+
+    before = blas_threads()
+    obs = Observation.from_parts(joints=HOME_Q[None], target=home_target(), ghost_spheres=ghost_at(HOME_Q))
+    Planner(policy=Recording(), deadline_s=None, blas_threads=1).plan(obs)
+    assert seen[-1] and all(n == 1 for n in seen[-1])
+    assert blas_threads() == before
+    Planner(policy=Recording(), deadline_s=None, blas_threads=None).plan(obs)
+    assert seen[-1] == before
 
 
 def test_other_plan_is_validated():
