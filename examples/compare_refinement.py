@@ -29,7 +29,7 @@ It writes:
 
 Usage::
 
-    python examples/compare_refinement.py             # the demo: 6 configurations x 10 episodes, ~2.5 min
+    python examples/compare_refinement.py             # the demo: 6 configurations x 10 episodes, < 3 min
     python examples/compare_refinement.py --ablation  # every model, every forecast (oracle included),
                                                       # blending ablations; 5 episodes (the old default)
     python examples/compare_refinement.py --full      # the ablation on all 101 eval episodes, plus no
@@ -44,7 +44,6 @@ Giving ``--models`` or ``--forecasts`` runs the ablation's rows for them (what
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import textwrap
@@ -298,6 +297,11 @@ def text_collision_timing(results: dict) -> str:
     return text_table(header, body, "lrrrr")
 
 
+def text_targets(rows) -> str:
+    """:func:`target_checks` for the terminal: no markdown, wrapped."""
+    return "\n".join(wrap(t.replace("**", ""), "") for t in target_checks(rows))
+
+
 def wrap(text: str, indent: str = "", width: int = WIDTH) -> str:
     return "\n".join(textwrap.wrap(text, width, initial_indent=indent, subsequent_indent=indent + "  ",
                                     break_on_hyphens=False))
@@ -406,17 +410,18 @@ def summary_text(rows, *, source: str, n_episodes: int, out: Path, fig_paths: di
         lines.append(wrap(f"{k}: {LABELS[k]}", "  "))
     lines.append("")
     lines.append("Where the files are:")
-    lines.append(f"  run files: {out}/<configuration>.json + .npz, one pair per configuration ({len(ran)})")
-    lines.append(f"             watch one: hybrid-planner viz --run {out}/{_safe(DEFAULT_PLANNER_LABEL)}.json --html run.html")
+    lines.append(wrap(f"run files: {out}/<configuration>.json + .npz, one pair per configuration ({len(ran)}); "
+                      f"watch one: hybrid-planner viz --run {out}/{_safe(DEFAULT_PLANNER_LABEL)}.json --html run.html",
+                      "  "))
     if fig_paths:
         lines.append(f"  figures:   {Path(next(iter(fig_paths.values()))).parent}/ ("
                      + ", ".join(Path(p).name for p in fig_paths.values()) + ")")
         lines[-1] = wrap(lines[-1].strip(), "  ")
     if md_path:
-        lines.append(f"  tables:    {md_path} (the tables above, wider, with the figures)")
+        lines.append(wrap(f"tables:    {md_path} (the tables above, wider, with the figures)", "  "))
     if json_path:
-        lines.append(f"  rows:      {json_path} (one JSON row per configuration)")
-    lines.append(f"  more:      --ablation (every model and forecast, the expert), --full (all 101 episodes)")
+        lines.append(wrap(f"rows:      {json_path} (one JSON row per configuration)", "  "))
+    lines.append("  more:      --ablation (every model and forecast, the expert), --full (all 101 episodes)")
     lines.append("")
     lines.append(wrap(f"Done in {wall_s:.0f} s. {load_note(rows)}", ""))
     return "\n".join(lines)
@@ -605,7 +610,7 @@ def _code_version(results: dict) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="Without --ablation, --full, --models or --forecasts: the demo (6 configurations, "
-                                        f"{DEMO_EPISODES} episodes, about 2.5 min on 2 cores).")
+                                        f"{DEMO_EPISODES} episodes, under 3 min on 2 cores).")
     ap.add_argument("--episodes", type=int, default=None,
                     help=f"evaluation episodes (default: demo {DEMO_EPISODES}, ablation {DEFAULT_EPISODES}, --full all 101)")
     ap.add_argument("--ablation", action="store_true",
@@ -680,6 +685,12 @@ def main(argv=None) -> int:
                 continue
             run_cfg = cfg.with_(blend=c["blend"], replan_every=re, blend_smooth=c.get("blend_smooth", False),
                                 blend_weights=cfg.blend_weights[:max(0, re - 1)])
+            warm = getattr(getattr(planner, "planner", None), "warmup", None)
+            if callable(warm):  # the cold start (numba kernels, the policy's first sample) is paid here, not
+                cold = warm()   # inside the first closed-loop plan() calls and their deadline
+                if cold.get("total_s", 0) > 1.0:
+                    print(f"  {label}: cold start {cold['total_s']:.1f} s (paid before its episodes: "
+                          f"Planner.warmup())", flush=True)
             res = run_config(label, planner, episodes, run_cfg, model=c["model"], refine=c["refine"],
                              forecast=c["forecast"], out_dir=out, resume=not args.no_resume, source=source)
         results[label] = res
@@ -702,7 +713,7 @@ def main(argv=None) -> int:
     print(text_collision_timing(results))
     print()
     print("Targets (rows marked 'reference only' know the future and are never counted):")
-    print("\n".join(wrap(t.replace("**", ""), "") for t in target_checks(rows)))
+    print(text_targets(rows))
 
     train = None
     try:

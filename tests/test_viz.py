@@ -352,7 +352,7 @@ def test_from_run_shows_every_replan(tmp_path):
     assert "refined" not in raw.paths and len(raw.paths["proposal"]) == 15
     with pytest.raises(UnknownNameError, match="its episodes: 412, 7"):
         from_run(js, 3)
-    with pytest.raises(InputError, match="no run file"):
+    with pytest.raises(InputError, match="no (such )?run file"):
         from_run(tmp_path / "missing.json")
 
 
@@ -439,7 +439,7 @@ def test_cli_dataset_episode_and_bad_input(dataset_dir, tmp_path, capsys):
     assert cli_main(["viz", "--dataset-dir", str(tmp_path / "none"), "--html", str(out)]) == 2
     assert "no dataset file" in capsys.readouterr().err
     assert cli_main(["viz", "--run", str(tmp_path / "missing.json"), "--html", str(out)]) == 2
-    assert "no run file" in capsys.readouterr().err
+    assert re.search("no (such )?run file", capsys.readouterr().err)
 
 
 def test_cli_port_in_use(capsys):

@@ -6,10 +6,12 @@
     write_html(demo_episode(), "demo.html")        # animated, opens offline
     viewer = serve(demo_episode(), port=7000)      # live Meshcat server on 127.0.0.1:7000
     print(viewer.url); viewer.close()
+    show_plan(obs, Planner().plan(obs), html="plan.html")   # one plan() call: proposal, plan, forecast, verdict
 
 The pieces: :class:`EpisodeView` (an episode as plain arrays), :func:`build_scene` (the Meshcat
 commands), :func:`write_html` (the page), :func:`serve` (the live viewer), and the adapters
-:func:`from_dataset` / :func:`from_run`. Colours are in :data:`COLORS` (docs/viz.md). Meshcat
+:func:`from_dataset` / :func:`from_run`, and :func:`show_plan` (:func:`plan_scene`, :func:`plan_view`) for one
+``plan()`` call. Colours are in :data:`COLORS` (docs/viz.md). Meshcat
 is optional (``pip install 'hybrid-planner[viz]'``); without it the functions that need it raise
 :class:`~hybrid_planner.errors.OptionalDependencyError`.
 """
@@ -25,6 +27,7 @@ __all__ = [
     "write_html", "page_html", "HtmlReport",
     "serve", "LiveViewer", "PortInUseError",
     "from_dataset", "from_run",
+    "show_plan", "plan_view", "plan_scene",
 ]
 
 _WHERE = {
@@ -35,6 +38,7 @@ _WHERE = {
     "write_html": "html", "page_html": "html", "HtmlReport": "html",
     "serve": "live", "LiveViewer": "live", "PortInUseError": "live",
     "from_dataset": "sources", "from_run": "sources",
+    "show_plan": "plan", "plan_view": "plan", "plan_scene": "plan",
 }
 
 

@@ -23,6 +23,7 @@ COLORS: dict[str, int] = {
     "robot_spheres": 0xF2C230,  # yellow, translucent
     "ghost_spheres": 0xB06CE0,  # purple, translucent
     "ghost_mesh": 0xB06CE0,     # purple, translucent (a real second Panda under rotate_180)
+    "ghost_forecast": 0xF06292,  # pink, translucent: the other arm at forecast steps (show_plan)
     "collision": 0xFF1F1F,      # red: spheres of a colliding pair, and the link between them
     # scene
     "target_x": 0xFF3030, "target_y": 0x30D030, "target_z": 0x3070FF,  # target frame axes
@@ -39,6 +40,7 @@ OPACITY: dict[str, float] = {
     "robot_spheres": 0.35,
     "ghost_spheres": 0.45,
     "ghost_mesh": 0.55,
+    "ghost_forecast": 0.35,
     "active_target": 0.25,
     "area": 0.35,
     "collision": 0.8,

@@ -163,6 +163,14 @@ class EpisodeView:
         collision_margin: m; a pair collides when its signed distance is below this.
         title: shown in the page.
         info: free-form key -> value shown in the page (e.g. episode number, run name).
+        ghost_forecast_from: step from which ``ghost_spheres`` are a forecast, not a record (drawn
+            in the forecast colour from then on); ``None``: every step was seen.
+        notes: lines of text shown in the page's panel (e.g. a plan's verdict).
+        step_notes: (T,) text per step, shown with the step in the page (instead of the phase name).
+        clearance_curves: kind (``proposal``, ``refined``, ...) -> (T,) m, a clearance per step drawn
+            as a chart in the page's panel, in the kind's colour.
+        clearance_margin: m, drawn as a dashed line in that chart (e.g. the certificate's margin).
+        clearance_window: (first, last) steps shaded in that chart (e.g. the certified horizon), or None.
     """
 
     q: np.ndarray
@@ -181,6 +189,12 @@ class EpisodeView:
     collision_margin: float = 0.0
     title: str = ""
     info: Mapping[str, object] = field(default_factory=dict)
+    ghost_forecast_from: int | None = None
+    notes: Sequence[str] = ()
+    step_notes: Sequence[str] | None = None
+    clearance_curves: Mapping[str, np.ndarray] = field(default_factory=dict)
+    clearance_margin: float | None = None
+    clearance_window: tuple[int, int] | None = None
 
     def __post_init__(self):
         set_ = functools.partial(object.__setattr__, self)
@@ -258,6 +272,33 @@ class EpisodeView:
         if not isinstance(self.title, str):
             raise InputError("title", f"expected a string, got {type(self.title).__name__}")
         set_("info", dict(self.info or {}))
+        f = self.ghost_forecast_from
+        if f is not None:
+            if self.ghost_spheres is None:
+                raise InputError("ghost_forecast_from", "given without ghost_spheres")
+            if isinstance(f, bool) or not isinstance(f, (int, np.integer)) or not 0 <= f <= T:
+                raise OutOfRangeError("ghost_forecast_from", f"expected a step in [0, {T}] or None, got {f!r}")
+            set_("ghost_forecast_from", int(f))
+        if isinstance(self.notes, str) or not all(isinstance(x, str) for x in self.notes):
+            raise InputError("notes", "expected a sequence of strings (lines)")
+        set_("notes", tuple(self.notes))
+        if self.step_notes is not None:
+            sn = self.step_notes
+            if isinstance(sn, str) or len(sn) != T or not all(isinstance(x, str) for x in sn):
+                raise ShapeError("step_notes", f"expected {T} strings (one per step)")
+            set_("step_notes", tuple(sn))
+        curves = {}
+        for kind, c in dict(self.clearance_curves or {}).items():
+            check_choice("clearance_curves", kind, PATH_KINDS)
+            curves[kind] = as_array(f"clearance_curves[{kind!r}]", c, (T,), finite=False)
+        set_("clearance_curves", curves)
+        if self.clearance_margin is not None:
+            set_("clearance_margin", check_range("clearance_margin", self.clearance_margin))
+        if self.clearance_window is not None:
+            w = _int_array("clearance_window", self.clearance_window, (2,))
+            if not 0 <= w[0] <= w[1] < T:
+                raise OutOfRangeError("clearance_window", f"expected steps 0 <= first <= last < {T}, got {w.tolist()}")
+            set_("clearance_window", (int(w[0]), int(w[1])))
 
     # ------------------------------------------------------------------ derived
     @property

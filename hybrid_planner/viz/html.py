@@ -75,6 +75,7 @@ _TEMPLATE = """<!DOCTYPE html>
   #hp-notes div {{ margin-top: 2px; }}
   #hp-chart {{ margin-top: 6px; }}
   #hp-chart svg {{ display: block; }}
+  #hp-chart .hp-caption {{ color: #aaa; font-size: 11px; }}
   body.hp-wide #hp-panel {{ max-width: 460px; }}
 </style>
 </head>
@@ -151,7 +152,7 @@ var HP = {meta};
 """
 
 
-_CHART_W, _CHART_H, _CHART_PAD = 300, 96, 26
+_CHART_W, _CHART_H, _CHART_PAD = 420, 96, 26
 
 
 def clearance_chart(scene: Scene) -> tuple[str, dict]:
@@ -204,10 +205,16 @@ def clearance_chart(scene: Scene) -> tuple[str, dict]:
             parts.append(f'<polyline data-kind="{_html.escape(kind)}" points="{" ".join(r)}" fill="none" '
                          f'stroke="{color}" stroke-width="1.6"/>')
     parts.append(f'<line id="hp-cursor" x1="{x0}" x2="{x0}" y1="4" y2="{H - 4}" stroke="#fff" stroke-width="1"/>')
-    caption = "least clearance to the other arm (cm) per step" + ("; dashed: margin" if scene.margin_m else "")
-    caption += "; shaded: certified steps" if scene.window is not None else ""
-    parts.append(f'<text x="{x0}" y="{_CHART_H - 2}">{caption}</text>')
+    parts.append(f'<text x="{x0}" y="{_CHART_H - 3}">step 0</text>')
+    parts.append(f'<text x="{x0 + W:.1f}" y="{_CHART_H - 3}" text-anchor="end">step {scene.n_steps - 1}</text>')
     parts.append("</svg>")
+    names = {"proposal": "proposal", "refined": "plan"}
+    caption = ("least clearance to the other arm per step, cm ("
+               + ", ".join(f'<span style="color:{hex_color(COLORS.get(k, 0xFFFFFF))}">{names.get(k, k)}</span>'
+                           for k in curves)
+               + ("; dashed: the margin" if scene.margin_m else "")
+               + ("; shaded: the certified steps" if scene.window is not None else "") + ")")
+    parts.append(f'<div class="hp-caption">{caption}</div>')
     return "".join(parts), {"chart_x0": x0, "chart_dx": dx}
 
 

@@ -10,7 +10,8 @@ Scene tree (every path under ``/meshcat``)::
 
     robot/<link>/<k>             actuated Panda, one node per link (animated), meshes by colour
     ghost/panda/<link>/<k>       the ghost as a real Panda (rotate_180 only; collision meshes)
-    ghost/spheres/s<j>           ghost spheres (animated positions)
+    ghost/spheres/s<j>           ghost spheres (animated positions; the steps that were seen)
+    ghost/forecast/s<j>          the same spheres at the forecast steps (EpisodeView.ghost_forecast_from on)
     robot_spheres/s<i>           the actuated Panda's spheres (on request)
     collisions/robot/s<i>        red: robot spheres of colliding pairs, visible at those steps
     collisions/ghost/s<j>        red: ghost spheres of colliding pairs
@@ -116,6 +117,10 @@ class Scene:
         dt: s per step, fps: animation frames per second (``speed / dt``).
         title, info: shown in the page.
         ghost_mode, sphere_mode: what ``auto`` resolved to.
+        notes: lines of text for the page's panel (``EpisodeView.notes``).
+        curves: kind -> per-step clearance (m, None where not finite), drawn as a chart in the page.
+        margin_m: the chart's dashed line (m), or None.
+        window: the chart's shaded steps (first, last), or None.
     """
 
     commands: list[dict]
@@ -129,6 +134,10 @@ class Scene:
     sphere_mode: str
     n_steps: int = 0
     stats: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+    curves: dict = field(default_factory=dict)
+    margin_m: float | None = None
+    window: tuple[int, int] | None = None
 
 
 # ============================================================================ lowering helpers
@@ -409,9 +418,23 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
             if np.ptp(S[:, j, :3], axis=0).max() > 0:
                 clip(path, [_vec_track("position", S[:, j, :3])])
 
+    def shown_while(path: str, flags: list[bool]):
+        cmds.append(_set_property(path, "visible", bool(flags[0])))
+        clip(path, [_bool_track("visible", flags)])
+
     if sphere_mode in ("ghost", "both"):
+        f = view.ghost_forecast_from
         sphere_set(f"{ROOT}/ghost/spheres", view.ghost_spheres, COLORS["ghost_spheres"], OPACITY["ghost_spheres"])
-        legend.append((f"ghost spheres ({view.ghost_placement})", hex_color(COLORS["ghost_spheres"])))
+        if f is None or f >= T:
+            legend.append((f"ghost spheres ({view.ghost_placement})", hex_color(COLORS["ghost_spheres"])))
+        else:  # seen until step f - 1, a forecast from step f on: two sets, each shown at its steps
+            sphere_set(f"{ROOT}/ghost/forecast", view.ghost_spheres, COLORS["ghost_forecast"], OPACITY["ghost_forecast"])
+            if T > 1:
+                shown_while(f"{ROOT}/ghost/spheres", [t < f for t in range(T)])
+                shown_while(f"{ROOT}/ghost/forecast", [t >= f for t in range(T)])
+            if f > 0:
+                legend.append((f"other arm as seen (steps 0..{f - 1})", hex_color(COLORS["ghost_spheres"])))
+            legend.append((f"other arm, forecast (steps {f}..{T - 1})", hex_color(COLORS["ghost_forecast"])))
     if sphere_mode in ("robot", "both"):
         sphere_set(f"{ROOT}/robot_spheres", view.robot_sphere_trajectory, COLORS["robot_spheres"], OPACITY["robot_spheres"])
         legend.append(("Panda spheres", hex_color(COLORS["robot_spheres"])))
@@ -539,7 +562,12 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
     minc = view.min_clearance
     steps = [{"phase": view.phase_name(t), "collisions": len(coll[t]),
               "clearance": None if not np.isfinite(minc[t]) else round(float(minc[t]), 4)} for t in range(T)]
+    if view.step_notes is not None:
+        for t, note in enumerate(view.step_notes):
+            steps[t]["note"] = note
+    curves = {k: [None if not np.isfinite(x) else round(float(x), 5) for x in c] for k, c in view.clearance_curves.items()}
     stats = {"n_commands": len(cmds), "n_animated_nodes": len(clips), "n_collision_pairs": n_coll,
              "colliding_steps": int(sum(1 for c in coll if c)),
              "mesh_triangles": int(sum(len(m.faces) for m in meshes))}
-    return Scene(cmds, legend, steps, view.dt, fps, view.title, dict(view.info), ghost_mode, sphere_mode, T, stats)
+    return Scene(cmds, legend, steps, view.dt, fps, view.title, dict(view.info), ghost_mode, sphere_mode, T, stats,
+                 list(view.notes), curves, view.clearance_margin, view.clearance_window)
