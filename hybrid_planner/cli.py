@@ -23,7 +23,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only ``command``'s module is imported for its arguments (all of them when None is
+    given explicitly through :func:`full_parser`), so ``hybrid-planner --help`` imports none."""
     parser = argparse.ArgumentParser(
         prog="hybrid-planner",
         description="Collision-free motion planning of a Franka Panda beside a second, moving Panda.",
@@ -33,8 +35,14 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
+        if command == "*" or name == command:
+            importlib.import_module(module).add_arguments(p)
     return parser
+
+
+def full_parser() -> argparse.ArgumentParser:
+    """The parser with every subcommand's arguments (imports every subcommand's module)."""
+    return build_parser("*")
 
 
 def _version() -> str:
@@ -54,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hybrid-planner: `{argv[0]}` is now `{new}` (the old name will go; the library's demo is "
               f"examples/compare_refinement.py)", file=sys.stderr)
         argv[0] = new
-    parser = build_parser()
+    parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()

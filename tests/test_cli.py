@@ -39,3 +39,30 @@ def test_unknown_scene_is_a_clear_error(capsys):
     assert main(["check-ik", "--scene", "moon"]) == 2
     err = capsys.readouterr().err
     assert "moon" in err and "collision_avoidance" in err
+
+
+def test_help_imports_none_of_the_heavy_layers():
+    # `hybrid-planner --help` stays fast because nothing heavy loads until a subcommand runs
+    import subprocess
+    import sys
+
+    code = ("import sys, hybrid_planner.cli as c\n"
+            "try:\n    c.main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('numba', 'pinocchio', 'scipy', 'torch', 'pybullet', 'osqp') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_the_public_names_resolve_lazily_and_refine_stays_the_function():
+    import subprocess
+    import sys
+
+    code = ("import hybrid_planner.refine, hybrid_planner as h\n"
+            "import types; assert callable(h.refine) and not isinstance(h.refine, types.ModuleType)\n"
+            "assert all(hasattr(h, n) for n in h.__all__)\n"
+            "from hybrid_planner import Planner, plan, refine\n"
+            "assert refine is h.refine\n"
+            "print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

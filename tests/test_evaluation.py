@@ -166,12 +166,9 @@ def test_bad_plan_shape_raises(episodes):
 def test_dataset_episodes_match_the_dataset_ghost():
     from hybrid_planner.evaluation import episodes_from_dataset
 
-    try:
-        from hybrid_planner.datasets.storage import load_dataset
+    from hybrid_planner.datasets.storage import load_dataset
 
-        ds = load_dataset("collision_avoidance")
-    except (ImportError, InputError):
-        pytest.skip("no collision_avoidance dataset installed")
+    ds = load_dataset("collision_avoidance")  # shipped with the package: missing is a failure
     ep = episodes_from_dataset(ds, limit=1)[0]
     p = ds.phase(ep.episode_id, 1)
     np.testing.assert_allclose(ep.ghost_spheres[1], p.ghost_spheres, atol=1e-9)
@@ -180,7 +177,6 @@ def test_dataset_episodes_match_the_dataset_ghost():
 
 
 def test_planner_adapter_runs_the_linear_baseline_raw_and_refined(episodes):
-    pytest.importorskip("hybrid_planner.planner")
     from hybrid_planner.evaluation.planners import make_planner
 
     ep = episodes[:1]

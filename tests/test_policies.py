@@ -236,13 +236,13 @@ def test_preset_sizes():
     assert counts["joint-transformer", "cpu-small"] * 4 < 4e6 and counts["joint-unet", "cpu-small"] * 4 < 10e6
 
 
-@pytest.mark.skipif("joint-transformer" not in shipped_models(), reason="the default checkpoint is not shipped yet")
 def test_golden_outputs_of_the_shipped_default():
     from pathlib import Path
 
+    # both are shipped: a packaging regression that drops either must fail here, not skip
+    assert "joint-transformer" in shipped_models()
     golden = Path(__file__).parent / "data" / "golden_joint_transformer.json"
-    if not golden.is_file():
-        pytest.skip("no golden file yet (benchmarks/bench_policy.py --write-golden)")
+    assert golden.is_file(), "tests/data/golden_joint_transformer.json (benchmarks/bench_policy.py --write-golden)"
     g = json.loads(golden.read_text())
     pol = load_policy("joint-transformer")
     out = pol.sample_actions(np.asarray(g["history"]), n=2, generator=torch.Generator().manual_seed(g["seed"]))

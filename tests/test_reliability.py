@@ -353,7 +353,7 @@ def test_data_generate_never_writes_into_the_package_by_default():
     import hybrid_planner
     from hybrid_planner.cli import build_parser
 
-    args = build_parser().parse_args(["data", "generate"])
+    args = build_parser("data").parse_args(["data", "generate"])
     out = Path(args.out_dir).resolve()
     assert out == (Path.cwd() / "datasets").resolve()
     assert Path(hybrid_planner.__file__).resolve().parent not in (out, *out.parents)

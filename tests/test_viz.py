@@ -308,7 +308,7 @@ def test_from_dataset_ghost_recording_has_the_static_obstacles(dataset_dir):
 
 
 def _fake_run(tmp_path, refine=True):
-    run_mod = pytest.importorskip("hybrid_planner.evaluation.run", reason="evaluation run files not available")
+    import hybrid_planner.evaluation.run as run_mod
     from hybrid_planner.evaluation import EvalConfig
 
     demo = demo_episode()
