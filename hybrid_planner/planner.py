@@ -332,7 +332,7 @@ class LinearInterpolationPolicy:
 
     def sample(self, history, n: int = 1, generator=None) -> np.ndarray:
         from .ik import solve_ik
-        from .refinement.crafted import min_jerk
+        from .smoothness import min_jerk
 
         check_positive_int("n", n)
         p = split_history(history)
@@ -717,7 +717,7 @@ class Planner:
         self.history_steps = int(history_steps)
         if deadline_s is not None:
             if isinstance(deadline_s, bool) or not isinstance(deadline_s, (int, float, np.floating)) \
-                    or not np.isfinite(deadline_s) or not 0 < deadline_s <= 10:
+                    or not 0 < deadline_s <= 10:  # (NaN fails the range; an int past float's range never reaches isfinite)
                 raise OutOfRangeError("deadline_s", f"expected seconds in (0, 10] or None (no deadline), got {deadline_s!r}")
             deadline_s = float(deadline_s)
         self.deadline_s = deadline_s

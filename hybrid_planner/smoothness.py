@@ -16,9 +16,23 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._validate import as_array, check_range
+from .errors import OutOfRangeError
 from .limits import DT, N_JOINTS, PLANNING_LIMITS, JointLimits
 
-__all__ = ["pad_rest", "finite_differences", "difference_matrix", "LimitReport", "check_limits"]
+__all__ = ["pad_rest", "finite_differences", "difference_matrix", "LimitReport", "check_limits", "min_jerk"]
+
+
+def min_jerk(q0, q1, n: int) -> np.ndarray:
+    """(n, 7) minimum-jerk interpolation from ``q0 (7,)`` to ``q1 (7,)`` rad over ``n >= 2`` rows, at
+    rest (zero velocity and acceleration) at both ends: ``q0 + (10 τ³ - 15 τ⁴ + 6 τ⁵)(q1 - q0)`` with
+    ``τ`` from 0 to 1. The one implementation the package uses (the linear proposal, the
+    refinement's fallbacks, the synthetic episodes and data)."""
+    a = as_array("q0", q0, (None,))
+    b = as_array("q1", q1, a.shape)
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise OutOfRangeError("n", f"expected an integer >= 2 rows, got {n!r}")
+    tau = np.linspace(0.0, 1.0, int(n))[:, None]
+    return a + (10 * tau**3 - 15 * tau**4 + 6 * tau**5) * (b - a)
 
 
 def pad_rest(q: np.ndarray, rest_start: bool, rest_end: bool, n: int = 2) -> np.ndarray:

@@ -47,3 +47,22 @@ def test_check_limits_counts_violations():
     assert not rep3.within
     assert rep3.violations_j == 1 and rep3.violations_a == 2  # jerk (300, -600, 300), acc (30, -30)
     assert rep3.ratio_j[3] == pytest.approx(600.0 / 500.0)
+
+
+def test_min_jerk_is_at_rest_at_both_ends_and_exact_in_between():
+    from hybrid_planner.errors import OutOfRangeError
+    from hybrid_planner.smoothness import min_jerk
+
+    q0, q1 = np.zeros(7), np.arange(1.0, 8.0)
+    q = min_jerk(q0, q1, 35)
+    assert q.shape == (35, 7)
+    np.testing.assert_array_equal(q[0], q0)
+    np.testing.assert_allclose(q[-1], q1, atol=1e-14)
+    np.testing.assert_allclose(q[17], 0.5 * (q0 + q1), atol=1e-14)  # symmetric about the middle
+    t = np.linspace(0, 1, 35)
+    np.testing.assert_allclose(q[:, 2], 3 * (10 * t**3 - 15 * t**4 + 6 * t**5), atol=1e-12)
+    # at rest at both ends: the first step moves by 10 h^3 of the way (h = 1/34), not h
+    np.testing.assert_allclose(q[1], 10 * (1 / 34) ** 3 * (q1 - q0), rtol=0.05)
+    np.testing.assert_allclose(q[-1] - q[-2], q[1] - q[0], atol=1e-12)
+    with pytest.raises(OutOfRangeError, match="n"):
+        min_jerk(q0, q1, 1)

@@ -116,6 +116,7 @@ def synthetic_phases(n_phases: int = 16, seed=0) -> PhaseSet:
     """
     from ..pose import canonical_quat
     from ..robot import HOME_Q, load_panda
+    from ..smoothness import min_jerk
     from ..spheres import load_sphere_model, sphere_positions
 
     n = check_positive_int("n_phases", n_phases)
@@ -123,13 +124,10 @@ def synthetic_phases(n_phases: int = 16, seed=0) -> PhaseSet:
     robot = load_panda()
     spheres = load_sphere_model("panda")
     lo, hi = robot.limits.q_min + 0.3, robot.limits.q_max - 0.3
-    tau = np.linspace(0.0, 1.0, STEPS_PER_PHASE)
-    s = (10 * tau**3 - 15 * tau**4 + 6 * tau**5)[:, None]
-
     def motion():
         qa = np.clip(HOME_Q + rng.uniform(-0.5, 0.5, N_JOINTS), lo, hi)
         qb = np.clip(qa + rng.uniform(-0.8, 0.8, N_JOINTS), lo, hi)
-        return qa + s * (qb - qa)
+        return min_jerk(qa, qb, STEPS_PER_PHASE)
 
     Q, EE, T, G, S = [], [], [], [], []
     for _ in range(n):

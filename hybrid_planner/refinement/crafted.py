@@ -18,7 +18,7 @@ from ..ik import solve_ik
 from ..limits import PLANNING_LIMITS, STEPS_PER_PHASE
 from ..pose import yaw_down_quat
 from ..robot import HOME_Q, load_panda
-from ..smoothness import check_limits
+from ..smoothness import check_limits, min_jerk  # min_jerk: re-exported (tests, benchmarks)
 from ..spheres import load_sphere_model, sphere_positions
 
 __all__ = ["CraftedProblem", "min_jerk", "crafted_problem", "crafted_problems", "mirror_x"]
@@ -42,13 +42,6 @@ class CraftedProblem:
     goal_q: np.ndarray
     ghost_q: np.ndarray
     seed: int
-
-
-def min_jerk(q0: np.ndarray, q1: np.ndarray, n: int) -> np.ndarray:
-    """(n, 7) minimum-jerk interpolation from ``q0`` to ``q1`` (at rest at both ends)."""
-    tau = np.linspace(0.0, 1.0, n)[:, None]
-    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-    return q0 + s * (q1 - q0)
 
 
 def mirror_x(spheres: np.ndarray) -> np.ndarray:

@@ -33,6 +33,7 @@ from ..collision import check_spheres, signed_distances
 from ..errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
 from ..limits import DT, N_JOINTS, STEPS_PER_PHASE
 from ..pose import validate_pose
+from ..smoothness import min_jerk
 from .colors import PATH_KINDS
 
 __all__ = [
@@ -366,11 +367,6 @@ class EpisodeView:
 
 
 # ============================================================================ a synthetic episode
-def _min_jerk(q0: np.ndarray, q1: np.ndarray, n: int) -> np.ndarray:
-    s = np.linspace(0.0, 1.0, n)[:, None]
-    return q0 + (q1 - q0) * (10 * s**3 - 15 * s**4 + 6 * s**5)
-
-
 def demo_episode(*, ghost_placement: str = "mirror_x", seed: int = 0) -> EpisodeView:
     """A synthetic three-phase episode (no dataset needed), for docs, tests and ``viz --demo``.
 
@@ -391,10 +387,10 @@ def demo_episode(*, ghost_placement: str = "mirror_x", seed: int = 0) -> Episode
     q_pick = np.array([0.55, 0.1, 0.0, -2.2, 0.0, 2.3, 0.785 + 0.55])
     q_place = np.array([-0.55, 0.1, 0.0, -2.2, 0.0, 2.3, 0.785 - 0.55])
     n = STEPS_PER_PHASE
-    q = np.concatenate([_min_jerk(home, q_pick, n), _min_jerk(q_pick, q_place, n), _min_jerk(q_place, home, n)])
+    q = np.concatenate([min_jerk(home, q_pick, n), min_jerk(q_pick, q_place, n), min_jerk(q_place, home, n)])
     g_reach = np.array([0.0, -0.1, 0.0, -2.4, 0.0, 2.2, 0.785])
-    ghost_q = np.concatenate([np.repeat(home[None], 40, axis=0), _min_jerk(home, g_reach, 17),
-                              _min_jerk(g_reach, home, 17), np.repeat(home[None], len(q) - 74, axis=0)])
+    ghost_q = np.concatenate([np.repeat(home[None], 40, axis=0), min_jerk(home, g_reach, 17),
+                              min_jerk(g_reach, home, 17), np.repeat(home[None], len(q) - 74, axis=0)])
     ghost = apply_placement_spheres(sphere_positions(robot, load_sphere_model("panda"), ghost_q, check_limits=False),
                                     ghost_placement)
     targets = np.stack([robot.ee_pose(x) for x in (q_pick, q_place, home)])
