@@ -942,7 +942,7 @@ class Planner:
         until = None if until is None else h + until
         rr = self.refiner.refine(prop, obst_x, q_executed=executed, deadline=deadline, collision_horizon=until)
         cert = self.refiner.certify(rr.q, obst_x, n_fixed=executed.shape[0], target_pose=obs.target,
-                                    collision_horizon=until)
+                                    collision_horizon=until, deadline=deadline)
         return rr, cert
 
     # ------------------------------------------------------------------ plan
@@ -976,7 +976,7 @@ class Planner:
         best = None
         out_of_time = False
         if soft is not None:
-            soft = max(soft, time.perf_counter() + MIN_REFINE_S)
+            soft = min(max(soft, time.perf_counter() + MIN_REFINE_S), hard)
         for k, p in enumerate(props):
             if k and soft is not None and time.perf_counter() >= soft:
                 out_of_time = True

@@ -122,9 +122,10 @@ def test_braking_proposal_is_within_the_limits_and_comes_to_rest():
 
 def test_no_safe_plan_in_time_gives_a_verified_stop():
     obs, q, obstacle = moving_observation()
-    # the proposal keeps turning into the obstacle; a budget too short for any QP solve
+    # the proposal keeps turning into the obstacle; a refinement budget too short for any QP solve
+    # (the call's deadline leaves time to check the stop: a stop that was not checked is no stop)
     no_time = RefineConfig(max_time_s=1e-9)
-    res = Planner(policy=FixedPolicy(q), forecast="static", refine=no_time, deadline_s=1e-6, reachable_steps=0).plan(obs)
+    res = Planner(policy=FixedPolicy(q), forecast="static", refine=no_time, deadline_s=1.0, reachable_steps=0).plan(obs)
     assert res.status == "fallback_stop" and not res.certified and res.safe and res.out_of_time
     stop = res.q
     np.testing.assert_array_equal(stop[:9], q[:9])
@@ -143,9 +144,12 @@ def test_a_stop_that_is_not_clear_is_not_called_a_stop():
     here = sphere_positions(ROBOT, SPHERES, q[8])[40]
     ghost = np.repeat(np.repeat(np.array([[*here[:3], 0.05]]), 61, axis=0)[None], 9, axis=0)
     obs = Observation.from_parts(joints=q[:9], target=ROBOT.ee_pose(q[-1]), ghost_spheres=ghost)
-    res = Planner(policy=FixedPolicy(q), forecast="static", refine=RefineConfig(max_time_s=1e-9), deadline_s=1e-6,
+    res = Planner(policy=FixedPolicy(q), forecast="static", refine=RefineConfig(max_time_s=1e-9), deadline_s=1.0,
                   reachable_steps=0).plan(obs)
     assert res.status == "uncertified_collision" and not res.safe and not res.certified
+    # and with no time to check anything, nothing is called safe either
+    res = Planner(policy=FixedPolicy(q), forecast="static", deadline_s=1e-6, reachable_steps=0).plan(obs)
+    assert not res.safe and not res.certified and res.out_of_time
 
 
 # ---------------------------------------------------------------------------- the receding horizon

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, ShapeError
+from ..errors import HybridPlannerError, InputError, ShapeError
 from ..limits import N_JOINTS
 from .config import EvalConfig
 from .episodes import EvalEpisode
@@ -260,28 +260,84 @@ def save_run(result: RunResult, out_dir) -> tuple[Path, Path]:
     return js, npz
 
 
+#: keys every run file's JSON has (what :func:`load_run` needs), and arrays every ``.npz`` has
+_RUN_KEYS = {"format": str, "name": str, "model": str, "refine": bool, "config": dict, "summary": dict,
+             "episodes": list, "arrays": str}
+_RUN_ARRAYS = ("episode_ids", "q", "targets")
+
+
 def load_run(path, *, arrays: bool = True) -> RunResult:
-    """Load a run file (the ``.json``, or its stem / the ``.npz`` beside it)."""
+    """Load a run file (the ``.json``, or its stem / the ``.npz`` beside it).
+
+    Raises:
+        MissingFileError: the ``.json`` (or, with ``arrays``, its ``.npz``) does not exist.
+        FileFormatError: the file is not a run file of this format, or is damaged: not JSON, keys
+            missing or of the wrong type, settings the evaluation does not know, an ``.npz`` that is
+            truncated, not an npz archive, or lacks the arrays of a run. The message names the file
+            and what is wrong (``field`` is ``"run"``).
+    """
+    from ..errors import FileFormatError, MissingFileError
+
     p = Path(path)
     if p.suffix != ".json":
         p = p.with_suffix(".json")
     if not p.is_file():
-        raise InputError("path", f"no run file {str(p)!r}")
-    meta = json.loads(p.read_text())
+        raise MissingFileError("run", p, "no such run file (expected the .json written by the evaluation)")
+    try:
+        meta = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise FileFormatError("run", p, f"not a readable JSON run file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(meta, dict):
+        raise FileFormatError("run", p, f"not a run file: the JSON is a {type(meta).__name__}, not an object")
     if meta.get("format") != RUN_FORMAT:
-        raise InputError("path", f"{str(p)!r} is not a {RUN_FORMAT} file (format {meta.get('format')!r})")
-    meta["summary"] = upgrade_summary(meta["summary"])
+        raise FileFormatError("run", p, f"not a {RUN_FORMAT} file (format {meta.get('format')!r})")
+    for key, typ in _RUN_KEYS.items():
+        if key not in meta:
+            raise FileFormatError("run", p, f"damaged run file: the key {key!r} is missing")
+        if not isinstance(meta[key], typ):
+            raise FileFormatError("run", p, f"damaged run file: {key!r} is a {type(meta[key]).__name__}, "
+                                            f"expected a {typ.__name__}")
+    if "forecast" not in meta or not (meta["forecast"] is None or isinstance(meta["forecast"], str)):
+        raise FileFormatError("run", p, "damaged run file: 'forecast' is missing or not a string / null")
+    npz_name = meta["arrays"]
+    if Path(npz_name).name != npz_name or not npz_name.endswith(".npz"):
+        raise FileFormatError("run", p, f"damaged run file: 'arrays' must name an .npz beside it, got {npz_name!r}")
+    if not all(isinstance(ep, dict) for ep in meta["episodes"]):
+        raise FileFormatError("run", p, "damaged run file: 'episodes' must be a list of objects")
+    try:
+        summary = upgrade_summary(meta["summary"])
+        config = EvalConfig.from_dict(meta["config"])
+    except (HybridPlannerError, KeyError, TypeError, ValueError) as exc:
+        raise FileFormatError("run", p, f"damaged run file: its summary or config cannot be read "
+                                        f"({type(exc).__name__}: {exc})") from None
+    meta["summary"] = summary
     for ep in meta["episodes"]:
         for k in ("sphere_substep", "mesh_substep", "success_substep", "success_mesh_substep"):
             ep.setdefault(k, None)
+    npz = p.parent / npz_name
     data = {}
     if arrays:
-        with np.load(p.parent / meta["arrays"], allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
+        if not npz.is_file():
+            raise MissingFileError("run", npz, f"the arrays of the run file {str(p)!r} are missing")
+        try:
+            with np.load(npz, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except Exception as exc:  # zipfile, zlib, numpy format and OS errors all mean: damaged
+            raise FileFormatError("run", npz, f"damaged or not an npz archive of a run ({type(exc).__name__}: "
+                                              f"{exc})") from None
+        missing = [k for k in _RUN_ARRAYS if k not in data]
+        if missing:
+            raise FileFormatError("run", npz, f"not the arrays of a run: {', '.join(missing)} missing")
+        E = data["episode_ids"].shape[0] if data["episode_ids"].ndim == 1 else -1
+        q = data["q"]
+        if E < 0 or q.ndim != 4 or q.shape[0] != E or q.shape[-1] != N_JOINTS or data["targets"].shape[:1] != (E,):
+            raise FileFormatError("run", npz, f"damaged run arrays: episode_ids {data['episode_ids'].shape}, q "
+                                              f"{q.shape} (expected (episodes, 3, steps, {N_JOINTS})), targets "
+                                              f"{data['targets'].shape}")
     return RunResult(name=meta["name"], model=meta["model"], refine=meta["refine"], forecast=meta["forecast"],
-                     config=EvalConfig.from_dict(meta["config"]), summary=meta["summary"], episodes=meta["episodes"],
+                     config=config, summary=meta["summary"], episodes=meta["episodes"],
                      arrays=data, source=meta.get("source", ""), wall_s=meta.get("wall_s", 0.0),
-                     paths=(p, p.parent / meta["arrays"]), extra=meta.get("extra", {}))
+                     paths=(p, npz), extra=meta.get("extra", {}))
 
 
 def _progress(name: str, i: int, n: int, t0: float, stream=sys.stderr) -> None:

@@ -114,6 +114,7 @@ def synthetic_phases(n_phases: int = 16, seed=0) -> PhaseSet:
     spheres come from FK; the target is the final pose; the "ghost" is the Panda's sphere set of a
     second random motion placed opposite ((x, y, z) -> (1 - x, -y, z)).
     """
+    from ..mesh_distance import apply_placement_spheres
     from ..pose import canonical_quat
     from ..robot import HOME_Q, load_panda
     from ..smoothness import min_jerk
@@ -134,9 +135,7 @@ def synthetic_phases(n_phases: int = 16, seed=0) -> PhaseSet:
         q = motion()
         ee = robot.ee_pose(q)
         ee[:, 3:] = canonical_quat(ee[:, 3:])
-        g = sphere_positions(robot, spheres, motion())
-        g[..., 0] = 1.0 - g[..., 0]
-        g[..., 1] = -g[..., 1]
+        g = apply_placement_spheres(sphere_positions(robot, spheres, motion()), "rotate_180")
         Q.append(q), EE.append(ee), T.append(ee[-1].copy()), G.append(g), S.append(sphere_positions(robot, spheres, q))
     return PhaseSet(np.stack(Q), np.stack(EE), np.stack(T), np.stack(G), np.stack(S),
                     np.full(n, -1), np.zeros(n, dtype=int))

@@ -45,10 +45,11 @@ class CraftedProblem:
 
 
 def mirror_x(spheres: np.ndarray) -> np.ndarray:
-    """The thesis's ghost placement ``(x, y, z) -> (1 - x, y, z)`` applied to spheres (..., 4)."""
-    out = np.array(spheres, dtype=float, copy=True)
-    out[..., 0] = 1.0 - out[..., 0]
-    return out
+    """The thesis's ghost placement ``(x, y, z) -> (1 - x, y, z)`` applied to spheres (..., 4)
+    (:func:`~hybrid_planner.mesh_distance.apply_placement_spheres`, the one implementation)."""
+    from ..mesh_distance import apply_placement_spheres
+
+    return apply_placement_spheres(spheres, "mirror_x")
 
 
 def crafted_problem(seed: int, *, max_tries: int = 50) -> CraftedProblem:

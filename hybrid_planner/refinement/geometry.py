@@ -16,6 +16,7 @@ Each interval gets enough samples that ``Λ <= spacing`` on every segment, so cl
 from __future__ import annotations
 
 import functools
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,6 +129,7 @@ class PathEvaluation:
         path_lb: proven lower bound on the clearance along the whole joint-linear path (m).
         resolved: every segment either provably clears ``resolve_lb`` or is no longer than ``spacing``.
         threshold: the pair threshold (m).
+        out_of_time: the ``deadline`` of :meth:`SphereGeometry.evaluate` cut the sampling short.
     """
 
     time: np.ndarray
@@ -147,6 +149,9 @@ class PathEvaluation:
     path_lb: float
     resolved: bool
     threshold: float
+    #: the evaluation's deadline stopped the bisection (or the least-clearance scan) early: the
+    #: bounds are still valid lower bounds, ``resolved`` is False, nothing more is proven
+    out_of_time: bool = False
 
     @property
     def n_samples(self) -> int:
@@ -306,6 +311,10 @@ class SphereGeometry:
         pairs = tuple(np.concatenate([p[k] for p in parts]) for k in range(4))
         return qs, rob, obst, lb, (pairs[0].astype(int), pairs[1].astype(int), pairs[2].astype(int), pairs[3])
 
+    #: with a deadline, :meth:`evaluate` measures about this many (sample x sphere) pairs between two
+    #: reads of the clock (4 samples at 2,048 obstacle spheres: ~2 ms)
+    CHUNK_UNITS = 8192
+
     #: up to this many obstacle spheres each close (sample, robot group) is measured against all of
     #: them (one matmul); above it, per obstacle group (many forecast members, terminal holds)
     SCAN_ALL_MAX = 128
@@ -406,7 +415,7 @@ class SphereGeometry:
 
     def evaluate(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int, *, threshold: float, resolve_lb: float,
                  spacing: float, min_substeps: int = 1, max_bisections: int = 5,
-                 stop_below: float = -np.inf) -> PathEvaluation:
+                 stop_below: float = -np.inf, deadline: float | None = None) -> PathEvaluation | None:
         """Adaptive samples of ``q (T, 7)`` from step ``n_fixed - 1`` on, against ``obstacles (T, N, 4)``.
 
         Args:
@@ -417,6 +426,13 @@ class SphereGeometry:
             max_bisections: a segment is halved at most this many times.
             stop_below: stop refining as soon as a sample's clearance is below this (the path then
                 fails a certificate anyway; the samples so far still serve the QP). ``resolved`` is False.
+            deadline: ``time.perf_counter()`` seconds, or None (no bound: the default, and then nothing
+                below changes). With a deadline the samples are measured in chunks of about
+                ``CHUNK_UNITS / (N + S)`` with the clock read before each: when it passes the deadline
+                before every step has been measured, None is returned (nothing is proven); when it passes
+                during the bisection, the evaluation ends there with ``resolved=False`` and
+                ``out_of_time=True`` — every bound in it is still a valid lower bound, so a path cut short
+                is never proven clear.
         """
         T = q.shape[0]
         s0 = n_fixed - 1
@@ -435,11 +451,28 @@ class SphereGeometry:
         chunks = []
         t_all = np.zeros(0)
         lb_all = np.zeros(0)
+        cut = False  # the deadline stopped the sampling
+        first_round = True
         while True:
-            ev = self._eval(q, obstacles, obs_bounds, t_new, threshold, s0, reduced)
-            chunks.append((t_new, ev))
-            t_all = np.concatenate([t_all, t_new])
-            lb_all = np.concatenate([lb_all, ev[3]])
+            if deadline is None:
+                ev = self._eval(q, obstacles, obs_bounds, t_new, threshold, s0, reduced)
+                chunks.append((t_new, ev))
+                t_all = np.concatenate([t_all, t_new])
+                lb_all = np.concatenate([lb_all, ev[3]])
+            else:
+                size = max(1, int(self.CHUNK_UNITS // (N + self.n_spheres)))
+                for a in range(0, t_new.size, size):
+                    if time.perf_counter() >= deadline:
+                        cut = True
+                        break
+                    tc = t_new[a:a + size]
+                    ev = self._eval(q, obstacles, obs_bounds, tc, threshold, s0, reduced)
+                    chunks.append((tc, ev))
+                    t_all = np.concatenate([t_all, tc])
+                    lb_all = np.concatenate([lb_all, ev[3]])
+                if cut and first_round:
+                    return None  # not every step was measured: nothing to prove from
+            first_round = False
             order = np.argsort(t_all, kind="stable")
             ts, lbs = t_all[order], lb_all[order]
             dt = np.diff(ts)
@@ -448,6 +481,9 @@ class SphereGeometry:
             need = (seg_lb < resolve_lb) & (length > spacing)
             resolved = not np.any(need)
             if lbs.min() < min(stop_below, threshold):
+                resolved = False
+                break
+            if cut:  # the deadline passed during this round: what was measured stands, unresolved
                 resolved = False
                 break
             need &= dt > 2 * min_dt - 1e-12
@@ -477,13 +513,17 @@ class SphereGeometry:
         alpha = ts - (s0 + interval)
         if N == 0:
             return PathEvaluation(ts, interval, alpha, qs, rob, obst, length, lbs, ps, pr, po, pd, float("inf"),
-                                  float("nan"), float("inf"), True, float(threshold))
+                                  float("nan"), float("inf"), True, float(threshold), cut)
         # exact least clearance: already exact below the threshold, else scan samples by lower bound
         lbs = lbs.copy()
         if lbs.min() >= threshold:
             best, where = np.inf, -1
             for m in np.argsort(lbs):
                 if lbs[m] >= best:
+                    break
+                if deadline is not None and time.perf_counter() >= deadline:
+                    # stop scanning: the least unscanned lower bound bounds the rest (not exact)
+                    best, where, cut, resolved = float(lbs[m]), m, True, False
                     break
                 exact = float(_pairwise(rob[m], obst[m]).min())
                 lbs[m] = exact
@@ -495,4 +535,4 @@ class SphereGeometry:
         seg_lb = 0.5 * (lbs[:-1] + lbs[1:] - length)
         path_lb = float(min(seg_lb.min() if seg_lb.size else np.inf, best))
         return PathEvaluation(ts, interval, alpha, qs, rob, obst, length, lbs, ps, pr, po, pd, float(best),
-                              float(ts[where]), path_lb, bool(resolved), float(threshold))
+                              float(ts[where]), path_lb, bool(resolved), float(threshold), cut)

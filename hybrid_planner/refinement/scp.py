@@ -17,6 +17,7 @@ violation) and returned with its certificate, which never comes from the solver.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import OrderedDict
 from dataclasses import replace
@@ -33,7 +34,7 @@ from ..spheres import SphereModel, load_sphere_model
 from .certificate import Certificate, certify_trajectory, planned_limits, target_clearance_bound
 from .config import RefineConfig, RefineResult
 from .geometry import PathEvaluation, SphereGeometry
-from .crafted import min_jerk
+from ..smoothness import min_jerk
 from .qp import Linearization, QPStructure, RefinementQP, candidate_key, linearize
 
 __all__ = ["Refiner", "refine", "certify", "build_refinement_qp", "get_refiner", "MAX_OBSTACLE_SPHERES"]
@@ -86,12 +87,94 @@ def _check_problem(robot: RobotModel, proposal, obstacles, q_executed, target_po
     return prop, qe, obs, tp, gq
 
 
-def _ik_verdict(goal, end: float) -> bool | None:
-    """``RefineResult.target_ik_clear`` of a terminal-goal search that ended by ``end``: True (found),
-    False (searched in full, nothing clear), None (cut short by the budget: no verdict)."""
+def _ik_verdict(goal, complete: bool) -> bool | None:
+    """``RefineResult.target_ik_clear`` of a terminal-goal search: True (found), False (searched in
+    full, nothing clear), None (cut short by the budget: no verdict)."""
     if goal is not None:
         return True
-    return False if time.perf_counter() < end else None
+    return False if complete else None
+
+
+class _Costs:
+    """Running estimates of what the steps of a refinement cost, per unit of work, so that a call with
+    a budget starts no step it would likely finish after its end (``max_time_s`` / ``deadline`` as a
+    hard bound). The estimate of a step is a high quantile (the 90th percentile) of its last 32
+    measured rates: it follows the slow calls, not the mean, and one-off costs such as the first
+    call's compilation of the numba kernels do not stick. Measured on every call, read only under a
+    finite budget, so a call without one does exactly what it did before.
+
+    Keys and units: ``eval`` a path evaluation per :func:`_eval_units`; ``structure`` building the
+    QP structure of a new problem shape, ``setup`` OSQP's setup (factorisation) of one, ``prep`` the
+    linearisation and update of one SCP iteration, each per step of the problem; ``ik`` one IK attempt
+    (restart); ``bound`` the occupied-target bound per obstacle sphere. ``eval`` and ``prep`` are also
+    kept per size class (the obstacle count's power of two): their cost per unit differs with it, and
+    a class's own estimate is used once it has 3 measurements.
+    """
+
+    #: seconds per unit before the first measurement (measured on a loaded 2-core machine, rounded up)
+    PRIORS = {"eval": 4e-7, "structure": 4e-4, "setup": 1e-4, "prep": 1e-4, "ik": 3e-3, "bound": 2e-6}
+    WINDOW = 32
+    QUANTILE = 0.9
+
+    def __init__(self):
+        self.samples: dict[str, list[float]] = {}
+        self.rate: dict[str, float] = {}
+
+    def note(self, key: str, seconds: float, units: float = 1.0, size: int | None = None) -> None:
+        r = float(seconds) / max(float(units), 1.0)
+        for k in (key,) if size is None else (key, (key, _size_class(size))):
+            w = self.samples.setdefault(k, [])
+            w.append(r)
+            del w[:-self.WINDOW]
+            srt = sorted(w)
+            self.rate[k] = srt[int(self.QUANTILE * (len(srt) - 1))]
+
+    def __call__(self, key: str, units: float = 1.0, size: int | None = None) -> float:
+        k = None if size is None else (key, _size_class(size))
+        rate = self.rate[k] if k is not None and len(self.samples.get(k, ())) >= 3 else \
+            self.rate.get(key, self.PRIORS[key])
+        return rate * max(float(units), 1.0)
+
+
+def _size_class(n: int) -> int:
+    return int(n).bit_length()
+
+
+#: the least time (s) worth giving one QP solve under a budget; with less left no iteration starts
+MIN_SOLVE_S = 1e-3
+#: what certifying and ranking a candidate costs after its path evaluation (s), reserved under a budget
+POST_SOLVE_S = 5e-4
+
+
+def _eval_units(n_samples: int, n_obstacles: int, n_steps: int, n_spheres: int = 61) -> float:
+    """Work of a path evaluation: samples x (obstacle + robot spheres), the per-step bounds of the
+    obstacles, and a fixed part (kinematics, set-up)."""
+    return float(n_samples * (n_obstacles + n_spheres) + n_steps * n_obstacles + 4000)
+
+
+def _unchecked_certificate(geometry, q, obstacles, n_fixed, target_pose, cfg, goal_q) -> Certificate:
+    """The certificate of ``q`` when the budget ran out before its path could be evaluated: limits,
+    target and joint goal are checked as always; the collision is *not* checked, so it is neither
+    collision-free nor certified (and ranks below every checked trajectory)."""
+    e = np.zeros(0)
+    ei = np.zeros(0, dtype=int)
+    empty = PathEvaluation(e, ei, e, np.zeros((0, N_JOINTS)), np.zeros((0, geometry.n_spheres, 4)),
+                           np.zeros((0, obstacles.shape[1], 4)), e, e, ei, ei, ei, e, float("nan"), float("nan"),
+                           float("nan"), False, float(cfg.activation_distance_m), True)
+    cert, _ = certify_trajectory(geometry, q, obstacles, n_fixed, target_pose, cfg, empty, goal_q=goal_q)
+    reasons = ("collision not checked: the time budget (max_time_s or deadline) ran out before the path could "
+               "be evaluated",) + tuple(r for r in cert.reasons if not r.startswith(("clearance", "proven path")))
+    return replace(cert, certified=False, collision_free=False, reasons=reasons, violation=float("inf"), n_samples=0)
+
+
+def _check_deadline(deadline) -> None:
+    ok = not isinstance(deadline, bool) and isinstance(deadline, (int, float, np.integer, np.floating))
+    try:
+        ok = ok and math.isfinite(float(deadline))
+    except OverflowError:  # an int too large for a float
+        ok = False
+    if not ok:
+        raise OutOfRangeError("deadline", f"expected a finite time.perf_counter() value in seconds, got {deadline!r}")
 
 
 def _check_horizon(horizon, n_fixed: int, T: int) -> int | None:
@@ -124,6 +207,23 @@ def _without_goal(cert: Certificate) -> Certificate:
                    violation=0.0 if certified else cert.violation)
 
 
+_GEOMETRIES: OrderedDict = OrderedDict()
+
+
+def _geometry(robot: RobotModel, spheres: SphereModel, backend: str) -> SphereGeometry:
+    """The :class:`SphereGeometry` of a robot and sphere model, shared by the refiners of every
+    configuration (it holds no per-call state; building one takes ~5 ms, which a first call with a
+    new ``max_time_s`` would otherwise pay inside its budget)."""
+    key = (id(robot), hash(spheres), backend)
+    g = _GEOMETRIES.get(key)
+    if g is None or g.robot is not robot or g.spheres is not spheres:
+        g = SphereGeometry(robot, spheres, backend)
+        _GEOMETRIES[key] = g
+        while len(_GEOMETRIES) > 8:
+            _GEOMETRIES.popitem(last=False)
+    return g
+
+
 # ---------------------------------------------------------------------------- the refiner
 class Refiner:
     """Refines proposals with one configuration; keeps a QP workspace per problem shape.
@@ -147,8 +247,10 @@ class Refiner:
         self.config = cfg
         self.robot = load_panda() if robot is None else robot
         self.spheres = load_sphere_model("panda") if spheres is None else spheres
-        self.geometry = SphereGeometry(self.robot, self.spheres, cfg.geometry_backend)
+        self.geometry = _geometry(self.robot, self.spheres, cfg.geometry_backend)
         self._workspaces: OrderedDict = OrderedDict()
+        #: running cost estimates of the budgeted steps (see :class:`_Costs`)
+        self.costs = _Costs()
 
     # ------------------------------------------------------------------ helpers
     def _mode(self, target_pose, goal_q) -> str:
@@ -158,8 +260,10 @@ class Refiner:
         key = (T, n_fixed, mode)
         ws = self._workspaces.get(key)
         if ws is None:
+            t0 = time.perf_counter()
             ws = {"structure": QPStructure(T, n_fixed, self.config.pairs_per_interval, mode, self.config),
                   "backend": None}
+            self.costs.note("structure", time.perf_counter() - t0, T)
             self._workspaces[key] = ws
             while len(self._workspaces) > 64:
                 self._workspaces.popitem(last=False)
@@ -170,21 +274,46 @@ class Refiner:
     def _backend(self, ws, qp_data):
         cfg = self.config
         if ws["backend"] is None:
+            t0 = time.perf_counter()
             ws["backend"] = make_backend(cfg.solver, tolerance=cfg.tolerance, max_iter=cfg.solver_max_iter,
                                          polish=cfg.polish, reset_rho=cfg.reset_rho)
             ws["backend"].setup(qp_data)
+            self.costs.note("setup", time.perf_counter() - t0, ws["structure"].T)
             return ws["backend"], True
         return ws["backend"], False
 
-    def _evaluate(self, q, obstacles, n_fixed, until=None, *, full: bool = False):
+    def _evaluate(self, q, obstacles, n_fixed, until=None, *, full: bool = False, t_end: float = np.inf):
         """The path evaluation of ``q`` from step ``n_fixed - 1`` to step ``until`` (None: the last);
-        ``full``: without stopping at the first sample below the margin (for reports)."""
+        ``full``: without stopping at the first sample below the margin (for reports). With a finite
+        ``t_end`` (``time.perf_counter()`` s) it is not started when its first round of samples would
+        likely end after ``t_end``, and it stops at ``t_end``: None when it could not measure every
+        step (nothing proven), else ``out_of_time`` says the bisection was cut short."""
         cfg = self.config
         end = q.shape[0] if until is None else int(until) + 1
-        return self.geometry.evaluate(q[:end], obstacles[:end], n_fixed, threshold=cfg.activation_distance_m,
-                                      resolve_lb=cfg.path_margin_m, spacing=cfg.spacing_m,
-                                      min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections,
-                                      stop_below=-np.inf if full else cfg.margin_m)
+        budget = bool(np.isfinite(t_end))
+        if budget and not self._eval_fits(obstacles.shape[1], end, n_fixed, t_end, 4.0 if full else 1.0):
+            return None
+        t0 = time.perf_counter()
+        ev = self.geometry.evaluate(q[:end], obstacles[:end], n_fixed, threshold=cfg.activation_distance_m,
+                                    resolve_lb=cfg.path_margin_m, spacing=cfg.spacing_m,
+                                    min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections,
+                                    stop_below=-np.inf if full else cfg.margin_m,
+                                    deadline=float(t_end) if budget else None)
+        if ev is not None and not ev.out_of_time:
+            self.costs.note("eval", time.perf_counter() - t0,
+                            _eval_units(ev.n_samples, obstacles.shape[1], end, self.geometry.n_spheres),
+                            size=obstacles.shape[1])
+        return ev
+
+    def _eval_fits(self, n_obstacles: int, end: int, n_fixed: int, t_end: float, factor: float = 1.0) -> bool:
+        """Whether ``factor`` times the first round of a path evaluation (every step from ``n_fixed - 1``
+        to ``end - 1``) likely ends by ``t_end``."""
+        if not np.isfinite(t_end):
+            return True
+        samples = (end - n_fixed) * self.config.min_substeps + 1
+        need = factor * self.costs("eval", _eval_units(samples, n_obstacles, end, self.geometry.n_spheres),
+                                   size=n_obstacles)
+        return time.perf_counter() + need <= t_end
 
     def _merit(self, st: QPStructure, q, x_prop, ev: PathEvaluation, target_pose, mode, scale: float = 1.0) -> float:
         cfg = self.config
@@ -212,26 +341,36 @@ class Refiner:
         Two deterministic searches of 20 restarts each: the first pulls every solution's null space
         towards ``q_end`` (a goal near the proposal's end is preferred); when all of those collide,
         the second has no pull, so its random restarts land on other IK branches and elbow angles
-        (with the pull, every restart slid back to the same blocked self-motion). The restarts stop
-        at ``deadline`` (``time.perf_counter()`` seconds).
+        (with the pull, every restart slid back to the same blocked self-motion). Under a finite
+        ``deadline`` (``time.perf_counter()`` seconds) no search and no restart starts that would likely
+        end after it.
+
+        Returns:
+            (goal or None, whether both searches ran in full).
         """
         from ..ik import IKConfig, solve_ik
 
         cfg = self.config
         if obstacles_last.shape[0] == 0:
-            return None
+            return None, True
         seed_q = np.clip(q_end, self.robot.limits.q_min, self.robot.limits.q_max)
         ik_cfg = IKConfig(collision_margin=cfg.margin_m + cfg.plan_margin_extra_m, max_restarts=20,
                           tolerance_pos=min(1e-4, cfg.target_tol_pos_m), tolerance_ang=min(1e-3, cfg.target_tol_ang_rad))
+        budget = bool(np.isfinite(deadline))
         for c in (ik_cfg, replace(ik_cfg, nullspace_gain=0.0)):
-            if time.perf_counter() >= deadline:
-                break
+            # the first attempt of a search always runs; later restarts stop one attempt before the end
+            if time.perf_counter() >= deadline or (budget and time.perf_counter() + self.costs("ik") > deadline):
+                return None, False
+            t0 = time.perf_counter()
             ik = solve_ik(target_pose, seed_q=seed_q, robot=self.robot, sphere_model=self.spheres,
                           obstacle_spheres=obstacles_last, seed=0, config=c,
-                          deadline=None if not np.isfinite(deadline) else deadline)
+                          deadline=deadline - self.costs("ik") if budget else None)
+            self.costs.note("ik", time.perf_counter() - t0, ik.restarts + 1)
             if ik.success:
-                return ik.q
-        return None
+                return ik.q, True
+            if ik.restarts < c.max_restarts and ik.status != "unreachable":  # cut short by the deadline
+                return None, False
+        return None, True
 
     def _bend(self, x0: np.ndarray, goal: np.ndarray, n_fixed: int) -> np.ndarray:
         """``x0 (T, 7)`` bent smoothly (minimum-jerk weights) so that its last step is ``goal``; rows
@@ -254,7 +393,7 @@ class Refiner:
 
     # ------------------------------------------------------------------ public
     def certify(self, q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None,
-                collision_horizon: int | None = None) -> Certificate:
+                collision_horizon: int | None = None, deadline: float | None = None) -> Certificate:
         """The certificate of any finite trajectory ``q (T, 7)`` (see :func:`certify`)."""
         arr = as_array("q", q, (None, N_JOINTS))
         if arr.shape[0] < 2:
@@ -267,7 +406,13 @@ class Refiner:
         if tp is None and gq is not None:
             tp = self.robot.ee_pose(gq, check_limits=False)
         until = _check_horizon(collision_horizon, int(n_fixed), arr.shape[0])
-        ev = None if until is None else self._evaluate(arr, obs, int(n_fixed), until, full=True)
+        if deadline is not None:
+            _check_deadline(deadline)
+            ev = self._evaluate(arr, obs, int(n_fixed), until, full=True, t_end=float(deadline))
+            if ev is None or ev.out_of_time:  # not checked in full by the deadline: nothing claimed
+                return _unchecked_certificate(self.geometry, arr, obs, int(n_fixed), tp, self.config, gq)
+        else:
+            ev = None if until is None else self._evaluate(arr, obs, int(n_fixed), until, full=True)
         cert, _ = certify_trajectory(self.geometry, arr, obs, int(n_fixed), tp, self.config, ev, goal_q=gq)
         return cert
 
@@ -291,13 +436,12 @@ class Refiner:
                             qe.copy(), st)
 
     def refine(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None,
-               deadline: float | None = None, collision_horizon: int | None = None) -> RefineResult:
+               deadline: float | None = None, collision_horizon: int | None = None,
+               _t_start: float | None = None) -> RefineResult:
         """Refine ``proposal (T, 7)`` against ``obstacles (T, N, 4)`` (see :func:`refine`)."""
-        t_start = time.perf_counter()
+        t_start = time.perf_counter() if _t_start is None else _t_start  # max_time_s counts from here
         if deadline is not None:
-            if isinstance(deadline, bool) or not isinstance(deadline, (int, float, np.floating)) \
-                    or not np.isfinite(deadline):
-                raise OutOfRangeError("deadline", f"expected a finite time.perf_counter() value in seconds, got {deadline!r}")
+            _check_deadline(deadline)
         t_end = np.inf if deadline is None else float(deadline)
         if self.config.max_time_s is not None:
             t_end = min(t_end, t_start + self.config.max_time_s)
@@ -314,8 +458,16 @@ class Refiner:
         end_checked = until is None
         mode = self._mode(tp, gq)
         tp_cert = tp if tp is not None else (self.robot.ee_pose(gq, check_limits=False) if gq is not None else None)
-        bound = (None if tp_cert is None or not end_checked
-                 else target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg))
+        # a finite budget is a hard bound: no step starts that would likely end after t_end (the
+        # estimates are self.costs), the path evaluations and OSQP's solves stop at it, and the best
+        # trajectory checked so far is returned with out_of_time=True; nothing is certified unchecked
+        budget = bool(np.isfinite(t_end))
+        n_obs = obs.shape[1]
+        bound = None
+        if tp_cert is not None and end_checked and (not budget or time.perf_counter() + self.costs("bound", n_obs) <= t_end):
+            t0 = time.perf_counter()
+            bound = target_clearance_bound(self.geometry, tp_cert, obs[-1], cfg)
+            self.costs.note("bound", time.perf_counter() - t0, n_obs)
         blocked = None if bound is None else bool(bound < cfg.margin_m)
         conflict = None  # both goals given and no configuration meets both
         if tp is not None and gq is not None:
@@ -329,16 +481,25 @@ class Refiner:
                             f"plan pursues goal_q")
         x0 = prop.copy()
         x0[:n_fixed] = qe
-        ev0 = self._evaluate(x0, obs, n_fixed, until)
+        ev0 = self._evaluate(x0, obs, n_fixed, until, t_end=t_end)
+        if ev0 is None:  # the budget ran out before the proposal's path could be checked
+            cert0 = _unchecked_certificate(self.geometry, x0, obs, n_fixed, tp_cert, cfg, gq)
+            message = ("; ".join(cert0.reasons) + " (0 QP solves); the proposal is returned unchecked; stopped by the "
+                       "time budget (max_time_s or deadline)")
+            return self._result(x0, cert0, "uncertified_collision", message, 0, t_start, [], [], False, n_fixed, [],
+                                blocked, None, True)
         cert0, _ = certify_trajectory(self.geometry, x0, obs, n_fixed, tp_cert, cfg, ev0, goal_q=gq)
-        ws = self._workspace(T, n_fixed, mode)
-        st: QPStructure = ws["structure"]
         goal_ok = gq is None or np.max(np.abs(x0[-1] - gq)) <= 1e-9
         if cert0.certified and cfg.stop_when_certified and goal_ok:
             return self._result(x0, cert0, "certified", "the proposal is already certified; returned unchanged", 0,
                                 t_start, [], [], True, n_fixed, [], blocked)
+        # the QP structure of a new problem shape costs several ms to build (then it is kept)
+        skip = budget and (T, n_fixed, mode) not in self._workspaces and \
+            time.perf_counter() + self.costs("structure", T) + self.costs("setup", T) + MIN_SOLVE_S > t_end
+        ws = None if skip else self._workspace(T, n_fixed, mode)
+        st: QPStructure | None = None if skip else ws["structure"]
 
-        consts = st.call_constants(prop, qe)
+        consts = None if skip else st.call_constants(prop, qe)
         ctx = dict(st=st, ws=ws, consts=consts, prop=prop, qe=qe, obs=obs, tp=tp, gq=gq, tp_cert=tp_cert, mode=mode,
                    n_fixed=n_fixed, t_start=t_start, t_end=t_end, until=until)
         # A proposal whose last configuration is blocked at the last step (a forecast, or the true
@@ -348,18 +509,22 @@ class Refiner:
         start_note, new_goal = "", None
         ik_clear = None  # whether collision-aware IK found a configuration at the target clear of the last step
         x_start, ev_start, cert_start = x0, ev0, cert0
-        if tp is not None and gq is None and cfg.terminal_ik and end_checked:
+        if tp is not None and gq is None and cfg.terminal_ik and end_checked and not skip:
             end_clear = ev0.sample_lb[ev0.time >= T - 1 - 1e-9]
             if end_clear.size and end_clear.min() < cfg.margin_m + cfg.plan_margin_extra_m:
                 # under a budget the search may use a third of what is left: the SCP that follows is
                 # what makes the plan safe, the goal only helps it reach the target
                 now = time.perf_counter()
                 ik_end = t_end if not np.isfinite(t_end) else now + (t_end - now) / 3.0
-                new_goal = self._terminal_goal(x0[-1], tp, obs[-1], ik_end)
-                ik_clear = _ik_verdict(new_goal, ik_end)
+                new_goal, complete = self._terminal_goal(x0[-1], tp, obs[-1], ik_end)
+                ik_clear = _ik_verdict(new_goal, complete)
+                ev_bent = None
                 if new_goal is not None:
-                    x_start = self._bend(x0, new_goal, n_fixed)
-                    ev_start = self._evaluate(x_start, obs, n_fixed, until)
+                    x_bent = self._bend(x0, new_goal, n_fixed)
+                    ev_bent = self._evaluate(x_bent, obs, n_fixed, until, t_end=t_end)
+                    skip = ev_bent is None  # out of time: the proposal stands
+                if ev_bent is not None:
+                    x_start, ev_start = x_bent, ev_bent
                     cert_start, _ = certify_trajectory(self.geometry, x_start, obs, n_fixed, tp_cert, cfg, ev_start,
                                                        outer=False, goal_q=gq)
                     start_note = (" (the proposal's end was blocked at the last step: bent towards a collision-aware "
@@ -367,8 +532,11 @@ class Refiner:
                     # the bent proposal is the reference the cost stays near: the original end is unusable
                     ctx["prop"] = x_start
                     ctx["consts"] = st.call_constants(x_start, qe)
-        run = self._scp(ctx, x_start, ev_start, cert_start, cfg.max_iterations)
-        best, log, solve_times, statuses, failure, out_of_time, n_iter = run
+        if skip:
+            best, log, solve_times, statuses, failure, out_of_time, n_iter = (x0, cert0, np.inf), [], [], [], None, True, 0
+        else:
+            run = self._scp(ctx, x_start, ev_start, cert_start, cfg.max_iterations)
+            best, log, solve_times, statuses, failure, out_of_time, n_iter = run
 
         def extra_run(ctx_run, x, ev, cert, tag):
             """A further SCP run (its log entries tagged); returns its best iterate."""
@@ -380,12 +548,16 @@ class Refiner:
             n_iter += n
             out_of_time = out_of_time or oot
             return b
-        m0 = self._merit(st, x0, ctx["prop"], ev0, tp, mode)
-        if self._better(cert0, m0, best):
-            best = (x0, cert0, m0)
+        if not skip:
+            m0 = self._merit(st, x0, ctx["prop"], ev0, tp, mode)
+            if self._better(cert0, m0, best):
+                best = (x0, cert0, m0)
         fallback_note = start_note
+
         def in_budget() -> bool:
-            return time.perf_counter() < t_end
+            """Whether an optional further run may start: time is left and no run ended for time (the
+            same budget would cut it short too; without a budget nothing ends for time)."""
+            return not skip and not out_of_time and time.perf_counter() < t_end
 
         if (cfg.fallback_cold_start and not best[1].certified and failure is None and in_budget()
                 and n_fixed < T - 1):
@@ -395,10 +567,13 @@ class Refiner:
         else:
             x1 = None
         if x1 is not None and np.max(np.abs(x1 - x_start)) > 1e-6:
-            ev1 = self._evaluate(x1, obs, n_fixed, until)
-            cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1, outer=False, goal_q=gq)
-            b2 = extra_run(ctx, x1, ev1, cert1, "fallback")
-            if self._better(b2[1], b2[2], best):
+            ev1 = self._evaluate(x1, obs, n_fixed, until, t_end=t_end)
+            if ev1 is None:
+                out_of_time = True
+            else:
+                cert1, _ = certify_trajectory(self.geometry, x1, obs, n_fixed, tp_cert, cfg, ev1, outer=False, goal_q=gq)
+                b2 = extra_run(ctx, x1, ev1, cert1, "fallback")
+            if ev1 is not None and self._better(b2[1], b2[2], best):
                 best = b2
                 fallback_note = (" (from the cold-start fallback: minimum-jerk path to the "
                                  + ("collision-aware IK goal)" if new_goal is not None and gq is None else "proposal's end)"))
@@ -412,7 +587,9 @@ class Refiner:
             q_scaled = ctx["consts"]["q"].copy()
             q_scaled[st.nx + st.ns:] *= cfg.target_push
             ctx3 = dict(ctx, consts=dict(ctx["consts"], q=q_scaled), target_scale=cfg.target_push)
-            b3 = extra_run(ctx3, xb, self._evaluate(xb, obs, n_fixed, until), cb, "target_push")
+            evb = self._evaluate(xb, obs, n_fixed, until, t_end=t_end)
+            b3 = (xb, cb, np.inf) if evb is None else extra_run(ctx3, xb, evb, cb, "target_push")
+            out_of_time = out_of_time or evb is None
             if b3[1].rank() < cb.rank():  # certified, or safe and closer to certified
                 best = b3
                 fallback_note += f" (then pushed to the target: target slack weight x{cfg.target_push:g})"
@@ -423,8 +600,8 @@ class Refiner:
             # last step's obstacles (maybe on another IK branch than the proposal's) and plan to it as a
             # joint goal, from the proposal bent towards it, then from the minimum-jerk path to it.
             if ik_clear is None:  # not searched at the start
-                new_goal = self._terminal_goal(best[0][-1], tp, obs[-1], t_end)
-                ik_clear = _ik_verdict(new_goal, t_end)
+                new_goal, complete = self._terminal_goal(best[0][-1], tp, obs[-1], t_end)
+                ik_clear = _ik_verdict(new_goal, complete)
             goal = new_goal
             if goal is not None:
                 for x_try in (self._bend(x0, goal, n_fixed), np.vstack([qe, min_jerk(qe[-1], goal, T - n_fixed + 1)[1:]])):
@@ -432,6 +609,7 @@ class Refiner:
                         out_of_time = True
                         break
                     sub = self._refine(x_try, obs, qe, tp, goal, t_start, t_end, horizon)
+                    out_of_time = out_of_time or sub.out_of_time
                     log.extend({**e, "ik_goal": True} for e in sub.log)
                     solve_times.extend(sub.solve_times_s)
                     statuses.extend(sub.qp_statuses)
@@ -444,10 +622,15 @@ class Refiner:
                         break
         q_best, cert_best, _ = best
         out_of_time = out_of_time or not in_budget()
+        full = False
         if not cert_best.certified and not out_of_time:  # report failures at full sampling resolution
-            cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg,
-                                              self._evaluate(q_best, obs, n_fixed, until, full=True), goal_q=gq)
-        elif cert_best.outer_limit_report is cert_best.limit_report:  # add the outer-limit report
+            # (under a budget only when it likely fits; a report cut short leaves the last certificate)
+            evf = self._evaluate(q_best, obs, n_fixed, until, full=True, t_end=t_end)
+            if evf is not None and not evf.out_of_time:
+                cert_best, _ = certify_trajectory(self.geometry, q_best, obs, n_fixed, tp_cert, cfg, evf, goal_q=gq)
+                full = True
+            out_of_time = out_of_time or (evf is not None and evf.out_of_time)
+        if not full and cert_best.outer_limit_report is cert_best.limit_report:  # add the outer-limit report
             outer = planned_limits(q_best, n_fixed, cfg.outer_limits, cfg)
             cert_best = replace(cert_best, outer_limit_report=outer, within_outer_limits=bool(outer.within))
         if failure is not None and not cert_best.certified:
@@ -503,23 +686,43 @@ class Refiner:
         goal_ok = gq is None or np.max(np.abs(x0[-1] - gq)) <= 1e-9
         if cert0.certified and cfg.stop_when_certified and goal_ok:
             return best, log, solve_times, statuses, failure, out_of_time, n_iter
+        budget = bool(np.isfinite(t_end))
+        n_obs = obs.shape[1]
+        end = st.T if until is None else int(until) + 1
+
+        def after_solve() -> float:
+            """What an iteration needs after its solve: the candidate's path evaluation and certificate."""
+            first = (end - n_fixed) * cfg.min_substeps + 1
+            return self.costs("eval", _eval_units(first, n_obs, end, self.geometry.n_spheres), size=n_obs) + POST_SOLVE_S
+
         t_loop = time.perf_counter()
         for it in range(max_iterations):
             now = time.perf_counter()
             # anytime: stop before an iteration that would likely end past the budget (its expected
-            # cost is the mean of this run's iterations so far); the best iterate so far is returned
+            # cost is the mean of this run's iterations so far, and for the first one what its steps
+            # cost in earlier calls); the best iterate so far is returned
             if now >= t_end or (it and now + (now - t_loop) / it > t_end):
                 out_of_time = True
                 break
+            if budget:
+                need = self.costs("prep", st.T, size=n_obs) + MIN_SOLVE_S + after_solve()
+                if ws["backend"] is None:
+                    need += self.costs("setup", st.T)
+                if now + need > t_end:
+                    out_of_time = True
+                    break
             box = np.inf if restore else trust
+            t_prep = time.perf_counter()
             lin = linearize(self.geometry, evk, n_fixed, st.K, cfg, xk, tp, mode, obs, extra=ev_rejected)
             Ax, l, u = st.values(consts, xk, box, lin, gq)
             backend, fresh = self._backend(ws, st.qp(consts, Ax, l, u))
             if not fresh:
                 backend.update(q=consts["q"], l=l, u=u, Ax=Ax)
+                self.costs.note("prep", time.perf_counter() - t_prep, st.T, size=n_obs)
             kw = {}
             if hasattr(backend, "reset_rho"):  # OSQP's own API: bound the solve by the budget too
-                kw["time_limit_s"] = None if not np.isfinite(t_end) else max(t_end - time.perf_counter(), 1e-4)
+                # (leaving what the candidate's evaluation and certificate will need)
+                kw["time_limit_s"] = None if not budget else max(t_end - time.perf_counter() - after_solve(), 1e-4)
                 if it == 0:
                     kw["reset_rho"] = True
             if it == 0:
@@ -531,6 +734,10 @@ class Refiner:
             statuses.append(sol.status)
             entry = {"iteration": it, "trust_region_rad": float(box), "restoration": bool(restore),
                      "qp_status": sol.status, "active_rows": int(lin.interval.size), "solve_time_s": sol.solve_time_s}
+            if sol.time_limit_reached:  # the budget ended the solve: no candidate, no failure verdict
+                log.append({**entry, "accepted": False, "time_limit": True})
+                out_of_time = True
+                break
             if not sol.ok:
                 log.append({**entry, "accepted": False})
                 if restore:
@@ -545,7 +752,11 @@ class Refiner:
                 continue
             y_warm = sol.y
             x_new = st.trajectory(sol.x, qe)
-            ev_new = self._evaluate(x_new, obs, n_fixed, until)
+            ev_new = self._evaluate(x_new, obs, n_fixed, until, t_end=t_end)
+            if ev_new is None:  # the budget ran out before the candidate could be checked: dropped
+                log.append({**entry, "accepted": False, "unchecked": True})
+                out_of_time = True
+                break
             cert_new, _ = certify_trajectory(self.geometry, x_new, obs, n_fixed, tp_cert, cfg, ev_new, outer=False,
                                              goal_q=gq)
             merit_new = self._merit(st, x_new, prop, ev_new, tp, mode, scale)
@@ -659,9 +870,15 @@ def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=Non
         config: :class:`RefineConfig`.
         robot, spheres: the robot and its sphere model (default the Panda's).
         deadline: absolute end of the call's budget in ``time.perf_counter()`` seconds (with
-            ``config.max_time_s`` the earlier one counts). Anytime: no QP solve, IK restart or
-            fallback starts when it would likely end after it, OSQP's own solves are bounded by it,
-            and the best iterate so far is returned, flagged as usual.
+            ``config.max_time_s`` the earlier one counts). A hard bound (measured by
+            ``benchmarks/bench_deadline.py``: p99 overrun within 10 % of the budget + 5 ms): no
+            step — path evaluation, QP set-up, iteration, IK restart, fallback, the final report —
+            starts when it would likely end after it (running estimates of each step's cost, kept per
+            refiner), the path evaluations and OSQP's solves stop at it, and the best trajectory
+            checked so far is returned with ``out_of_time=True``. When not even the proposal's path
+            could be checked in time, the proposal is returned with ``collision_free=False`` and a
+            message saying so: nothing is certified that was not checked. Without a budget nothing of
+            this runs: results are exactly those of a call with no deadline.
         collision_horizon: the last step (index) whose clearance is enforced and certified (>= the
             first planned step; None: every step to the end). A receding-horizon planner replans long
             before the far steps are reached; beyond the horizon the forecast is not trusted and the
@@ -676,14 +893,15 @@ def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=Non
             radii; :class:`~hybrid_planner.errors.CapExceededError` for more than
             :data:`MAX_OBSTACLE_SPHERES` obstacle spheres per step.
     """
+    t_start = time.perf_counter()  # max_time_s counts from the call, finding the refiner included
     return get_refiner(config, robot, spheres).refine(proposal, obstacles, q_executed=q_executed,
                                                       target_pose=target_pose, goal_q=goal_q, deadline=deadline,
-                                                      collision_horizon=collision_horizon)
+                                                      collision_horizon=collision_horizon, _t_start=t_start)
 
 
 def certify(q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None, config: RefineConfig | None = None,
             robot: RobotModel | None = None, spheres: SphereModel | None = None,
-            collision_horizon: int | None = None) -> Certificate:
+            collision_horizon: int | None = None, deadline: float | None = None) -> Certificate:
     """Independent certificate of a trajectory ``q (T, 7)`` (any finite joints; nothing raises for violations).
 
     Checks steps ``n_fixed - 1 .. T-1`` (and the finite differences involving steps >= n_fixed) for
@@ -692,10 +910,13 @@ def certify(q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None, co
     against ``target_pose`` (or the pose of ``goal_q``), and, with ``goal_q``, the last configuration
     within ``config.goal_tol_rad`` of it: every goal given is checked. With ``collision_horizon`` the
     clearance is checked up to that step only (see :func:`refine`). At most
-    :data:`MAX_OBSTACLE_SPHERES` obstacle spheres per step.
+    :data:`MAX_OBSTACLE_SPHERES` obstacle spheres per step. With ``deadline`` (``time.perf_counter()``
+    seconds) the check stops there: a path not evaluated in full by then gets a certificate that is not
+    collision-free (its reasons say it was not checked), never one that claims more than was checked.
     """
     return get_refiner(config, robot, spheres).certify(q, obstacles, n_fixed=n_fixed, target_pose=target_pose,
-                                                       goal_q=goal_q, collision_horizon=collision_horizon)
+                                                       goal_q=goal_q, collision_horizon=collision_horizon,
+                                                       deadline=deadline)
 
 
 def build_refinement_qp(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, iterate=None,

@@ -89,6 +89,8 @@ class QPSolution:
         solve_time_s: wall time of the solve call (s), including any data conversion the backend does.
         iterations: solver iterations (-1 if unknown).
         objective: 1/2 x'Px + q'x at ``x`` (NaN when not solved).
+        time_limit_reached: the solve stopped at its ``time_limit_s`` (status ``failed``; only
+            backends that take a time limit set it).
     """
 
     x: np.ndarray
@@ -98,6 +100,7 @@ class QPSolution:
     solve_time_s: float
     iterations: int = -1
     objective: float = float("nan")
+    time_limit_reached: bool = False
 
     @property
     def ok(self) -> bool:

@@ -81,7 +81,9 @@ class OSQPBackend:
               reset_rho: bool | None = None, time_limit_s: float | None = None) -> QPSolution:
         """Solve, warm-started from ``x0``/``y0``; ``reset_rho`` overrides the backend's setting once;
         ``time_limit_s`` (> 0) bounds this solve's run time (OSQP's ``time_limit``; status ``failed``
-        when it is reached), None lifts the bound."""
+        and ``time_limit_reached`` when it is reached), None lifts the bound. The limit bounds the
+        ADMM iterations, not :meth:`setup` (symbolic and numeric factorisation: a budgeted caller
+        predicts that) nor :meth:`update` (a refactorisation when ``Ax`` changes)."""
         if self._solver is None:
             raise RuntimeError("OSQPBackend.solve called before setup")
         t0 = time.perf_counter()
@@ -112,4 +114,5 @@ class OSQPBackend:
         x = np.array(res.x, dtype=float, copy=True)
         y = np.array(res.y, dtype=float, copy=True)
         obj = float(res.info.obj_val) if status in ("solved", "inaccurate") else float("nan")
-        return QPSolution(x, y, status, str(res.info.status), elapsed, int(res.info.iter), obj)
+        return QPSolution(x, y, status, str(res.info.status), elapsed, int(res.info.iter), obj,
+                          time_limit_reached=bool(sv == S.OSQP_TIME_LIMIT_REACHED))
