@@ -81,8 +81,8 @@ class RefineConfig:
         accept_ratio: a step is accepted when the true merit decrease is at least this fraction
             of the decrease the QP predicted.
         max_iterations: SCP iterations (QP solves) at most.
-        max_time_s: optional wall-clock budget (s) of the whole refine call, from its start; when it runs out the best
-            iterate so far is returned (flagged as usual). None (default): no budget — a budget
+        max_time_s: optional wall-clock budget (s) of the whole refine call, from its start; when it
+            runs out the best iterate so far is returned (flagged as usual). None (default): no budget — a budget
             makes results depend on the machine's speed, so it is off unless asked for.
         limits: limits enforced in the QP and certified (default cuRobo's :data:`PLANNING_LIMITS`).
         outer_limits: the outer bound also reported (default :data:`DATASHEET_LIMITS`); ``limits``
