@@ -257,8 +257,12 @@ class MotionLibraryForecast:
         x_offset: m, the named placements' x shift.
         dt: step duration, s.
         arcs: grow the radii of the current and the forecast rows by the deviation of the recorded
-            arcs from the straight lines between steps (:mod:`hybrid_planner.arcs`; default True —
-            without it the certificate holds only for an arm whose spheres move on those lines).
+            arcs from the straight lines between steps (:mod:`hybrid_planner.arcs`). Default False:
+            the deviation of the recordings is small (0.4 mm median, 5 mm at most per call on the
+            validation calls) beside the look-ahead growth (+1 cm at the first forecast step), and
+            on the validation sets growing by it cost collision-free episodes in closed loop (29 vs
+            15 colliding of 450 at 80 ms); ``between_steps`` then says that the certificate takes
+            the straight lines. The ``oracle`` and ``committed`` forecasts grow by it by default.
     """
 
     library: MotionLibrary = field(repr=False)
@@ -270,7 +274,7 @@ class MotionLibraryForecast:
     placement: object = "auto"
     x_offset: float = 1.0
     dt: float = DT
-    arcs: bool = True
+    arcs: bool = False
     name: str = field(default="library", init=False)
 
     def __post_init__(self):
@@ -403,6 +407,7 @@ class MotionLibraryForecast:
         if not self.arcs:
             from .forecast import STRAIGHT_LINES
 
-            return STRAIGHT_LINES + " (arcs=False)"
+            return STRAIGHT_LINES + " (the look-ahead growth is larger than the recordings' arcs deviate, " \
+                                    "but that is not a proof; arcs=True bounds them)"
         return ("it moves joint-linearly between steps as its recordings do; radii grown by the arcs' deviation "
                 "from the chords")

@@ -5,7 +5,7 @@
     from hybrid_planner import plan, Planner, Observation
 
     obs = Observation.from_parts(joints=q_seen, target=target, ghost_spheres=ghost_seen)
-    res = plan(obs)           # shipped policy, refinement, "auto" forecast, 80 ms deadline
+    res = plan(obs)           # linear proposal, refinement, "auto" forecast, 90 ms deadline
     print(res)                # a one-screen summary; res.q, res.status, res.certified, res.timings, ...
     print(res.certificate.assumption)   # what "certified" assumes about the other arm
 
@@ -70,9 +70,10 @@ POLICY_NAMES = ("linear", "joint-unet", "joint-transformer", "cartesian-unet", "
 PLAN_STATUSES = ("certified", "uncertified_collision", "uncertified_limits", "uncertified_target", "infeasible",
                  "solver_failed", "fallback_stop", "proposal_failed")
 
-#: :class:`Planner`'s default wall-clock budget per call (s). Chosen on the validation split
-#: (docs/refinement.md → Deadline): it keeps p99 of the closed-loop calls under 100 ms.
-DEFAULT_DEADLINE_S = 0.08
+#: :class:`Planner`'s default wall-clock budget per call (s). Chosen on the validation sets
+#: (docs/refinement.md → The real-time default): now that the deadline is a hard bound, 90 ms keeps
+#: p99 of the closed-loop calls under 100 ms (session 6: 13 against 21 colliding episodes of 450 for 80 ms).
+DEFAULT_DEADLINE_S = 0.09
 #: :class:`Planner`'s default receding horizon (steps): clearance is enforced and certified over the
 #: next 0.8 s — what the executor runs before its next replan (every 8 steps); it must not be shorter
 #: than the replan period. Chosen on the validation half (8, 10, 12, 16 steps measured).
@@ -90,6 +91,34 @@ class PolicyNotAvailableError(HybridPlannerError, RuntimeError):
 
 
 # ============================================================================ observation
+#: How far ``Observation.ee_pose`` may be from the forward kinematics of its joints (m; rad): the
+#: datasets store float32, whose rounding is far below.
+EE_POSE_TOL_M, EE_POSE_TOL_RAD = 1e-4, 1e-3
+#: How far ``Observation.panda_spheres`` may be from the planner's sphere model at the joints (m).
+PANDA_SPHERES_TOL_M = 1e-4
+
+
+def _check_consistent(joints: np.ndarray, ee_pose: np.ndarray) -> None:
+    """Joints within the Panda's position limits and the end-effector poses their forward kinematics."""
+    from .observation import check_joints
+    from .robot import load_panda
+
+    check_joints("joints", joints)
+    robot = load_panda()
+    fk = robot.ee_pose(joints, check_limits=False)
+    dp = np.linalg.norm(fk[:, :3] - ee_pose[:, :3], axis=1)
+    # the rotation between two unit quaternions, robust to float32 rounding (and to q ~ -q): for small
+    # angles 2 * min |q1 -+ q2| (an arccos of the dot product would turn 1e-7 of rounding into 1e-3 rad)
+    dq = 2.0 * np.minimum(np.linalg.norm(fk[:, 3:] - ee_pose[:, 3:], axis=1),
+                          np.linalg.norm(fk[:, 3:] + ee_pose[:, 3:], axis=1))
+    bad = np.flatnonzero((dp > EE_POSE_TOL_M) | (dq > EE_POSE_TOL_RAD))
+    if bad.size:
+        k = int(bad[0])
+        raise InputError("ee_pose", f"row {k} is {dp[k] * 1e3:.2f} mm / {np.degrees(dq[k]):.3f} deg from the forward "
+                                    f"kinematics of joints[{k}] (allowed {EE_POSE_TOL_M * 1e3:g} mm / "
+                                    f"{np.degrees(EE_POSE_TOL_RAD):.3f} deg): the joints and the poses contradict")
+
+
 @dataclass(frozen=True, eq=False)
 class Observation:
     """What the planner sees at step ``t`` of a phase.
@@ -146,6 +175,7 @@ class Observation:
             object.__setattr__(self, name, a)
         object.__setattr__(self, "_history", hist)
         hist.setflags(write=False)
+        _check_consistent(self.joints, self.ee_pose)
         gr = self.ghost_spheres[..., 3]  # finite already (make_history); a radius must not be negative
         if gr.size and np.any(gr < 0):
             raise OutOfRangeError("ghost_spheres", f"sphere radii (column 3) must be >= 0 m, got min {gr.min():.6g}")
@@ -955,6 +985,7 @@ class Planner:
 
     def _plan(self, obs: Observation) -> PlanResult:
         t_start = time.perf_counter()
+        self._check_panda_spheres(obs)
         hard = None if self.deadline_s is None else t_start + self.deadline_s
         soft = None if hard is None else hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)
         timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
@@ -1054,6 +1085,21 @@ class Planner:
             message += f" (deadline {self.deadline_s * 1e3:g} ms reached)"
         return PlanResult(np.array(q, copy=True), status, bool(cert.certified), message, prop, rr, cert, timings,
                           obstacles, k, clipped, h, fname, bool(out_of_time), reach_fn)
+
+    def _check_panda_spheres(self, obs: Observation) -> None:
+        """``obs.panda_spheres`` must be this planner's sphere model at ``obs.joints`` (the policy reads them)."""
+        from .fast_kinematics import compiled_sphere_positions
+
+        fk = compiled_sphere_positions(self.refiner.robot, self.refiner.spheres, obs.joints)
+        if fk.shape != obs.panda_spheres.shape:
+            raise ShapeError("panda_spheres", f"expected {fk.shape} (the planner's sphere model at the joints), got "
+                                              f"{obs.panda_spheres.shape}")
+        d = np.abs(fk - obs.panda_spheres).max(axis=(1, 2))
+        if d.max() > PANDA_SPHERES_TOL_M:
+            k = int(np.argmax(d))
+            raise InputError("panda_spheres", f"row {k} is {d[k] * 1e3:.2f} mm from the planner's sphere model at "
+                                              f"joints[{k}] (allowed {PANDA_SPHERES_TOL_M * 1e3:g} mm): the joints "
+                                              f"and the spheres contradict")
 
     def _history(self, obs: Observation) -> np.ndarray:
         """(h, 7) rows of ``obs.joints_before`` that the refinement prepends (h = 0 when none apply)."""

@@ -41,7 +41,7 @@ def lib(rec):
 
 
 def test_a_recorded_motion_is_found_and_continued_exactly(rec, lib):
-    f = MotionLibraryForecast(lib, k=1, window=4, radius_growth_m_per_s=0.0)
+    f = MotionLibraryForecast(lib, k=1, window=4, radius_growth_m_per_s=0.0, arcs=True)
     truth = placed(rec[2])
     seen = truth[20:25]  # 5 rows seen, the 6th.. predicted
     e, i, cost = f.neighbours(seen)
@@ -79,10 +79,10 @@ def test_placement_is_detected_from_the_base_spheres(rec, lib):
     for name in ("mirror_x", "rotate_180"):
         truth = apply_placement_spheres(sphere_positions(ROBOT, SPHERES, rec[3], check_limits=False), name, 1.0)
         assert detect_placement(truth[7]) == name
-        pred = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0)(truth[20:24], horizon=12)
+        pred = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0, arcs=True)(truth[20:24], horizon=12)
         np.testing.assert_allclose(pred[4:, :, :3], truth[24:32, :, :3], atol=1e-5)
         grown[name] = pred[3:, :, 3] - truth[23:32, :, 3]
-        straight = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0, arcs=False)(truth[20:24], horizon=12)
+        straight = MotionLibraryForecast(lib, k=1, radius_growth_m_per_s=0.0)(truth[20:24], horizon=12)  # the default
         np.testing.assert_allclose(straight[4:], truth[24:32], atol=1e-5)
     # the arcs' deviation does not depend on where the arm stands
     np.testing.assert_allclose(grown["mirror_x"], grown["rotate_180"], atol=1e-9)

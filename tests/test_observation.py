@@ -86,3 +86,32 @@ def test_history_bad_input():
     h[10, 0] = 1.0  # data leaking into an unseen row
     with pytest.raises(ShapeError, match="after t"):
         split_history(h)
+
+
+def test_observations_whose_parts_contradict_the_joints_are_rejected():
+    from hybrid_planner import Observation, Planner
+    from hybrid_planner.errors import InputError, OutOfRangeError
+    from hybrid_planner.mesh_distance import apply_placement_spheres
+    from hybrid_planner.robot import HOME_Q, load_panda
+    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+
+    robot, sm = load_panda(), load_sphere_model("panda")
+    ghost = apply_placement_spheres(sphere_positions(robot, sm, HOME_Q), "mirror_x")
+    target = robot.ee_pose(HOME_Q)
+    moved = target[None].copy()
+    moved[0, 2] += 0.01  # 1 cm off the forward kinematics
+    with pytest.raises(InputError, match="ee_pose: row 0 is 10.00 mm"):
+        Observation.from_parts(HOME_Q, target, ghost, ee_pose=moved)
+    flipped = target[None].copy()
+    flipped[0, 3:] *= -1  # the same rotation: accepted
+    Observation.from_parts(HOME_Q, target, ghost, ee_pose=flipped)
+    spheres = sphere_positions(robot, sm, HOME_Q)[None].copy()
+    spheres[0, 30, 1] += 0.005
+    obs = Observation.from_parts(HOME_Q, target, ghost, panda_spheres=spheres)
+    with pytest.raises(InputError, match="panda_spheres: row 0 is 5.00 mm"):
+        Planner(deadline_s=None).plan(obs)
+    q = HOME_Q.copy()
+    q[3] = 0.5  # joint 4 must stay below -0.0698 rad
+    with pytest.raises(OutOfRangeError, match="joints: joint 4"):
+        Observation(0, q[None], robot.ee_pose(q[None], check_limits=False), target, ghost[None],
+                    sphere_positions(robot, sm, q[None], check_limits=False))
