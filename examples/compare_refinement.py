@@ -168,6 +168,18 @@ def table_success(rows) -> str:
     return "\n".join(out)
 
 
+def collision_timing_counts(res) -> list[tuple[int, int, int, int]]:
+    """For the sphere model and the exact meshes: (colliding phases, first colliding at the handover
+    (step 0), in motion, at the target (steps 32-33))."""
+    A = res.arrays
+    cells = []
+    for key in ("sphere", "mesh"):
+        first = A[f"{key}_first_step"][A[f"{key}_collides"]]
+        cells.append((len(first), int(np.sum(first == 0)), int(np.sum((first > 0) & (first < 32))),
+                      int(np.sum(first >= 32))))
+    return cells
+
+
 def table_collision_timing(results: dict) -> str:
     """Where the colliding phases first collide: at the phase's first row (the handover: the arm still
     where the last phase left it, the ghost one step on), in the last two steps (at the target), or
@@ -175,13 +187,7 @@ def table_collision_timing(results: dict) -> str:
     out = ["| configuration | colliding phases | at the handover (step 0) | in motion | at the target (steps 32–33) |",
            "|---|---|---|---|---|"]
     for name, res in results.items():
-        A = res.arrays
-        cells = []
-        for key in ("sphere", "mesh"):
-            first = A[f"{key}_first_step"][A[f"{key}_collides"]]
-            cells.append((len(first), int(np.sum(first == 0)), int(np.sum((first > 0) & (first < 32))),
-                          int(np.sum(first >= 32))))
-        (n, a, b, c), (nm, am, bm, cm) = cells
+        (n, a, b, c), (nm, am, bm, cm) = collision_timing_counts(res)
         if res.config.mesh_check:
             out.append(f"| {name} | {n} ({nm}) | {a} ({am}) | {b} ({bm}) | {c} ({cm}) |")
         else:
@@ -285,12 +291,7 @@ def text_collision_timing(results: dict) -> str:
     header = ["configuration", "colliding phases", "at the handover (step 0)", "in motion", "at the target (32-33)"]
     body = []
     for name, res in results.items():
-        A = res.arrays
-        cells = []
-        for key in ("sphere", "mesh"):
-            first = A[f"{key}_first_step"][A[f"{key}_collides"]]
-            cells.append((len(first), int(np.sum(first == 0)), int(np.sum((first > 0) & (first < 32))),
-                          int(np.sum(first >= 32))))
+        cells = collision_timing_counts(res)
         mesh = res.config.mesh_check
         body.append([name + (" *" if res.refine and res.forecast in REFERENCE_FORECASTS else "")]
                     + [f"{a} ({b})" if mesh else str(a) for a, b in zip(cells[0], cells[1])])

@@ -459,15 +459,10 @@ class PlanResult:
         else:
             lines.append(f"  certified: {yes(self.certified)} (collision-free with margin, within limits, target reached)")
             lines.append(f"  safe: {yes(self.safe)} (collision-free and within limits; the target may be missed)")
-            a = c.assumption
-            under = str(a) if a is not None else "the obstacles as given (no forecast assumption recorded)"
-            lines += textwrap.wrap(under, 100, initial_indent="  under: ", subsequent_indent="    ")[:4]
-            if np.isfinite(c.min_clearance_m):
-                lines.append(f"  least clearance: {c.min_clearance_m * 100:.2f} cm at step {c.min_clearance_time:.1f}; "
-                             f"proven along the path: {c.path_clearance_lb_m * 100:.2f} cm")
-            if np.isfinite(c.target_pos_err_m):
-                lines.append(f"  final target error: {c.target_pos_err_m * 1e3:.2f} mm, "
-                             f"{np.degrees(c.target_ang_err_rad):.2f} deg")
+            under, *rest = c.summary_lines()
+            lines += textwrap.wrap(under[len("under: "):], 100, initial_indent="  under: ", subsequent_indent="    ")[:4]
+            measured = [x for x in rest if not x.startswith("not met: ")]
+            lines += ["  " + x for x in measured]
             if c.reasons:
                 lines.append("  not met: " + "; ".join(c.reasons)[:200])
         lines.append(f"  forecast: {self.forecast or '-'}")

@@ -147,3 +147,17 @@ def test_wall_time_stays_near_the_budget_with_many_obstacles(prob, budget):
         wall = time.perf_counter() - t0
         assert wall <= 1.1 * budget + 0.005 + 0.025, (mode, wall)
         assert r.out_of_time and not r.certified
+
+
+def test_a_one_off_outlier_does_not_stop_a_step_for_good():
+    # a first measurement inflated by a JIT compilation would make the step look too slow for any
+    # budget; skipped steps are never measured again, so the estimate must fall back by itself
+    from hybrid_planner.refinement.scp import _Costs
+
+    c = _Costs()
+    c.note("eval", 1.0, units=1e5)  # 1 s for 1e5 units: 25x the prior
+    assert c("eval", 1e5) == pytest.approx(1.0)
+    reads = [c("eval", 1e5) for _ in range(_Costs.STALE_READS + 1)]
+    assert reads[-1] == pytest.approx(_Costs.PRIORS["eval"] * 1e5)
+    c.note("eval", 0.02, units=1e5)  # measured again: the outlier no longer decides
+    assert c("eval", 1e5) <= _Costs.PRIORS["eval"] * 1e5 + 1e-12

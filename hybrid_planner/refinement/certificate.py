@@ -122,6 +122,20 @@ class Certificate:
         """Sort key, smaller is better: certified, then safe, then the violation score."""
         return (not self.certified, not self.safe, self.violation)
 
+    def summary_lines(self) -> list[str]:
+        """What it assumed and measured, one line each (for ``print(result)`` and the plan viewer):
+        ``under: <the assumption>``, the least clearance, the final target error, ``not met: <reason>``."""
+        a = self.assumption
+        out = ["under: " + (str(a) if a is not None else "the obstacles as given (no forecast assumption recorded)")]
+        if np.isfinite(self.min_clearance_m):
+            out.append(f"least clearance: {self.min_clearance_m * 100:.2f} cm at step {self.min_clearance_time:.1f}; "
+                       f"proven along the path: {self.path_clearance_lb_m * 100:.2f} cm")
+        if np.isfinite(self.target_pos_err_m):
+            out.append(f"final target error: {self.target_pos_err_m * 1e3:.2f} mm, "
+                       f"{np.degrees(self.target_ang_err_rad):.2f} deg")
+        out += ["not met: " + r for r in self.reasons]
+        return out
+
 
 def _interval_violation(ev: PathEvaluation, cfg: RefineConfig) -> float:
     """Σ over intervals of the margin shortfall at its worst sample plus the path-bound shortfall of its

@@ -116,23 +116,38 @@ class _Costs:
     WINDOW = 32
     QUANTILE = 0.9
 
+    #: reads of an estimate without a new measurement (the step was skipped) before the prior is
+    #: noted in its place: a one-off outlier (a JIT compilation, a preemption) that made a step look
+    #: too slow to fit any budget would otherwise stop it from ever running — and being measured — again
+    STALE_READS = 3
+
     def __init__(self):
         self.samples: dict[str, list[float]] = {}
         self.rate: dict[str, float] = {}
+        self.unmeasured_reads: dict = {}
+
+    def _add(self, k, r: float) -> None:
+        w = self.samples.setdefault(k, [])
+        w.append(r)
+        del w[:-self.WINDOW]
+        srt = sorted(w)
+        self.rate[k] = srt[int(self.QUANTILE * (len(srt) - 1))]
+        self.unmeasured_reads[k] = 0
 
     def note(self, key: str, seconds: float, units: float = 1.0, size: int | None = None) -> None:
         r = float(seconds) / max(float(units), 1.0)
         for k in (key,) if size is None else (key, (key, _size_class(size))):
-            w = self.samples.setdefault(k, [])
-            w.append(r)
-            del w[:-self.WINDOW]
-            srt = sorted(w)
-            self.rate[k] = srt[int(self.QUANTILE * (len(srt) - 1))]
+            self._add(k, r)
 
     def __call__(self, key: str, units: float = 1.0, size: int | None = None) -> float:
         k = None if size is None else (key, _size_class(size))
-        rate = self.rate[k] if k is not None and len(self.samples.get(k, ())) >= 3 else \
-            self.rate.get(key, self.PRIORS[key])
+        use = k if k is not None and len(self.samples.get(k, ())) >= 3 else key
+        if use in self.rate:
+            n = self.unmeasured_reads.get(use, 0) + 1
+            self.unmeasured_reads[use] = n
+            if n > self.STALE_READS:  # skipped again and again: let the prior speak for it once more
+                self._add(use, min(self.rate[use], self.PRIORS[key]))
+        rate = self.rate.get(use, self.PRIORS[key])
         return rate * max(float(units), 1.0)
 
 

@@ -142,14 +142,7 @@ def plan_view(obs, result, *, robot=None, sphere_model=None) -> EpisodeView:
     if cert is None:
         notes.append("no certificate (no finite proposal)")
     else:
-        notes.append("under: " + (str(a) if a is not None else "the obstacles as given"))
-        if np.isfinite(cert.min_clearance_m):
-            notes.append(f"least clearance {100 * cert.min_clearance_m:.2f} cm at step {cert.min_clearance_time:.1f}; "
-                         f"proven along the path {100 * cert.path_clearance_lb_m:.2f} cm")
-        if np.isfinite(cert.target_pos_err_m):
-            notes.append(f"final target error {1e3 * cert.target_pos_err_m:.2f} mm, "
-                         f"{np.degrees(cert.target_ang_err_rad):.2f} deg")
-        notes += ["not met: " + r for r in cert.reasons]
+        notes += cert.summary_lines()
     tm = result.timings or {}
     if tm:
         parts = ", ".join(f"{k[:-2]} {1e3 * v:.1f}" for k, v in tm.items() if k != "total_s" and v)
