@@ -143,6 +143,9 @@ def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool, co
     name = f"{config_name}:" + label(c["model"], True, c["forecast"],
                                      deadline_s=c["kwargs"].get("deadline_s", "default"),
                                      horizon_steps=c["kwargs"].get("horizon_steps", "default"))
+    inner = getattr(planner, "planner", None)
+    if hasattr(inner, "warmup"):  # the cold start (numba's compilation, the first sample) is not a replan
+        inner.warmup()
     cal0 = calibration_ms()
     run = run_config(name, planner, eps, cfg, out_dir=out_dir / set_name, resume=resume, progress=True, source=desc)
     s = run.summary
