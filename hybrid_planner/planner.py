@@ -804,6 +804,9 @@ class Planner:
             obs = Observation.from_state(HOME_Q, target, HOME_Q, placement="mirror_x", robot=self.refiner.robot)
         elif not isinstance(obs, Observation):
             raise InputError("obs", f"expected an Observation or None, got {type(obs).__name__}")
+        from .refinement._kernels import warm_kernels
+
+        warm_kernels()  # both narrowphase kernels: which one a call needs depends on its obstacles
         seed = self._ghost_seed
         res = self.plan(obs)
         t2 = time.perf_counter()

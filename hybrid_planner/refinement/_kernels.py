@@ -188,6 +188,20 @@ def _call(name, rob, rbound, groups, obst, obound, ogroups, threshold):
     return lb, (ps, pr, po, pd)
 
 
+def warm_kernels() -> None:
+    """Compile (or load from numba's on-disk cache) every narrowphase kernel now, on a tiny input of
+    the types the geometry always passes (float64, int64), so that no ``plan()`` call pays for it;
+    which kernel a call needs depends on its obstacle count. A no-op without numba."""
+    if not HAVE_NUMBA:
+        return
+    rob = np.zeros((1, 2, 4))
+    rob[..., 3] = 0.01
+    obst = rob + np.array([1.0, 0.0, 0.0, 0.0])
+    groups = np.array([[0, 1]])
+    for name in ("scan", "groups"):
+        _call(name, rob, rob[:, :1], groups, obst, obst[:, :1], groups, 0.1)
+
+
 def near_scan(rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: np.ndarray, obound: np.ndarray,
               ogroups: np.ndarray, threshold: float):
     """Per-sample lower bounds (n,) and the nearest pairs below ``threshold`` (``SphereGeometry._near_scan``).
