@@ -802,6 +802,9 @@ class Planner:
             area = get_scene("collision_avoidance").pick_area
             target = sample_target(area, np.random.default_rng(0))
             obs = Observation.from_state(HOME_Q, target, HOME_Q, placement="mirror_x", robot=self.refiner.robot)
+            if self.forecast in ("oracle", "committed"):  # the forecasts that need the other arm's future
+                still = np.repeat(obs.ghost_spheres[-1:], STEPS_PER_PHASE + self.hold_steps, axis=0)
+                obs = replace(obs, **{"ghost_future" if self.forecast == "oracle" else "other_plan": still})
         elif not isinstance(obs, Observation):
             raise InputError("obs", f"expected an Observation or None, got {type(obs).__name__}")
         from .refinement._kernels import warm_kernels

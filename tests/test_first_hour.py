@@ -320,3 +320,11 @@ def test_setup_passes_the_torch_index_when_torch_is_missing(tmp_path):
     calls = log.read_text().splitlines()
     torch_call = next(c for c in calls if "torch==" in c)
     assert "--index-url https://download.pytorch.org/whl/cpu" in torch_call, calls
+
+
+@pytest.mark.parametrize("forecast", ["oracle", "committed"])
+def test_warmup_works_for_the_forecasts_that_need_the_future(forecast):
+    from hybrid_planner import Planner
+
+    t = Planner(forecast=forecast).warmup()
+    assert t["plan_s"] > 0 and t["total_s"] >= t["plan_s"]
