@@ -452,19 +452,9 @@ def test_cli_port_in_use(capsys):
     assert f"port: 127.0.0.1:{port} is already in use" in err
 
 
-def test_missing_meshcat_names_the_extra(monkeypatch):
-    import builtins
-
+def test_missing_meshcat_names_the_extra(without_meshcat):
     from hybrid_planner.errors import OptionalDependencyError
     from hybrid_planner.viz import html
 
-    real = builtins.__import__
-
-    def fake(name, *a, **k):
-        if name == "meshcat" or name.startswith("meshcat."):
-            raise ImportError("No module named 'meshcat'")
-        return real(name, *a, **k)
-
-    monkeypatch.setattr(builtins, "__import__", fake)
     with pytest.raises(OptionalDependencyError, match=r"hybrid-planner\[viz\]"):
         html.meshcat_js()

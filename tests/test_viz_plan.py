@@ -112,16 +112,6 @@ def test_show_plan_bad_input_gets_typed_errors(planned, tmp_path):
     assert not (tmp_path / "x.html").exists()
 
 
-def test_show_plan_without_meshcat_names_the_extra(planned, monkeypatch):
-    import builtins
-
-    real = builtins.__import__
-
-    def fake(name, *a, **k):
-        if name == "meshcat" or name.startswith("meshcat."):
-            raise ImportError("No module named 'meshcat'")
-        return real(name, *a, **k)
-
-    monkeypatch.setattr(builtins, "__import__", fake)
+def test_show_plan_without_meshcat_names_the_extra(planned, without_meshcat):
     with pytest.raises(OptionalDependencyError, match=r"pip install 'hybrid-planner\[viz\]'"):
         show_plan(*planned, html="never.html")
