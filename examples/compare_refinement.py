@@ -318,7 +318,7 @@ LABELS = {
     "joint-unet": "diffusion model: FiLM U-Net denoiser, joint space",
     "cartesian-unet": "diffusion model: FiLM U-Net denoiser, end-effector (Cartesian) space + IK",
     "cartesian-transformer": "diffusion model: transformer denoiser, end-effector (Cartesian) space + IK",
-    "+refine(F)": "the proposal refined by the QP (sphere clearance, joint limits, jerk), within the 80 ms "
+    "+refine(F)": "the proposal refined by the QP (sphere clearance, joint limits, jerk), within the 90 ms "
                   "deadline, against forecast F of the other arm; a label without it is the raw proposal",
     "auto": "Planner()'s default forecast: the other arm's committed plan when it publishes one, else its "
             "recorded motions (library) when it stands where they can be placed, else bounded",
@@ -440,7 +440,7 @@ def load_note(rows) -> str:
     text = f"Load average (1 min) at the start {LOAD_AT_START:.1f}, at the end {now:.1f}, on {cores} cores."
     stops = sum(r.get("plan_calls_fallback_stop") or 0 for r in rows if r.get("available", True) and r.get("refine"))
     if max(LOAD_AT_START, now) > cores:
-        text += (" Other work was running: the refinement has an 80 ms deadline per plan() call, so on a loaded "
+        text += (" Other work was running: the refinement has a 90 ms deadline per plan() call, so on a loaded "
                  "machine it is cut short more often (fallback stops here: "
                  f"{stops}), and its rows lose collision-free episodes and final accuracy; rerun on an idle machine.")
     elif stops:

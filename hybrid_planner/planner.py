@@ -55,7 +55,7 @@ __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", 
 #: The proposal :func:`plan` uses, chosen by measurement on the validation half (docs/refinement.md →
 #: The real-time default): ``"linear"`` (an IK goal + a minimum-jerk joint path) kept every
 #: validation episode collision-free within the deadline, the shipped joint transformer 90 %: its
-#: 25–30 ms of sampling leave the refinement too little of the 80 ms. ``Planner(policy="joint-transformer")``
+#: 25–30 ms of sampling leave the refinement too little of the 90 ms. ``Planner(policy="joint-transformer")``
 #: (or any name of :data:`POLICY_NAMES`) plans with a learned proposal.
 DEFAULT_POLICY = "linear"
 #: Names ``Planner(policy=...)`` accepts: the non-learned baseline and the shipped diffusion policies.
