@@ -281,7 +281,7 @@ class CommittedPlanForecast:
     @property
     def between_steps(self) -> str:
         """How the other arm is taken to move between the plan's steps (see :mod:`hybrid_planner.arcs`)."""
-        return _arc_growth(self.plan)[1] if self.arcs else STRAIGHT_LINES + " (arcs=False)"
+        return _between_steps(self.plan, self.arcs)
 
     def __post_init__(self):
         object.__setattr__(self, "plan", _known_spheres("plan", self.plan))
@@ -290,7 +290,7 @@ class CommittedPlanForecast:
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         out, n = _continue_known(self.plan, observed, horizon, "the committed plan")
         out[n:, :, 3] += self.tracking_margin_m
-        return _with_arcs(out, self.plan, n) if self.arcs else out
+        return _with_arcs(out, self.plan, n, self.arcs)
 
 
 @dataclass(frozen=True, eq=False)
@@ -314,23 +314,30 @@ class OracleForecast:
     @property
     def between_steps(self) -> str:
         """How the other arm is taken to move between the steps (see :mod:`hybrid_planner.arcs`)."""
-        return _arc_growth(self.truth)[1] if self.arcs else STRAIGHT_LINES + " (arcs=False)"
+        return _between_steps(self.truth, self.arcs)
 
     def __post_init__(self):
         object.__setattr__(self, "truth", _known_spheres("truth", self.truth))
 
     def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         out, n = _continue_known(self.truth, observed, horizon, "the oracle")
-        return _with_arcs(out, self.truth, n) if self.arcs else out
+        return _with_arcs(out, self.truth, n, self.arcs)
 
 
 #: What a forecast that gives no joints assumes between its steps.
 STRAIGHT_LINES = "each sphere moves on the straight line between its positions at two steps (not bounded for a real arm)"
 
 
-def _with_arcs(out: np.ndarray, known: np.ndarray, n_observed: int) -> np.ndarray:
+def _between_steps(known: np.ndarray, arcs: bool) -> str:
+    """What a forecast of known future spheres assumes between its steps (``arcs``: grown by the arcs)."""
+    return _arc_growth(known)[1] if arcs else STRAIGHT_LINES + " (arcs=False)"
+
+
+def _with_arcs(out: np.ndarray, known: np.ndarray, n_observed: int, arcs: bool = True) -> np.ndarray:
     """``out`` with the radii of its rows from the current one (``n_observed - 1``) on grown by the
-    chord deviation of ``known``'s joint path (when its joints can be recovered)."""
+    chord deviation of ``known``'s joint path (when ``arcs`` and its joints can be recovered)."""
+    if not arcs:
+        return out
     growth = _arc_growth(known)[0]
     if growth is not None:
         first = max(n_observed - 1, 0)
