@@ -468,9 +468,12 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
     # the headline forecast of the figures: the best honest one that ran (library, else static, ...)
     have = {v.forecast for v in refined}
     head = next((f for f in ("auto", "library", "static", "constant_velocity", "oracle") if f in have), None)
-    # accuracy maps: the reference, each raw proposal, and the refined rows with the headline forecast
-    acc = raw + [v for v in refined if v.forecast == head]
-    paths["accuracy"] = figures.accuracy_maps(acc[:7], fig_dir / f"{prefix}accuracy.png", train_targets=train_targets)
+    head_refined = [v for v in refined if v.forecast == head]
+    # accuracy maps (7 rows at most): the first raw rows and up to 3 refined rows with the headline
+    # forecast, so a refined diffusion model is shown next to its raw proposal
+    n_ref = min(3, len(head_refined))
+    acc = raw[:7 - n_ref] + head_refined[:n_ref]
+    paths["accuracy"] = figures.accuracy_maps(acc, fig_dir / f"{prefix}accuracy.png", train_targets=train_targets)
     paths["smoothness_raw"] = figures.smoothness_profiles(raw[:6], fig_dir / f"{prefix}smoothness_raw.png",
                                                           title="Executed smoothness, pick phase: raw proposals vs the expert (thesis fig. 4.6)")
     ref_pick = [v for v in raw if v.model == "expert"] + [v for v in refined if v.forecast == head][:5]
@@ -490,7 +493,9 @@ def make_figures(results: dict, fig_dir: Path, train_targets=None, prefix: str =
             paths["blending"] = figures.smoothness_profiles(
                 trio, fig_dir / f"{prefix}blending.png",
                 title=f"{nb.model}: blending every replan (thesis), only non-smooth plans (default), never (fig. 4.8)")
-    j4 = next((v for v in refined if v.forecast == head), raw[-1] if raw else None)
+    # joint 4: a refined diffusion model with the headline forecast (the baseline's only without one)
+    j4 = next((v for v in head_refined if v.model not in ("expert", "linear")),
+              head_refined[0] if head_refined else (raw[-1] if raw else None))
     if j4 is not None:
         paths["joint4"] = figures.joint_smoothness(j4, fig_dir / f"{prefix}joint4.png", joint=3)
     paths["collisions"] = figures.collision_heatmap(list(runs.values()), fig_dir / f"{prefix}collisions.png")

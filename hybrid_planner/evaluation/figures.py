@@ -142,68 +142,127 @@ def _profiles(run, phase: int, dt: float):
     return {k: np.stack([p[k] for p in prof]) for k, _, _ in _KINDS}
 
 
-def smoothness_profiles(runs, path, *, phase: int = 0, band: str = "range", title: str | None = None,
-                        log: bool = True) -> Path:
-    """Per-step max over the joints of |v|, |a|, |jerk| of the executed joints in ``phase``.
+# Line styles of the runs in one smoothness figure: two runs with the same data (a blending ablation
+# whose default equals "never") must both stay visible, so each run differs from the others in line
+# style and marker as well as colour, the first runs are drawn wider and below the later ones (an
+# identical later line leaves the earlier one showing as an outline), and the markers are staggered.
+_LINESTYLES = ("-", "--", "-.", ":")
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+_LEGEND_OUTSIDE = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=7)
 
-    Args:
-        band: ``"range"`` (min to max over episodes, the thesis's 100 percentile) or ``"p75"``
-            (the central 75 %, thesis A.6/A.8/A.10).
-        log: logarithmic y axes (the expert's jerk and a raw model's spikes differ by orders).
-    """
+
+def _run_style(i: int, n: int, colors: list[str]) -> dict:
+    """Line2D keywords of run ``i`` of ``n`` in a smoothness figure (unique (linestyle, marker) pair
+    for up to 8 runs; width 2.8 (first) down to 1.3 (last) points, later runs on top)."""
+    period = max(n, 4)
+    return dict(color=colors[i % len(colors)], ls=_LINESTYLES[i % len(_LINESTYLES)],
+                marker=_MARKERS[i % len(_MARKERS)], markevery=(i % period, period), ms=4.5,
+                lw=2.8 - 1.5 * i / max(n - 1, 1), zorder=3 + i)
+
+
+def _smoothness_limits() -> dict[str, list[tuple[float, str]]]:
+    """cuRobo's / the datasheet's limit lines per kind: [(value, legend label)]."""
+    return {"vel": [(float(DATASHEET_LIMITS.v_max.min()), "velocity limit (joints 1–4)")],
+            "acc": [(float(PLANNING_LIMITS.a_max.min()), "cuRobo acc. (joint 2: 7.5)"),
+                    (float(PLANNING_LIMITS.a_max.max()), "cuRobo acc. 15")],
+            "jerk": [(float(PLANNING_LIMITS.j_max.max()), "cuRobo jerk 500")]}
+
+
+def _log_floor(means: list[np.ndarray], lows: list[np.ndarray]) -> float:
+    """Bottom of a log axis: half the smallest positive value of the mean lines and the bands' lower
+    edges, but no lower than an eighth of the smallest positive mean (a band whose lower edge is an arm
+    at rest, 0, or nearly so, then runs off the bottom instead of stretching the axis to 1e-6)."""
+    m_pos = [float(m[m > 0].min()) for m in means if np.any(m > 0)]
+    if not m_pos:
+        return 1e-6
+    m_min = min(m_pos)
+    l_pos = [float(v[v > 0].min()) for v in lows if np.any(v > 0)]
+    return 0.5 * max(min([m_min] + l_pos), m_min / 4.0)
+
+
+def _smoothness_figure(runs, *, phase: int, band: str, title: str | None, log: bool):
+    """The figure of :func:`smoothness_profiles` (not saved): 3 axes (|v|, |a|, |jerk|); run lines
+    carry ``gid="run"``, limit lines ``gid="limit"``; every legend sits outside its axes (right)."""
     plt = plt_module()
     runs = _runs(runs)
     if band not in ("range", "p75"):
         raise InputError("band", f"expected 'range' or 'p75', got {band!r}")
+    if phase not in (0, 1, 2):
+        raise InputError("phase", f"must be 0 (pick), 1 (place) or 2 (retract), got {phase!r}")
     dt = runs[0].config.dt
-    fig, axes = plt.subplots(3, 1, figsize=(9.0, 8.5), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(11.0, 8.5), sharex=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    means: dict[str, list[np.ndarray]] = {k: [] for k, _, _ in _KINDS}
+    lows: dict[str, list[np.ndarray]] = {k: [] for k, _, _ in _KINDS}
     for r_i, run in enumerate(runs):
         prof = _profiles(run, phase, run.config.dt)
-        c = colors[r_i % len(colors)]
+        style = _run_style(r_i, len(runs), colors)
         for ax, (k, _, _) in zip(axes, _KINDS):
             P = prof[k]
             x = np.arange(1, P.shape[1] + 1)
             lo, hi = (P.min(0), P.max(0)) if band == "range" else np.percentile(P, [12.5, 87.5], axis=0)
-            ax.fill_between(x, np.maximum(lo, 1e-6), np.maximum(hi, 1e-6), color=c, alpha=0.18, linewidth=0)
-            ax.plot(x, np.maximum(P.mean(0), 1e-6), color=c, lw=1.6, label=_label(run))
-    lims = {"vel": [(float(DATASHEET_LIMITS.v_max.min()), "velocity limit (joints 1–4)")],
-            "acc": [(float(PLANNING_LIMITS.a_max.min()), "cuRobo acc. (joint 2: 7.5)"),
-                    (float(PLANNING_LIMITS.a_max.max()), "cuRobo acc. 15")],
-            "jerk": [(float(PLANNING_LIMITS.j_max.max()), "cuRobo jerk 500")]}
+            ax.fill_between(x, np.maximum(lo, 1e-6), np.maximum(hi, 1e-6), color=style["color"], alpha=0.15,
+                            linewidth=0, zorder=1)
+            means[k].append(P.mean(0))
+            lows[k].append(np.asarray(lo))
+            ax.plot(x, np.maximum(P.mean(0), 1e-6), label=_label(run), gid="run", **style)
+    lims = _smoothness_limits()
     steps = runs[0].arrays.get("plan_steps", np.array([0, 8, 16, 24, 32]))
     for ax, (k, name, unit) in zip(axes, _KINDS):
-        for val, lab in lims[k]:
-            ax.axhline(val, color="tab:red", ls="--", lw=1.0, label=lab)
+        for (val, lab), ls in zip(lims[k], ("--", (0, (6, 2, 1, 2)))):
+            ax.axhline(val, color="tab:red", ls=ls, lw=1.2, label=lab, gid="limit", zorder=2)
         for s in steps[1:]:
-            ax.axvline(int(s), color="0.6", ls=":", lw=0.8)
+            ax.axvline(int(s), color="0.6", ls=":", lw=0.8, zorder=0)
         if log:
             ax.set_yscale("log")
+            ax.set_ylim(bottom=_log_floor(means[k], lows[k]))
         ax.set_ylabel(f"max |{name}| ({unit})")
         ax.grid(alpha=0.3, which="both", lw=0.4)
-    axes[0].legend(fontsize=7, ncol=2, loc="upper right")
-    axes[2].legend(fontsize=7, loc="upper right", handles=[h for h in axes[2].get_legend_handles_labels()[0][-1:]])
+        # the runs once (top), each axis's limits beside it
+        handles = [h for h in ax.get_lines() if h.get_gid() == "limit" or (ax is axes[0] and h.get_gid() == "run")]
+        ax.legend(handles=handles, **_LEGEND_OUTSIDE)
     axes[-1].set_xlabel(f"step of the {PHASES[phase]} phase (dt = {dt:g} s); dotted: replans")
     band_txt = "full range over episodes" if band == "range" else "central 75 % of episodes"
     fig.suptitle(title or f"Smoothness of the executed joints, {PHASES[phase]} phase: mean line, {band_txt} shaded",
                  fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
+
+
+def smoothness_profiles(runs, path, *, phase: int = 0, band: str = "range", title: str | None = None,
+                        log: bool = True) -> Path:
+    """Per-step max over the joints of |v| (rad/s), |a| (rad/s²), |jerk| (rad/s³) of the executed
+    joints in ``phase``: one line (mean over episodes) and shaded band per run, replans dotted,
+    cuRobo's / the datasheet's limits dashed red; legends outside the axes, right.
+
+    Args:
+        runs: run results or run-file paths; up to 8 get a unique (line style, marker) pair.
+        path: PNG to write.
+        phase: 0 pick, 1 place, 2 retract.
+        band: ``"range"`` (min to max over episodes, the thesis's 100 percentile) or ``"p75"``
+            (the central 75 %, thesis A.6/A.8/A.10).
+        title: the figure's title (default: phase and band).
+        log: logarithmic y axes (the expert's jerk and a raw model's spikes differ by orders); a band
+            that reaches the bottom of the axis goes down to 0 (an arm at rest).
+    """
+    return _save(_smoothness_figure(runs, phase=phase, band=band, title=title, log=log), path)
 
 
 # ============================================================================ fig 4.7
-def joint_smoothness(run, path, *, joint: int = 3, phase: int = 0) -> Path:
-    """Signed velocity, acceleration and jerk of joint ``joint`` (0-based; 3 = joint 4) in ``phase``:
-    mean over episodes, full range shaded, datasheet (red) and cuRobo (orange) limits."""
+def _joint_figure(run, *, joint: int, phase: int):
+    """The figure of :func:`joint_smoothness` (not saved); limit lines carry ``gid="limit"``, the
+    legends sit outside the axes (right)."""
     from .metrics import step_profiles
 
     plt = plt_module()
     run = _runs([run])[0]
     if not 0 <= joint < 7:
         raise InputError("joint", f"must be in [0, 6], got {joint}")
+    if phase not in (0, 1, 2):
+        raise InputError("phase", f"must be 0 (pick), 1 (place) or 2 (retract), got {phase!r}")
     Q = run.arrays["q"][:, phase]
     prof = [step_profiles(q, run.config.dt) for q in Q]
-    fig, axes = plt.subplots(3, 1, figsize=(9.0, 8.0), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(10.5, 8.0), sharex=True)
     lims = {"vel": (DATASHEET_LIMITS.v_max, PLANNING_LIMITS.v_max), "acc": (DATASHEET_LIMITS.a_max, PLANNING_LIMITS.a_max),
             "jerk": (DATASHEET_LIMITS.j_max, PLANNING_LIMITS.j_max)}
     for ax, (k, name, unit) in zip(axes, _KINDS):
@@ -215,25 +274,46 @@ def joint_smoothness(run, path, *, joint: int = 3, phase: int = 0) -> Path:
         top = 1.15 * max(float(np.abs(P).max()), float(cu[joint]))
         for sgn in (1, -1):
             if ds[joint] <= top:
-                ax.axhline(sgn * ds[joint], color="tab:red", lw=1.0, label="datasheet" if sgn > 0 else None)
+                ax.axhline(sgn * ds[joint], color="tab:red", lw=1.0, label="datasheet" if sgn > 0 else None,
+                           gid="limit")
             if cu[joint] < ds[joint]:
-                ax.axhline(sgn * cu[joint], color="tab:orange", lw=1.0, ls="--", label="cuRobo" if sgn > 0 else None)
-        if ds[joint] > top:
-            ax.text(0.01, 0.95, f"datasheet ±{ds[joint]:g} {unit} off scale", transform=ax.transAxes, fontsize=7,
-                    va="top", color="tab:red")
+                ax.axhline(sgn * cu[joint], color="tab:orange", lw=1.0, ls="--", label="cuRobo" if sgn > 0 else None,
+                           gid="limit")
+        if ds[joint] > top:  # a legend entry without a line, so no text lies on a limit line
+            ax.plot([], [], color="none", label=f"datasheet ±{ds[joint]:g} {unit}:\noff scale")
         ax.set_ylim(-top, top)
         ax.set_ylabel(f"{name} ({unit})")
         ax.grid(alpha=0.3, lw=0.4)
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(**_LEGEND_OUTSIDE)
     axes[-1].set_xlabel(f"step of the {PHASES[phase]} phase")
     fig.suptitle(f"{_label(run)}: joint {joint + 1}, {PHASES[phase]} phase (thesis fig. 4.7)", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
+
+
+def joint_smoothness(run, path, *, joint: int = 3, phase: int = 0) -> Path:
+    """Signed velocity (rad/s), acceleration (rad/s²) and jerk (rad/s³) of joint ``joint`` (0-based;
+    3 = joint 4) in ``phase`` (0 pick, 1 place, 2 retract): mean over episodes, full range shaded,
+    datasheet (red) and cuRobo (orange) limits; legends outside the axes, right."""
+    return _save(_joint_figure(run, joint=joint, phase=phase), path)
 
 
 # ============================================================================ fig 4.9
-def collision_heatmap(runs, path) -> Path:
-    """Colliding phases per configuration (rows) and phase (columns), sphere model and exact meshes."""
+def _count_scale(plt, vmax: int):
+    """Discrete colour map and norm for integer counts 0..``vmax``: one colour per count (bins
+    centred on the integers), and the colour bar's ticks (every count up to 10, else integer steps)."""
+    from matplotlib.colors import BoundaryNorm
+    from matplotlib.ticker import MaxNLocator
+
+    n = vmax + 1
+    cmap = plt.get_cmap("Reds", n).with_extremes(bad="0.88")
+    norm = BoundaryNorm(np.arange(-0.5, vmax + 1.0, 1.0), n)
+    ticks = np.arange(n) if n <= 11 else MaxNLocator(integer=True)
+    return cmap, norm, ticks
+
+
+def _collision_figure(runs):
+    """The figure of :func:`collision_heatmap` (not saved); returns (figure, colour bar)."""
     plt = plt_module()
     runs = _runs(runs)
     labels = [_label(r) for r in runs]
@@ -241,11 +321,13 @@ def collision_heatmap(runs, path) -> Path:
     M = np.array([r.arrays["mesh_collides"].sum(axis=0) if r.config.mesh_check else np.full(3, np.nan)
                   for r in runs], dtype=float)
     E = np.array([r.arrays["q"].shape[0] for r in runs])
-    vmax = max(1.0, float(np.nanmax(np.concatenate([S, M]))) if np.isfinite(np.nanmax(np.concatenate([S, M])))
-               else 1.0)
-    fig, axes = plt.subplots(1, 2, figsize=(9.0, 0.42 * len(runs) + 2.2), sharey=True)
+    both = np.concatenate([S, M])
+    vmax = max(1, int(np.nanmax(both))) if np.isfinite(both).any() else 1
+    cmap, norm, ticks = _count_scale(plt, vmax)
+    height = 0.42 * len(runs) + 2.2
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, height), sharey=True, constrained_layout=True)
     for ax, D, title in ((axes[0], S, "sphere model"), (axes[1], M, "exact meshes (coal)")):
-        im = ax.imshow(np.nan_to_num(D, nan=0.0), cmap="Reds", vmin=0, vmax=vmax, aspect="auto")
+        im = ax.imshow(np.ma.masked_invalid(D), cmap=cmap, norm=norm, aspect="auto")
         for i in range(D.shape[0]):
             for j in range(3):
                 txt = "–" if np.isnan(D[i, j]) else f"{int(D[i, j])}"
@@ -254,9 +336,16 @@ def collision_heatmap(runs, path) -> Path:
         ax.set_xticks(range(3), PHASES)
         ax.set_title(title, fontsize=9)
     axes[0].set_yticks(range(len(runs)), [f"{l} (n={e})" for l, e in zip(labels, E)], fontsize=8)
-    fig.colorbar(im, ax=axes, shrink=0.8, label="colliding phases")
-    fig.suptitle("Collisions during the simulated evaluation (at most one per phase; thesis fig. 4.9)", fontsize=10,
-                 y=1.0 + 0.25 / (0.42 * len(runs) + 2.2))
+    cbar = fig.colorbar(im, ax=axes, shrink=min(0.8, 4.0 / height), ticks=ticks, label="colliding phases")
+    cbar.minorticks_off()
+    fig.suptitle("Collisions during the simulated evaluation (at most one per phase; thesis fig. 4.9)", fontsize=10)
+    return fig, cbar
+
+
+def collision_heatmap(runs, path) -> Path:
+    """Colliding phases per configuration (rows) and phase (columns), sphere model and exact meshes
+    side by side: one colour per count (integers 0..max), "–" where the meshes were not checked."""
+    fig, _ = _collision_figure(runs)
     return _save(fig, path)
 
 
