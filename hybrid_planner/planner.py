@@ -47,7 +47,7 @@ from .robot import HOME_Q
 from .spheres import load_sphere_model
 from .refinement.certificate import Certificate, SafetyAssumption
 from .refinement.config import RefineConfig, RefineResult
-from .refinement.scp import Refiner, get_refiner
+from .refinement.scp import Refiner, _Costs, get_refiner
 
 __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError", "plan",
            "DEFAULT_POLICY", "POLICY_NAMES", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS", "PLAN_STATUSES"]
@@ -84,6 +84,29 @@ STOP_RESERVE_S = 0.012
 #: the budget (a machine under load): returning an unrefined proposal or a stop on every call would
 #: make no progress. A call may then overrun its deadline by about this much.
 MIN_REFINE_S = 0.015
+
+
+class _StageCosts(_Costs):
+    """Running estimates of the stages before the refinement (s per call: ``proposal`` the policy's
+    sampling, ``library`` the motion library's forecast), read only under a deadline: a stage whose
+    usual cost would end after the refinement's share of the budget is replaced by a cheap one
+    (the braking proposal; the ``bounded`` forecast), so ``deadline_s`` bounds the whole call, not only
+    the refinement. Priors: measured on a loaded 2-core machine, rounded up; the first calls (or
+    :meth:`Planner.warmup`) replace them."""
+
+    PRIORS = {"proposal": 0.005, "library": 0.02}
+
+    def __init__(self):
+        super().__init__()
+        self._seen: set = set()
+
+    def note(self, key: str, seconds: float, units: float = 1.0, size: int | None = None) -> None:
+        """Record a measurement — except the first of each stage, which carries one-off costs (imports,
+        torch's first call, numba's compilation) that would make the stage look too slow for any budget."""
+        if key not in self._seen:
+            self._seen.add(key)
+            return
+        super().note(key, seconds, units, size)
 
 
 class PolicyNotAvailableError(HybridPlannerError, RuntimeError):
@@ -668,7 +691,10 @@ class Planner:
             depend on the machine's speed). Anytime: the refinement returns the best iterate when the
             budget ends (:data:`STOP_RESERVE_S` of it is kept back, and it always gets at least
             :data:`MIN_REFINE_S`); when nothing safe was found, the plan is a verified stopping trajectory
-            (status ``"fallback_stop"``).
+            (status ``"fallback_stop"``). The stages before the refinement are budgeted too: when the
+            policy's usual cost would end after the refinement's share, the proposal is the braking
+            trajectory instead, and with ``"auto"`` the ``bounded`` forecast replaces the motion library
+            when the library's usual cost would (the message says so, ``out_of_time`` is set).
         reachable_steps: steps (0..8) over which ``PlanResult.reachable_safe`` is checked (0: off).
         horizon_steps: receding horizon (1..33, or None for the whole phase): clearance against the
             forecast is enforced and certified from the current step ``t`` to step ``t + horizon_steps``
@@ -768,6 +794,7 @@ class Planner:
         self.refiner: Refiner = get_refiner(cfg, robot, spheres)
         self._arc = None
         self._ghost_seed = None  # the other arm's last joint estimate: a seed for the next fit
+        self._stage_costs = _StageCosts()
         if forecast == "auto":  # build the library now (about 1 s), so that no plan() call pays for it
             self._library_forecast()
         #: seconds this constructor took (loading the policy, building the motion library); see warmup()
@@ -839,6 +866,23 @@ class Planner:
         timings["ik_s"] += ik_s
         return props
 
+    def _proposals_in_time(self, obs: Observation, timings: dict, executed: np.ndarray, h: int,
+                           until_t) -> tuple[np.ndarray, str | None]:
+        """The policy's proposals, or — when its usual cost would end after ``until_t`` (perf_counter
+        s; None: no budget) — the braking proposal (:func:`~hybrid_planner.refinement.stopping.braking_proposal`
+        from ``executed``, its ``h`` history rows dropped) and a note saying so."""
+        if until_t is not None and time.perf_counter() + self._stage_costs("proposal") > until_t:
+            from .refinement.stopping import braking_proposal
+
+            cfg = self.refiner.config
+            stop = braking_proposal(executed, h + STEPS_PER_PHASE, cfg.limits, cfg.dt)[h:]
+            return stop[None], (f"the policy was not run: its usual {self._stage_costs('proposal') * 1e3:.0f} ms "
+                                f"do not fit the deadline, so the proposal brakes along the current motion")
+        t0 = time.perf_counter()
+        props = self._proposals(obs, timings)
+        self._stage_costs.note("proposal", time.perf_counter() - t0)
+        return props, None
+
     def _library_forecast(self):
         """The motion-library forecast for ``"auto"`` (built once; None where no recordings are installed)."""
         if self._library is None:
@@ -864,8 +908,10 @@ class Planner:
         name = detect_placement(observed_now, x_offset=x_offset)
         return None if name is None else placement_matrix(name, x_offset)
 
-    def _choose_forecast(self, obs: Observation):
-        """The forecast for this call and its name."""
+    def _choose_forecast(self, obs: Observation, until_t=None, notes: list | None = None):
+        """The forecast for this call and its name. ``until_t`` (perf_counter s, or None): with ``"auto"``,
+        the motion library is replaced by the ``bounded`` forecast when its usual cost would end after
+        it, and ``notes`` gets a line saying so."""
         need = STEPS_PER_PHASE + self.hold_steps
         if self.forecast == "oracle":
             if obs.ghost_future is None:
@@ -879,13 +925,20 @@ class Planner:
         if self.forecast == "auto":
             lib = self._library_forecast()
             if lib is not None and self._placement(obs.ghost_spheres[-1]) is not None:
-                return lib, "library"
+                if until_t is None or time.perf_counter() + self._stage_costs("library") <= until_t:
+                    return lib, "library"
+                if notes is not None:
+                    notes.append(f"the bounded forecast instead of the motion library: its usual "
+                                 f"{self._stage_costs('library') * 1e3:.0f} ms do not fit the deadline")
             return self._bounded, "bounded"
         f = self._forecast_obj
         return f, getattr(f, "name", type(f).__name__)
 
-    def _obstacles(self, obs: Observation) -> tuple[np.ndarray, Forecast, str]:
-        f, name = self._choose_forecast(obs)
+    def _obstacles(self, obs: Observation, until_t=None, notes: list | None = None) -> tuple[np.ndarray, Forecast, str]:
+        """(34, N, 4) obstacles of this call (observed rows, forecast, terminal hold, static spheres),
+        the forecast and its name (``until_t``, ``notes``: see :meth:`_choose_forecast`)."""
+        t0 = time.perf_counter()
+        f, name = self._choose_forecast(obs, until_t, notes)
         before = obs.ghost_before if (obs.ghost_before is not None and name not in ("oracle", "committed")) else None
         if before is not None and before.shape[0]:  # the forecast sees the steps before the phase too
             k = before.shape[0]
@@ -897,6 +950,8 @@ class Planner:
         if self.static_obstacles is not None and self.static_obstacles.shape[0]:
             st = np.broadcast_to(self.static_obstacles, (STEPS_PER_PHASE,) + self.static_obstacles.shape)
             ghost = np.concatenate([ghost, st], axis=1)
+        if name == "library":
+            self._stage_costs.note("library", time.perf_counter() - t0)
         return ghost, f, name
 
     def _until(self, t: int) -> int | None:
@@ -991,18 +1046,19 @@ class Planner:
         soft = None if hard is None else hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)
         timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
                    "total_s": 0.0}
-        props = self._proposals(obs, timings)
-        t0 = time.perf_counter()
-        obstacles, f, fname = self._obstacles(obs)
-        timings["forecast_s"] = time.perf_counter() - t0
-        assumption = self._assumption(f, fname, obs.t)
-        lim = self.refiner.robot.limits
         n_fixed = obs.t + 1
         hist = self._history(obs)
         h = hist.shape[0]
+        executed = np.vstack([hist, obs.joints]) if h else obs.joints
+        props, skipped = self._proposals_in_time(obs, timings, executed, h, soft)
+        notes = [] if skipped is None else [skipped]
+        t0 = time.perf_counter()
+        obstacles, f, fname = self._obstacles(obs, soft, notes)
+        timings["forecast_s"] = time.perf_counter() - t0
+        assumption = self._assumption(f, fname, obs.t)
+        lim = self.refiner.robot.limits
         # the refinement sees the history rows first (fixed; their obstacle rows are never checked)
         obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
-        executed = np.vstack([hist, obs.joints]) if h else obs.joints
         until = self._until(obs.t)
         until = None if until is None else h + until
         best = None
@@ -1084,6 +1140,9 @@ class Planner:
         timings["total_s"] = time.perf_counter() - t_start
         if out_of_time:
             message += f" (deadline {self.deadline_s * 1e3:g} ms reached)"
+        if notes:
+            out_of_time = True
+            message += "; " + "; ".join(notes)
         return PlanResult(np.array(q, copy=True), status, bool(cert.certified), message, prop, rr, cert, timings,
                           obstacles, k, clipped, h, fname, bool(out_of_time), reach_fn)
 

@@ -285,3 +285,73 @@ def test_refine_and_ik_stop_at_their_deadline():
     assert not cut.success and cut.restarts == 0 and "deadline" in cut.message
     with pytest.raises(OutOfRangeError, match="deadline"):
         solve_ik(home_target(), deadline=float("inf"))
+
+
+# ---------------------------------------------------------------------------- stages under the deadline
+class SlowPolicy:
+    """The linear policy after a ``delay_s`` sleep; counts its calls."""
+
+    def __init__(self, delay_s):
+        self.inner, self.delay_s, self.calls = LinearInterpolationPolicy(), delay_s, 0
+
+    def sample(self, history, n=1, generator=None):
+        import time
+
+        self.calls += 1
+        time.sleep(self.delay_s)
+        return self.inner.sample(history, n, generator)
+
+
+class SlowForecast:
+    """A forecast that takes ``delay_s`` longer than the one it wraps (everything else delegated)."""
+
+    def __init__(self, inner, delay_s):
+        self.inner, self.delay_s, self.calls = inner, delay_s, 0
+
+    def __call__(self, *args, **kwargs):
+        import time
+
+        self.calls += 1
+        time.sleep(self.delay_s)
+        return self.inner(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def at_home_observation():
+    g = np.repeat(ghost_at(HOME_Q)[None], 2, axis=0)
+    q = np.repeat(HOME_Q[None], 2, axis=0)
+    q[1, 0] += 0.02  # moving: joint 1 at 0.2 rad/s
+    target = ROBOT.ee_pose(HOME_Q + np.array([0.3, 0.1, 0, 0, 0, 0, 0]))
+    return Observation.from_parts(joints=q, target=target, ghost_spheres=g)
+
+
+def test_a_policy_slower_than_the_deadline_is_replaced_by_the_braking_proposal():
+    obs = at_home_observation()
+    slow = SlowPolicy(0.2)
+    planner = Planner(policy=slow, deadline_s=0.05, reachable_steps=0)
+    first, second = planner.plan(obs), planner.plan(obs)  # the first measurement (one-off costs) is not kept
+    assert slow.calls == 2 and "policy was not run" not in first.message + second.message
+    res = planner.plan(obs)  # now the policy's 200 ms are known not to fit 50 ms
+    assert slow.calls == 2 and res.out_of_time and "policy was not run" in res.message
+    cfg = planner.refiner.config
+    np.testing.assert_array_equal(res.proposal, braking_proposal(obs.joints, 34, cfg.limits, cfg.dt))
+    np.testing.assert_array_equal(res.q[:2], obs.joints)
+    # without a deadline the estimate is never read: the policy always runs
+    free = Planner(policy=slow, deadline_s=None, reachable_steps=0)
+    for _ in range(3):
+        free.plan(obs)
+    assert slow.calls == 5
+
+
+def test_a_library_forecast_slower_than_the_deadline_gives_way_to_the_bounded_one():
+    obs = at_home_observation()
+    planner = Planner(policy=LinearInterpolationPolicy(), deadline_s=0.05, reachable_steps=0)
+    assert planner.plan(obs).forecast == "library"  # the first measurement (one-off costs) is not kept
+    planner._library = SlowForecast(planner._library, 0.2)
+    assert planner.plan(obs).forecast == "library" and planner._library.calls == 1  # now its 200 ms are known
+    res = planner.plan(obs)
+    assert res.forecast == "bounded" and res.certificate.assumption.forecast == "bounded"
+    assert res.out_of_time and "bounded forecast instead of the motion library" in res.message
+    assert planner._library.calls == 1
