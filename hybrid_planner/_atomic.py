@@ -1,7 +1,9 @@
 """Atomic file writes: a temporary file beside the target, flushed and fsynced, then ``os.replace``.
 
-A reader never sees a half-written file; a failure (or a kill) leaves the previous file, or none,
-and no temporary file behind. Every writer of the package goes through these two helpers::
+A reader never sees a half-written file; a failure leaves the previous file, or none, and no
+temporary file behind. A kill (SIGKILL, SIGTERM) may leave the temporary file (``.<name>.*.tmp``
+beside the target), never a damaged target; data generation removes its own at the next start.
+Every writer of the package goes through these two helpers::
 
     with atomic_open(path, "wb") as fh:      # a file object, for writers that take one
         np.savez_compressed(fh, **arrays)

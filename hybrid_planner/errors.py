@@ -20,6 +20,7 @@ __all__ = [
     "MissingFileError",
     "DeviceUnavailableError",
     "CapExceededError",
+    "WorkerDiedError",
 ]
 
 
@@ -119,3 +120,25 @@ class OptionalDependencyError(HybridPlannerError, ImportError):
             f"{package} is required for this feature: pip install 'hybrid-planner[{extra}]'"
             f" (or pip install {package})"
         )
+
+
+class WorkerDiedError(HybridPlannerError, RuntimeError):
+    """A worker process of a pool ended without raising an exception (killed by a signal, e.g. SIGKILL
+    from the out-of-memory killer, or ``os._exit``), so the pool cannot go on.
+
+    The message names the dead worker, the work it held and how to resume. Attributes: ``field``: the
+    argument whose work died (``"workers"``); ``pid`` / ``exitcode``: the dead worker's (None where not
+    known; ``-N`` means killed by signal N); ``task``: what the dead worker held (e.g. ``"chunk 3"``),
+    None if it had not started one; ``lost``: every unit of work in flight that was not written (the
+    other workers are stopped too); ``path``: the folder the work goes to.
+    """
+
+    def __init__(self, message: str, *, field: str = "workers", pid: int | None = None,
+                 exitcode: int | None = None, task: str | None = None, lost: tuple = (), path=None):
+        self.field = field
+        self.pid = None if pid is None else int(pid)
+        self.exitcode = None if exitcode is None else int(exitcode)
+        self.task = task
+        self.lost = tuple(lost)
+        self.path = None if path is None else str(path)
+        super().__init__(f"{field}: {message}")

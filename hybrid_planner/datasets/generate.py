@@ -7,7 +7,10 @@ number of workers nor on interruptions. Each finished chunk is written atomicall
 ``<work_dir>/<name>/chunk_XXXXX.npz`` (kept episodes + a JSON log of every phase attempt,
 failures included); a restart skips the chunks on disk, so an interruption loses at most
 the chunks in flight and never duplicates anything. The dataset is the first
-``n_episodes`` kept episodes in attempt order (:func:`assemble`).
+``n_episodes`` kept episodes in attempt order (:func:`assemble`). With several workers, a worker's
+exception is raised in the parent, and a worker that dies without one (SIGKILL, the out-of-memory
+killer, ``os._exit``) raises :class:`~hybrid_planner.errors.WorkerDiedError`; either way every
+worker is stopped and rerunning resumes.
 
 Episode (both datasets): start at ``HOME_Q``; pick (target in the pick area), place (target
 in the place area), retract (back to the home end-effector pose, IK seeded at ``HOME_Q``);
@@ -35,6 +38,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -335,16 +339,40 @@ def run_chunk(cfg: GenerationConfig, work_dir: str | os.PathLike, chunk: int, ct
 
 
 # ============================================================================ driver
+#: Test hook, read only by the pool worker (:func:`_worker_run`) and never set by the package: a chunk
+#: index ``"C"``; the worker that starts chunk C kills itself with SIGKILL before writing it, as the
+#: out-of-memory killer would (``"C:exit"``: ``os._exit(3)`` instead). Used by tests/test_workers.py.
+TEST_KILL_AT_CHUNK_ENV = "HYBRID_PLANNER_TEST_KILL_WORKER_AT_CHUNK"
+
+#: s, how long a stopped pool's workers get to exit after SIGTERM before SIGKILL.
+_STOP_GRACE_S = 5.0
+
 _WORKER_CTX: dict = {}
+_IDLE = -1  # a board cell's chunk while its worker holds none
 
 
-def _worker_init(cfg_dict_bytes: bytes):
+def _worker_init(cfg_dict_bytes: bytes, board=None, n_joined=None):
     """Set up a worker. An exception here is kept and raised by the worker's first task: raised from
-    the initializer, ``multiprocessing.Pool`` would only replace the dead worker, forever."""
+    the initializer, it would only break the pool (``multiprocessing.Pool`` even replaced the dead
+    worker, forever), and the parent would not see it.
+
+    ``board`` / ``n_joined``: :class:`_Board`'s shared cells and counter; the worker takes the next
+    free slot and records there its pid and the chunk it holds. SIGINT is ignored: Ctrl-C reaches
+    the whole process group, and the parent stops the workers itself; a worker whose parent is gone
+    ends itself (:func:`_exit_with_parent`)."""
     import pickle
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     _WORKER_CTX.clear()
+    if board is not None:
+        with n_joined.get_lock():
+            slot = n_joined.value
+            n_joined.value += 1
+        if 2 * slot + 1 < len(board):
+            board[2 * slot], board[2 * slot + 1] = os.getpid(), _IDLE
+            _WORKER_CTX["board"] = (board, slot)
     try:
         cfg = pickle.loads(cfg_dict_bytes)
         _WORKER_CTX["cfg"] = cfg
@@ -353,11 +381,190 @@ def _worker_init(cfg_dict_bytes: bytes):
         _WORKER_CTX["error"] = exc
 
 
+def _exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this worker (``os._exit(1)``) within ``poll_s`` s of its parent's death: a parent killed by
+    SIGKILL or the out-of-memory killer cannot stop its workers, which would otherwise wait on the
+    task queue forever (they hold its write end themselves). A daemon thread polls ``os.getppid()``."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _hold(chunk: int) -> None:
+    """Record on the board the chunk this worker holds (``_IDLE``: none); a plain shared-memory store,
+    readable whenever the worker dies."""
+    if "board" in _WORKER_CTX:
+        board, slot = _WORKER_CTX["board"]
+        board[2 * slot + 1] = chunk
+
+
+def _test_kill_hook(chunk: int) -> None:
+    """Die without an exception at chunk ``TEST_KILL_AT_CHUNK_ENV`` (tests only; see there)."""
+    spec = os.environ.get(TEST_KILL_AT_CHUNK_ENV)
+    if not spec:
+        return
+    at, _, how = spec.partition(":")
+    if at.strip() == str(chunk):
+        if how == "exit":
+            os._exit(3)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 def _worker_run(args):
     if "error" in _WORKER_CTX:
         raise _WORKER_CTX["error"]
     work_dir, chunk = args
-    return run_chunk(_WORKER_CTX["cfg"], work_dir, chunk, _WORKER_CTX["ctx"])
+    _hold(chunk)
+    try:
+        _test_kill_hook(chunk)
+        return run_chunk(_WORKER_CTX["cfg"], work_dir, chunk, _WORKER_CTX["ctx"])
+    finally:
+        _hold(_IDLE)
+
+
+class _Board:
+    """Parent side of the workers' shared board: per worker slot its pid and the chunk it holds.
+
+    Shared memory written with plain stores, so a worker killed at any instant leaves it readable
+    (a queue could be left with a half-written message or a held lock)."""
+
+    def __init__(self, mpctx, workers: int):
+        self.cells = mpctx.RawArray("q", 2 * workers)  # (pid, chunk) per slot; pid 0: slot not taken
+        self.joined = mpctx.Value("i", 0)
+
+    def held(self) -> dict[int, int]:
+        """pid -> chunk held (``_IDLE``: none) of every worker that has set up its slot."""
+        cells = list(self.cells)
+        return {cells[i]: cells[i + 1] for i in range(0, len(cells), 2) if cells[i] > 0}
+
+
+def _exit_text(code: int | None) -> str:
+    """How a process ended, as a verb phrase, from its ``exitcode`` (``-N``: killed by signal N)."""
+    if code is None:
+        return "ended with an unknown status"
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        hint = {"SIGKILL": " (the out-of-memory killer, or kill -9)", "SIGTERM": " (kill, or the system)"}.get(name, "")
+        return f"was killed by {name}{hint}"
+    return f"exited with status {code} without an exception (os._exit?)"
+
+
+class _WorkerPool:
+    """``ProcessPoolExecutor`` (spawn start method, :func:`_worker_init`) for :func:`run_chunk`, which
+    turns a worker that dies without an exception into :class:`~hybrid_planner.errors.WorkerDiedError`
+    and stops every worker on any error, Ctrl-C included (no hang: terminated, then killed)."""
+
+    def __init__(self, cfg: GenerationConfig, work_dir: str | os.PathLike, workers: int):
+        import pickle
+        from concurrent.futures import ProcessPoolExecutor
+
+        mpctx = mp.get_context("spawn")
+        self.cfg, self.work_dir = cfg, str(work_dir)
+        self.board = _Board(mpctx, workers)
+        self._before = {p.pid for p in mp.active_children()}
+        self._procs: dict[int, mp.process.BaseProcess] = {}  # pid -> Process, this pool's workers
+        self.executor = ProcessPoolExecutor(workers, mp_context=mpctx, initializer=_worker_init,
+                                            initargs=(pickle.dumps(cfg), self.board.cells, self.board.joined))
+
+    def __enter__(self) -> "_WorkerPool":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.executor.shutdown(wait=True)
+        else:
+            self.stop()
+
+    def _track(self) -> None:
+        """Remember this pool's worker processes (spawned by ``submit``), for their exit codes."""
+        for p in mp.active_children():
+            if p.pid not in self._before:
+                self._procs.setdefault(p.pid, p)
+
+    def submit(self, chunk: int):
+        """Queue chunk ``chunk``; returns its ``Future``."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            fut = self.executor.submit(_worker_run, (self.work_dir, chunk))
+        except BrokenProcessPool:
+            raise self._died() from None
+        self._track()
+        return fut
+
+    def finished(self, futures: dict, timeout: float) -> list[tuple[int, dict]]:
+        """Wait up to ``timeout`` s for futures (``{future: chunk}``) to finish; pops and returns the
+        finished ones' ``(chunk, summary)``. A worker's exception is raised here; a worker that died
+        without one raises :class:`~hybrid_planner.errors.WorkerDiedError`."""
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        self._track()
+        ready, _ = wait(list(futures), timeout=timeout, return_when=FIRST_COMPLETED)
+        out = []
+        for fut in ready:
+            c = futures.pop(fut)
+            try:
+                out.append((c, fut.result()))
+            except BrokenProcessPool:
+                raise self._died() from None
+        return out
+
+    def stop(self) -> None:
+        """Cancel what has not started and end every worker now (SIGTERM, then SIGKILL after
+        ``_STOP_GRACE_S``); the chunks in flight are not written (atomic writes)."""
+        self._track()
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        for p in self._procs.values():
+            if p.is_alive():
+                p.terminate()
+        deadline = time.monotonic() + _STOP_GRACE_S
+        for p in self._procs.values():
+            p.join(max(0.0, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+                p.join(_STOP_GRACE_S)
+
+    def _died(self):
+        """The :class:`~hybrid_planner.errors.WorkerDiedError` for a broken pool (stops the other workers)."""
+        from ..errors import WorkerDiedError
+
+        held = self.board.held()  # read before the others are stopped
+        self.stop()
+        codes = {pid: p.exitcode for pid, p in self._procs.items()}
+        # the executor stops the survivors with SIGTERM: the dead one ended otherwise (if it can be told)
+        dead = [pid for pid, code in codes.items() if code is not None and code != -signal.SIGTERM] or \
+            [pid for pid, code in codes.items() if code is not None]
+        pid = dead[0] if len(dead) == 1 else None
+        task_chunk = held.get(pid, _IDLE) if pid is not None else _IDLE
+        work = chunk_dir(self.work_dir, self.cfg)
+        lost = tuple(sorted(c for c in held.values() if c != _IDLE and not (work / f"chunk_{c:05d}.npz").is_file()))
+        n_kept = len(list(work.glob("chunk_*.npz")))
+        if pid is not None:
+            what = f"worker pid {pid} {_exit_text(codes[pid])} " + \
+                (f"while generating chunk {task_chunk}" if task_chunk != _IDLE else "holding no chunk (setting up?)")
+        else:
+            what = "a worker ended without an exception (" + (", ".join(
+                f"pid {p} {_exit_text(c)}" + (f" holding chunk {held[p]}" if held.get(p, _IDLE) != _IDLE else "")
+                for p, c in sorted(codes.items())) or "no worker could be identified") + ")"
+        lost_text = ("no unwritten chunk was in flight" if not lost else f"chunk {lost[0]} was in flight and not written"
+                     if len(lost) == 1 else f"chunks {', '.join(map(str, lost))} were in flight and not written")
+        return WorkerDiedError(
+            f"{what} of the {self.cfg.name} dataset; the other workers were stopped and {lost_text}. "
+            f"The finished chunks ({n_kept}) are kept in {str(work)!r}: run the same command again to resume "
+            "(unwritten chunks are redone with the same seeds, nothing is duplicated)",
+            pid=pid, exitcode=codes.get(pid), task=None if task_chunk == _IDLE else f"chunk {task_chunk}",
+            lost=lost, path=work)
 
 
 def _preflight(cfg: GenerationConfig) -> None:
@@ -399,13 +606,21 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
              out_dir: str | os.PathLike | None = None, assemble_output: bool = True) -> dict:
     """Generate (or resume) a dataset into ``work_dir`` chunks, then :func:`assemble` it into ``out_dir``.
 
-    Returns a summary dict (episodes kept, attempts, wall time, throughput of this run).
+    ``workers`` > 1 runs the chunks in that many spawned processes. Returns a summary dict (episodes
+    kept, attempts, wall time, throughput of this run).
+
+    Raises:
+        WorkerDiedError: a worker ended without an exception (killed by a signal, ``os._exit``); the
+            finished chunks are kept, so calling again resumes.
+        GenerationError: the episodes cannot be made (see :func:`_check_progress`, :func:`_preflight`).
     """
     workers = check_positive_int("workers", workers)
     _check_reachable(cfg)
     _preflight(cfg)
     work = chunk_dir(work_dir, cfg)
     work.mkdir(parents=True, exist_ok=True)
+    for tmp in work.glob(".chunk_*.tmp"):  # left by a worker killed while writing; never a chunk (atomic)
+        tmp.unlink()
     write_json_atomic(work / "config.json", {"fingerprint": cfg.fingerprint(), "config": cfg.to_dict()})
     done = _done_chunks(cfg, work_dir)
     t0 = time.perf_counter()
@@ -453,22 +668,19 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
                     if bar is not None:
                         bar.update(min(kept_prefix(done)[0], cfg.n_episodes) - bar.n)
             else:
-                import pickle
-
-                mpctx = mp.get_context("spawn")
-                with mpctx.Pool(workers, initializer=_worker_init, initargs=(pickle.dumps(cfg),)) as pool:
-                    asyncs = {}
+                with _WorkerPool(cfg, work_dir, workers) as pool:
+                    futures: dict = {}  # Future -> chunk
                     while True:
                         _check_progress(cfg, done)
                         while len(pending) < 2 * workers and (needed_more() or kept_prefix(done)[0] < cfg.n_episodes and not pending):
                             c = next_todo()
                             pending.add(c)
-                            asyncs[c] = pool.apply_async(_worker_run, ((str(work_dir), c),))
+                            futures[pool.submit(c)] = c
                         if not pending:
                             break
-                        time.sleep(0.2)
-                        for c in [c for c in pending if asyncs[c].ready()]:
-                            r = asyncs.pop(c).get()  # a worker's exception is raised here (the pool is then terminated)
+                        # a worker's exception, or WorkerDiedError for one that died without any, is raised
+                        # here (every worker is then stopped)
+                        for c, r in pool.finished(futures, timeout=1.0):
                             pending.discard(c)
                             done[c] = r
                             new_phases += r["phases"]
