@@ -251,3 +251,22 @@ def test_cli(data_dir, tmp_path, capsys):
     assert main(["data", "export", "--dataset", "ghost", "--format", "csv", "--out", str(out),
                  "--out-dir", str(data_dir), "--episodes", "1"]) == 0
     assert out.read_text().count("\n") == 103
+
+
+def test_a_larger_dataset_keeps_the_smaller_ones_evaluation_split(data_dir):
+    """``split_from``: growing the collision-avoidance set (same seed, same work folder) keeps the first
+    episodes and their evaluation split bit for bit; every added episode is training."""
+    small = load_dataset("collision_avoidance", data_dir)
+    out = data_dir / "grown"
+    cfg = default_config("collision_avoidance", 5, chunk_size=2, n_eval=1, split_from=3, ghost_dir=str(data_dir))
+    generate(cfg, data_dir / "work", workers=1, out_dir=out, progress=False)
+    big = load_dataset("collision_avoidance", out)
+    np.testing.assert_array_equal(big.arrays["q"][:3], small.arrays["q"])
+    np.testing.assert_array_equal(big.arrays["split"][:3], small.arrays["split"])
+    assert big.arrays["split"][3:].tolist() == [0, 0] and int(big.arrays["split"].sum()) == 1
+    with pytest.raises(OutOfRangeError, match="split_from"):
+        default_config("collision_avoidance", 5, n_eval=1, split_from=6)
+    with pytest.raises(OutOfRangeError, match="split_from"):
+        default_config("collision_avoidance", 5, n_eval=3, split_from=3)
+    with pytest.raises(InputError, match="split_from"):
+        default_config("ghost", 5, split_from=3)

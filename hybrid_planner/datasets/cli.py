@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--placement", choices=("mirror_x", "rotate_180"), default="mirror_x",
                    help="collision avoidance: where the ghost stands (default mirror_x, as the thesis)")
     g.add_argument("--n-eval", type=nonneg_int, default=None, help="collision avoidance: evaluation episodes (default 101)")
+    g.add_argument("--split-from", type=positive_int, default=None, metavar="N",
+                   help="collision avoidance: draw the evaluation split among the first N episodes as a dataset of N "
+                        "does (the rest are training): --episodes 5000 --split-from 501 keeps the shipped split")
     g.add_argument("--chunk-size", type=positive_int, default=None)
     g.add_argument("--no-progress", action="store_true")
     v = sub.add_parser("verify", help="check the datasets and write a JSON report (exit 1 when a dataset is "
@@ -82,10 +85,13 @@ def run(args) -> int:
                 kw["chunk_size"] = args.chunk_size
             if name == "collision_avoidance":
                 kw.update(obstacle_mode=args.obstacle_mode, placement=args.placement, ghost_dir=ghost_dir)
+                if getattr(args, "split_from", None) is not None:
+                    kw["split_from"] = args.split_from
                 if args.n_eval is not None:
                     kw["n_eval"] = args.n_eval
                 elif args.episodes is not None:
-                    kw["n_eval"] = max(0, min(101, round(args.episodes * 101 / 501)))
+                    base = args.split_from if args.split_from is not None else args.episodes
+                    kw["n_eval"] = max(0, min(101, round(base * 101 / 501)))
             cfgs.append(default_config(name, args.episodes, **kw))
         if args.dataset == "collision_avoidance":  # with "all" the ghost dataset is made first
             _preflight(cfgs[0])  # fails at once, before any worker starts

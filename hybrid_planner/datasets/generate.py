@@ -84,6 +84,11 @@ class GenerationConfig:
         max_attempts_factor: generation stops with :class:`GenerationError` after
             ``max(chunk_size, max_attempts_factor * n_episodes)`` attempts without enough kept episodes.
         n_eval: collision-avoidance: episodes in the evaluation split.
+        split_from: collision-avoidance: the evaluation split is drawn among the first ``split_from``
+            episodes exactly as a dataset of that many episodes draws it, and every later episode is
+            training; so a larger dataset generated with the same seed keeps the evaluation (and
+            validation / test) episodes of the shipped one (``split_from=501``) and only adds training
+            episodes. None (default): ``n_episodes``. ``n_eval < split_from <= n_episodes``.
         ghost_dir: folder of the ghost dataset that collision-avoidance episodes use (default shipped).
     """
 
@@ -103,6 +108,7 @@ class GenerationConfig:
     diagnostics_every: int = 4
     max_attempts_factor: int = 20
     n_eval: int = 101
+    split_from: int | None = None
     ghost_dir: str | None = None
 
     def __post_init__(self):
@@ -137,6 +143,13 @@ class GenerationConfig:
         if self.name == "collision_avoidance":
             if isinstance(self.n_eval, bool) or not isinstance(self.n_eval, (int, np.integer)) or not 0 <= self.n_eval < self.n_episodes:
                 raise OutOfRangeError("n_eval", f"must be an integer in [0, n_episodes - 1 = {self.n_episodes - 1}], got {self.n_eval!r}")
+            if self.split_from is not None and (isinstance(self.split_from, bool)
+                                                or not isinstance(self.split_from, (int, np.integer))
+                                                or not self.n_eval < self.split_from <= self.n_episodes):
+                raise OutOfRangeError("split_from", f"must be None or an integer in [n_eval + 1 = {self.n_eval + 1}, "
+                                                    f"n_episodes = {self.n_episodes}], got {self.split_from!r}")
+        elif self.split_from is not None:
+            raise InputError("split_from", "only the collision-avoidance dataset has an evaluation split")
 
     def to_dict(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k not in ("scene", "expert")}
@@ -145,9 +158,9 @@ class GenerationConfig:
         return d
 
     def fingerprint(self) -> str:
-        """Hash of everything that changes an attempt's outcome (not n_episodes / n_eval)."""
+        """Hash of everything that changes an attempt's outcome (not n_episodes / n_eval / split_from)."""
         d = self.to_dict()
-        for k in ("n_episodes", "n_eval", "ghost_dir", "max_attempts_factor"):
+        for k in ("n_episodes", "n_eval", "split_from", "ghost_dir", "max_attempts_factor"):
             d.pop(k, None)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -813,7 +826,7 @@ def assemble(cfg: GenerationConfig, work_dir, out_dir=None, *, sphere_model=None
     extra = {}
     if cfg.name == "collision_avoidance":
         rng = np.random.default_rng(np.random.SeedSequence([int(cfg.seed), 77]))
-        perm = rng.permutation(cfg.n_episodes)
+        perm = rng.permutation(cfg.n_episodes if cfg.split_from is None else cfg.split_from)
         split = np.zeros(cfg.n_episodes, dtype=np.uint8)
         split[perm[: cfg.n_eval]] = 1
         arrays["split"] = split
