@@ -125,7 +125,8 @@ def latency(run) -> dict:
 
 
 def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool, config: dict | None = None) -> dict:
-    """One configuration (a name of :data:`CONFIGS`, or ``config``: ``{model, forecast, kwargs}``) on one set."""
+    """One configuration (a name of :data:`CONFIGS`, or ``config``: ``{model, forecast, kwargs}`` and optionally
+    ``refine``, a dict of :class:`~hybrid_planner.refine.RefineConfig` settings) on one set."""
     from hybrid_planner.evaluation.config import EvalConfig
     from hybrid_planner.evaluation.episodes import FRESH_SETS, load_episode_set
     from hybrid_planner.evaluation.planners import config_name as label, make_planner, set_torch_threads
@@ -138,8 +139,9 @@ def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool, co
     placement = FRESH_SETS[set_name].placement if set_name in FRESH_SETS else "mirror_x"
     cfg = EvalConfig(ghost_placement=placement)
     eps, desc = load_episode_set(set_name, n, cfg, progress=True)
+    refine_config = RefineConfig(**c["refine"]) if c.get("refine") else None  # overrides of the refinement's defaults
     planner = make_planner(c["model"], refine=True, forecast=c["forecast"], planner_kwargs=c["kwargs"],
-                           sphere_model=eps[0].sphere_model, ghost_placement=placement)
+                           refine_config=refine_config, sphere_model=eps[0].sphere_model, ghost_placement=placement)
     name = f"{config_name}:" + label(c["model"], True, c["forecast"],
                                      deadline_s=c["kwargs"].get("deadline_s", "default"),
                                      horizon_steps=c["kwargs"].get("horizon_steps", "default"))

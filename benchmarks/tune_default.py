@@ -8,6 +8,12 @@ nothing else should run meanwhile: the calibration time is printed beside every 
 
     python benchmarks/tune_default.py                    # the whole grid (about 20 min on 2 cores)
     python benchmarks/tune_default.py --rows linear-8-80,transformer-8-80 --n 10
+
+Since session 6 the default is tuned on a larger validation pool: the validation half and the first
+200 episodes of each fresh *validation* set (unseen seeds, fresh ghost motions; they share nothing
+with the test half or the fresh test sets), 450 episodes in all::
+
+    python benchmarks/tune_default.py --grid session7 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
 """
 
 from __future__ import annotations
@@ -41,29 +47,55 @@ def grid() -> dict:
     return rows
 
 
+def session7_grid() -> dict:
+    """The default (linear, auto, horizon 8, 90 ms) and one change each, for the session-7 retuning."""
+    base = {"model": "linear", "forecast": "auto", "kwargs": {}}
+    rows = {"default": base}
+    for extra_mm in (10, 20):
+        rows[f"plan-margin-extra-{extra_mm}mm"] = {**base, "refine": {"plan_margin_extra_m": extra_mm / 1e3}}
+    rows["stop-extension-40ms"] = {**base, "kwargs": {"stop_extension_s": 0.04}}
+    return rows
+
+
+GRIDS = {"session5": grid, "session7": session7_grid}
+VALIDATION_SETS = ("validation", "fresh_validation", "fresh_validation_rotate180")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    g = grid()
-    ap.add_argument("--rows", default=",".join(g), help=f"comma-separated, of {list(g)}")
+    ap.add_argument("--grid", default="session5", choices=tuple(GRIDS), help="which grid of rows")
+    ap.add_argument("--rows", default=None, help="comma-separated rows of the grid (default: all)")
+    ap.add_argument("--sets", default="validation", help=f"comma-separated, of {VALIDATION_SETS} (validation only)")
     ap.add_argument("--n", type=int, default=None, help="first n validation episodes (default all 50)")
+    ap.add_argument("--n-fresh", type=int, default=200, help="first n episodes of each fresh validation set")
     ap.add_argument("--out", default="runs/tune_default")
-    ap.add_argument("--json", default=str(RESULTS / "tune_default.json"))
+    ap.add_argument("--json", default=None, help="default benchmarks/results/tune_default[_<grid>].json")
     args = ap.parse_args(argv)
-    names = [r for r in args.rows.split(",") if r]
+    g = GRIDS[args.grid]()
+    names = [r for r in (args.rows or ",".join(g)).split(",") if r]
     bad = [r for r in names if r not in g]
     if bad:
         ap.error(f"unknown rows {bad}; choose from {list(g)}")
+    sets = [x for x in args.sets.split(",") if x]
+    if not sets or any(x not in VALIDATION_SETS for x in sets):
+        ap.error(f"--sets: choose from {VALIDATION_SETS} (settings are never tuned on test sets)")
+    json_path = Path(args.json or RESULTS / ("tune_default.json" if args.grid == "session5"
+                                             else f"tune_default_{args.grid}.json"))
     out = []
     for name in names:
-        print(f"== {name}", file=sys.stderr, flush=True)
-        r = evaluate(name, "validation", args.n, Path(args.out), True, g[name])
-        out.append(r)
-        lat, cf, fe = r["latency_ms"]["all"], r["collision_free"], r["final_error_mm"]
-        print(f"{name:22s} spheres {pct(cf['substep']['spheres'])} meshes {pct(cf['substep']['meshes'])} (substeps) | "
-              f"final error {fe['mean_free_targets']:.1f} mm | ms {lat['median']:.0f} / {lat['p99']:.0f} / {lat['max']:.0f} | "
-              f"statuses {r['plan_statuses']} | calibration {min(r['calibration_ms']):.1f} ms", flush=True)
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"set": "validation", "rows": out}, indent=1, default=str))
+        for set_name in sets:
+            print(f"== {name} on {set_name}", file=sys.stderr, flush=True)
+            n = args.n if set_name == "validation" else args.n_fresh
+            r = evaluate(name, set_name, n, Path(args.out), True, g[name])
+            r["row"] = name
+            out.append(r)
+            lat, cf, fe = r["latency_ms"]["all"], r["collision_free"], r["final_error_mm"]
+            print(f"{name:22s} {set_name:28s} spheres {pct(cf['substep']['spheres'])} meshes "
+                  f"{pct(cf['substep']['meshes'])} (substeps) | final error {fe['mean_free_targets']:.1f} mm | ms "
+                  f"{lat['median']:.0f} / {lat['p99']:.0f} / {lat['max']:.0f} | statuses {r['plan_statuses']} | "
+                  f"calibration {min(r['calibration_ms']):.1f} ms", flush=True)
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(json.dumps({"grid": args.grid, "sets": sets, "rows": out}, indent=1, default=str))
     return 0
 
 

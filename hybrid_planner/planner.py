@@ -706,6 +706,9 @@ class Planner:
             (restored afterwards); None leaves them alone. The motion library's nearest-neighbour
             search is a few small matrix products: on 2 busy cores OpenBLAS's default 2 threads made
             it about 4x slower than 1 (43 vs 11 ms of CPU per call).
+        stop_extension_s: seconds (0..1) past the deadline that the verified stop may take when nothing
+            safe was found by then (default 0: the deadline is the call's bound; otherwise the bound is
+            ``deadline_s + stop_extension_s``, spent only on calls that would otherwise return no safe plan).
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
@@ -714,7 +717,7 @@ class Planner:
                  hold_steps: int = 1, history_steps: int = 3, forecast_kwargs: dict | None = None,
                  deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
                  horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1,
-                 blas_threads: int | None = 1, robot=None,
+                 blas_threads: int | None = 1, stop_extension_s: float = 0.0, robot=None,
                  spheres=None):
         t_init = time.perf_counter()
         if policy is None:
@@ -785,6 +788,10 @@ class Planner:
             torch_threads = check_positive_int("torch_threads", torch_threads)
         self.torch_threads = torch_threads
         self.blas_threads = None if blas_threads is None else check_positive_int("blas_threads", blas_threads)
+        if isinstance(stop_extension_s, bool) or not isinstance(stop_extension_s, (int, float, np.floating)) \
+                or not 0.0 <= stop_extension_s <= 1.0:
+            raise OutOfRangeError("stop_extension_s", f"expected seconds in [0, 1], got {stop_extension_s!r}")
+        self.stop_extension_s = float(stop_extension_s)
         self.static_obstacles = None
         if static_obstacles is not None:
             so = as_array("static_obstacles", static_obstacles, (None, 4))
@@ -1121,7 +1128,8 @@ class Planner:
         if self.refine_enabled and not best[3].safe and n_fixed < STEPS_PER_PHASE:
             # nothing safe in time: brake along the current motion and hold, verified against the forecast
             t0 = time.perf_counter()
-            rr_s, cert_s = self._stop(obs, hist, executed, obst_x, hard)
+            rr_s, cert_s = self._stop(obs, hist, executed, obst_x,
+                                      None if hard is None else hard + self.stop_extension_s)
             timings["stop_s"] = time.perf_counter() - t0
             if cert_s.safe:
                 best = (rr_s.q[h:], best[1], rr_s, cert_s, "fallback_stop",

@@ -355,3 +355,17 @@ def test_a_library_forecast_slower_than_the_deadline_gives_way_to_the_bounded_on
     assert res.forecast == "bounded" and res.certificate.assumption.forecast == "bounded"
     assert res.out_of_time and "bounded forecast instead of the motion library" in res.message
     assert planner._library.calls == 1
+
+
+def test_stop_extension_is_validated_and_bounds_the_stop():
+    for bad in (-0.01, 1.5, float("nan"), True, "0.1"):
+        with pytest.raises(OutOfRangeError, match="stop_extension_s"):
+            Planner(policy=LinearInterpolationPolicy(), stop_extension_s=bad)
+    # nothing safe by the deadline: the stop gets the extension, and no more
+    obs, q, _ = moving_observation()
+    planner = Planner(policy=FixedPolicy(q), forecast="static", refine=RefineConfig(max_time_s=1e-9), deadline_s=0.02,
+                      stop_extension_s=0.5, reachable_steps=0)
+    planner.warmup(obs)  # compiled kernels: the first call's compilation is no part of a budget
+    res = planner.plan(obs)
+    assert res.status == "fallback_stop" and res.safe and not res.certified
+    assert res.timings["total_s"] < 0.02 + 0.5 + 0.1  # the extended bound, with room for a loaded machine
