@@ -10,7 +10,8 @@ Resume state of a training run (one file, written atomically, so a kill at any m
 either the previous or the new state): ``last.safetensors`` holds the model, EMA and AdamW tensors
 (``model.*``, ``ema.*``, ``optim.<param>.<key>``) and the torch RNG states; its safetensors metadata
 holds the JSON of everything else (config, normalisers, epoch, step, optimiser hyper-parameters,
-learning-rate schedule, EMA step, loss history).
+learning-rate schedule, the EMA's scalar state — diffusers ``EMAModel.state_dict()`` without its
+tensors, see :mod:`.ema` — and the loss history).
 """
 
 from __future__ import annotations
