@@ -152,7 +152,7 @@ def test_wall_time_stays_near_the_budget_with_many_obstacles(prob, budget):
 def test_a_one_off_outlier_does_not_stop_a_step_for_good():
     # a first measurement inflated by a JIT compilation would make the step look too slow for any
     # budget; skipped steps are never measured again, so the estimate must fall back by itself
-    from hybrid_planner.refinement.scp import _Costs
+    from hybrid_planner.refinement.budget import StepCosts as _Costs
 
     c = _Costs()
     c.note("eval", 1.0, units=1e5)  # 1 s for 1e5 units: 25x the prior
