@@ -30,6 +30,7 @@ _LAZY = {
     "make_forecast": "forecast",
     "LinearInterpolationPolicy": "planner", "Observation": "planner", "Planner": "planner", "PlanResult": "planner",
     "PolicyNotAvailableError": "planner", "plan": "planner",
+    "Policy": "policy_api", "Proposal": "policy_api",
 }
 
 
@@ -72,4 +73,5 @@ __all__ = [
     "refine", "build_refinement_qp", "certify", "RefineConfig", "RefineResult", "Certificate", "SafetyAssumption",
     "make_forecast",
     "plan", "Planner", "Observation", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError",
+    "Policy", "Proposal",
 ]

@@ -1,4 +1,5 @@
-"""The model's observation: a 509-dim step vector and the 34-step masked history.
+"""The observation: what the planner sees (:class:`Observation`), and its 509-dim step vector and
+34-step masked history (the table the policies read).
 
 Step layout (design.md)::
 
@@ -6,7 +7,13 @@ Step layout (design.md)::
 
 The history for step ``t`` of a phase is a (34, 509) array whose rows ``0..t`` hold what
 has been executed and seen; rows after ``t`` are zero except the target pose, which is
-known from the start.
+known from the start (:func:`make_history`; :func:`split_history` gives its parts back as
+:class:`HistoryParts`).
+
+:class:`Observation` is the one observation type of the package: the planner's input
+(``hybrid_planner.planner.Observation``, ``from hybrid_planner import Observation``, the same class),
+validated once when it is built, and the base of the evaluation's
+:class:`~hybrid_planner.evaluation.executor.ExecutorObservation`.
 """
 
 from __future__ import annotations
@@ -17,12 +24,15 @@ from types import MappingProxyType
 import numpy as np
 
 from ._validate import as_array
-from .columns import N_SPHERES, TableLayout
-from .errors import NonFiniteError, OutOfRangeError, ShapeError
+from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
+from .errors import InputError, NonFiniteError, OutOfRangeError, ShapeError
 from .limits import DATASHEET_LIMITS, N_JOINTS, STEPS_PER_PHASE, JointLimits
 from .pose import validate_pose
 
 __all__ = [
+    "Observation",
+    "EE_POSE_TOL_M",
+    "EE_POSE_TOL_RAD",
     "OBS_LAYOUT",
     "OBS_DIM",
     "HISTORY_SHAPE",
@@ -93,7 +103,10 @@ def unpack_step(step) -> MappingProxyType:
 
 @dataclass(frozen=True)
 class HistoryParts:
-    """The seen part of a phase, split back from a masked history.
+    """The seen part of a phase, split back from a masked history (:func:`split_history`): the
+    table's column groups as arrays, unvalidated beyond the table's form. Not an observation — no
+    side information (``ghost_before``, ``other_plan``, ...), no consistency checks; an
+    :class:`Observation` is built from these parts and validates them.
 
     Attributes:
         t: current step index (0..33): rows 0..t were seen.
@@ -239,8 +252,8 @@ def check_joints(name: str, q, *, limits: JointLimits = DATASHEET_LIMITS, shape=
 
 def state_parts(q, target_pose, other_q, *, placement="mirror_x", x_offset: float = 1.0, other_history=None,
                 q_history=None, other_plan_q=None, velocity=None, robot=None, spheres=None) -> dict:
-    """The keyword arguments of an :class:`~hybrid_planner.planner.Observation` built from joint states
-    (what :meth:`Observation.from_state <hybrid_planner.planner.Observation.from_state>` uses; see there).
+    """The keyword arguments of an :class:`Observation` built from joint states
+    (what :meth:`Observation.from_state` uses; see there).
 
     The other arm is a Panda like ours: its spheres are the shipped sphere model at ``other_q`` (our FK),
     mapped to where it stands by :func:`~hybrid_planner.mesh_distance.apply_placement_spheres` — the
@@ -290,3 +303,249 @@ def _joint_rows(name: str, value, allowed: str) -> np.ndarray:
     if arr.ndim not in (1, 2) or arr.shape[-1] != N_JOINTS or arr.shape[0] == 0:
         raise ShapeError(name, f"expected {allowed}, got shape {arr.shape}")
     return arr[None] if arr.ndim == 1 else arr
+
+
+# ============================================================================ the planner's observation
+#: How far ``Observation.ee_pose`` may be from the forward kinematics of its joints (m; rad): the
+#: datasets store float32, whose rounding is far below.
+EE_POSE_TOL_M, EE_POSE_TOL_RAD = 1e-4, 1e-3
+
+
+def _check_consistent(joints: np.ndarray, ee_pose: np.ndarray) -> None:
+    """Joints within the Panda's position limits and the end-effector poses their forward kinematics."""
+    from .robot import load_panda
+
+    check_joints("joints", joints)
+    robot = load_panda()
+    fk = robot.ee_pose(joints, check_limits=False)
+    dp = np.linalg.norm(fk[:, :3] - ee_pose[:, :3], axis=1)
+    # the rotation between two unit quaternions, robust to float32 rounding (and to q ~ -q): for small
+    # angles 2 * min |q1 -+ q2| (an arccos of the dot product would turn 1e-7 of rounding into 1e-3 rad)
+    dq = 2.0 * np.minimum(np.linalg.norm(fk[:, 3:] - ee_pose[:, 3:], axis=1),
+                          np.linalg.norm(fk[:, 3:] + ee_pose[:, 3:], axis=1))
+    bad = np.flatnonzero((dp > EE_POSE_TOL_M) | (dq > EE_POSE_TOL_RAD))
+    if bad.size:
+        k = int(bad[0])
+        raise InputError("ee_pose", f"row {k} is {dp[k] * 1e3:.2f} mm / {np.degrees(dq[k]):.3f} deg from the forward "
+                                    f"kinematics of joints[{k}] (allowed {EE_POSE_TOL_M * 1e3:g} mm / "
+                                    f"{np.degrees(EE_POSE_TOL_RAD):.3f} deg): the joints and the poses contradict")
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What the planner sees at step ``t`` of a phase — the one observation type (the planner's input,
+    ``hybrid_planner.planner.Observation``; the evaluation's
+    :class:`~hybrid_planner.evaluation.executor.ExecutorObservation` extends it).
+
+    Every part is validated once, when the observation is built (shapes, NaN, unit quaternions,
+    joint limits, ``ee_pose`` against the forward kinematics of ``joints``: about 1 ms), and kept as a
+    read-only copy; the masked ``history`` is packed then too.
+
+    Attributes:
+        t: current step (0..33); rows 0..t were executed and seen.
+        joints: (t+1, 7) rad, row t = now.
+        ee_pose: (t+1, 7) end-effector poses (x, y, z, w, i, j, k).
+        target: (7,) the phase's target pose.
+        ghost_spheres: (t+1, 61, 4) m, the other robot as seen.
+        panda_spheres: (t+1, 61, 4) m, the actuated Panda's spheres.
+        ghost_future: (34 + a, 61, 4) the other robot over the whole phase and, optionally, ``a >= 0``
+            steps after it (what it does while the arm waits at the target) — for the ``oracle``
+            forecast in evaluation only; None otherwise.
+        velocity: (7,) rad/s measured now, or None (informational).
+        ghost_before: (k, 61, 4) m, the other robot as seen in the ``k`` steps *before* this phase
+            began (oldest first), or None. Not part of the policy's history; forecasts use it so that
+            the ghost's motion is known at the phase start too (a phase starts while it moves).
+        joints_before: (k, 7) rad, the arm's joints in the ``k`` steps before this phase began (oldest
+            first; the row after the last one is ``joints[0]``), or None. Not part of the policy's
+            history; the refinement keeps the plan's first differences continuous with them
+            (``Planner(history_steps=...)``), since a phase starts while the arm still settles.
+        other_plan: (34 + a, N, 4) m, the other arm's **committed plan** for this phase as world spheres
+            at every phase step (row s = step s; rows after 33: ``a >= 0`` steps after the phase), as a
+            controller that runs both arms knows it; None when the other arm is not ours. The
+            ``"auto"`` forecast then plans against it (``"committed"``) instead of guessing. Rows up to
+            ``t`` are replaced by what was seen.
+    """
+
+    t: int
+    joints: np.ndarray
+    ee_pose: np.ndarray
+    target: np.ndarray
+    ghost_spheres: np.ndarray
+    panda_spheres: np.ndarray
+    ghost_future: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    ghost_before: np.ndarray | None = None
+    joints_before: np.ndarray | None = None
+    other_plan: np.ndarray | None = None
+
+    def __post_init__(self):
+        t = self.t
+        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < STEPS_PER_PHASE:
+            raise OutOfRangeError("t", f"must be an integer step in [0, {STEPS_PER_PHASE - 1}], got {t!r}")
+        n = int(t) + 1
+        object.__setattr__(self, "t", int(t))
+        # make_history validates every part (shapes, NaN, unit quaternions)
+        hist = make_history(int(t), self.joints, self.ee_pose, self.target, self.ghost_spheres, self.panda_spheres)
+        parts = split_history(hist)
+        for name in ("joints", "ee_pose", "target", "ghost_spheres", "panda_spheres"):
+            a = np.array(getattr(parts, name), copy=True)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "_history", hist)
+        hist.setflags(write=False)
+        _check_consistent(self.joints, self.ee_pose)
+        gr = self.ghost_spheres[..., 3]  # finite already (make_history); a radius must not be negative
+        if gr.size and np.any(gr < 0):
+            raise OutOfRangeError("ghost_spheres", f"sphere radii (column 3) must be >= 0 m, got min {gr.min():.6g}")
+        if self.ghost_future is not None:
+            gf = as_array("ghost_future", self.ghost_future, (None, None, 4)).copy()
+            if gf.shape[0] < STEPS_PER_PHASE:
+                raise ShapeError("ghost_future", f"expected (34 + a, N, 4) spheres with at least {STEPS_PER_PHASE} "
+                                                 f"rows (the phase, then a >= 0 rows after it), got {gf.shape}")
+            gf.setflags(write=False)
+            object.__setattr__(self, "ghost_future", gf)
+        if self.ghost_before is not None:
+            gb = as_array("ghost_before", self.ghost_before, (None,) + self.ghost_spheres.shape[1:]).copy()
+            gb.setflags(write=False)
+            object.__setattr__(self, "ghost_before", gb)
+        if self.joints_before is not None:
+            jb = as_array("joints_before", self.joints_before, (None, N_JOINTS)).copy()
+            jb.setflags(write=False)
+            object.__setattr__(self, "joints_before", jb)
+        for name in ("ghost_future", "ghost_before", "other_plan"):
+            arr = getattr(self, name)
+            if name == "other_plan" and arr is not None:
+                arr = as_array("other_plan", arr, (None,) + self.ghost_spheres.shape[1:]).copy()
+                if arr.shape[0] < STEPS_PER_PHASE:
+                    raise ShapeError("other_plan", f"expected (34 + a, {self.ghost_spheres.shape[1]}, 4) spheres with at "
+                                                   f"least {STEPS_PER_PHASE} rows (the phase, then a >= 0 after it), got {arr.shape}")
+                arr.setflags(write=False)
+                object.__setattr__(self, "other_plan", arr)
+            if arr is not None and arr.size and np.any(arr[..., 3] < 0):
+                raise OutOfRangeError(name, f"sphere radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
+        if self.velocity is not None:
+            v = as_array("velocity", self.velocity, (N_JOINTS,)).copy()
+            v.setflags(write=False)
+            object.__setattr__(self, "velocity", v)
+        del n
+
+    @property
+    def history(self) -> np.ndarray:
+        """(34, 509) masked history (:func:`hybrid_planner.observation.make_history`), read-only."""
+        return self._history
+
+    @property
+    def q_current(self) -> np.ndarray:
+        """(7,) rad, the joints now."""
+        return self.joints[-1]
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_parts(cls, joints, target, ghost_spheres, *, ee_pose=None, panda_spheres=None, t: int | None = None,
+                   ghost_future=None, velocity=None, other_plan=None, robot=None, spheres=None) -> "Observation":
+        """From named parts; end-effector poses and Panda spheres are computed by FK when omitted.
+
+        Args:
+            joints: (t+1, 7) rad executed so far (or (7,) at the phase start).
+            target: (7,) target pose.
+            ghost_spheres: (t+1, 61, 4) m seen so far (or (61, 4) at the phase start).
+            ee_pose, panda_spheres: optional; FK of ``joints`` by default.
+            t: the current step (default ``len(joints) - 1``).
+            other_plan: the other arm's committed plan (see the class attributes), or None.
+        """
+        from .robot import load_panda
+        from .spheres import load_sphere_model, sphere_positions
+
+        q = as_array("joints", joints, ndim_options=(1, 2))
+        q = q[None] if q.ndim == 1 else q
+        g = as_array("ghost_spheres", ghost_spheres, ndim_options=(2, 3))
+        g = g[None] if g.ndim == 2 else g
+        if t is None:
+            t = q.shape[0] - 1
+        robot = load_panda() if robot is None else robot
+        if q.shape[-1] != N_JOINTS:
+            raise ShapeError("joints", f"expected (t+1, 7) rad, got {q.shape}")
+        robot.limits.check_positions(q, "joints")
+        ee = robot.ee_pose(q) if ee_pose is None else ee_pose
+        if panda_spheres is None:
+            panda_spheres = sphere_positions(robot, load_sphere_model("panda") if spheres is None else spheres, q)
+        return cls(t, q, ee, target, g, panda_spheres, ghost_future, velocity, other_plan=other_plan)
+
+    @classmethod
+    def from_history(cls, history, *, ghost_future=None, velocity=None, other_plan=None) -> "Observation":
+        """From a (34, 509) masked history (:func:`hybrid_planner.observation.split_history`).
+
+        Its joints are checked against the Panda's position limits here (the error names ``history``),
+        NaN or inf by the part they are in (joints, target, ghost spheres, ...)."""
+        p = split_history(history)
+        check_joints("history", p.joints, what="the joints (columns 0..6)")
+        return cls(p.t, p.joints, p.ee_pose, p.target, p.ghost_spheres, p.panda_spheres, ghost_future, velocity,
+                   other_plan=other_plan)
+
+    @classmethod
+    def from_state(cls, q, target_pose, other_q, *, placement="mirror_x", x_offset: float = 1.0, other_history=None,
+                   q_history=None, other_plan_q=None, velocity=None, robot=None, spheres=None) -> "Observation":
+        """From joint states — what a controller of two robots has — instead of a thesis history.
+
+        The other arm is a Panda: its spheres are the shipped sphere model at ``other_q``, placed by
+        ``placement`` (as the datasets' and the evaluation's ghost; ``placement="mirror_x"``, 1 m away,
+        is the shipped recordings' setup, so the ``"auto"`` forecast can use them). Every joint array is
+        checked here (shape, finite, within the Panda's position limits); errors name the argument.
+
+        Args:
+            q: (7,) rad, the arm's joints now (the phase's first step), or (t+1, 7) executed this phase.
+            target_pose: (7,) the phase's target pose (x, y, z, w, i, j, k).
+            other_q: (7,) rad, the other arm's joints now, or (t+1, 7): one row per row of ``q``.
+            placement: where the other arm stands: ``"mirror_x"``, ``"rotate_180"`` or a (4, 4) map of
+                world points (:func:`~hybrid_planner.mesh_distance.placement_matrix`).
+            x_offset: m, the x shift of the named placements.
+            other_history: (k, 7) rad, the other arm's joints at the ``k`` steps (``DT`` apart) before
+                ``other_q``'s first row, oldest first, or None: lets the forecast see how it moves now.
+            q_history: (k, 7) rad, our joints before ``q``'s first row (``joints_before``), or None.
+            other_plan_q: (34 + a, 7) rad, the other arm's committed plan for this phase, or None
+                (the ``"auto"`` forecast then plans against it).
+            velocity: (7,) rad/s now, or None.
+            robot, spheres: the robot and sphere model of both arms (default the Panda's).
+        """
+        return cls(**state_parts(q, target_pose, other_q, placement=placement, x_offset=x_offset,
+                                 other_history=other_history, q_history=q_history, other_plan_q=other_plan_q,
+                                 velocity=velocity, robot=robot, spheres=spheres))
+
+    @classmethod
+    def from_rows(cls, rows, *, t: int | None = None, layout: TableLayout = COLLISION_AVOIDANCE_TABLE,
+                  keep_future: bool = False) -> "Observation":
+        """From a block of consecutive rows of one phase of a wide table (thesis table 3.2).
+
+        Args:
+            rows: (n, 522) rows of one episode and phase with steps 0..n-1, in order.
+            t: the current step (default ``n - 1``); rows after ``t`` are the future.
+            layout: the table layout (column groups are looked up by name only).
+            keep_future: with all 34 rows, keep their ghost spheres as ``ghost_future`` (for the
+                oracle forecast; evaluation only).
+        """
+        cols = {k: layout[k] for k in ("joints", "ee_pose", "target", "ghost_spheres", "panda_spheres")}
+        R = as_array("rows", rows, (None, layout.n_columns))
+        if R.shape[0] < 1:
+            raise ShapeError("rows", "needs at least one row")
+        for key in ("episode", "phase"):
+            if key in layout.names:
+                col = R[:, layout.index(key)]
+                if np.any(col != col[0]):
+                    raise InputError("rows", f"rows must come from one {key}; got {sorted(set(col.tolist()))}")
+        if "step" in layout.names:
+            steps = R[:, layout.index("step")]
+            if not np.array_equal(steps, np.arange(R.shape[0])):
+                raise InputError("rows", f"the step column must run 0..{R.shape[0] - 1} in order, got {steps[:6].tolist()}...")
+        n = R.shape[0] if t is None else int(t) + 1
+        if t is not None and not 0 <= int(t) < R.shape[0]:
+            raise OutOfRangeError("t", f"must be in [0, {R.shape[0] - 1}] for {R.shape[0]} rows, got {t}")
+        seen = R[:n]
+        joints = seen[:, cols["joints"]][:, :N_JOINTS]
+        ghost = seen[:, cols["ghost_spheres"]].reshape(n, N_SPHERES, 4)
+        panda = seen[:, cols["panda_spheres"]].reshape(n, N_SPHERES, 4)
+        future = None
+        if keep_future:
+            if R.shape[0] != STEPS_PER_PHASE:
+                raise ShapeError("rows", f"keep_future needs all {STEPS_PER_PHASE} rows of the phase, got {R.shape[0]}")
+            future = R[:, cols["ghost_spheres"]].reshape(STEPS_PER_PHASE, N_SPHERES, 4)
+        return cls(n - 1, joints, seen[:, cols["ee_pose"]], seen[0, cols["target"]], ghost, panda, future)

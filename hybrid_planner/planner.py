@@ -21,10 +21,12 @@ is a verified stopping trajectory; the best is returned with its certificate, th
 certificate holds under, and the stricter reachable-set flag. Every flag comes from
 :func:`hybrid_planner.refine.certify` or :mod:`hybrid_planner.reachability`, never from a solver.
 
-A policy is any object with ``sample(history, n, generator)`` returning ``(n, 34, 7)`` joints
-or an object with a ``joints`` attribute of that shape (:class:`hybrid_planner.policies.Proposals`);
-optional attributes ``sample_time_s`` / ``ik_time_s`` on the result, or ``last_timings`` on the
-policy, split its time into diffusion and IK.
+A policy is a :class:`~hybrid_planner.policy_api.Policy`: ``sample(history, n, generator)`` returning
+a :class:`~hybrid_planner.policy_api.Proposal` — ``(n, 34, 7)`` joints with the policy's own
+``sample_time_s`` and ``ik_time_s`` (a plain ``(n, 34, 7)`` ndarray is accepted too, its time then
+counted as sampling) — and ``uses_torch`` (default False), which says whether its generator is a
+``torch.Generator`` or a ``numpy.random.Generator``. The observation is
+:class:`hybrid_planner.observation.Observation`, exported here.
 """
 
 from __future__ import annotations
@@ -35,22 +37,24 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ._validate import as_array, check_cap, check_choice, check_positive_int, rng_from
-from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
+from ._validate import as_array, check_cap, check_choice, check_positive_int
+from .columns import N_SPHERES
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
 from .forecast import (PLANNER_FORECASTS, STRAIGHT_LINES, BoundedForecast, CommittedPlanForecast, Forecast,
                        make_forecast, with_terminal_hold)
 from .limits import N_JOINTS, STEPS_PER_PHASE
-from .observation import HISTORY_SHAPE, make_history, split_history
-from .pose import validate_pose
+from .observation import Observation, split_history
+from .policy_api import POLICY_NAMES, Policy, Proposal, as_proposal, make_generator, policy_uses_torch, proposal_joints
 from .robot import HOME_Q
 from .spheres import load_sphere_model
 from .refinement.certificate import Certificate, SafetyAssumption
 from .refinement.config import RefineConfig, RefineResult
-from .refinement.scp import Refiner, _Costs, get_refiner
+from .refinement.budget import StepCosts
+from .refinement.scp import Refiner, get_refiner
 
 __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError", "plan",
-           "DEFAULT_POLICY", "POLICY_NAMES", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS", "PLAN_STATUSES"]
+           "Policy", "Proposal", "DEFAULT_POLICY", "POLICY_NAMES", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS",
+           "PLAN_STATUSES"]
 
 #: The proposal :func:`plan` uses, chosen by measurement on the validation half (docs/refinement.md →
 #: The real-time default): ``"linear"`` (an IK goal + a minimum-jerk joint path) kept every
@@ -58,8 +62,7 @@ __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", 
 #: 25–30 ms of sampling leave the refinement too little of the 90 ms. ``Planner(policy="joint-transformer")``
 #: (or any name of :data:`POLICY_NAMES`) plans with a learned proposal.
 DEFAULT_POLICY = "linear"
-#: Names ``Planner(policy=...)`` accepts: the non-learned baseline and the shipped diffusion policies.
-POLICY_NAMES = ("linear", "joint-unet", "joint-transformer", "cartesian-unet", "cartesian-transformer")
+# POLICY_NAMES (the names ``Planner(policy=...)`` accepts) is owned by hybrid_planner.policy_api.
 
 #: Statuses of a :class:`PlanResult`: the refinement's (see
 #: :data:`~hybrid_planner.refine.REFINE_STATUSES`), or for unrefined plans the certificate's verdict
@@ -86,7 +89,7 @@ STOP_RESERVE_S = 0.012
 MIN_REFINE_S = 0.015
 
 
-class _StageCosts(_Costs):
+class _StageCosts(StepCosts):
     """Running estimates of the stages before the refinement (s per call: ``proposal`` the policy's
     sampling, ``library`` the motion library's forecast), read only under a deadline: a stage whose
     usual cost would end after the refinement's share of the budget is replaced by a cheap one
@@ -114,250 +117,9 @@ class PolicyNotAvailableError(HybridPlannerError, RuntimeError):
 
 
 # ============================================================================ observation
-#: How far ``Observation.ee_pose`` may be from the forward kinematics of its joints (m; rad): the
-#: datasets store float32, whose rounding is far below.
-EE_POSE_TOL_M, EE_POSE_TOL_RAD = 1e-4, 1e-3
+# Observation lives in hybrid_planner.observation (imported above, exported here).
 #: How far ``Observation.panda_spheres`` may be from the planner's sphere model at the joints (m).
 PANDA_SPHERES_TOL_M = 1e-4
-
-
-def _check_consistent(joints: np.ndarray, ee_pose: np.ndarray) -> None:
-    """Joints within the Panda's position limits and the end-effector poses their forward kinematics."""
-    from .observation import check_joints
-    from .robot import load_panda
-
-    check_joints("joints", joints)
-    robot = load_panda()
-    fk = robot.ee_pose(joints, check_limits=False)
-    dp = np.linalg.norm(fk[:, :3] - ee_pose[:, :3], axis=1)
-    # the rotation between two unit quaternions, robust to float32 rounding (and to q ~ -q): for small
-    # angles 2 * min |q1 -+ q2| (an arccos of the dot product would turn 1e-7 of rounding into 1e-3 rad)
-    dq = 2.0 * np.minimum(np.linalg.norm(fk[:, 3:] - ee_pose[:, 3:], axis=1),
-                          np.linalg.norm(fk[:, 3:] + ee_pose[:, 3:], axis=1))
-    bad = np.flatnonzero((dp > EE_POSE_TOL_M) | (dq > EE_POSE_TOL_RAD))
-    if bad.size:
-        k = int(bad[0])
-        raise InputError("ee_pose", f"row {k} is {dp[k] * 1e3:.2f} mm / {np.degrees(dq[k]):.3f} deg from the forward "
-                                    f"kinematics of joints[{k}] (allowed {EE_POSE_TOL_M * 1e3:g} mm / "
-                                    f"{np.degrees(EE_POSE_TOL_RAD):.3f} deg): the joints and the poses contradict")
-
-
-@dataclass(frozen=True, eq=False)
-class Observation:
-    """What the planner sees at step ``t`` of a phase.
-
-    Attributes:
-        t: current step (0..33); rows 0..t were executed and seen.
-        joints: (t+1, 7) rad, row t = now.
-        ee_pose: (t+1, 7) end-effector poses (x, y, z, w, i, j, k).
-        target: (7,) the phase's target pose.
-        ghost_spheres: (t+1, 61, 4) m, the other robot as seen.
-        panda_spheres: (t+1, 61, 4) m, the actuated Panda's spheres.
-        ghost_future: (34 + a, 61, 4) the other robot over the whole phase and, optionally, ``a >= 0``
-            steps after it (what it does while the arm waits at the target) — for the ``oracle``
-            forecast in evaluation only; None otherwise.
-        velocity: (7,) rad/s measured now, or None (informational).
-        ghost_before: (k, 61, 4) m, the other robot as seen in the ``k`` steps *before* this phase
-            began (oldest first), or None. Not part of the policy's history; forecasts use it so that
-            the ghost's motion is known at the phase start too (a phase starts while it moves).
-        joints_before: (k, 7) rad, the arm's joints in the ``k`` steps before this phase began (oldest
-            first; the row after the last one is ``joints[0]``), or None. Not part of the policy's
-            history; the refinement keeps the plan's first differences continuous with them
-            (``Planner(history_steps=...)``), since a phase starts while the arm still settles.
-        other_plan: (34 + a, N, 4) m, the other arm's **committed plan** for this phase as world spheres
-            at every phase step (row s = step s; rows after 33: ``a >= 0`` steps after the phase), as a
-            controller that runs both arms knows it; None when the other arm is not ours. The
-            ``"auto"`` forecast then plans against it (``"committed"``) instead of guessing. Rows up to
-            ``t`` are replaced by what was seen.
-    """
-
-    t: int
-    joints: np.ndarray
-    ee_pose: np.ndarray
-    target: np.ndarray
-    ghost_spheres: np.ndarray
-    panda_spheres: np.ndarray
-    ghost_future: np.ndarray | None = None
-    velocity: np.ndarray | None = None
-    ghost_before: np.ndarray | None = None
-    joints_before: np.ndarray | None = None
-    other_plan: np.ndarray | None = None
-
-    def __post_init__(self):
-        t = self.t
-        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < STEPS_PER_PHASE:
-            raise OutOfRangeError("t", f"must be an integer step in [0, {STEPS_PER_PHASE - 1}], got {t!r}")
-        n = int(t) + 1
-        object.__setattr__(self, "t", int(t))
-        # make_history validates every part (shapes, NaN, unit quaternions)
-        hist = make_history(int(t), self.joints, self.ee_pose, self.target, self.ghost_spheres, self.panda_spheres)
-        parts = split_history(hist)
-        for name in ("joints", "ee_pose", "target", "ghost_spheres", "panda_spheres"):
-            a = np.array(getattr(parts, name), copy=True)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
-        object.__setattr__(self, "_history", hist)
-        hist.setflags(write=False)
-        _check_consistent(self.joints, self.ee_pose)
-        gr = self.ghost_spheres[..., 3]  # finite already (make_history); a radius must not be negative
-        if gr.size and np.any(gr < 0):
-            raise OutOfRangeError("ghost_spheres", f"sphere radii (column 3) must be >= 0 m, got min {gr.min():.6g}")
-        if self.ghost_future is not None:
-            gf = as_array("ghost_future", self.ghost_future, (None, None, 4)).copy()
-            if gf.shape[0] < STEPS_PER_PHASE:
-                raise ShapeError("ghost_future", f"expected (34 + a, N, 4) spheres with at least {STEPS_PER_PHASE} "
-                                                 f"rows (the phase, then a >= 0 rows after it), got {gf.shape}")
-            gf.setflags(write=False)
-            object.__setattr__(self, "ghost_future", gf)
-        if self.ghost_before is not None:
-            gb = as_array("ghost_before", self.ghost_before, (None,) + self.ghost_spheres.shape[1:]).copy()
-            gb.setflags(write=False)
-            object.__setattr__(self, "ghost_before", gb)
-        if self.joints_before is not None:
-            jb = as_array("joints_before", self.joints_before, (None, N_JOINTS)).copy()
-            jb.setflags(write=False)
-            object.__setattr__(self, "joints_before", jb)
-        for name in ("ghost_future", "ghost_before", "other_plan"):
-            arr = getattr(self, name)
-            if name == "other_plan" and arr is not None:
-                arr = as_array("other_plan", arr, (None,) + self.ghost_spheres.shape[1:]).copy()
-                if arr.shape[0] < STEPS_PER_PHASE:
-                    raise ShapeError("other_plan", f"expected (34 + a, {self.ghost_spheres.shape[1]}, 4) spheres with at "
-                                                   f"least {STEPS_PER_PHASE} rows (the phase, then a >= 0 after it), got {arr.shape}")
-                arr.setflags(write=False)
-                object.__setattr__(self, "other_plan", arr)
-            if arr is not None and arr.size and np.any(arr[..., 3] < 0):
-                raise OutOfRangeError(name, f"sphere radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
-        if self.velocity is not None:
-            v = as_array("velocity", self.velocity, (N_JOINTS,)).copy()
-            v.setflags(write=False)
-            object.__setattr__(self, "velocity", v)
-        del n
-
-    @property
-    def history(self) -> np.ndarray:
-        """(34, 509) masked history (:func:`hybrid_planner.observation.make_history`), read-only."""
-        return self._history
-
-    @property
-    def q_current(self) -> np.ndarray:
-        """(7,) rad, the joints now."""
-        return self.joints[-1]
-
-    # ------------------------------------------------------------------ constructors
-    @classmethod
-    def from_parts(cls, joints, target, ghost_spheres, *, ee_pose=None, panda_spheres=None, t: int | None = None,
-                   ghost_future=None, velocity=None, other_plan=None, robot=None, spheres=None) -> "Observation":
-        """From named parts; end-effector poses and Panda spheres are computed by FK when omitted.
-
-        Args:
-            joints: (t+1, 7) rad executed so far (or (7,) at the phase start).
-            target: (7,) target pose.
-            ghost_spheres: (t+1, 61, 4) m seen so far (or (61, 4) at the phase start).
-            ee_pose, panda_spheres: optional; FK of ``joints`` by default.
-            t: the current step (default ``len(joints) - 1``).
-            other_plan: the other arm's committed plan (see the class attributes), or None.
-        """
-        from .robot import load_panda
-        from .spheres import load_sphere_model, sphere_positions
-
-        q = as_array("joints", joints, ndim_options=(1, 2))
-        q = q[None] if q.ndim == 1 else q
-        g = as_array("ghost_spheres", ghost_spheres, ndim_options=(2, 3))
-        g = g[None] if g.ndim == 2 else g
-        if t is None:
-            t = q.shape[0] - 1
-        robot = load_panda() if robot is None else robot
-        if q.shape[-1] != N_JOINTS:
-            raise ShapeError("joints", f"expected (t+1, 7) rad, got {q.shape}")
-        robot.limits.check_positions(q, "joints")
-        ee = robot.ee_pose(q) if ee_pose is None else ee_pose
-        if panda_spheres is None:
-            panda_spheres = sphere_positions(robot, load_sphere_model("panda") if spheres is None else spheres, q)
-        return cls(t, q, ee, target, g, panda_spheres, ghost_future, velocity, other_plan=other_plan)
-
-    @classmethod
-    def from_history(cls, history, *, ghost_future=None, velocity=None, other_plan=None) -> "Observation":
-        """From a (34, 509) masked history (:func:`hybrid_planner.observation.split_history`).
-
-        Its joints are checked against the Panda's position limits here (the error names ``history``),
-        NaN or inf by the part they are in (joints, target, ghost spheres, ...)."""
-        from .observation import check_joints
-
-        p = split_history(history)
-        check_joints("history", p.joints, what="the joints (columns 0..6)")
-        return cls(p.t, p.joints, p.ee_pose, p.target, p.ghost_spheres, p.panda_spheres, ghost_future, velocity,
-                   other_plan=other_plan)
-
-    @classmethod
-    def from_state(cls, q, target_pose, other_q, *, placement="mirror_x", x_offset: float = 1.0, other_history=None,
-                   q_history=None, other_plan_q=None, velocity=None, robot=None, spheres=None) -> "Observation":
-        """From joint states — what a controller of two robots has — instead of a thesis history.
-
-        The other arm is a Panda: its spheres are the shipped sphere model at ``other_q``, placed by
-        ``placement`` (as the datasets' and the evaluation's ghost; ``placement="mirror_x"``, 1 m away,
-        is the shipped recordings' setup, so the ``"auto"`` forecast can use them). Every joint array is
-        checked here (shape, finite, within the Panda's position limits); errors name the argument.
-
-        Args:
-            q: (7,) rad, the arm's joints now (the phase's first step), or (t+1, 7) executed this phase.
-            target_pose: (7,) the phase's target pose (x, y, z, w, i, j, k).
-            other_q: (7,) rad, the other arm's joints now, or (t+1, 7): one row per row of ``q``.
-            placement: where the other arm stands: ``"mirror_x"``, ``"rotate_180"`` or a (4, 4) map of
-                world points (:func:`~hybrid_planner.mesh_distance.placement_matrix`).
-            x_offset: m, the x shift of the named placements.
-            other_history: (k, 7) rad, the other arm's joints at the ``k`` steps (``DT`` apart) before
-                ``other_q``'s first row, oldest first, or None: lets the forecast see how it moves now.
-            q_history: (k, 7) rad, our joints before ``q``'s first row (``joints_before``), or None.
-            other_plan_q: (34 + a, 7) rad, the other arm's committed plan for this phase, or None
-                (the ``"auto"`` forecast then plans against it).
-            velocity: (7,) rad/s now, or None.
-            robot, spheres: the robot and sphere model of both arms (default the Panda's).
-        """
-        from .observation import state_parts
-
-        return cls(**state_parts(q, target_pose, other_q, placement=placement, x_offset=x_offset,
-                                 other_history=other_history, q_history=q_history, other_plan_q=other_plan_q,
-                                 velocity=velocity, robot=robot, spheres=spheres))
-
-    @classmethod
-    def from_rows(cls, rows, *, t: int | None = None, layout: TableLayout = COLLISION_AVOIDANCE_TABLE,
-                  keep_future: bool = False) -> "Observation":
-        """From a block of consecutive rows of one phase of a wide table (thesis table 3.2).
-
-        Args:
-            rows: (n, 522) rows of one episode and phase with steps 0..n-1, in order.
-            t: the current step (default ``n - 1``); rows after ``t`` are the future.
-            layout: the table layout (column groups are looked up by name only).
-            keep_future: with all 34 rows, keep their ghost spheres as ``ghost_future`` (for the
-                oracle forecast; evaluation only).
-        """
-        cols = {k: layout[k] for k in ("joints", "ee_pose", "target", "ghost_spheres", "panda_spheres")}
-        R = as_array("rows", rows, (None, layout.n_columns))
-        if R.shape[0] < 1:
-            raise ShapeError("rows", "needs at least one row")
-        for key in ("episode", "phase"):
-            if key in layout.names:
-                col = R[:, layout.index(key)]
-                if np.any(col != col[0]):
-                    raise InputError("rows", f"rows must come from one {key}; got {sorted(set(col.tolist()))}")
-        if "step" in layout.names:
-            steps = R[:, layout.index("step")]
-            if not np.array_equal(steps, np.arange(R.shape[0])):
-                raise InputError("rows", f"the step column must run 0..{R.shape[0] - 1} in order, got {steps[:6].tolist()}...")
-        n = R.shape[0] if t is None else int(t) + 1
-        if t is not None and not 0 <= int(t) < R.shape[0]:
-            raise OutOfRangeError("t", f"must be in [0, {R.shape[0] - 1}] for {R.shape[0]} rows, got {t}")
-        seen = R[:n]
-        joints = seen[:, cols["joints"]][:, :N_JOINTS]
-        ghost = seen[:, cols["ghost_spheres"]].reshape(n, N_SPHERES, 4)
-        panda = seen[:, cols["panda_spheres"]].reshape(n, N_SPHERES, 4)
-        future = None
-        if keep_future:
-            if R.shape[0] != STEPS_PER_PHASE:
-                raise ShapeError("rows", f"keep_future needs all {STEPS_PER_PHASE} rows of the phase, got {R.shape[0]}")
-            future = R[:, cols["ghost_spheres"]].reshape(STEPS_PER_PHASE, N_SPHERES, 4)
-        return cls(n - 1, joints, seen[:, cols["ee_pose"]], seen[0, cols["target"]], ghost, panda, future)
 
 
 # ============================================================================ baseline policy
@@ -367,7 +129,7 @@ class LinearInterpolationPolicy:
     Rows 0..t of a proposal are the executed joints; the rest runs from the current joints to
     the IK goal in ``34 - t`` steps with the minimum-jerk profile (at rest at both ends). The
     IK is seeded with the current joints and deterministic. ``generator`` is ignored: every
-    sample is the same. Its IK time is reported in ``last_timings["ik_s"]``.
+    sample is the same. A :class:`~hybrid_planner.policy_api.Policy` (``uses_torch`` False).
 
     Args:
         ik_config: an :class:`~hybrid_planner.ik.IKConfig` (default ``IKConfig()``).
@@ -376,27 +138,34 @@ class LinearInterpolationPolicy:
 
     name = "linear"
     space = "joint"
+    uses_torch = False
 
     def __init__(self, ik_config=None, seed: int = 0):
         self.ik_config = ik_config
         self.seed = seed
-        self.last_timings: dict = {}
-        self.last_ik = None
 
-    def sample(self, history, n: int = 1, generator=None) -> np.ndarray:
+    def sample(self, history, n: int = 1, generator=None) -> Proposal:
+        """``n`` copies of the proposal for a (34, 509) masked history.
+
+        Returns:
+            a :class:`~hybrid_planner.policy_api.Proposal`: joints (n, 34, 7) rad, ``ik_time_s`` the
+            IK's seconds, ``sample_time_s`` the rest of the call's, ``extras["ik"]`` the
+            :class:`~hybrid_planner.ik.IKResult` of the goal.
+        """
         from .ik import solve_ik
         from .smoothness import min_jerk
 
+        t_start = time.perf_counter()
         check_positive_int("n", n)
         p = split_history(history)
         q_now = p.joints[-1]
         t0 = time.perf_counter()
         ik = solve_ik(p.target, seed_q=q_now, config=self.ik_config, seed=self.seed)
-        self.last_ik = ik
-        self.last_timings = {"ik_s": time.perf_counter() - t0}
+        ik_s = time.perf_counter() - t0
         rest = min_jerk(q_now, ik.q, STEPS_PER_PHASE - p.t)
-        q = np.vstack([p.joints[:-1], rest])
-        return np.repeat(q[None], n, axis=0)
+        q = np.repeat(np.vstack([p.joints[:-1], rest])[None], n, axis=0)
+        total = time.perf_counter() - t_start
+        return Proposal(q, sample_time_s=max(0.0, total - ik_s), ik_time_s=ik_s, extras={"ik": ik})
 
 
 # ============================================================================ result
@@ -515,19 +284,6 @@ class PlanResult:
 
 
 # ============================================================================ planner
-def _generator_for(policy, seed: int):
-    """The sampling generator the policy expects: torch for the diffusion policies, numpy otherwise."""
-    if hasattr(policy, "make_generator"):
-        return policy.make_generator(seed)
-    if type(policy).__module__.startswith("hybrid_planner.policies") or hasattr(policy, "device"):
-        try:
-            import torch
-        except ImportError:
-            return None
-        return torch.Generator().manual_seed(int(seed))
-    return rng_from(int(seed))
-
-
 @functools.lru_cache(maxsize=1)
 def _threadpool_controller():
     from threadpoolctl import ThreadpoolController
@@ -590,7 +346,8 @@ def load_named_policy(name: str):
 
 _POLICY_HINT = ("or pass a policy object: LinearInterpolationPolicy(), a checkpoint of your own with "
                 "hybrid_planner.policies.load_policy(name, path=FOLDER), or any object with "
-                "sample(history, n, generator) returning (n, 34, 7) joints")
+                "sample(history, n, generator) returning a hybrid_planner.policy_api.Proposal or (n, 34, 7) joints "
+                "(a hybrid_planner.policy_api.Policy)")
 
 
 def _policy_error(policy) -> InputError:
@@ -658,8 +415,10 @@ class Planner:
     """Propose, forecast, refine, certify — within a deadline.
 
     Args:
-        policy: a proposal source with ``sample(history, n, generator)`` (see the module docstring),
-            a name of :data:`POLICY_NAMES` (``"linear"``, ``"joint-transformer"``, ...), or None for
+        policy: a :class:`~hybrid_planner.policy_api.Policy` (``sample(history, n, generator)`` returning
+            a :class:`~hybrid_planner.policy_api.Proposal` or an ``(n, 34, 7)`` ndarray; ``uses_torch``,
+            default False; see the module docstring), a name of :data:`POLICY_NAMES`
+            (``"linear"``, ``"joint-transformer"``, ...), or None for
             :data:`DEFAULT_POLICY` (raises :class:`PolicyNotAvailableError` when a named checkpoint is
             not installed).
         refine: True (default :class:`~hybrid_planner.refine.RefineConfig`), False (certify only), or
@@ -727,6 +486,7 @@ class Planner:
         self.policy = policy
         if isinstance(policy, type) or not callable(getattr(policy, "sample", None)):
             raise _policy_error(policy)
+        policy_uses_torch(policy)  # a bad ``uses_torch`` fails here, not in the first plan() call
         if isinstance(refine, RefineConfig):
             cfg, self.refine_enabled = refine, True
         elif isinstance(refine, (bool, np.bool_)):
@@ -810,7 +570,8 @@ class Planner:
         self.warmup_timings: dict | None = None
 
     def reset(self) -> None:
-        """Nothing to reset: a plan depends only on its observation (kept for executors that call it)."""
+        """Start of a phase (the evaluation's :class:`~hybrid_planner.evaluation.planners.PlannerAdapter`
+        calls it before each one): nothing to reset, since a plan depends only on its observation."""
 
     def warmup(self, obs: Observation | None = None) -> dict:
         """Pay the cold start now instead of in the first :meth:`plan` call, and say what it cost.
@@ -856,20 +617,18 @@ class Planner:
 
     # ------------------------------------------------------------------ pieces
     def _proposals(self, obs: Observation, timings: dict) -> np.ndarray:
+        """(n_samples, 34, 7) rad proposals of the policy for ``obs``; its ``sample_time_s`` and
+        ``ik_time_s`` go to ``timings["diffusion_s"]`` / ``timings["ik_s"]`` (unknown: the call's wall
+        time less the IK's, and 0)."""
         t0 = time.perf_counter()
         with _TorchThreads(self.torch_threads):
-            out = self.policy.sample(obs.history.copy(), self.n_samples, _generator_for(self.policy, self.seed))
+            out = self.policy.sample(obs.history.copy(), self.n_samples, make_generator(self.policy, self.seed))
         elapsed = time.perf_counter() - t0
-        joints = getattr(out, "joints", out)
-        props = np.asarray(joints, dtype=float)
-        if props.ndim == 2:
-            props = props[None]
-        if props.shape[1:] != (STEPS_PER_PHASE, N_JOINTS):
-            raise ShapeError("policy.sample", f"expected (n, {STEPS_PER_PHASE}, 7) joints, got {props.shape}")
-        ik_s = float(getattr(out, "ik_time_s", 0.0) or 0.0)
-        ik_s += float(getattr(self.policy, "last_timings", {}).get("ik_s", 0.0)) if not hasattr(out, "ik_time_s") else 0.0
-        diff_s = getattr(out, "sample_time_s", None)
-        timings["diffusion_s"] = float(diff_s) if diff_s is not None else max(0.0, elapsed - ik_s)
+        proposal = as_proposal(out)
+        props = proposal_joints(proposal)
+        ik_s = proposal.ik_time_s or 0.0
+        sample_s = proposal.sample_time_s
+        timings["diffusion_s"] = sample_s if sample_s is not None else max(0.0, elapsed - ik_s)
         timings["ik_s"] += ik_s
         return props
 

@@ -26,14 +26,19 @@ A new plan that the planner certifies within the limits from the measured state
 (``result.certificate.within_limits``) already continues smoothly and is not blended unless
 ``EvalConfig(blend_smooth=True)`` (the thesis blended every replan).
 
-A **planner** is anything with ``plan(observation) -> result`` where ``result.q`` is (34, 7) rad;
+A **planner** is anything with ``plan(observation) -> result`` where ``result.q`` is (34, 7) rad and
+``observation`` an :class:`ExecutorObservation` — a :class:`hybrid_planner.observation.Observation`
+(what :meth:`hybrid_planner.planner.Planner.plan` takes), built and validated once per call, plus the
+evaluation's ``phase``, ``episode_id`` and ``dt``;
 optional attributes of the result that the executor records: ``timings`` (dict of seconds or
 milliseconds, see :func:`_timings_ms`), ``proposal`` (34, 7) (the raw proposal before refinement),
 ``status`` (str), ``certified`` (bool). A planner may define ``begin_phase(episode, phase)``,
 called before each phase (the expert reference uses it to pick its recorded trajectory). A
 planner that raises a library error (:class:`~hybrid_planner.errors.HybridPlannerError`) does not
 stop the run: the call is recorded with status ``"error"`` and its message, and the arm keeps to
-the previous plan (holds still if there is none). Other exceptions propagate.
+the previous plan (holds still if there is none); so does an observation that fails its validation
+(e.g. measured joints further past a position limit than ``EvalConfig.limit_snap_rad``). Other
+exceptions propagate.
 """
 
 from __future__ import annotations
@@ -45,66 +50,58 @@ from typing import Any, Protocol
 import numpy as np
 
 from .._validate import as_array
-from ..errors import InputError, ShapeError
+from ..errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
 from ..limits import N_JOINTS
+from ..observation import Observation
 from .config import EvalConfig
 from .episodes import EvalEpisode
 
 __all__ = ["ExecutorObservation", "PlanCall", "PhaseRecord", "EpisodeRecord", "Executor", "PlannerLike", "blend_command"]
 
 
-@dataclass(frozen=True, eq=False)
-class ExecutorObservation:
-    """What the planner may see at step ``t`` of a phase.
+@dataclass(frozen=True, eq=False, kw_only=True)
+class ExecutorObservation(Observation):
+    """What the planner sees at step ``t`` of a phase: an :class:`~hybrid_planner.observation.Observation`
+    (validated when built; a :class:`~hybrid_planner.planner.Planner` plans with it as it is) plus
+    what only the evaluation knows.
 
-    Attributes:
-        t: current step (0..33); rows ``0..t`` below were executed and seen.
-        phase: 0 pick, 1 place, 2 retract.  episode_id: the episode's id.
-        joints: (t+1, 7) rad, measured joint positions (row t = now).
-        velocity: (7,) rad/s, PyBullet's measured joint velocities now.
-        ee_pose: (t+1, 7) end-effector poses (FK of ``joints``).
-        target: (7,) the phase's target pose.
-        ghost_spheres: (t+1, 61, 4) m, the ghost as it was seen at each step.
-        panda_spheres: (t+1, 61, 4) m, the actuated Panda's spheres.
-        ghost_future: (34 + a, 61, 4) m, the ghost over the whole phase and the first
-            ``a = EvalConfig.oracle_after_steps`` steps of the next one (the last phase: its last row
-            repeated) — for the ``oracle`` forecast only; an honest planner ignores rows after ``t``.
+    The executor fills in every field of the Observation: ``joints`` (t+1, 7) rad measured (snapped
+    onto a position limit within ``EvalConfig.limit_snap_rad``), ``velocity`` (7,) rad/s PyBullet's
+    measured joint velocities, ``ee_pose`` the FK of ``joints``, ``ghost_spheres`` (t+1, 61, 4) m the
+    ghost as seen, ``ghost_future`` (34 + a, 61, 4) m the ghost over the whole phase and the first
+    ``a = EvalConfig.oracle_after_steps`` steps of the next one (the last phase: its last row
+    repeated) — for the ``oracle`` forecast only; an honest planner ignores rows after ``t`` —
+    ``ghost_before`` (k, 61, 4) m and ``joints_before`` (k, 7) rad, the ghost and the measured joints
+    in the last ``k = EvalConfig.ghost_before_steps`` steps of the previous phase (none before the first).
+
+    Attributes (keyword-only, besides the Observation's):
+        phase: 0 pick, 1 place, 2 retract.
+        episode_id: the episode's id.
         dt: s per step.
-        ghost_before: (k, 61, 4) m, the ghost as seen in the last ``k = EvalConfig.ghost_before_steps``
-            steps of the previous phase (none before the first phase).
-        joints_before: (k, 7) rad, the measured joints of the same ``k`` steps before the phase
-            (snapped like ``joints``; none before the first phase).
     """
 
-    t: int
     phase: int
     episode_id: int
-    joints: np.ndarray
-    velocity: np.ndarray
-    ee_pose: np.ndarray
-    target: np.ndarray
-    ghost_spheres: np.ndarray
-    panda_spheres: np.ndarray
-    ghost_future: np.ndarray
     dt: float
-    ghost_before: np.ndarray | None = None
-    joints_before: np.ndarray | None = None
 
-    @property
-    def q_current(self) -> np.ndarray:
-        """(7,) rad, the joints now."""
-        return self.joints[-1]
-
-    @property
-    def history(self) -> np.ndarray:
-        """The (34, 509) masked history (:func:`hybrid_planner.observation.make_history`)."""
-        from ..observation import make_history
-
-        return make_history(self.t, self.joints, self.ee_pose, self.target, self.ghost_spheres, self.panda_spheres)
+    def __post_init__(self):
+        super().__post_init__()
+        if isinstance(self.phase, bool) or not isinstance(self.phase, (int, np.integer)) or not 0 <= self.phase <= 2:
+            raise OutOfRangeError("phase", f"expected 0 (pick), 1 (place) or 2 (retract), got {self.phase!r}")
+        if isinstance(self.episode_id, bool) or not isinstance(self.episode_id, (int, np.integer)):
+            raise OutOfRangeError("episode_id", f"expected an integer, got {self.episode_id!r}")
+        if isinstance(self.dt, bool) or not isinstance(self.dt, (int, float, np.floating)) or not 0 < self.dt < np.inf:
+            raise OutOfRangeError("dt", f"expected seconds > 0, got {self.dt!r}")
+        object.__setattr__(self, "phase", int(self.phase))
+        object.__setattr__(self, "episode_id", int(self.episode_id))
+        object.__setattr__(self, "dt", float(self.dt))
 
 
 class PlannerLike(Protocol):
-    def plan(self, observation: Any) -> Any: ...
+    """What the executor drives: ``plan(observation)`` returns a result with ``q`` (34, 7) rad (see the
+    module docstring for the optional attributes and ``begin_phase``)."""
+
+    def plan(self, observation: ExecutorObservation) -> Any: ...
 
 
 @dataclass(eq=False)
@@ -294,12 +291,12 @@ class Executor:
             t = 0
             while t < T - 1:
                 seen, snapped = self._snap(q[:t + 1])
-                obs = ExecutorObservation(t=t, phase=ph, episode_id=episode.episode_id, joints=seen,
-                                          velocity=qd[t].copy(), ee_pose=ee[:t + 1].copy(),
-                                          target=episode.targets[ph].copy(), ghost_spheres=ghost[:t + 1].copy(),
-                                          panda_spheres=panda[:t + 1].copy(), ghost_future=truth.copy(), dt=cfg.dt,
-                                          ghost_before=before.copy(), joints_before=joints_before.copy())
-                call = self._plan(planner, obs, T, old)
+                # the Observation copies what it keeps (read-only), so the buffers here are passed as they are
+                parts = dict(t=t, phase=ph, episode_id=episode.episode_id, joints=seen, velocity=qd[t],
+                             ee_pose=ee[:t + 1], target=episode.targets[ph], ghost_spheres=ghost[:t + 1],
+                             panda_spheres=panda[:t + 1], ghost_future=truth, dt=cfg.dt, ghost_before=before,
+                             joints_before=joints_before)
+                call = self._plan(planner, parts, T, old)
                 call.snapped = snapped
                 blend = (cfg.blend and old is not None and len(cfg.blend_weights) > 0
                          and (cfg.blend_smooth or not call.within_limits))
@@ -336,17 +333,22 @@ class Executor:
         q[hi] = np.broadcast_to(lim.q_max, q.shape)[hi]
         return q, int(lo.sum() + hi.sum())
 
-    def _plan(self, planner: PlannerLike, obs: ExecutorObservation, T: int, old: np.ndarray | None = None) -> PlanCall:
-        from ..errors import HybridPlannerError
+    def _plan(self, planner: PlannerLike, parts: dict, T: int, old: np.ndarray | None = None) -> PlanCall:
+        """Build the :class:`ExecutorObservation` from ``parts`` (its keyword arguments) and plan with it.
 
+        ``wall_ms`` covers both: building (validating) the observation and ``plan()``. A library error
+        in either (``HybridPlannerError``) becomes a call with status ``"error"`` that keeps to ``old``
+        (34, 7) rad — or holds still without one — with the seen rows ``parts["joints"]`` in place."""
         t0 = time.perf_counter()
         try:
+            obs = ExecutorObservation(**parts)
             res = planner.plan(obs)
         except HybridPlannerError as exc:
             wall = (time.perf_counter() - t0) * 1e3
-            keep = old.copy() if old is not None else np.repeat(obs.joints[-1:], T, axis=0)
-            keep[: obs.t + 1] = obs.joints
-            return PlanCall(step=obs.t, q=keep, proposal=None, wall_ms=wall, timings_ms={}, status="error",
+            seen, t = parts["joints"], parts["t"]
+            keep = old.copy() if old is not None else np.repeat(seen[-1:], T, axis=0)
+            keep[: t + 1] = seen
+            return PlanCall(step=t, q=keep, proposal=None, wall_ms=wall, timings_ms={}, status="error",
                             certified=False, within_limits=None, error=f"{type(exc).__name__}: {exc}")
         wall = (time.perf_counter() - t0) * 1e3
         qp = getattr(res, "q", None)

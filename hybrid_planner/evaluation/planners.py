@@ -4,7 +4,9 @@
   joints (the dataset's, or the synthetic episode's), so the row shows what executing the
   expert's trajectories in PyBullet gives (tracking error, collisions after tracking).
 * :class:`PlannerAdapter` — a :class:`hybrid_planner.planner.Planner` (a policy, raw or refined
-  with a forecast), fed the executor's observation.
+  with a forecast), fed the executor's observation as it is (an
+  :class:`~hybrid_planner.evaluation.executor.ExecutorObservation` is an
+  :class:`~hybrid_planner.observation.Observation`), with labels for the report.
 """
 
 from __future__ import annotations
@@ -15,20 +17,28 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..forecast import PLANNER_FORECASTS
+from ..policies import MODEL_NAMES
+from ..policy_api import POLICY_NAMES
 
 __all__ = ["SimplePlan", "ReferencePlanner", "PlannerAdapter", "Unavailable", "make_planner", "config_name",
            "MODELS", "MODEL_CHOICES", "FORECASTS", "set_torch_threads"]
 
-#: The four diffusion policies (thesis names: joint-/Cartesian-space U-Net and transformer).
-MODELS = ("joint-unet", "joint-transformer", "cartesian-unet", "cartesian-transformer")
-#: What ``make_planner`` accepts: the expert reference, the non-learned baseline, the policies.
-MODEL_CHOICES = ("expert", "linear") + MODELS
-#: The refinement's forecasts of the ghost (``auto``: the Planner's default choice per call).
-FORECASTS = ("auto", "static", "constant_velocity", "bounded", "library", "oracle")
+#: The four diffusion policies (thesis names: joint-/Cartesian-space U-Net and transformer):
+#: :data:`hybrid_planner.policies.MODEL_NAMES`.
+MODELS: tuple[str, ...] = tuple(MODEL_NAMES)
+#: What ``make_planner`` accepts: the expert reference, then :data:`hybrid_planner.planner.POLICY_NAMES`
+#: (the non-learned baseline and the policies).
+MODEL_CHOICES: tuple[str, ...] = ("expert",) + tuple(POLICY_NAMES)
+#: The refinement's forecasts of the ghost (``auto``: the Planner's default choice per call):
+#: :data:`hybrid_planner.forecast.PLANNER_FORECASTS` but ``committed``, which needs the other arm's
+#: committed plan — the evaluation's ghost replays a recording and commits to none.
+FORECASTS: tuple[str, ...] = tuple(f for f in PLANNER_FORECASTS if f != "committed")
 
 
 class Unavailable(Exception):
-    """A configuration cannot run here (no shipped checkpoint, a module not installed yet)."""
+    """A configuration cannot run here: no shipped checkpoint for its model, or the expert reference
+    asked to be refined."""
 
 
 def config_name(model: str, refine: bool, forecast: str | None, *, blend: bool = True, replan_every: int = 8,
@@ -88,36 +98,34 @@ class ReferencePlanner:
 
 
 class PlannerAdapter:
-    """Feeds the executor's :class:`~hybrid_planner.evaluation.executor.ExecutorObservation` to a
+    """Feeds the executor's :class:`~hybrid_planner.evaluation.executor.ExecutorObservation` (an
+    :class:`~hybrid_planner.observation.Observation`, validated once by the executor) to a
     :class:`hybrid_planner.planner.Planner` and hands back its ``PlanResult``.
 
     Args:
-        planner: the Planner (anything with ``plan(Observation)``).
+        planner: the Planner, or anything with its ``plan(Observation)`` and ``reset()`` (called at
+            the start of every phase).
         name, refine, forecast: labels for the report.
+
+    Raises:
+        InputError: ``planner`` lacks ``plan`` or ``reset``.
     """
 
     def __init__(self, planner, name: str, refine: bool, forecast: str | None):
+        for method in ("plan", "reset"):
+            if not callable(getattr(planner, method, None)):
+                raise InputError("planner", f"{type(planner).__name__} has no {method}(); expected a "
+                                            f"hybrid_planner.planner.Planner (plan(Observation) and reset())")
         self.planner = planner
         self.name, self.refine, self.forecast = name, bool(refine), forecast
 
     def begin_phase(self, episode, phase: int) -> None:
-        if hasattr(self.planner, "reset"):
-            try:
-                self.planner.reset()
-            except TypeError:
-                pass
+        """The executor's phase start: :meth:`Planner.reset <hybrid_planner.planner.Planner.reset>`."""
+        self.planner.reset()
 
     def plan(self, observation):
-        return self.planner.plan(to_planner_observation(observation))
-
-
-def to_planner_observation(obs):
-    """The :class:`hybrid_planner.planner.Observation` for an executor observation."""
-    from ..planner import Observation
-
-    return Observation(obs.t, obs.joints, obs.ee_pose, obs.target, obs.ghost_spheres, obs.panda_spheres,
-                       ghost_future=obs.ghost_future, velocity=obs.velocity,
-                       ghost_before=getattr(obs, "ghost_before", None), joints_before=getattr(obs, "joints_before", None))
+        """The planner's ``PlanResult`` for ``observation`` (an ``ExecutorObservation``, passed as it is)."""
+        return self.planner.plan(observation)
 
 
 def set_torch_threads(n: int | None) -> None:
@@ -163,22 +171,12 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
         if refine:
             raise Unavailable("the expert reference plays recorded trajectories; it is not refined")
         return ReferencePlanner()
-    try:
-        import importlib
+    from ..planner import LinearInterpolationPolicy, Planner
+    from ..policies import load_policy
 
-        planner_mod = importlib.import_module("hybrid_planner.planner")
-    except ImportError as exc:
-        raise Unavailable(f"hybrid_planner.planner is not installed ({exc})") from None
     if model == "linear":
-        cls = getattr(planner_mod, "LinearInterpolationPolicy", None)
-        if cls is None:
-            raise Unavailable("hybrid_planner.planner has no LinearInterpolationPolicy")
-        policy = cls()
+        policy = LinearInterpolationPolicy()
     else:
-        try:
-            from ..policies import load_policy
-        except ImportError as exc:
-            raise Unavailable(f"hybrid_planner.policies is not installed ({exc})") from None
         try:
             policy = load_policy(model)
         except FileNotFoundError:  # CheckpointNotShippedError: the name is valid, no checkpoint is shipped
@@ -189,7 +187,6 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
     fk = kw.pop("forecast_kwargs", None)
     if fk is None and forecast == "library":
         fk = {"placement": ghost_placement, "x_offset": float(ghost_x_offset)}
-    planner = planner_mod.Planner(policy=policy, refine=refine_config if (refine and refine_config is not None)
-                                  else bool(refine), forecast=forecast or "static", seed=int(seed),
-                                  spheres=sphere_model, forecast_kwargs=fk, **kw)
+    planner = Planner(policy=policy, refine=refine_config if (refine and refine_config is not None) else bool(refine),
+                      forecast=forecast or "static", seed=int(seed), spheres=sphere_model, forecast_kwargs=fk, **kw)
     return PlannerAdapter(planner, name=model, refine=refine, forecast=forecast if refine else None)

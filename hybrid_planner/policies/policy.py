@@ -25,6 +25,7 @@ from .._validate import as_array, check_cap, check_positive_int
 from ..errors import OutOfRangeError, ShapeError
 from ..limits import N_JOINTS, STEPS_PER_PHASE
 from ..observation import HISTORY_SHAPE, OBS_LAYOUT
+from ..policy_api import Proposal
 from ._deps import require_torch
 from .actions import decode_actions
 from .config import MAX_SAMPLES
@@ -40,9 +41,10 @@ _EE_Q = slice(OBS_LAYOUT["ee_pose"].start + 3, OBS_LAYOUT["ee_pose"].stop)
 _JOINTS = OBS_LAYOUT["joints"]
 
 
-@dataclass(frozen=True)
-class Proposals:
-    """Sampled trajectories for one history (shapes ``(n, 34, 7)``) or a batch (``(B, n, 34, 7)``).
+@dataclass(frozen=True, kw_only=True)
+class Proposals(Proposal):
+    """Sampled trajectories for one history (shapes ``(n, 34, 7)``) or a batch (``(B, n, 34, 7)``):
+    a :class:`~hybrid_planner.policy_api.Proposal` with the diffusion policy's extras as fields.
 
     Attributes:
         joints: rad. For Cartesian models: the history's joints up to ``t``, then IK.
@@ -55,7 +57,6 @@ class Proposals:
         ik_time_s: wall time of IK / FK.
     """
 
-    joints: np.ndarray
     poses: np.ndarray
     space: str
     model: str
@@ -112,6 +113,9 @@ class DiffusionPolicy:
         ik_kwargs: passed to :func:`hybrid_planner.ik.solve_ik_trajectory` for Cartesian models
             (e.g. ``config=IKConfig(max_restarts=0)``).
     """
+
+    #: :class:`~hybrid_planner.policy_api.Policy`: :meth:`sample` draws its noise from a ``torch.Generator``.
+    uses_torch = True
 
     def __init__(self, model, meta: dict | None = None, device="cpu", ik_kwargs: dict | None = None):
         from ._deps import resolve_device
@@ -201,6 +205,11 @@ class DiffusionPolicy:
             generator: a ``torch.Generator`` (CPU); the same generator state gives the same proposals.
             num_inference_steps: DDIM steps (default: the config's, 10).
             ik: Cartesian models only — solve IK for the joints (False: ``joints`` is NaN after ``t``).
+
+        Returns:
+            :class:`Proposals` — a :class:`~hybrid_planner.policy_api.Proposal` (what
+            :class:`~hybrid_planner.planner.Planner` reads: ``joints``, ``sample_time_s``, ``ik_time_s``)
+            with the poses and the IK's report; joints (n, 34, 7) rad, or (B, n, 34, 7) for a batch.
         """
         batch, single = validate_histories(history)
         t0 = time.perf_counter()
@@ -234,8 +243,9 @@ class DiffusionPolicy:
                     perr[b, k, t + 1:] = res.pos_error_m
         t2 = time.perf_counter()
         sq = (lambda a: a[0]) if single else (lambda a: a)
-        return Proposals(sq(joints), sq(poses), self.space, self.name, int(t_idx[0]) if single else t_idx,
-                         sq(ok), sq(perr), t1 - t0, t2 - t1)
+        return Proposals(joints=sq(joints), poses=sq(poses), space=self.space, model=self.name,
+                         t=int(t_idx[0]) if single else t_idx, ik_success=sq(ok), ik_pos_error_m=sq(perr),
+                         sample_time_s=t1 - t0, ik_time_s=t2 - t1)
 
     def _ik(self, poses: np.ndarray, q0: np.ndarray, seed: int):
         from ..ik import IKConfig, solve_ik_trajectory

@@ -40,8 +40,6 @@ from .qp import QPStructure, RefinementQP, linearize
 
 __all__ = ["Refiner", "refine", "certify", "build_refinement_qp", "get_refiner", "MAX_OBSTACLE_SPHERES"]
 
-_Costs = StepCosts  # (transitional; the planner now imports budget.StepCosts)
-
 
 def _config_key(cfg: RefineConfig) -> tuple:
     out = []
