@@ -17,13 +17,19 @@ a shared machine's speed drifts, see ``calibration_ms``):
 
 * (a) ``numpy`` — today's path: ``spheres.sphere_positions`` and the numpy least pairwise clearance
   (batched, 1024 configurations per call — the refinement's per-sample form, vectorised);
-* (b) ``clear`` — :meth:`ConfigurationChecker.clear` (margin 1 cm; stops at the first pair below it);
-* (c) ``min_clearance`` — :meth:`ConfigurationChecker.min_clearance` (exact least clearance);
-* (d) ``fk_compiled`` — :func:`compiled_sphere_positions` alone, beside (e) ``fk_numpy`` — ``sphere_positions``.
+* (b) ``clear`` — :meth:`ConfigurationChecker.clear` (margin 1 cm; stops at the first pair below it),
+  the blocked kernel (the default), beside ``clear_scalar`` — the scalar kernel, one configuration
+  at a time, with its 4 cm grid cells (the checker before the blocked kernel);
+* (c) ``min_clearance`` — :meth:`ConfigurationChecker.min_clearance` (exact least clearance), beside
+  ``min_clearance_scalar``;
+* (d) ``fk_compiled`` — :func:`compiled_sphere_positions` alone (blocked), beside ``fk_compiled_scalar``
+  and (e) ``fk_numpy`` — ``sphere_positions``.
 
-Ratios are against (a) in the same process. Every absolute figure has beside it the time of a fixed
-calibration workload (``calibration_ms``: twenty 256 x 256 float64 matrix products, one thread,
-median of 5) measured right before it, so runs on other machines or loads can be compared.
+The compiled methods are timed interleaved (one repeat of each in turn), the numpy ones after them.
+Ratios are against (a) in the same process (``ratio_vs_numpy``) and blocked against scalar
+(``ratio_blocked_vs_scalar``). Every absolute figure has beside it the time of a fixed calibration
+workload (``calibration_ms``: twenty 256 x 256 float64 matrix products, one thread, median of 5)
+measured right before it, so runs on other machines or loads can be compared.
 
 Then ``narrowphase_366``: the refinement's path evaluation (``SphereGeometry.evaluate`` with the
 ``RefineConfig`` defaults) of the expert plans of ``--phases`` evaluation phases against the
@@ -51,7 +57,7 @@ import numpy as np  # noqa: E402
 
 from hybrid_planner.config_check import ConfigurationChecker  # noqa: E402
 from hybrid_planner.datasets import load_dataset  # noqa: E402
-from hybrid_planner.fast_kinematics import compiled_sphere_positions  # noqa: E402
+from hybrid_planner.fast_kinematics import SphereKinematics, compiled_sphere_positions  # noqa: E402
 from hybrid_planner.refinement import _kernels  # noqa: E402
 from hybrid_planner.robot import load_panda  # noqa: E402
 from hybrid_planner.spheres import load_sphere_model, sphere_positions  # noqa: E402
@@ -78,19 +84,31 @@ def numpy_min_clearance(robot, spheres, q, obstacles, chunk: int = 1024) -> np.n
 
 def timed(fn, batches, repeats: int) -> dict:
     """Run ``fn(q, obstacles)`` over all ``batches`` per repeat: configurations/s at the median and p99 time."""
+    return timed_interleaved({"fn": fn}, batches, repeats)["fn"]
+
+
+def timed_interleaved(fns: dict, batches, repeats: int) -> dict:
+    """:func:`timed` of several methods, alternating (A, B, ..., A, B, ...) so that drifts of a shared
+    machine's speed reach them alike; one ``calibration_ms`` before, shared by all."""
     n = sum(q.shape[0] for q, _ in batches)
-    fn(*batches[0])  # warm-up (compilation)
-    times = []
+    for fn in fns.values():
+        fn(*batches[0])  # warm-up (compilation)
+    cal = calibration_ms()
+    times = {m: [] for m in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        for q, o in batches:
-            fn(q, o)
-        times.append(time.perf_counter() - t0)
-    times = np.array(times)
-    return {"configs": int(n), "repeats": repeats, "median_s": float(np.median(times)),
-            "p99_s": float(np.percentile(times, 99)),
-            "configs_per_s_median": float(n / np.median(times)), "configs_per_s_p99": float(n / np.percentile(times, 99)),
-            "configs_per_s_best": float(n / times.min())}
+        for m, fn in fns.items():
+            t0 = time.perf_counter()
+            for q, o in batches:
+                fn(q, o)
+            times[m].append(time.perf_counter() - t0)
+    out = {}
+    for m, t in times.items():
+        t = np.array(t)
+        out[m] = {"calibration_ms": cal, "configs": int(n), "repeats": repeats, "median_s": float(np.median(t)),
+                  "p99_s": float(np.percentile(t, 99)),
+                  "configs_per_s_median": float(n / np.median(t)), "configs_per_s_p99": float(n / np.percentile(t, 99)),
+                  "configs_per_s_best": float(n / t.min())}
+    return out
 
 
 def workloads(robot, ds, batch: int, n_batches: int, seed: int) -> dict:
@@ -110,40 +128,54 @@ def workloads(robot, ds, batch: int, n_batches: int, seed: int) -> dict:
 
 
 def bench_checks(args, robot, spheres, ds) -> dict:
-    chk = ConfigurationChecker(robot, spheres)
+    chk = ConfigurationChecker(robot, spheres)  # the blocked kernel
+    old = ConfigurationChecker(robot, spheres, kernel="scalar")  # the checker before it: scalar kernel, 4 cm cells
+    old.grid_cell_m = 0.04
+    fk_old = SphereKinematics(robot, spheres, kernel="scalar")
     out = {}
     for name, batches in workloads(robot, ds, args.batch, args.batches, args.seed).items():
         # sanity (not validation: tests/test_fast_geometry.py is): the methods agree on this workload
         q, o = batches[0]
         ref = numpy_min_clearance(robot, spheres, q, o)
-        assert np.allclose(chk.min_clearance(q, o, check_limits=False), ref, atol=1e-9)
-        assert np.array_equal(chk.clear(q, o, MARGIN_M, check_limits=False), ref >= MARGIN_M)
+        for c in (chk, old):
+            assert np.allclose(c.min_clearance(q, o, check_limits=False), ref, atol=1e-9)
+            assert np.array_equal(c.clear(q, o, MARGIN_M, check_limits=False), ref >= MARGIN_M)
         allq = np.concatenate([b[0] for b in batches])
         allo = np.concatenate([np.broadcast_to(b[1], (b[0].shape[0],) + b[1].shape[-2:]) for b in batches])
         d = numpy_min_clearance(robot, spheres, allq, allo)
-        methods = {
-            "numpy": lambda q, o: numpy_min_clearance(robot, spheres, q, o),
+        compiled = {
             "clear": lambda q, o: chk.clear(q, o, MARGIN_M, check_limits=False),
+            "clear_scalar": lambda q, o: old.clear(q, o, MARGIN_M, check_limits=False),
             "min_clearance": lambda q, o: chk.min_clearance(q, o, check_limits=False),
+            "min_clearance_scalar": lambda q, o: old.min_clearance(q, o, check_limits=False),
             "fk_compiled": lambda q, o: compiled_sphere_positions(robot, spheres, q),
+            "fk_compiled_scalar": lambda q, o: fk_old.positions(q),
+        }
+        slow = {
+            "numpy": lambda q, o: numpy_min_clearance(robot, spheres, q, o),
             "fk_numpy": lambda q, o: sphere_positions(robot, spheres, q, check_limits=False),
         }
+        methods = {"numpy": slow["numpy"], **compiled, "fk_numpy": slow["fk_numpy"]}  # the printed order
         res = {"batches": len(batches), "configs": int(allq.shape[0]),
                "fraction_below_margin": float(np.mean(d < MARGIN_M)), "median_min_clearance_m": float(np.median(d)),
                "one_obstacle_set_per_batch": batches[0][1].ndim == 2}
-        for m, fn in methods.items():
-            reps = max(3, args.repeats // 3) if m in ("numpy", "fk_numpy") else args.repeats
-            res[m] = {"calibration_ms": calibration_ms(), **timed(fn, batches, reps)}
+        res.update(timed_interleaved(compiled, batches, args.repeats))
+        res.update(timed_interleaved(slow, batches, max(3, args.repeats // 3)))
         base = res["numpy"]["configs_per_s_median"]
         res["ratio_vs_numpy"] = {m: res[m]["configs_per_s_median"] / base for m in methods if m != "numpy"}
-        res["ratio_fk_compiled_vs_fk_numpy"] = res["fk_compiled"]["configs_per_s_median"] / res["fk_numpy"]["configs_per_s_median"]
+        res["ratio_blocked_vs_scalar"] = {m: res[m]["configs_per_s_median"] / res[m + "_scalar"]["configs_per_s_median"]
+                                          for m in ("clear", "min_clearance", "fk_compiled")}
+        res["ratio_fk_compiled_vs_fk_numpy"] = (res["fk_compiled"]["configs_per_s_median"]
+                                                / res["fk_numpy"]["configs_per_s_median"])
         out[name] = res
         print(f"{name}: {res['configs']} configurations, {100 * res['fraction_below_margin']:.1f} % below {MARGIN_M} m; "
               f"configurations/s (median | p99, best):", flush=True)
         for m in methods:
             r = res[m]
             ratio = "" if m == "numpy" else f"  x{res['ratio_vs_numpy'][m]:.1f} vs numpy"
-            print(f"  {m:14s} {r['configs_per_s_median'] / 1e3:9.1f} k | {r['configs_per_s_p99'] / 1e3:9.1f} k"
+            if m in res["ratio_blocked_vs_scalar"]:
+                ratio += f", x{res['ratio_blocked_vs_scalar'][m]:.2f} vs {m}_scalar"
+            print(f"  {m:20s} {r['configs_per_s_median'] / 1e3:9.1f} k | {r['configs_per_s_p99'] / 1e3:9.1f} k"
                   f" (best {r['configs_per_s_best'] / 1e3:7.1f} k)"
                   f"  (calibration {r['calibration_ms']:.1f} ms){ratio}", flush=True)
     return out

@@ -13,18 +13,31 @@ compiled loop per batch of configurations (numba, the optional extra ``fast``):
 A bound is only placed where the joint frames put it, and a sphere centre is only computed when its
 chunk's bound comes close to an obstacle chunk. For ``clear`` of a large batch against one obstacle
 set (``grid_min_batch``, 256) a distance grid of the obstacles is built first (cells of
-``grid_cell_m`` = 4 cm, each holding the least clearance of its centre to the obstacle spheres,
-capped; about 0.4 ms for a 61-sphere ghost): a link, chunk or sphere whose look-up, less the cell's
-half diagonal, clears its radius plus the margin is done; only spheres the grid cannot clear are
-measured against the obstacle chunks near them. :meth:`~ConfigurationChecker.clear` stops at the
-first pair below the margin; :meth:`~ConfigurationChecker.min_clearance` is branch and bound (a
-bound at or beyond the least clearance found so far is skipped). Both are exact for the sphere
-model: ``clear`` is True exactly when every robot/obstacle pair's clearance
-``|c - o| - r_c - r_o`` is at least the margin, and ``min_clearance`` is the least clearance over
-all pairs — the same numbers as :func:`hybrid_planner.spheres.sphere_positions` followed by all
-pairwise distances, to rounding (1e-12 m; ``tests/test_fast_geometry.py`` checks both against that
-brute force). Bounds cull only when they clear by 1e-9 m more than needed, so rounding in a bound
-never hides a pair.
+``grid_cell_m`` = 5 cm, each holding the least clearance of its centre to the obstacle spheres,
+capped; about 0.1-0.3 ms for a 61-sphere ghost): a link, chunk or sphere whose look-up, less its
+distance to the cell centre (the scalar kernel: the cell's half diagonal), clears its radius plus
+the margin is done; only spheres the grid cannot clear are measured against the obstacle chunks
+near them.
+
+Two kernels (``ConfigurationChecker(kernel=...)``), the same answers:
+
+* ``"blocked"`` (the default): blocks of configurations; their joint frames in vectorised loops
+  (:mod:`hybrid_planner.fast_kinematics`), then on the grid path every link bound of the block
+  looked up in three branch-free passes, the grid capped above the largest bound radius so that a
+  link far from the obstacles is cleared there; per configuration only the links left open are
+  taken down to chunks, spheres and pairs, the first pair below the margin ending it. About 3x
+  the scalar kernel's ``clear`` against one ghost (``benchmarks/bench_checks.py``).
+* ``"scalar"``: one configuration at a time, the grid capped at the sphere radii (the original).
+
+:meth:`~ConfigurationChecker.clear` stops at the first pair below the margin;
+:meth:`~ConfigurationChecker.min_clearance` is branch and bound (a bound at or beyond the least
+clearance found so far is skipped). Both are exact for the sphere model: ``clear`` is True exactly
+when every robot/obstacle pair's clearance ``|c - o| - r_c - r_o`` is at least the margin, and
+``min_clearance`` is the least clearance over all pairs — the same numbers as
+:func:`hybrid_planner.spheres.sphere_positions` followed by all pairwise distances, to rounding
+(1e-12 m; ``tests/test_fast_geometry.py`` and ``tests/test_fk_blocked.py`` check both kernels
+against that brute force). Bounds cull only when they clear by 1e-9 m more than needed, so
+rounding in a bound never hides a pair.
 
 Without numba the same answers come from the brute force itself (numpy, chunked); ``compiled``
 says which runs. Speed: ``python benchmarks/bench_checks.py``.
@@ -43,7 +56,7 @@ import numpy as np
 
 from ._validate import as_array, check_positive_int, check_range
 from .errors import InputError, OutOfRangeError, ShapeError
-from .fast_kinematics import SphereKinematics, _joint_frames_into, _jit
+from .fast_kinematics import SphereKinematics, _block_scratch, _frames_block_into, _jit, _joint_frames_into
 from .robot import RobotModel
 from .spheres import SphereModel
 
@@ -144,15 +157,13 @@ def _beyond(x0, x1, x2, r, B, h, best):
 
 
 @_jit
-def _scan(q, chain, links, chunks, sph, ob, ogroups, osuper, obound, osbound, whole, margin, want_min,
-          R, p, cent, near):
-    """One configuration: ``clear`` (1.0 / 0.0, the first pair below ``margin`` ends it) or, with
-    ``want_min``, the least clearance by branch and bound (a bound at or beyond the best so far is skipped)."""
-    parent, rot, trans, kind, axis, iq, zaxis = chain
+def _scan(R, p, links, chunks, sph, ob, ogroups, osuper, obound, osbound, whole, margin, want_min, cent, near):
+    """One configuration, its joint frames ``R (nj, 3, 3)``, ``p (nj, 3)`` given: ``clear`` (1.0 / 0.0,
+    the first pair below ``margin`` ends it) or, with ``want_min``, the least clearance by branch and
+    bound (a bound at or beyond the best so far is skipped)."""
     link_joint, link_c, link_r, link_chunk = links
     chunk_c, chunk_r, chunk_sph, chunk_joint = chunks
     sph_c, sph_r = sph
-    _joint_frames_into(q, parent, rot, trans, kind, axis, iq, zaxis, R, p)
     Gs, ks, ko = osuper.shape[0], osuper.shape[1], ogroups.shape[1]
     best = np.inf
     if want_min:  # a first upper bound, greedily: the robot chunk nearest to the obstacles, its nearest obstacle chunk
@@ -369,7 +380,8 @@ def _check_loops(Q, chain, links, chunks, sph, obst, ogroups, osuper, osuper_sph
     ``ogroups (Go, ko)`` obstacle chunks, ``osuper (Gs, ks)`` chunks per super-chunk and
     ``osuper_sph (Gs, ko * ks)`` its spheres (-1 = pad)."""
     M, K, N = Q.shape[0], obst.shape[0], obst.shape[1]
-    nj = chain[0].shape[0]
+    parent, rot, trans, kind, axis, iq, zaxis = chain
+    nj = parent.shape[0]
     out = np.empty(M)
     R = np.empty((nj, 3, 3))
     p = np.empty((nj, 3))
@@ -385,8 +397,233 @@ def _check_loops(Q, chain, links, chunks, sph, obst, ogroups, osuper, osuper_sph
         k = m if K > 1 else 0
         if m == 0 or K > 1:
             _obstacle_bounds_into(obst[k], ogroups, osuper, osuper_sph, K == 1, obound, osbound, whole)
-        out[m] = _scan(Q[m], chain, links, chunks, sph, obst[k], ogroups, osuper, obound, osbound, whole, margin,
-                       want_min, R, p, cent, near)
+        _joint_frames_into(Q[m], parent, rot, trans, kind, axis, iq, zaxis, R, p)
+        out[m] = _scan(R, p, links, chunks, sph, obst[k], ogroups, osuper, obound, osbound, whole, margin,
+                       want_min, cent, near)
+    return out
+
+
+# ---------------------------------------------------------------------------- blocked kernels
+# The "blocked" kernel (ConfigurationChecker(kernel="blocked"), the default): frames per block of
+# configurations (fast_kinematics._frames_block_into), every link bound of the block tested against
+# the distance grid in vectorisable passes, then per configuration only the links the grid left
+# open, down to chunks, spheres and pairs (the first pair below the margin ends it). Its grid is
+# capped above every bound radius (so a far link is cleared at once) and built row by row over each
+# sphere's ball; its look-ups measure the distance to the cell centre instead of assuming the half
+# diagonal. The results are those of the scalar kernels above (both are exact for the sphere model).
+@_jit
+def _grid_build_rows(ob, h, cap):
+    """:func:`_grid_build`'s ``D``, ``lo`` (the same sums: bit for bit in the tests), faster: per
+    obstacle sphere only the rows of cells within ``r + cap`` of its centre, a cell more either side
+    (beyond, a cell's distance is at least ``cap``: no change), each row's minimum in one
+    vectorisable loop."""
+    N = ob.shape[0]
+    lo = np.empty(3)
+    n = np.empty(3, np.int64)
+    for a in range(3):
+        mn, mx = np.inf, -np.inf
+        for j in range(N):
+            v0, v1 = ob[j, a] - ob[j, 3] - cap, ob[j, a] + ob[j, 3] + cap
+            mn, mx = min(mn, v0), max(mx, v1)
+        lo[a] = mn
+        n[a] = max(1, int(np.ceil((mx - mn) / h)))
+    D = np.full((n[0], n[1], n[2]), cap)
+    zc = np.empty(n[2])  # cell centres along z, as _grid_build computes them
+    for iz in range(n[2]):
+        zc[iz] = lo[2] + (iz + 0.5) * h
+    for j in range(N):
+        ox, oy, oz, r = ob[j, 0], ob[j, 1], ob[j, 2], ob[j, 3]
+        reach = r + cap
+        i0 = max(0, int(np.floor((ox - reach - lo[0]) / h)) - 1)
+        i1 = min(n[0], int(np.ceil((ox + reach - lo[0]) / h)) + 1)
+        j0 = max(0, int(np.floor((oy - reach - lo[1]) / h)) - 1)
+        j1 = min(n[1], int(np.ceil((oy + reach - lo[1]) / h)) + 1)
+        for ix in range(i0, i1):
+            dx = lo[0] + (ix + 0.5) * h - ox
+            for iy in range(j0, j1):
+                dy = lo[1] + (iy + 0.5) * h - oy
+                dxy = dx * dx + dy * dy
+                w2 = reach * reach - dxy
+                if w2 < 0.0:  # the row misses the ball
+                    continue
+                w = np.sqrt(w2)  # the row's cells within the ball, one cell more either side
+                k0 = max(0, int(np.floor((oz - w - lo[2]) / h)) - 1)
+                k1 = min(n[2], int(np.ceil((oz + w - lo[2]) / h)) + 1)
+                if k1 > k0:
+                    _row_min(D[ix, iy, k0:k1], zc[k0:k1], oz, dxy, r)
+    return D, lo
+
+
+@_jit
+def _row_min(row, zc, oz, dxy, r):
+    """``row[t] = min(row[t], sqrt(dxy + (zc[t] - oz)**2) - r)``: one grid row against one sphere (m)."""
+    for t in range(row.shape[0]):
+        dz = zc[t] - oz
+        d = np.sqrt(dxy + dz * dz) - r
+        v = row[t]
+        row[t] = d if d < v else v
+
+
+@_jit
+def _grid_free_at(x0, x1, x2, need, Df, n, lo, h, cap):
+    """True when the grid ``Df`` (flat, shape ``n``) proves every obstacle sphere at least ``need`` (m)
+    from the point ``x``: the distance held at a cell centre ``g``, less ``|x - g|`` (the distance to
+    the obstacles changes no faster than the point moves), less the 1e-9 m slack, is ``need`` or more.
+    Outside the grid's box every sphere is farther than ``cap``."""
+    f0, f1, f2 = (x0 - lo[0]) / h, (x1 - lo[1]) / h, (x2 - lo[2]) / h
+    if not (f0 >= 0.0 and f1 >= 0.0 and f2 >= 0.0 and f0 < n[0] and f1 < n[1] and f2 < n[2]):
+        return cap >= need
+    g0, g1, g2 = np.floor(f0), np.floor(f1), np.floor(f2)
+    v = Df[int((g0 * n[1] + g1) * n[2] + g2)] - 1e-9 - need
+    e0 = x0 - (lo[0] + (g0 + 0.5) * h)
+    e1 = x1 - (lo[1] + (g1 + 0.5) * h)
+    e2 = x2 - (lo[2] + (g2 + 0.5) * h)
+    return v >= 0.0 and v * v >= e0 * e0 + e1 * e1 + e2 * e2
+
+
+@_jit
+def _grid_pass(Fj, c0, c1, c2, need, nb, Df, n, lo, h, cap, near, idx, e2, ins):
+    """:func:`_grid_free_at` for the point ``R_j c + p_j`` of every configuration ``b < nb`` of a block
+    (``Fj (12, B)``: one joint's frames): ``near[b]`` = not proven free. Three branch-free passes
+    (cells and offsets; the look-ups; the tests) so that the first and last vectorise.
+    Scratch: ``idx``, ``e2 (B,)`` float, ``ins (B,)`` bool."""
+    lo0, lo1, lo2 = lo[0], lo[1], lo[2]
+    fn0, fn1, fn2 = float(n[0]), float(n[1]), float(n[2])
+    ih = 1.0 / h
+    for b in range(nb):
+        x0 = Fj[0, b] * c0 + Fj[1, b] * c1 + Fj[2, b] * c2 + Fj[9, b]
+        x1 = Fj[3, b] * c0 + Fj[4, b] * c1 + Fj[5, b] * c2 + Fj[10, b]
+        x2 = Fj[6, b] * c0 + Fj[7, b] * c1 + Fj[8, b] * c2 + Fj[11, b]
+        f0, f1, f2 = (x0 - lo0) * ih, (x1 - lo1) * ih, (x2 - lo2) * ih
+        ins[b] = (f0 >= 0.0) & (f1 >= 0.0) & (f2 >= 0.0) & (f0 < fn0) & (f1 < fn1) & (f2 < fn2)
+        g0 = np.floor(min(max(f0, 0.0), fn0 - 1.0))  # a cell of the grid, the nearest when outside
+        g1 = np.floor(min(max(f1, 0.0), fn1 - 1.0))
+        g2 = np.floor(min(max(f2, 0.0), fn2 - 1.0))
+        d0 = x0 - (lo0 + (g0 + 0.5) * h)
+        d1 = x1 - (lo1 + (g1 + 0.5) * h)
+        d2 = x2 - (lo2 + (g2 + 0.5) * h)
+        e2[b] = d0 * d0 + d1 * d1 + d2 * d2
+        idx[b] = (g0 * fn1 + g1) * fn2 + g2  # exact: an integer below 2**53
+    for b in range(nb):
+        idx[b] = Df[int(idx[b])]
+    near_outside = not (cap >= need)  # outside the box every sphere is farther than cap
+    for b in range(nb):
+        v = idx[b] - 1e-9 - need  # idx now holds the looked-up distances
+        near[b] = (not ((v >= 0.0) & (v * v >= e2[b]))) if ins[b] else near_outside
+
+
+@_jit
+def _block_point(F, j, b, c0, c1, c2):
+    """``R_j c + p_j`` (m) of configuration ``b`` of a block of frames ``F (nj, 12, B)``."""
+    return (F[j, 0, b] * c0 + F[j, 1, b] * c1 + F[j, 2, b] * c2 + F[j, 9, b],
+            F[j, 3, b] * c0 + F[j, 4, b] * c1 + F[j, 5, b] * c2 + F[j, 10, b],
+            F[j, 6, b] * c0 + F[j, 7, b] * c1 + F[j, 8, b] * c2 + F[j, 11, b])
+
+
+@_jit
+def _link_clear(F, b, l, links, chunks, sph, ob, ogroups, obound, margin, Df, n, lo, h, cap):
+    """Link ``l`` of configuration ``b`` of the block ``F``, its bound not cleared by the grid: its
+    chunks, then spheres by grid look-ups, then the spheres left against the obstacle chunks near
+    them. False at the first pair below ``margin``."""
+    link_joint, link_c, link_r, link_chunk = links
+    chunk_c, chunk_r, chunk_sph, chunk_joint = chunks
+    sph_c, sph_r = sph
+    ko = ogroups.shape[1]
+    j = link_joint[l]
+    single = link_chunk[l + 1] - link_chunk[l] == 1  # the chunk's bound is the link's: tested already
+    for c in range(link_chunk[l], link_chunk[l + 1]):
+        if not single:
+            y0, y1, y2 = _block_point(F, j, b, chunk_c[c, 0], chunk_c[c, 1], chunk_c[c, 2])
+            if _grid_free_at(y0, y1, y2, chunk_r[c] + margin, Df, n, lo, h, cap):
+                continue
+        for i in range(chunk_sph[c], chunk_sph[c + 1]):
+            z0, z1, z2 = _block_point(F, j, b, sph_c[i, 0], sph_c[i, 1], sph_c[i, 2])
+            ri = sph_r[i]
+            if _grid_free_at(z0, z1, z2, ri + margin, Df, n, lo, h, cap):
+                continue
+            for g in range(ogroups.shape[0]):
+                if _apart(z0, z1, z2, ri, obound, g, margin):
+                    continue
+                for k in range(ko):
+                    o = ogroups[g, k]
+                    if o < 0:
+                        continue
+                    dx, dy, dz = z0 - ob[o, 0], z1 - ob[o, 1], z2 - ob[o, 2]
+                    if np.sqrt(dx * dx + dy * dy + dz * dz) - ri - ob[o, 3] < margin:
+                        return False
+    return True
+
+
+@_jit
+def _clear_grid_blocked(Q, bchain, links, chunks, sph, ob, ogroups, margin, h, cap, B):
+    """``clear`` (1.0 / 0.0) of every configuration ``Q (M, nq)`` against one obstacle set ``ob (N, 4)``,
+    N >= 1, in blocks of ``B``; ``cap`` (m) at least the largest bound radius + margin + the cell's
+    half diagonal, so that the grid decides every bound far from the obstacles."""
+    parent, rows, coefs, nterms, kind, axis, iq, zaxis = bchain
+    link_joint, link_c, link_r, link_chunk = links
+    M, L = Q.shape[0], link_joint.shape[0]
+    out = np.empty(M)
+    B = min(B, max(M, 1))  # no larger scratch than the batch needs
+    X, Sn, Cs, F = _block_scratch(Q.shape[1], parent.shape[0], B)
+    near = np.empty((L, B), np.bool_)
+    idx, e2, ins = np.empty(B), np.empty(B), np.empty(B, np.bool_)
+    obound = np.empty((ogroups.shape[0], 4))
+    for g in range(ogroups.shape[0]):
+        _bound_of(ob, ogroups[g], obound[g])
+    D, lo = _grid_build_rows(ob, h, cap)
+    n = np.array(D.shape, dtype=np.int64)
+    Df = D.reshape(D.size)
+    for m0 in range(0, M, B):
+        nb = min(B, M - m0)
+        _frames_block_into(Q, m0, nb, parent, rows, coefs, nterms, kind, axis, iq, zaxis, X, Sn, Cs, F)
+        for l in range(L):
+            _grid_pass(F[link_joint[l]], link_c[l, 0], link_c[l, 1], link_c[l, 2], link_r[l] + margin, nb,
+                       Df, n, lo, h, cap, near[l], idx, e2, ins)
+        for b in range(nb):
+            res = 1.0
+            for l in range(L):  # distal links first
+                if near[l, b] and not _link_clear(F, b, l, links, chunks, sph, ob, ogroups, obound, margin,
+                                                  Df, n, lo, h, cap):
+                    res = 0.0
+                    break
+            out[m0 + b] = res
+    return out
+
+
+@_jit
+def _check_blocked(Q, bchain, links, chunks, sph, obst, ogroups, osuper, osuper_sph, margin, want_min, kmax, B):
+    """:func:`_check_loops` with the frames computed per block of ``B`` configurations."""
+    parent, rows, coefs, nterms, kind, axis, iq, zaxis = bchain
+    M, K, N = Q.shape[0], obst.shape[0], obst.shape[1]
+    nj = parent.shape[0]
+    out = np.empty(M)
+    B = min(B, max(M, 1))  # no larger scratch than the batch needs
+    X, Sn, Cs, F = _block_scratch(Q.shape[1], nj, B)
+    R = np.empty((nj, 3, 3))
+    p = np.empty((nj, 3))
+    cent = np.empty((kmax, 3))
+    obound = np.empty((ogroups.shape[0], 4))
+    osbound = np.empty((osuper.shape[0], 4))
+    near = np.empty(osuper.shape[0], np.int64)
+    whole = np.empty((1, 4))
+    if N == 0:
+        out[:] = np.inf if want_min else 1.0
+        return out
+    for m0 in range(0, M, B):
+        nb = min(B, M - m0)
+        _frames_block_into(Q, m0, nb, parent, rows, coefs, nterms, kind, axis, iq, zaxis, X, Sn, Cs, F)
+        for b in range(nb):
+            m = m0 + b
+            k = m if K > 1 else 0
+            if m == 0 or K > 1:
+                _obstacle_bounds_into(obst[k], ogroups, osuper, osuper_sph, K == 1, obound, osbound, whole)
+            for j in range(nj):
+                for a in range(3):
+                    for c in range(3):
+                        R[j, a, c] = F[j, 3 * a + c, b]
+                    p[j, a] = F[j, 9 + a, b]
+            out[m] = _scan(R, p, links, chunks, sph, obst[k], ogroups, osuper, obound, osbound, whole, margin,
+                           want_min, cent, near)
     return out
 
 
@@ -409,22 +646,46 @@ def _kd_order(centres: np.ndarray, group: int) -> np.ndarray:
     """(N,) an order of the points ``centres (N, 3)`` in which consecutive runs of ``group`` (and of
     ``group**2``) are spatially compact: recursive splits at the median of the widest axis, the left
     part a multiple of ``group**2`` (above that size) or of ``group``, so the chunks nest."""
-    out: list[int] = []
+    return _kd_order_loops(np.ascontiguousarray(centres, dtype=np.float64), int(group))
 
-    def split(idx: np.ndarray) -> None:
-        n = idx.size
+
+@_jit
+def _kd_order_loops(centres, group):
+    """:func:`_kd_order` compiled (a Python recursion cost about 0.2 ms per call, a tenth of a 4096-
+    configuration ``clear``): the splits in place on one permutation, depth first, left part first
+    (so the leaves end up in the recursion's order), a stack of pending segments ``[a, b)``."""
+    N = centres.shape[0]
+    perm = np.arange(N)
+    stack = np.empty((N + 2, 2), np.int64)
+    stack[0, 0], stack[0, 1] = 0, N
+    top = 1
+    while top > 0:
+        top -= 1
+        a, b = stack[top, 0], stack[top, 1]
+        n = b - a
         if n <= group:
-            out.extend(idx.tolist())
-            return
+            continue
         unit = group * group if n > group * group else group
         left = min(max(unit, int(round(n / 2 / unit)) * unit), n - 1)
-        axis = int(np.argmax(np.ptp(centres[idx], axis=0)))
-        srt = idx[np.argsort(centres[idx, axis], kind="stable")]
-        split(srt[:left])
-        split(srt[left:])
-
-    split(np.arange(centres.shape[0]))
-    return np.array(out, dtype=np.int64)
+        axis, widest = 0, -1.0
+        for k in range(3):  # the widest axis (the first of equals, as np.argmax)
+            lo_, hi_ = np.inf, -np.inf
+            for t in range(a, b):
+                v = centres[perm[t], k]
+                lo_, hi_ = min(lo_, v), max(hi_, v)
+            if hi_ - lo_ > widest:
+                axis, widest = k, hi_ - lo_
+        seg = perm[a:b].copy()
+        key = np.empty(n)
+        for t in range(n):
+            key[t] = centres[seg[t], axis]
+        srt = np.argsort(key, kind="mergesort")  # stable
+        for t in range(n):
+            perm[a + t] = seg[srt[t]]
+        stack[top, 0], stack[top, 1] = a + left, b  # the right part after the left one
+        stack[top + 1, 0], stack[top + 1, 1] = a, a + left
+        top += 2
+    return perm
 
 
 def _brute_min(spheres: np.ndarray, obst: np.ndarray) -> np.ndarray:
@@ -441,15 +702,20 @@ class ConfigurationChecker:
         spheres: its sphere model (default ``load_sphere_model("panda")``, 61 spheres).
         robot_group: robot spheres per chunk within a link (>= 1).
         obstacle_group: consecutive obstacle spheres per chunk (>= 1).
+        kernel: ``"blocked"`` (default: frames and the grid's link tests per block of
+            ``kinematics.block_size`` configurations) or ``"scalar"`` (one configuration at a time,
+            the original kernels); the same answers.
 
     Attributes:
         compiled: True when the numba kernel runs; False: the numpy brute force gives the same answers.
         kinematics: the :class:`~hybrid_planner.fast_kinematics.SphereKinematics` in use.
+        kernel: the kernel in use.
     """
 
     def __init__(self, robot: RobotModel | None = None, spheres: SphereModel | None = None, *,
-                 robot_group: int = 4, obstacle_group: int = 4):
-        self.kinematics = kin = SphereKinematics(robot, spheres)
+                 robot_group: int = 4, obstacle_group: int = 4, kernel: str = "blocked"):
+        self.kinematics = kin = SphereKinematics(robot, spheres, kernel=kernel)
+        self.kernel = kin.kernel
         self.robot, self.spheres = kin.robot, kin.spheres
         self.robot_group = check_positive_int("robot_group", robot_group)
         self.obstacle_group = check_positive_int("obstacle_group", obstacle_group)
@@ -485,12 +751,18 @@ class ConfigurationChecker:
         self._sph = (np.ascontiguousarray(kin.centers_joint[self.sphere_order]),
                      np.ascontiguousarray(kin.radii[self.sphere_order]))
         self._kmax = int(np.diff(self._chunks[2]).max())
+        #: (m) the largest bound radius (link, chunk or sphere): the blocked kernel's grid cap covers it
+        self._max_bound_r = float(max(self._links[2].max(), self._chunks[1].max(), self._sph[1].max()))
+        self._trees: dict = {}  # (n, obstacle_group) -> _obstacle_tree(n)
 
     #: ``clear`` of at least this many configurations against one obstacle set first builds a distance
     #: grid of the obstacles (cells of ``grid_cell_m``; about 0.3 ms for a 61-sphere ghost) and clears
     #: links, chunks and spheres by look-ups in it; smaller batches use the bounding-sphere hierarchy
     grid_min_batch = 256
-    grid_cell_m = 0.04
+    #: (m) the grid's cell. The blocked kernel's look-ups (distance to the cell centre) and its higher
+    #: cap make 5 cm cells pay (a smaller grid, built faster; 5-10 cm time alike); the scalar kernel
+    #: was tuned at 4 cm (``benchmarks/bench_checks.py`` runs it so)
+    grid_cell_m = 0.05
 
     # ------------------------------------------------------------------ inputs
     def _inputs(self, q, obstacles, check_limits: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -514,21 +786,41 @@ class ConfigurationChecker:
         og, su, su_sph = self._obstacle_tree(ob.shape[1])
         if ob.shape[1] > self.obstacle_group:  # chunks of nearby spheres (from the first set): tighter bounds
             ob = np.ascontiguousarray(ob[:, _kd_order(ob[0, :, :3], self.obstacle_group)])
+        kin = self.kinematics
+        blocked = self.kernel == "blocked"
+        B = check_positive_int("block_size", kin.block_size)
         if not want_min and ob.shape[0] == 1 and ob.shape[1] and Q.shape[0] >= self.grid_min_batch:
-            h = self.grid_cell_m
-            cap = float(self._sph[1].max()) + margin + 0.5 * np.sqrt(3.0) * h  # every sphere test decidable
-            return _clear_grid_loops(Q, self.kinematics.chain_arrays(), self._links, self._chunks, self._sph, ob[0], og,
+            h = float(self.grid_cell_m)
+            hd = 0.5 * np.sqrt(3.0) * h
+            if blocked:  # every bound test decidable: far links are cleared at once
+                return _clear_grid_blocked(Q, kin.block_chain_arrays(), self._links, self._chunks, self._sph, ob[0],
+                                           og, float(margin), h, self._max_bound_r + margin + hd + 1e-6, B)
+            cap = float(self._sph[1].max()) + margin + hd  # every sphere test decidable
+            return _clear_grid_loops(Q, kin.chain_arrays(), self._links, self._chunks, self._sph, ob[0], og,
                                      float(margin), h, cap)
-        return _check_loops(Q, self.kinematics.chain_arrays(), self._links, self._chunks, self._sph, ob, og, su, su_sph,
+        if blocked:
+            return _check_blocked(Q, kin.block_chain_arrays(), self._links, self._chunks, self._sph, ob, og, su, su_sph,
+                                  float(margin), bool(want_min), self._kmax, B)
+        return _check_loops(Q, kin.chain_arrays(), self._links, self._chunks, self._sph, ob, og, su, su_sph,
                             float(margin), bool(want_min), self._kmax)
 
     def _obstacle_tree(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Chunks (Go, g) of ``n`` obstacles, super-chunks (Gs, g) of chunks and their spheres (Gs, g * g)."""
+        """Chunks (Go, g) of ``n`` obstacles, super-chunks (Gs, g) of chunks and their spheres (Gs, g * g)
+        (kept per ``(n, g)``: read-only, built once)."""
         g = self.obstacle_group
-        og = _chunks(n, g)
-        su = _chunks(og.shape[0], g)
-        su_sph = np.where(su[:, :, None] >= 0, og[np.maximum(su, 0)], -1).reshape(su.shape[0], g * g)
-        return og, su, np.ascontiguousarray(su_sph)
+        key = (n, g)
+        tree = self._trees.get(key)
+        if tree is None:
+            og = _chunks(n, g)
+            su = _chunks(og.shape[0], g)
+            su_sph = np.where(su[:, :, None] >= 0, og[np.maximum(su, 0)], -1).reshape(su.shape[0], g * g)
+            su_sph = np.ascontiguousarray(su_sph)
+            for arr in (og, su, su_sph):
+                arr.setflags(write=False)
+            if len(self._trees) > 32:
+                self._trees.clear()
+            tree = self._trees[key] = (og, su, su_sph)
+        return tree
 
     def _reference(self, Q, ob, margin, want_min, chunk: int = 512) -> np.ndarray:
         """The numpy brute force (the fallback without numba): FK, then every pair."""
