@@ -44,10 +44,71 @@ def require_numba():
     return _numba
 
 
+def _inline(fn):
+    """``numba.njit(inline="always")`` when numba is installed, else ``fn`` itself.
+
+    numba inlines such a helper into the compiled caller at its IR level, before LLVM sees it: the
+    kernel that calls it is compiled as one loop nest, exactly as if the helper's lines stood in it.
+    """
+    return fn if _numba is None else _numba.njit(inline="always")(fn)
+
+
+@_inline
+def _group_bound_clearances(rbound, obound, m, g, gdist):
+    """Fill ``gdist (Go,)`` with the clearances (m) of robot group ``g``'s bounding sphere to every
+    obstacle group's at sample ``m`` (``rbound (n, Gr, 4)``, ``obound (n, Go, 4)``), less 1e-9 m as in
+    numpy (a lower bound on every member pair); returns the least and its obstacle group."""
+    bx, by, bz, br = rbound[m, g, 0], rbound[m, g, 1], rbound[m, g, 2], rbound[m, g, 3]
+    gmin = np.inf
+    hmin = 0
+    for h in range(obound.shape[1]):
+        dx = bx - obound[m, h, 0]
+        dy = by - obound[m, h, 1]
+        dz = bz - obound[m, h, 2]
+        d = np.sqrt(dx * dx + dy * dy + dz * dz) - br - obound[m, h, 3] - 1e-9
+        gdist[h] = d
+        if d < gmin:
+            gmin = d
+            hmin = h
+    return gmin, hmin
+
+
+@_inline
+def _nearest_obstacle(rob, m, i, obst, ogroups, gdist, hmin):
+    """The exact nearest obstacle sphere of robot sphere ``i`` at sample ``m`` (``rob (n, S, 4)``,
+    ``obst (n, N, 4)``, ``ogroups (Go, ko)``): its clearance (m) and index.
+
+    The nearest obstacle group ``hmin`` first, then the others in index order, each skipped when its
+    bound ``gdist[h]`` is at or beyond the best so far (its spheres are then strictly farther: the
+    bound is 1e-9 m below the true one). Ties keep the lowest obstacle index.
+    """
+    cx, cy, cz, cr = rob[m, i, 0], rob[m, i, 1], rob[m, i, 2], rob[m, i, 3]
+    best = np.inf
+    bj = -1
+    for t in range(gdist.shape[0] + 1):
+        h = hmin if t == 0 else t - 1
+        if t > 0 and (h == hmin or gdist[h] >= best):
+            continue
+        for b in range(ogroups.shape[1]):
+            j = ogroups[h, b]
+            if j < 0:
+                continue
+            dx = cx - obst[m, j, 0]
+            dy = cy - obst[m, j, 1]
+            dz = cz - obst[m, j, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz) - cr - obst[m, j, 3]
+            if d < best or (d == best and j < bj):
+                best = d
+                bj = j
+    return best, bj
+
+
 def _near_scan_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
+    """Loop form of :func:`near_scan` (arguments and results as there, the pairs as five arrays);
+    compiled by :func:`_compiled`, its helpers inlined."""
     n, S = rob.shape[0], rob.shape[1]
     Gr, Go = rbound.shape[1], obound.shape[1]
-    k, ko = groups.shape[1], ogroups.shape[1]
+    k = groups.shape[1]
     lb = np.full(n, np.inf)
     ps = np.empty(n * S, np.int64)
     pr = np.empty(n * S, np.int64)
@@ -57,18 +118,7 @@ def _near_scan_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
     cnt = 0
     for m in range(n):
         for g in range(Gr):
-            bx, by, bz, br = rbound[m, g, 0], rbound[m, g, 1], rbound[m, g, 2], rbound[m, g, 3]
-            gmin = np.inf
-            hmin = 0
-            for h in range(Go):  # group bounds: a lower bound on every member pair (1e-9 m kept as in numpy)
-                dx = bx - obound[m, h, 0]
-                dy = by - obound[m, h, 1]
-                dz = bz - obound[m, h, 2]
-                d = np.sqrt(dx * dx + dy * dy + dz * dz) - br - obound[m, h, 3] - 1e-9
-                gdist[h] = d
-                if d < gmin:
-                    gmin = d
-                    hmin = h
+            gmin, hmin = _group_bound_clearances(rbound, obound, m, g, gdist)
             if gmin >= threshold:
                 if gmin < lb[m]:
                     lb[m] = gmin
@@ -77,27 +127,7 @@ def _near_scan_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
                 i = groups[g, a]
                 if i < 0:
                     continue
-                cx, cy, cz, cr = rob[m, i, 0], rob[m, i, 1], rob[m, i, 2], rob[m, i, 3]
-                best = np.inf
-                bj = -1
-                # the nearest obstacle group first, then the others in index order, each skipped when
-                # its bound is at or beyond the best so far (its spheres are then strictly farther:
-                # the bound is 1e-9 m below the true one). Ties keep the lowest obstacle index.
-                for t in range(Go + 1):
-                    h = hmin if t == 0 else t - 1
-                    if t > 0 and (h == hmin or gdist[h] >= best):
-                        continue
-                    for b in range(ko):
-                        j = ogroups[h, b]
-                        if j < 0:
-                            continue
-                        dx = cx - obst[m, j, 0]
-                        dy = cy - obst[m, j, 1]
-                        dz = cz - obst[m, j, 2]
-                        d = np.sqrt(dx * dx + dy * dy + dz * dz) - cr - obst[m, j, 3]
-                        if d < best or (d == best and j < bj):
-                            best = d
-                            bj = j
+                best, bj = _nearest_obstacle(rob, m, i, obst, ogroups, gdist, hmin)
                 if best < lb[m]:
                     lb[m] = best
                 if best < threshold:

@@ -187,6 +187,92 @@ def planned_limits(q: np.ndarray, n_fixed: int, limits, cfg: RefineConfig) -> Li
                        v.violations_v, a.violations_a, j.violations_j, pos_ok, within)
 
 
+@dataclass(frozen=True)
+class _Verdict:
+    """One check's failures: the reasons (one line each) and the violation terms it adds (summed in order).
+
+    Attributes:
+        reasons: why the check failed (empty when it passed).
+        terms: its nonnegative contributions to ``Certificate.violation`` (m, limit-ratio excess, rad).
+    """
+
+    reasons: tuple[str, ...] = ()
+    terms: tuple[float, ...] = ()
+
+
+def _collision_verdict(ev: PathEvaluation, cfg: RefineConfig) -> tuple[bool, _Verdict]:
+    """Collision-free: the least sample clearance >= ``margin_m`` and the proven path bound >=
+    ``path_margin_m``; when not, the interval violation (:func:`_interval_violation`, m)."""
+    mc, plb = ev.min_clearance, ev.path_lb
+    sample_ok = mc >= cfg.margin_m
+    path_ok = plb >= cfg.path_margin_m
+    reasons = []
+    if not sample_ok:
+        reasons.append(f"clearance {mc:.4f} m at step {ev.min_time:.3f} is below the margin {cfg.margin_m} m")
+    if not path_ok:
+        reasons.append(f"proven path clearance {plb:.4f} m is below {cfg.path_margin_m:.4f} m between samples"
+                       + ("" if ev.resolved else " (sampling not resolved: raise max_bisections)"))
+    collision_free = bool(sample_ok and path_ok)
+    terms = () if collision_free else (_interval_violation(ev, cfg),)
+    return collision_free, _Verdict(tuple(reasons), terms)
+
+
+def _limits_verdict(rep: LimitReport, q: np.ndarray, n_fixed: int, cfg: RefineConfig) -> _Verdict:
+    """Why the planned steps of ``q (T, 7)`` break the planning limits (``rep``: their report): each
+    difference order over its limit adds its largest ratio's excess, positions outside the joint
+    range their largest excess (rad)."""
+    if rep.within:
+        return _Verdict()
+    parts, terms = [], []
+    for name, ratio, count in (("velocity", rep.ratio_v, rep.violations_v),
+                               ("acceleration", rep.ratio_a, rep.violations_a),
+                               ("jerk", rep.ratio_j, rep.violations_j)):
+        if count:
+            parts.append(f"{name} up to {ratio.max():.3f}x the limit ({count} entries)")
+            terms.append(float(ratio.max() - 1.0))
+    if not rep.position_ok:
+        parts.append("joint positions outside their limits")
+        lo = np.maximum(cfg.limits.q_min - q[n_fixed:], 0).max()
+        hi = np.maximum(q[n_fixed:] - cfg.limits.q_max, 0).max()
+        terms.append(float(max(lo, hi)))
+    return _Verdict((f"breaks {rep.limits_name} limits: " + "; ".join(parts),), tuple(terms))
+
+
+def _target_verdict(robot, q_last: np.ndarray, target_pose: np.ndarray | None,
+                    cfg: RefineConfig) -> tuple[bool | None, float, float, _Verdict]:
+    """Whether ``q_last (7,)`` reaches ``target_pose (7,)`` within the tolerances (None without a target),
+    its position (m) and angle (rad) errors (NaN without), and the miss beyond the tolerances
+    (m + 0.1 * rad)."""
+    if target_pose is None:
+        return None, float("nan"), float("nan"), _Verdict()
+    p, a = _target_error(robot, q_last, target_pose)
+    pe, ae = float(p), float(a)
+    reached = bool(pe <= cfg.target_tol_pos_m and ae <= cfg.target_tol_ang_rad)
+    if reached:
+        return reached, pe, ae, _Verdict()
+    reason = (f"target missed by {pe * 100:.2f} cm / {np.degrees(ae):.2f} deg "
+              f"(tolerance {cfg.target_tol_pos_m * 100:.2f} cm / {np.degrees(cfg.target_tol_ang_rad):.2f} deg)")
+    term = max(0.0, pe - cfg.target_tol_pos_m) + 0.1 * max(0.0, ae - cfg.target_tol_ang_rad)
+    return reached, pe, ae, _Verdict((reason,), (term,))
+
+
+def _goal_verdict(q_last: np.ndarray, goal_q: np.ndarray | None,
+                  cfg: RefineConfig) -> tuple[bool | None, float, _Verdict]:
+    """Whether ``q_last (7,)`` is within ``goal_tol_rad`` of the joint goal ``goal_q (7,)`` on every
+    joint (None without a goal), its largest deviation (rad; NaN without) and the excess (rad)."""
+    if goal_q is None:
+        return None, float("nan"), _Verdict()
+    dev = np.abs(q_last - goal_q)
+    goal_err = float(dev.max())
+    goal_reached = bool(goal_err <= cfg.goal_tol_rad)
+    if goal_reached:
+        return goal_reached, goal_err, _Verdict()
+    j = int(np.argmax(dev))
+    reason = (f"joint goal missed: the last configuration is {goal_err:.4f} rad from goal_q "
+              f"(joint {j + 1}; tolerance {cfg.goal_tol_rad:g} rad)")
+    return goal_reached, goal_err, _Verdict((reason,), (goal_err - cfg.goal_tol_rad,))
+
+
 def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarray, n_fixed: int,
                        target_pose: np.ndarray | None, cfg: RefineConfig,
                        evaluation: PathEvaluation | None = None, *,
@@ -203,61 +289,21 @@ def certify_trajectory(geom: SphereGeometry, q: np.ndarray, obstacles: np.ndarra
         evaluation = geom.evaluate(q, obstacles, n_fixed, threshold=cfg.activation_distance_m,
                                    resolve_lb=cfg.path_margin_m, spacing=cfg.spacing_m,
                                    min_substeps=cfg.min_substeps, max_bisections=cfg.max_bisections)
-    reasons = []
-    violation = 0.0
-    mc, plb = evaluation.min_clearance, evaluation.path_lb
-    sample_ok = mc >= cfg.margin_m
-    path_ok = plb >= cfg.path_margin_m
-    collision_free = bool(sample_ok and path_ok)
-    if not sample_ok:
-        reasons.append(f"clearance {mc:.4f} m at step {evaluation.min_time:.3f} is below the margin {cfg.margin_m} m")
-    if not path_ok:
-        reasons.append(f"proven path clearance {plb:.4f} m is below {cfg.path_margin_m:.4f} m between samples"
-                       + ("" if evaluation.resolved else " (sampling not resolved: raise max_bisections)"))
-    if not collision_free:
-        violation += _interval_violation(evaluation, cfg)
-
+    collision_free, collision = _collision_verdict(evaluation, cfg)
     rep = planned_limits(q, n_fixed, cfg.limits, cfg)
-    outer = planned_limits(q, n_fixed, cfg.outer_limits, cfg) if outer else rep
-    if not rep.within:
-        parts = []
-        for name, ratio, count in (("velocity", rep.ratio_v, rep.violations_v),
-                                   ("acceleration", rep.ratio_a, rep.violations_a),
-                                   ("jerk", rep.ratio_j, rep.violations_j)):
-            if count:
-                parts.append(f"{name} up to {ratio.max():.3f}x the limit ({count} entries)")
-                violation += float(ratio.max() - 1.0)
-        if not rep.position_ok:
-            parts.append("joint positions outside their limits")
-            lo = np.maximum(cfg.limits.q_min - q[n_fixed:], 0).max()
-            hi = np.maximum(q[n_fixed:] - cfg.limits.q_max, 0).max()
-            violation += float(max(lo, hi))
-        reasons.append(f"breaks {rep.limits_name} limits: " + "; ".join(parts))
-
-    pe = ae = float("nan")
-    reached = None
-    if target_pose is not None:
-        p, a = _target_error(geom.robot, q[-1], target_pose)
-        pe, ae = float(p), float(a)
-        reached = bool(pe <= cfg.target_tol_pos_m and ae <= cfg.target_tol_ang_rad)
-        if not reached:
-            reasons.append(f"target missed by {pe * 100:.2f} cm / {np.degrees(ae):.2f} deg "
-                           f"(tolerance {cfg.target_tol_pos_m * 100:.2f} cm / {np.degrees(cfg.target_tol_ang_rad):.2f} deg)")
-            violation += max(0.0, pe - cfg.target_tol_pos_m) + 0.1 * max(0.0, ae - cfg.target_tol_ang_rad)
-    goal_reached, goal_err = None, float("nan")
-    if goal_q is not None:
-        dev = np.abs(q[-1] - goal_q)
-        goal_err = float(dev.max())
-        goal_reached = bool(goal_err <= cfg.goal_tol_rad)
-        if not goal_reached:
-            j = int(np.argmax(dev))
-            reasons.append(f"joint goal missed: the last configuration is {goal_err:.4f} rad from goal_q "
-                           f"(joint {j + 1}; tolerance {cfg.goal_tol_rad:g} rad)")
-            violation += goal_err - cfg.goal_tol_rad
+    outer_rep = planned_limits(q, n_fixed, cfg.outer_limits, cfg) if outer else rep
+    limits = _limits_verdict(rep, q, n_fixed, cfg)
+    reached, pe, ae, target = _target_verdict(geom.robot, q[-1], target_pose, cfg)
+    goal_reached, goal_err, goal = _goal_verdict(q[-1], goal_q, cfg)
+    verdicts = (collision, limits, target, goal)
+    violation = 0.0
+    for term in (t for v in verdicts for t in v.terms):  # in this order (float sums are not associative)
+        violation += term
     certified = bool(collision_free and rep.within and reached is not False and goal_reached is not False)
-    cert = Certificate(certified, collision_free, bool(rep.within), bool(outer.within), reached, float(mc),
-                       float(evaluation.min_time), float(plb), evaluation.n_samples, pe, ae, rep, outer,
-                       tuple(reasons), float(violation), goal_reached=goal_reached, goal_err_rad=goal_err)
+    cert = Certificate(certified, collision_free, bool(rep.within), bool(outer_rep.within), reached,
+                       float(evaluation.min_clearance), float(evaluation.min_time), float(evaluation.path_lb),
+                       evaluation.n_samples, pe, ae, rep, outer_rep, tuple(r for v in verdicts for r in v.reasons),
+                       float(violation), goal_reached=goal_reached, goal_err_rad=goal_err)
     return cert, evaluation
 
 

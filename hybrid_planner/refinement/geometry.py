@@ -195,6 +195,114 @@ def _bounding(spheres: np.ndarray, groups: np.ndarray) -> np.ndarray:
     return np.concatenate([centre, reach[..., None]], axis=-1)
 
 
+#: one measured chunk of samples: its times (n,) in steps and what ``SphereGeometry._eval`` returned
+#: for them, ``(q (n, 7), robot (n, S, 4), obstacles (n, N, 4), lb (n,), (sample, robot, obstacle,
+#: clearance) pairs)`` (pair samples index the chunk)
+_Chunk = tuple[np.ndarray, tuple]
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """What the adaptive sampling of :meth:`SphereGeometry.evaluate` measured, in time order.
+
+    Attributes:
+        chunks: the measured chunks in measuring order (:data:`_Chunk`).
+        order: (M,) int, the measuring position of each sample in time order (a stable argsort).
+        ts: (M,) sample times in steps, increasing.  lbs: (M,) m, each sample's lower bound.
+        length: (M-1,) m, the bound Λ on relative sphere motion over each segment.
+        resolved: every segment provably clears ``resolve_lb`` or is no longer than ``spacing``
+            (False when a sample fell below ``stop_below`` / the threshold, or the deadline cut in).
+        cut: the deadline stopped the sampling during a bisection round.
+    """
+
+    chunks: list
+    order: np.ndarray
+    ts: np.ndarray
+    lbs: np.ndarray
+    length: np.ndarray
+    resolved: bool
+    cut: bool
+
+
+def _segment_bounds(ts: np.ndarray, lbs: np.ndarray, lam: np.ndarray, s0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per segment between consecutive samples ``ts (M,)`` (steps): its duration ``dt (M-1,)`` (steps),
+    its motion bound ``length = Λ_interval * dt (M-1,)`` (m; ``lam (nf,)`` m per interval after step
+    ``s0``) and the proven clearance bound ``(lb_a + lb_b - length) / 2 (M-1,)`` (m) from the
+    sample bounds ``lbs (M,)``."""
+    dt = np.diff(ts)
+    length = lam[np.clip(np.floor(ts[:-1]).astype(int) - s0, 0, lam.size - 1)] * dt
+    seg_lb = 0.5 * (lbs[:-1] + lbs[1:] - length)
+    return dt, length, seg_lb
+
+
+def _split_times(ts: np.ndarray, lbs: np.ndarray, dt: np.ndarray, length: np.ndarray, idx: np.ndarray,
+                 spacing: float, resolve_lb: float, min_dt: float) -> np.ndarray:
+    """New sample times (steps) inside the segments ``idx`` (starting at ``ts[idx]``; arrays as
+    :func:`_segment_bounds`).
+
+    Each segment is split into as many pieces as its end clearances suggest (at least 2, none
+    shorter than ``min_dt`` steps): pieces of length <= max(spacing, 2 (min lb - resolve_lb)) (m)
+    would clear ``resolve_lb`` if the clearance does not dip in between; if it does, the next round
+    splits again.
+    """
+    room = np.maximum(spacing, 2.0 * (np.minimum(lbs[idx], lbs[idx + 1]) - resolve_lb))
+    pieces = np.clip(np.ceil(length[idx] / room - 1e-9), 2, np.floor(dt[idx] / min_dt + 1e-9)).astype(int)
+    seg = np.repeat(np.arange(idx.size), pieces - 1)
+    frac = (np.arange(seg.size) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1) / pieces[seg]
+    return ts[idx][seg] + frac * dt[idx][seg]
+
+
+def _samples_in_order(chunks: list, order: np.ndarray) -> tuple:
+    """The chunks' samples and pairs concatenated in time order ``order (M,)``.
+
+    Returns:
+        ``q (M, 7)`` rad, ``robot (M, S, 4)`` and ``obstacles (M, N, 4)`` world spheres, and the pairs
+        ``sample, robot, obstacle (P,)`` int (samples re-indexed to time order) and ``clearance (P,)`` m.
+    """
+    qs = np.concatenate([c[1][0] for c in chunks])[order]
+    rob = np.concatenate([c[1][1] for c in chunks])[order]
+    obst = np.concatenate([c[1][2] for c in chunks])[order]
+    inv = np.empty_like(order)
+    inv[order] = np.arange(order.size)
+    offs = np.cumsum([0] + [c[0].size for c in chunks])
+    ps = np.concatenate([inv[c[1][4][0] + offs[n]] for n, c in enumerate(chunks)])
+    pr = np.concatenate([c[1][4][1] for c in chunks]).astype(int)
+    po = np.concatenate([c[1][4][2] for c in chunks]).astype(int)
+    pd = np.concatenate([c[1][4][3] for c in chunks])
+    return qs, rob, obst, ps, pr, po, pd
+
+
+def _least_clearance(lbs: np.ndarray, rob: np.ndarray, obst: np.ndarray, threshold: float,
+                     deadline: float | None) -> tuple[np.ndarray, float, int, bool]:
+    """The exact least sample clearance, from the sample bounds ``lbs (M,)`` (m; exact below ``threshold``).
+
+    When every bound is at or above ``threshold``, the samples are measured exactly against all
+    obstacle spheres (``rob (M, S, 4)``, ``obst (M, N, 4)``) in order of their bound until the next
+    bound is no lower than the best so far; a ``deadline`` (``time.perf_counter()`` s, read before each
+    sample) that passes stops the scan at the least unscanned bound (a valid bound, not exact).
+
+    Returns:
+        ``lbs`` (a copy, measured samples made exact), the least clearance (m), its sample (-1 when
+        every bound is +inf) and whether the deadline stopped the scan.
+    """
+    lbs = lbs.copy()
+    if lbs.min() < threshold:
+        where = int(np.argmin(lbs))
+        return lbs, float(lbs[where]), where, False
+    best, where = np.inf, -1
+    for m in np.argsort(lbs):
+        if lbs[m] >= best:
+            break
+        if deadline is not None and time.perf_counter() >= deadline:
+            return lbs, float(lbs[m]), m, True
+        exact = float(_pairwise(rob[m], obst[m]).min())
+        lbs[m] = exact
+        if exact < best:
+            best, where = exact, m
+    return lbs, best, where, False
+
+
+
 class SphereGeometry:
     """Robot spheres along joint-linear paths, against (moving) obstacle spheres.
 
@@ -412,7 +520,6 @@ class SphereGeometry:
         pairs = (m[r0], rmem[r0, i_idx], oidx[first[q_idx, i_idx], i_idx], dbest[q_idx, i_idx])
         return lb, pairs
 
-
     def evaluate(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int, *, threshold: float, resolve_lb: float,
                  spacing: float, min_substeps: int = 1, max_bisections: int = 5,
                  stop_below: float = -np.inf, deadline: float | None = None) -> PathEvaluation | None:
@@ -434,105 +541,110 @@ class SphereGeometry:
                 ``out_of_time=True`` — every bound in it is still a valid lower bound, so a path cut short
                 is never proven clear.
         """
-        T = q.shape[0]
         s0 = n_fixed - 1
         lam = self.interval_motion(q, obstacles, n_fixed)
-        N = obstacles.shape[1]
+        bounds = self._broadphase_bounds(obstacles, s0)
+        samples = self._sample_adaptively(q, obstacles, bounds, lam, s0, threshold=threshold, resolve_lb=resolve_lb,
+                                          spacing=spacing, min_substeps=min_substeps, max_bisections=max_bisections,
+                                          stop_below=stop_below, deadline=deadline)
+        if samples is None:
+            return None  # not every step was measured: nothing to prove from
+        return self._path_evaluation(samples, q.shape[0], s0, obstacles.shape[1], threshold, deadline)
+
+    def _broadphase_bounds(self, obstacles: np.ndarray, s0: int) -> tuple[np.ndarray | None, tuple | None]:
+        """Obstacle group bounding spheres for the culling of :meth:`_eval`.
+
+        Returns:
+            ``obs_bounds (T, Go, 4)`` of all ``obstacles (T, N, 4)`` (None without obstacles), and
+            ``reduced``: ``(cols, bounds (T, Gc, 4))`` when some obstacle columns repeat an earlier
+            column on rows ``s0 .. T-2`` (a terminal hold's copies, see ``forecast.with_terminal_hold``):
+            they add nothing before the last interval, so samples there see the columns ``cols`` only;
+            else None.
+        """
+        T, N = obstacles.shape[0], obstacles.shape[1]
         obs_bounds = _bounding(obstacles, _obstacle_groups(N)) if N else None
-        reduced = None
         if N and T - 1 - s0 >= 2:
-            # obstacle columns that repeat an earlier column on rows s0..T-2 (a terminal hold's copies,
-            # see forecast.with_terminal_hold) add nothing before the last interval: skip them there
             cols = _distinct_columns(obstacles[s0:T - 1])
             if cols.size < N:
-                reduced = (cols, _bounding(obstacles[:, cols], _obstacle_groups(cols.size)))
-        t_new = s0 + np.arange((T - 1 - s0) * min_substeps + 1) / min_substeps
-        min_dt = 1.0 / (min_substeps * 2 ** max_bisections)
+                return obs_bounds, (cols, _bounding(obstacles[:, cols], _obstacle_groups(cols.size)))
+        return obs_bounds, None
+
+    def _measure(self, q: np.ndarray, obstacles: np.ndarray, bounds: tuple, t_new: np.ndarray, threshold: float,
+                 s0: int, deadline: float | None) -> tuple[list, bool]:
+        """Measure the samples at times ``t_new (n,)`` (steps) of ``q (T, 7)`` against ``obstacles (T, N, 4)``.
+
+        Without a deadline all at once; with one (``time.perf_counter()`` s) in chunks of about
+        ``CHUNK_UNITS / (N + S)`` samples, the clock read before each. ``bounds``: from
+        :meth:`_broadphase_bounds`.
+
+        Returns:
+            the measured chunks (:data:`_Chunk`, in order) and whether the deadline stopped the
+            measuring before every sample was measured.
+        """
+        obs_bounds, reduced = bounds
+        if deadline is None:
+            return [(t_new, self._eval(q, obstacles, obs_bounds, t_new, threshold, s0, reduced))], False
+        size = max(1, int(self.CHUNK_UNITS // (obstacles.shape[1] + self.n_spheres)))
         chunks = []
-        t_all = np.zeros(0)
-        lb_all = np.zeros(0)
-        cut = False  # the deadline stopped the sampling
+        for a in range(0, t_new.size, size):
+            if time.perf_counter() >= deadline:
+                return chunks, True
+            tc = t_new[a:a + size]
+            chunks.append((tc, self._eval(q, obstacles, obs_bounds, tc, threshold, s0, reduced)))
+        return chunks, False
+
+    def _sample_adaptively(self, q: np.ndarray, obstacles: np.ndarray, bounds: tuple, lam: np.ndarray, s0: int, *,
+                           threshold: float, resolve_lb: float, spacing: float, min_substeps: int,
+                           max_bisections: int, stop_below: float, deadline: float | None) -> _Samples | None:
+        """The sampling rounds of :meth:`evaluate` (arguments as there; ``lam (nf,)`` m from
+        :meth:`interval_motion`, ``bounds`` from :meth:`_broadphase_bounds`).
+
+        The first round measures ``min_substeps`` uniform samples per interval; each next round
+        splits (:func:`_split_times`) the segments whose proven bound is below ``resolve_lb`` while
+        longer than ``spacing`` and than ``2 * min_dt`` (``min_dt = 2**-max_bisections`` of a substep).
+        It stops when no segment needs it, when a sample falls below ``min(stop_below, threshold)``
+        or when the deadline passed during a round. None when the deadline passed in the first round.
+        """
+        t_new = s0 + np.arange((q.shape[0] - 1 - s0) * min_substeps + 1) / min_substeps
+        min_dt = 1.0 / (min_substeps * 2 ** max_bisections)
+        chunks, t_all, lb_all = [], np.zeros(0), np.zeros(0)
         first_round = True
         while True:
-            if deadline is None:
-                ev = self._eval(q, obstacles, obs_bounds, t_new, threshold, s0, reduced)
-                chunks.append((t_new, ev))
-                t_all = np.concatenate([t_all, t_new])
-                lb_all = np.concatenate([lb_all, ev[3]])
-            else:
-                size = max(1, int(self.CHUNK_UNITS // (N + self.n_spheres)))
-                for a in range(0, t_new.size, size):
-                    if time.perf_counter() >= deadline:
-                        cut = True
-                        break
-                    tc = t_new[a:a + size]
-                    ev = self._eval(q, obstacles, obs_bounds, tc, threshold, s0, reduced)
-                    chunks.append((tc, ev))
-                    t_all = np.concatenate([t_all, tc])
-                    lb_all = np.concatenate([lb_all, ev[3]])
-                if cut and first_round:
-                    return None  # not every step was measured: nothing to prove from
+            new, cut = self._measure(q, obstacles, bounds, t_new, threshold, s0, deadline)
+            if cut and first_round:
+                return None
             first_round = False
+            chunks += new
+            t_all = np.concatenate([t_all, *(c[0] for c in new)])
+            lb_all = np.concatenate([lb_all, *(c[1][3] for c in new)])
             order = np.argsort(t_all, kind="stable")
             ts, lbs = t_all[order], lb_all[order]
-            dt = np.diff(ts)
-            length = lam[np.clip(np.floor(ts[:-1]).astype(int) - s0, 0, lam.size - 1)] * dt
-            seg_lb = 0.5 * (lbs[:-1] + lbs[1:] - length)
+            dt, length, seg_lb = _segment_bounds(ts, lbs, lam, s0)
             need = (seg_lb < resolve_lb) & (length > spacing)
-            resolved = not np.any(need)
-            if lbs.min() < min(stop_below, threshold):
-                resolved = False
-                break
-            if cut:  # the deadline passed during this round: what was measured stands, unresolved
-                resolved = False
-                break
-            need &= dt > 2 * min_dt - 1e-12
-            if not np.any(need):
-                break
-            # split each such segment into as many pieces as its end clearances suggest (at least 2):
-            # pieces of length <= max(spacing, 2 (min lb - resolve_lb)) would clear resolve_lb if the
-            # clearance does not dip in between; if it does, the next round splits again.
-            idx = np.flatnonzero(need)
-            room = np.maximum(spacing, 2.0 * (np.minimum(lbs[idx], lbs[idx + 1]) - resolve_lb))
-            pieces = np.clip(np.ceil(length[idx] / room - 1e-9), 2, np.floor(dt[idx] / min_dt + 1e-9)).astype(int)
-            seg = np.repeat(np.arange(idx.size), pieces - 1)
-            frac = (np.arange(seg.size) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1) / pieces[seg]
-            t_new = ts[idx][seg] + frac * dt[idx][seg]
-        # assemble in time order
-        qs = np.concatenate([c[1][0] for c in chunks])[order]
-        rob = np.concatenate([c[1][1] for c in chunks])[order]
-        obst = np.concatenate([c[1][2] for c in chunks])[order]
-        inv = np.empty_like(order)
-        inv[order] = np.arange(order.size)
-        offs = np.cumsum([0] + [c[0].size for c in chunks])
-        ps = np.concatenate([inv[c[1][4][0] + offs[n]] for n, c in enumerate(chunks)])
-        pr = np.concatenate([c[1][4][1] for c in chunks]).astype(int)
-        po = np.concatenate([c[1][4][2] for c in chunks]).astype(int)
-        pd = np.concatenate([c[1][4][3] for c in chunks])
+            # below the stop level the path fails anyway; a cut round leaves what was measured, unresolved
+            stop = bool(lbs.min() < min(stop_below, threshold)) or cut
+            resolved = not stop and not np.any(need)
+            if not stop:
+                need &= dt > 2 * min_dt - 1e-12
+            if stop or not np.any(need):
+                return _Samples(chunks, order, ts, lbs, length, resolved, cut)
+            t_new = _split_times(ts, lbs, dt, length, np.flatnonzero(need), spacing, resolve_lb, min_dt)
+
+    def _path_evaluation(self, samples: _Samples, T: int, s0: int, N: int, threshold: float,
+                         deadline: float | None) -> PathEvaluation:
+        """The :class:`PathEvaluation` of the samples of a path of ``T`` steps after step ``s0``
+        against ``N`` obstacle spheres: the samples in time order, the exact least clearance
+        (:func:`_least_clearance`, under ``deadline``) and the proven path bound (m)."""
+        ts, length = samples.ts, samples.length
+        qs, rob, obst, ps, pr, po, pd = _samples_in_order(samples.chunks, samples.order)
         interval = np.clip(np.floor(ts).astype(int) - s0, 0, T - 2 - s0)
         alpha = ts - (s0 + interval)
         if N == 0:
-            return PathEvaluation(ts, interval, alpha, qs, rob, obst, length, lbs, ps, pr, po, pd, float("inf"),
-                                  float("nan"), float("inf"), True, float(threshold), cut)
-        # exact least clearance: already exact below the threshold, else scan samples by lower bound
-        lbs = lbs.copy()
-        if lbs.min() >= threshold:
-            best, where = np.inf, -1
-            for m in np.argsort(lbs):
-                if lbs[m] >= best:
-                    break
-                if deadline is not None and time.perf_counter() >= deadline:
-                    # stop scanning: the least unscanned lower bound bounds the rest (not exact)
-                    best, where, cut, resolved = float(lbs[m]), m, True, False
-                    break
-                exact = float(_pairwise(rob[m], obst[m]).min())
-                lbs[m] = exact
-                if exact < best:
-                    best, where = exact, m
-        else:
-            where = int(np.argmin(lbs))
-            best = float(lbs[where])
+            return PathEvaluation(ts, interval, alpha, qs, rob, obst, length, samples.lbs, ps, pr, po, pd,
+                                  float("inf"), float("nan"), float("inf"), True, float(threshold), samples.cut)
+        lbs, best, where, scan_cut = _least_clearance(samples.lbs, rob, obst, threshold, deadline)
         seg_lb = 0.5 * (lbs[:-1] + lbs[1:] - length)
         path_lb = float(min(seg_lb.min() if seg_lb.size else np.inf, best))
+        resolved = samples.resolved and not scan_cut
         return PathEvaluation(ts, interval, alpha, qs, rob, obst, length, lbs, ps, pr, po, pd, float(best),
-                              float(ts[where]), path_lb, bool(resolved), float(threshold), cut)
+                              float(ts[where]), path_lb, bool(resolved), float(threshold), samples.cut or scan_cut)

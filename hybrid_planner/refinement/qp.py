@@ -155,6 +155,33 @@ def linearize(geom: SphereGeometry, ev: PathEvaluation, n_fixed: int, K: int, cf
     return Linearization(k, slot, alpha, tm, pr, po, clearance, normal, grad, r, G)
 
 
+class _Pattern:
+    """The constraint matrix's entries (COO), collected block by block, and its row count."""
+
+    def __init__(self):
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.n_entries = 0
+        self.n_rows = 0
+
+    def add(self, r, c, v) -> np.ndarray:
+        """Append the entries ``(r, c) = v`` (equal-length 1-D arrays); returns their positions (int64)
+        in the entry list (what ``QPStructure.values`` writes the per-iterate coefficients to)."""
+        self.rows.append(np.asarray(r, dtype=np.int64))
+        self.cols.append(np.asarray(c, dtype=np.int64))
+        self.vals.append(np.asarray(v, dtype=float))
+        idx = self.n_entries + np.arange(self.rows[-1].size)
+        self.n_entries += self.rows[-1].size
+        return idx
+
+    def new_rows(self, count: int) -> slice:
+        """The next ``count`` rows, reserved."""
+        start = self.n_rows
+        self.n_rows += count
+        return slice(start, start + count)
+
+
 class QPStructure:
     """Sparsity pattern and constant parts of the QP for one shape ``(T, n_fixed, K, mode)``."""
 
@@ -165,15 +192,33 @@ class QPStructure:
         self.nf = nf
         self.nx = nx = nf * nj
         self.ns = ns = nf * K
-        self.nt = nt = 12 if mode == "pose" else 0
-        self.n = n = nx + ns + nt
+        self.nt = 12 if mode == "pose" else 0
+        self.n = n = nx + ns + self.nt
         free = slice(n_fixed * nj, T * nj)
         fixed = slice(0, n_fixed * nj)
         self.var = {"q": slice(0, nx), "collision_slack": slice(nx, nx + ns), "target_slack": slice(nx + ns, n)}
-
-        # ---------------- cost
         D = {k: difference_matrix(T, k, 1.0, rest_start=cfg.rest_start, rest_end=cfg.rest_end).tocsr() for k in (1, 2, 3)}
         self.D_full = D
+        self._cost_blocks(D, free, fixed)
+        # the constraint pattern (COO, then a fixed permutation to CSC), rows in the module docstring's order
+        pattern = _Pattern()
+        self.rows = {"bounds": pattern.new_rows(n)}
+        pattern.add(np.arange(n), np.arange(n), np.ones(n))
+        self._limit_rows(pattern, D, free, fixed)
+        self._collision_rows(pattern)
+        if mode == "pose":
+            self._target_rows(pattern)
+        self.m = pattern.n_rows
+        self._compress(pattern)
+        self.bound_rows = np.arange(n)
+        self.bound_vars = np.arange(n)
+
+    def _cost_blocks(self, D: dict, free: slice, fixed: slice) -> None:
+        """The cost's constant parts: ``P`` (upper triangle of ``2 H``, H over ``x`` only: ``w_proposal I
+        + Σ w_k D_k^T D_k`` for accelerations and jerks, rad⁻²), the slack costs ``q_slack (ns + nt,)`` and,
+        per difference order k, ``(w_k, D_k,free^T, D_k,fixed)`` for the linear term of the fixed prefix.
+        ``D``: order -> (rows, T * 7) difference matrix; ``free`` / ``fixed``: its planned / executed columns."""
+        cfg, nx, ns, nt = self.cfg, self.nx, self.ns, self.nt
         Hx = cfg.w_proposal * sp.identity(nx, format="csc")
         self._lin = {}
         for k, w in ((2, cfg.w_acceleration), (3, cfg.w_jerk)):
@@ -184,69 +229,63 @@ class QPStructure:
         self.P = sp.triu(P, format="csc")
         self.q_slack = np.concatenate([np.full(ns, cfg.w_collision_slack), np.full(nt, cfg.w_target_slack)])
 
-        # ---------------- constraint pattern (COO, then a fixed permutation to CSC)
-        rows, cols, vals = [], [], []
-        self.rows = {}
-        r0 = 0
-
-        def add(r, c, v):
-            rows.append(np.asarray(r, dtype=np.int64))
-            cols.append(np.asarray(c, dtype=np.int64))
-            vals.append(np.asarray(v, dtype=float))
-
-        add(np.arange(n), np.arange(n), np.ones(n))
-        self.rows["bounds"] = slice(0, n)
-        r0 = n
+    def _limit_rows(self, pattern: _Pattern, D: dict, free: slice, fixed: slice) -> None:
+        """The velocity, acceleration and jerk rows: the rows of ``D[k]`` that involve a planned step,
+        bounded by ``limit * dt^k * (1 - limit_safety)`` (rad, raw differences); ``self._dyn[name]`` keeps
+        their rows, their executed-prefix part (moved to the bounds per call) and the bound."""
+        cfg, nj = self.cfg, N_JOINTS
         self._dyn = {}
         lim = {1: cfg.limits.v_max, 2: cfg.limits.a_max, 3: cfg.limits.j_max}
         for k, name in ((1, "velocity"), (2, "acceleration"), (3, "jerk")):
             Df = D[k][:, free].tocsr()
             keep = np.flatnonzero(np.diff(Df.indptr) > 0)
+            rows = pattern.new_rows(keep.size)
             Dk = Df[keep].tocoo()
-            add(Dk.row + r0, Dk.col, Dk.data)
+            pattern.add(Dk.row + rows.start, Dk.col, Dk.data)
             bound = (lim[k] * cfg.dt ** k * (1.0 - cfg.limit_safety))[keep % nj]
-            self._dyn[name] = (slice(r0, r0 + keep.size), D[k][keep][:, fixed].tocsr(), bound)
-            self.rows[name] = slice(r0, r0 + keep.size)
-            r0 += keep.size
-        # collision rows: interval k, slot m -> row r0 + k*K + m
-        self.rows["collision"] = slice(r0, r0 + ns)
-        base = sum(v.size for v in vals)
+            self._dyn[name] = (rows, D[k][keep][:, fixed].tocsr(), bound)
+            self.rows[name] = rows
+
+    def _collision_rows(self, pattern: _Pattern) -> None:
+        """The collision row slots: interval k, slot m -> row ``rows.start + k*K + m``, with (zero) joint
+        coefficients on the interval's left step (k >= 1; interval 0 starts at the fixed current state)
+        and right step, whose entry positions ``_idx_left (nf-1, K, 7)`` / ``_idx_right (nf, K, 7)`` the
+        iterates fill, and the row's slack (coefficient 1)."""
+        nj, nf, K, nx, ns = N_JOINTS, self.nf, self.K, self.nx, self.ns
+        rows = self.rows["collision"] = pattern.new_rows(ns)
         kk, mm = np.meshgrid(np.arange(nf), np.arange(K), indexing="ij")
-        crow = r0 + kk * K + mm  # (nf, K)
-        # left entries exist for k >= 1
+        crow = rows.start + kk * K + mm  # (nf, K)
         left_rows = np.repeat(crow[1:, :, None], nj, axis=2)
         left_cols = ((kk[1:] - 1) * nj)[:, :, None] + np.arange(nj)
-        add(left_rows.ravel(), left_cols.ravel(), np.zeros(left_rows.size))
-        self._idx_left = base + np.arange(left_rows.size).reshape(max(nf - 1, 0), K, nj)
-        base += left_rows.size
+        self._idx_left = pattern.add(left_rows.ravel(), left_cols.ravel(), np.zeros(left_rows.size)).reshape(
+            max(nf - 1, 0), K, nj)
         right_rows = np.repeat(crow[:, :, None], nj, axis=2)
         right_cols = (kk * nj)[:, :, None] + np.arange(nj)
-        add(right_rows.ravel(), right_cols.ravel(), np.zeros(right_rows.size))
-        self._idx_right = base + np.arange(right_rows.size).reshape(nf, K, nj)
-        base += right_rows.size
-        add(crow.ravel(), nx + np.arange(ns), np.ones(ns))
-        base += ns
-        r0 += ns
-        if mode == "pose":
-            self.rows["target"] = slice(r0, r0 + 6)
-            tr = np.repeat(np.arange(6)[:, None], nj, axis=1) + r0
-            tc = np.tile((nf - 1) * nj + np.arange(nj), (6, 1))
-            add(tr.ravel(), tc.ravel(), np.zeros(tr.size))
-            self._idx_target = base + np.arange(tr.size).reshape(6, nj)
-            base += tr.size
-            add(np.arange(6) + r0, nx + ns + np.arange(6), np.ones(6))
-            add(np.arange(6) + r0, nx + ns + 6 + np.arange(6), -np.ones(6))
-            r0 += 6
-        self.m = r0
-        rows = np.concatenate(rows)
-        cols = np.concatenate(cols)
-        self._vals0 = np.concatenate(vals)
+        self._idx_right = pattern.add(right_rows.ravel(), right_cols.ravel(), np.zeros(right_rows.size)).reshape(
+            nf, K, nj)
+        pattern.add(crow.ravel(), nx + np.arange(ns), np.ones(ns))
+
+    def _target_rows(self, pattern: _Pattern) -> None:
+        """The 6 target rows (pose mode): ``G`` on the last step's joints (entry positions ``_idx_target
+        (6, 7)``, filled per iterate) plus ``σ+ - σ-`` (coefficients ±1)."""
+        nj, nf, nx, ns = N_JOINTS, self.nf, self.nx, self.ns
+        rows = self.rows["target"] = pattern.new_rows(6)
+        tr = np.repeat(np.arange(6)[:, None], nj, axis=1) + rows.start
+        tc = np.tile((nf - 1) * nj + np.arange(nj), (6, 1))
+        self._idx_target = pattern.add(tr.ravel(), tc.ravel(), np.zeros(tr.size)).reshape(6, nj)
+        pattern.add(np.arange(6) + rows.start, nx + ns + np.arange(6), np.ones(6))
+        pattern.add(np.arange(6) + rows.start, nx + ns + 6 + np.arange(6), -np.ones(6))
+
+    def _compress(self, pattern: _Pattern) -> None:
+        """The fixed COO -> CSC permutation ``_perm`` (entries sorted by column, then row), the CSC
+        ``_indices`` / ``_indptr`` (int32) and the constant values ``_vals0`` in entry order."""
+        rows = np.concatenate(pattern.rows)
+        cols = np.concatenate(pattern.cols)
+        self._vals0 = np.concatenate(pattern.vals)
         self._perm = np.lexsort((rows, cols))
         indices = rows[self._perm].astype(np.int32)
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=n))]).astype(np.int32)
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=self.n))]).astype(np.int32)
         self._indices, self._indptr = indices, indptr
-        self.bound_rows = np.arange(n)
-        self.bound_vars = np.arange(n)
 
     # ------------------------------------------------------------------ per call
     def call_constants(self, x_prop: np.ndarray, q_fixed: np.ndarray) -> dict:
