@@ -90,6 +90,28 @@ def check_positive_int(name: str, value) -> int:
     return int(value)
 
 
+def check_int_in(name: str, value, lo: int | None = None, hi: int | None = None, note: str = "",
+                 verb: str = "expected") -> int:
+    """Check ``value`` is an integer (not a bool, not a float) in ``[lo, hi]`` (``None``: unbounded on that
+    side); the error names ``name``, the range and ``note`` (e.g. ``" (0: off)"``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+            or (lo is not None and value < lo) or (hi is not None and value > hi):
+        rng = ("" if lo is None and hi is None else f" >= {lo}" if hi is None else f" <= {hi}" if lo is None
+               else f" in [{lo}, {hi}]")
+        raise OutOfRangeError(name, f"{verb} an integer{rng}{note}, got {value!r}")
+    return int(value)
+
+
+def check_seconds(name: str, value, lo: float, hi: float, *, lo_open: bool = False, note: str = "") -> float:
+    """Check ``value`` is a real number of seconds (not a bool, not NaN) in ``[lo, hi]`` (``(lo, hi]`` with
+    ``lo_open``); the error names ``name`` and the range."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating))
+    # (NaN fails the comparisons; an int past float's range never reaches them as a float)
+    if not ok or not ((lo < value) if lo_open else (lo <= value)) or not value <= hi:
+        raise OutOfRangeError(name, f"expected seconds in {'(' if lo_open else '['}{lo:g}, {hi:g}]{note}, got {value!r}")
+    return float(value)
+
+
 def check_choice(name: str, value: str, choices: Iterable[str]) -> str:
     """Check ``value`` is one of ``choices``; the error lists them."""
     choices = list(choices)

@@ -45,7 +45,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ._validate import as_array, check_choice, check_positive_int, check_range
+from ._validate import as_array, check_choice, check_int_in, check_positive_int, check_range
 from .errors import InputError, OutOfRangeError, ShapeError
 from .limits import DT, STEPS_PER_PHASE
 
@@ -64,8 +64,7 @@ def check_observed(observed, horizon: int) -> np.ndarray:
     arr = as_array("observed", observed)
     if arr.ndim != 3 or arr.shape[-1] != 4 or arr.shape[0] < 1:
         raise ShapeError("observed", f"expected (t+1, N, 4) spheres (x, y, z, r) m with t+1 >= 1, got {arr.shape}")
-    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < arr.shape[0]:
-        raise OutOfRangeError("horizon", f"expected an integer >= {arr.shape[0]} (the observed steps), got {horizon!r}")
+    check_int_in("horizon", horizon, arr.shape[0], note=" (the observed steps)")
     if arr.size and np.any(arr[..., 3] < 0):
         raise OutOfRangeError("observed", f"radii (column 3) must be >= 0 m, got min {arr[..., 3].min():.6g}")
     return arr

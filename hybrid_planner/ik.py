@@ -38,7 +38,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg.lapack import dposv as _dposv  # Cholesky solve of a 6x6 SPD system
 
-from ._validate import as_array, check_positive_int, check_range, rng_from
+from ._validate import as_array, check_int_in, check_positive_int, check_range, rng_from
 from .errors import OutOfRangeError, ShapeError
 from .pose import transform_from_pose, validate_pose
 
@@ -103,8 +103,7 @@ class IKConfig:
 
     def __post_init__(self):
         check_positive_int("max_iterations", self.max_iterations)
-        if isinstance(self.max_restarts, bool) or not isinstance(self.max_restarts, (int, np.integer)) or self.max_restarts < 0:
-            raise OutOfRangeError("max_restarts", f"expected an integer >= 0, got {self.max_restarts!r}")
+        check_int_in("max_restarts", self.max_restarts, 0)
         check_range("damping", self.damping, 0.0, lo_open=True)
         check_range("error_damping", self.error_damping, 0.0)
         check_range("tolerance_pos", self.tolerance_pos, 0.0, 0.1, lo_open=True)
@@ -113,8 +112,7 @@ class IKConfig:
         check_range("nullspace_gain", self.nullspace_gain, 0.0, 1.0)
         check_range("nullspace_fade", self.nullspace_fade, 0.0, lo_open=True)
         check_positive_int("stall_iterations", self.stall_iterations)
-        if isinstance(self.perturb_every, bool) or not isinstance(self.perturb_every, (int, np.integer)) or self.perturb_every < 0:
-            raise OutOfRangeError("perturb_every", f"expected an integer >= 0, got {self.perturb_every!r}")
+        check_int_in("perturb_every", self.perturb_every, 0)
         check_range("perturb_std", self.perturb_std, 0.0, lo_open=True)
         check_range("collision_margin", self.collision_margin, -1.0, 1.0)
         check_range("limit_margin", self.limit_margin, 0.0, 0.5)

@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._validate import as_array, check_positive_int, check_range
+from ._validate import as_array, check_int_in, check_positive_int, check_range
 from .arcs import chord_deviation, grow_radii
-from .errors import InputError, OutOfRangeError, ShapeError
+from .errors import InputError, ShapeError
 from .limits import DT, N_JOINTS, STEPS_PER_PHASE
 from .robot import load_panda
 
@@ -147,8 +147,7 @@ def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17
     q = as_array("recorded_q", recorded_q, (None, None, N_JOINTS))
     if q.shape[0] < 1 or q.shape[1] < 2:
         raise ShapeError("recorded_q", f"expected (E >= 1, R >= 2, 7) recorded joints, got {q.shape}")
-    if isinstance(pad, bool) or not isinstance(pad, (int, np.integer)) or pad < 0:
-        raise OutOfRangeError("pad", f"expected an integer >= 0, got {pad!r}")
+    check_int_in("pad", pad, 0)
     check_positive_int("chunk", chunk)
     sm = load_sphere_model("panda") if sphere_model is None else sphere_model
     d_index, sub = _descriptor_model(sm)

@@ -23,7 +23,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from ._validate import as_array
+from ._validate import as_array, check_int_in
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import InputError, NonFiniteError, OutOfRangeError, ShapeError
 from .limits import DATASHEET_LIMITS, N_JOINTS, STEPS_PER_PHASE, JointLimits
@@ -133,8 +133,7 @@ def make_history(t: int, joints, ee_pose, target, ghost_spheres, panda_spheres) 
         ghost_spheres: (t+1, 61, 4) m, the other robot as seen.
         panda_spheres: (t+1, 61, 4) m.
     """
-    if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < STEPS_PER_PHASE:
-        raise OutOfRangeError("t", f"must be an integer step in [0, {STEPS_PER_PHASE - 1}], got {t!r}")
+    check_int_in("t", t, 0, STEPS_PER_PHASE - 1, note=" (a step)", verb="must be")
     n = int(t) + 1
     q = as_array("joints", joints, (n, N_JOINTS))
     ee = validate_pose("ee_pose", ee_pose, batch=True)
@@ -380,8 +379,7 @@ class Observation:
 
     def __post_init__(self):
         t = self.t
-        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < STEPS_PER_PHASE:
-            raise OutOfRangeError("t", f"must be an integer step in [0, {STEPS_PER_PHASE - 1}], got {t!r}")
+        check_int_in("t", t, 0, STEPS_PER_PHASE - 1, note=" (a step)", verb="must be")
         n = int(t) + 1
         object.__setattr__(self, "t", int(t))
         # make_history validates every part (shapes, NaN, unit quaternions)

@@ -34,10 +34,11 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
-from ._validate import as_array, check_cap, check_choice, check_positive_int
+from ._validate import as_array, check_cap, check_choice, check_int_in, check_positive_int, check_seconds
 from .columns import N_SPHERES
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
 from .forecast import (PLANNER_FORECASTS, STRAIGHT_LINES, BoundedForecast, CommittedPlanForecast, Forecast,
@@ -110,6 +111,86 @@ class _StageCosts(StepCosts):
             self._seen.add(key)
             return
         super().note(key, seconds, units, size)
+
+
+class _Candidate(NamedTuple):
+    """One refined (or certified) proposal of a :meth:`Planner.plan` call."""
+
+    q: np.ndarray  # (34, 7) rad
+    proposal: np.ndarray  # (34, 7) rad, the executed rows filled in
+    refine_result: RefineResult | None
+    certificate: Certificate
+    status: str
+    message: str
+    index: int  # among the call's proposals
+    clipped: bool
+
+
+@dataclass
+class _Call:
+    """What one :meth:`Planner.plan` call works with (``perf_counter`` seconds; ``hard`` / ``soft`` None
+    without a deadline; ``until`` the last enforced step in the refinement's rows, history included)."""
+
+    obs: "Observation"
+    t_start: float
+    hard: float | None
+    soft: float | None
+    timings: dict
+    notes: list
+    hist: np.ndarray  # (h, 7) rad, history rows the refinement prepends
+    executed: np.ndarray  # (h + t + 1, 7) rad
+    proposals: np.ndarray  # (n, 34, 7) rad
+    obstacles: np.ndarray  # (34, N, 4) m
+    obst_x: np.ndarray  # (h + 34, N, 4) m
+    until: int | None
+    assumption: SafetyAssumption
+    forecast_name: str
+
+    @property
+    def h(self) -> int:
+        return self.hist.shape[0]
+
+    @property
+    def n_fixed(self) -> int:
+        return self.obs.t + 1
+
+
+def _check_policy(policy):
+    """``policy`` when it has a callable ``sample`` and a valid ``uses_torch`` (else a typed error with a hint)."""
+    if isinstance(policy, type) or not callable(getattr(policy, "sample", None)):
+        raise _policy_error(policy)
+    policy_uses_torch(policy)  # a bad ``uses_torch`` fails here, not in the first plan() call
+    return policy
+
+
+def _check_refine(refine) -> tuple[RefineConfig, bool]:
+    """``Planner(refine=...)`` as (config, enabled)."""
+    if isinstance(refine, RefineConfig):
+        return refine, True
+    if isinstance(refine, (bool, np.bool_)):
+        return RefineConfig(), bool(refine)
+    raise InputError("refine", f"expected True, False or a RefineConfig, got {type(refine).__name__}")
+
+
+def _check_forecast(forecast, forecast_kwargs) -> tuple:
+    """``Planner(forecast=..., forecast_kwargs=...)`` validated: (forecast, a copy of the settings)."""
+    if isinstance(forecast, str):
+        check_choice("forecast", forecast, PLANNER_FORECASTS)
+    elif not isinstance(forecast, Forecast):
+        raise InputError("forecast", f"expected a forecast name or a Forecast, got {type(forecast).__name__}")
+    if forecast_kwargs is not None and not isinstance(forecast_kwargs, dict):
+        raise InputError("forecast_kwargs", f"expected a dict or None, got {type(forecast_kwargs).__name__}")
+    kwargs = dict(forecast_kwargs or {})
+    if forecast == "auto":
+        for key, val in kwargs.items():
+            check_choice("forecast_kwargs", key, _AUTO_KEYS)
+            if not isinstance(val, dict):
+                raise InputError(f"forecast_kwargs[{key!r}]", f"expected a dict of settings, got {type(val).__name__}")
+            for setting in val:
+                check_choice(f"forecast_kwargs[{key!r}]", setting, _auto_settings(key))
+        if "committed" in kwargs:  # validated now, used when a plan is given
+            CommittedPlanForecast(np.zeros((1, 1, 4)), **kwargs["committed"])
+    return forecast, kwargs
 
 
 class PolicyNotAvailableError(HybridPlannerError, RuntimeError):
@@ -479,38 +560,11 @@ class Planner:
                  blas_threads: int | None = 1, stop_extension_s: float = 0.0, robot=None,
                  spheres=None):
         t_init = time.perf_counter()
-        if policy is None:
-            policy = load_default_policy()
-        elif isinstance(policy, str):
-            policy = load_named_policy(policy)
-        self.policy = policy
-        if isinstance(policy, type) or not callable(getattr(policy, "sample", None)):
-            raise _policy_error(policy)
-        policy_uses_torch(policy)  # a bad ``uses_torch`` fails here, not in the first plan() call
-        if isinstance(refine, RefineConfig):
-            cfg, self.refine_enabled = refine, True
-        elif isinstance(refine, (bool, np.bool_)):
-            cfg, self.refine_enabled = RefineConfig(), bool(refine)
-        else:
-            raise InputError("refine", f"expected True, False or a RefineConfig, got {type(refine).__name__}")
+        self.policy = _check_policy(load_default_policy() if policy is None
+                                    else load_named_policy(policy) if isinstance(policy, str) else policy)
+        cfg, self.refine_enabled = _check_refine(refine)
         self.refine_config = cfg
-        if isinstance(forecast, str):
-            check_choice("forecast", forecast, PLANNER_FORECASTS)
-        elif not isinstance(forecast, Forecast):
-            raise InputError("forecast", f"expected a forecast name or a Forecast, got {type(forecast).__name__}")
-        self.forecast = forecast
-        if forecast_kwargs is not None and not isinstance(forecast_kwargs, dict):
-            raise InputError("forecast_kwargs", f"expected a dict or None, got {type(forecast_kwargs).__name__}")
-        self.forecast_kwargs = dict(forecast_kwargs or {})
-        if forecast == "auto":
-            for key, val in self.forecast_kwargs.items():
-                check_choice("forecast_kwargs", key, _AUTO_KEYS)
-                if not isinstance(val, dict):
-                    raise InputError(f"forecast_kwargs[{key!r}]", f"expected a dict of settings, got {type(val).__name__}")
-                for setting in val:
-                    check_choice(f"forecast_kwargs[{key!r}]", setting, _auto_settings(key))
-            if "committed" in self.forecast_kwargs:  # validated now, used when a plan is given
-                CommittedPlanForecast(np.zeros((1, 1, 4)), **self.forecast_kwargs["committed"])
+        self.forecast, self.forecast_kwargs = _check_forecast(forecast, forecast_kwargs)
         self._forecast_obj = (None if forecast in ("oracle", "committed", "auto")
                               else make_forecast(forecast, **self.forecast_kwargs))
         self._library = None  # "auto": the motion-library forecast (False: no recordings installed)
@@ -519,39 +573,18 @@ class Planner:
 
         self.n_samples = check_cap("n_samples", check_positive_int("n_samples", n_samples), "MAX_SAMPLES", MAX_SAMPLES,
                                    "proposals per call")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**63 - 1:
-            raise OutOfRangeError("seed", f"expected an integer in [0, 2**63 - 1], got {seed!r}")
-        self.seed = int(seed)
+        self.seed = check_int_in("seed", seed, 0, 2**63 - 1)
         self.target_mode = check_choice("target_mode", target_mode, ("pose", "ik"))
-        if isinstance(hold_steps, bool) or not isinstance(hold_steps, (int, np.integer)) or not 0 <= hold_steps <= 34:
-            raise OutOfRangeError("hold_steps", f"expected an integer in [0, 34], got {hold_steps!r}")
-        self.hold_steps = int(hold_steps)
-        if isinstance(history_steps, bool) or not isinstance(history_steps, (int, np.integer)) or not 0 <= history_steps <= 3:
-            raise OutOfRangeError("history_steps", f"expected an integer in [0, 3], got {history_steps!r}")
-        self.history_steps = int(history_steps)
-        if deadline_s is not None:
-            if isinstance(deadline_s, bool) or not isinstance(deadline_s, (int, float, np.floating)) \
-                    or not 0 < deadline_s <= 10:  # (NaN fails the range; an int past float's range never reaches isfinite)
-                raise OutOfRangeError("deadline_s", f"expected seconds in (0, 10] or None (no deadline), got {deadline_s!r}")
-            deadline_s = float(deadline_s)
-        self.deadline_s = deadline_s
-        if isinstance(reachable_steps, bool) or not isinstance(reachable_steps, (int, np.integer)) \
-                or not 0 <= reachable_steps <= 8:
-            raise OutOfRangeError("reachable_steps", f"expected an integer in [0, 8] (0: off), got {reachable_steps!r}")
-        self.reachable_steps = int(reachable_steps)
-        if horizon_steps is not None and (isinstance(horizon_steps, bool) or not isinstance(horizon_steps, (int, np.integer))
-                                          or not 1 <= horizon_steps <= STEPS_PER_PHASE - 1):
-            raise OutOfRangeError("horizon_steps", f"expected an integer in [1, {STEPS_PER_PHASE - 1}] or None (the whole "
-                                                   f"phase), got {horizon_steps!r}")
-        self.horizon_steps = None if horizon_steps is None else int(horizon_steps)
-        if torch_threads is not None:
-            torch_threads = check_positive_int("torch_threads", torch_threads)
-        self.torch_threads = torch_threads
+        self.hold_steps = check_int_in("hold_steps", hold_steps, 0, 34)
+        self.history_steps = check_int_in("history_steps", history_steps, 0, 3)
+        self.deadline_s = None if deadline_s is None else check_seconds("deadline_s", deadline_s, 0.0, 10.0, lo_open=True,
+                                                                        note=" or None (no deadline)")
+        self.reachable_steps = check_int_in("reachable_steps", reachable_steps, 0, 8, " (0: off)")
+        self.horizon_steps = None if horizon_steps is None else check_int_in(
+            "horizon_steps", horizon_steps, 1, STEPS_PER_PHASE - 1, " or None (the whole phase)")
+        self.torch_threads = None if torch_threads is None else check_positive_int("torch_threads", torch_threads)
         self.blas_threads = None if blas_threads is None else check_positive_int("blas_threads", blas_threads)
-        if isinstance(stop_extension_s, bool) or not isinstance(stop_extension_s, (int, float, np.floating)) \
-                or not 0.0 <= stop_extension_s <= 1.0:
-            raise OutOfRangeError("stop_extension_s", f"expected seconds in [0, 1], got {stop_extension_s!r}")
-        self.stop_extension_s = float(stop_extension_s)
+        self.stop_extension_s = check_seconds("stop_extension_s", stop_extension_s, 0.0, 1.0)
         self.static_obstacles = None
         if static_obstacles is not None:
             so = as_array("static_obstacles", static_obstacles, (None, 4))
@@ -806,13 +839,24 @@ class Planner:
             return self._plan(obs)
 
     def _plan(self, obs: Observation) -> PlanResult:
-        t_start = time.perf_counter()
+        call = self._prepare(obs, time.perf_counter())
+        best, out_of_time = self._search(call)
+        if best is None:
+            call.timings["total_s"] = time.perf_counter() - call.t_start
+            q = np.vstack([obs.joints, np.repeat(obs.joints[-1:], STEPS_PER_PHASE - call.n_fixed, axis=0)])
+            return PlanResult(q, "proposal_failed", False, "the policy returned no finite proposal", None, None, None,
+                              call.timings, call.obstacles, forecast=call.forecast_name)
+        if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE:
+            best = self._fallback_stop(call, best)
+        return self._result(call, best, out_of_time)
+
+    def _prepare(self, obs: Observation, t_start: float) -> "_Call":
+        """Everything a call needs before its proposals are refined: budget, history, proposals, obstacles."""
         self._check_panda_spheres(obs)
         hard = None if self.deadline_s is None else t_start + self.deadline_s
         soft = None if hard is None else hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)
         timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
                    "total_s": 0.0}
-        n_fixed = obs.t + 1
         hist = self._history(obs)
         h = hist.shape[0]
         executed = np.vstack([hist, obs.joints]) if h else obs.joints
@@ -821,97 +865,109 @@ class Planner:
         t0 = time.perf_counter()
         obstacles, f, fname = self._obstacles(obs, soft, notes)
         timings["forecast_s"] = time.perf_counter() - t0
-        assumption = self._assumption(f, fname, obs.t)
-        lim = self.refiner.robot.limits
         # the refinement sees the history rows first (fixed; their obstacle rows are never checked)
         obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
         until = self._until(obs.t)
-        until = None if until is None else h + until
-        best = None
-        out_of_time = False
         if soft is not None:
             soft = min(max(soft, time.perf_counter() + MIN_REFINE_S), hard)
-        for k, p in enumerate(props):
-            if k and soft is not None and time.perf_counter() >= soft:
-                out_of_time = True
-                break
-            prop = p.copy()
-            prop[:n_fixed] = obs.joints
-            if not np.all(np.isfinite(prop)):
-                continue
-            clipped = bool(np.any(prop < lim.q_min) or np.any(prop > lim.q_max))
-            if clipped:  # explicit, reported: diffusion outputs may overshoot a limit by a hair
-                prop = np.clip(prop, lim.q_min, lim.q_max)
-            prop_x = np.vstack([hist, prop]) if h else prop
-            if n_fixed == STEPS_PER_PHASE:  # nothing left to plan
-                t0 = time.perf_counter()
-                cert = self.refiner.certify(prop_x, obst_x, n_fixed=h + n_fixed - 1, target_pose=obs.target)
-                timings["refine_s"] += time.perf_counter() - t0
-                cand = (prop, prop, None, cert, _certificate_status(cert), "the phase is over; nothing to plan", k, clipped)
-            elif self.refine_enabled:
-                goal_q = None
-                if self.target_mode == "ik":
-                    from .ik import solve_ik
+        return _Call(obs, t_start, hard, soft, timings, notes, hist, executed, props, obstacles, obst_x,
+                     None if until is None else h + until, self._assumption(f, fname, obs.t), fname)
 
-                    t0 = time.perf_counter()
-                    ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot,
-                                  sphere_model=self.refiner.spheres, obstacle_spheres=obstacles[-1], deadline=soft)
-                    if not ik.success:  # no collision-free goal: the closest IK solution, honestly certified
-                        ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot,
-                                      deadline=soft)
-                    timings["ik_s"] += time.perf_counter() - t0
-                    goal_q = ik.q
-                t0 = time.perf_counter()
-                rr = self.refiner.refine(prop_x, obst_x, q_executed=executed, target_pose=obs.target, goal_q=goal_q,
-                                         deadline=soft, collision_horizon=until)
-                out_of_time = out_of_time or rr.out_of_time
-                cert = rr.certificate
-                timings["refine_s"] += time.perf_counter() - t0
-                cand = (rr.q[h:], prop, rr, cert, rr.status, rr.message, k, clipped)
-            else:
-                t0 = time.perf_counter()
-                cert = self.refiner.certify(prop_x, obst_x, n_fixed=h + n_fixed, target_pose=obs.target,
-                                            collision_horizon=until)
-                timings["refine_s"] += time.perf_counter() - t0
-                cand = (prop, prop, None, cert, _certificate_status(cert),
-                        "unrefined proposal: " + ("; ".join(cert.reasons) or "certified"), k, clipped)
-            if best is None or cand[3].rank() < best[3].rank():
+    def _search(self, call: "_Call") -> tuple["_Candidate | None", bool]:
+        """The proposals refined (or certified) in order until one is certified or the budget ends:
+        the best candidate by certificate rank, and whether the deadline cut the search."""
+        best, out_of_time = None, False
+        for k, p in enumerate(call.proposals):
+            if k and call.soft is not None and time.perf_counter() >= call.soft:
+                return best, True
+            cand = self._candidate(call, k, p)
+            if cand is None:
+                continue
+            out_of_time = out_of_time or bool(cand.refine_result is not None and cand.refine_result.out_of_time)
+            if best is None or cand.certificate.rank() < best.certificate.rank():
                 best = cand
-            if cand[3].certified:
+            if cand.certificate.certified:
                 break
-        if best is None:
-            timings["total_s"] = time.perf_counter() - t_start
-            q = np.vstack([obs.joints, np.repeat(obs.joints[-1:], STEPS_PER_PHASE - n_fixed, axis=0)])
-            return PlanResult(q, "proposal_failed", False, "the policy returned no finite proposal", None, None, None,
-                              timings, obstacles, forecast=fname)
-        if self.refine_enabled and not best[3].safe and n_fixed < STEPS_PER_PHASE:
-            # nothing safe in time: brake along the current motion and hold, verified against the forecast
-            t0 = time.perf_counter()
-            rr_s, cert_s = self._stop(obs, hist, executed, obst_x,
-                                      None if hard is None else hard + self.stop_extension_s)
-            timings["stop_s"] = time.perf_counter() - t0
-            if cert_s.safe:
-                best = (rr_s.q[h:], best[1], rr_s, cert_s, "fallback_stop",
-                        f"no safe plan found ({best[4]}: {best[5]}); stopping: braking along the current motion within "
-                        f"the limits, clear of the forecast", best[6], best[7])
-            elif cert_s.rank() < best[3].rank():
-                best = (rr_s.q[h:], best[1], rr_s, cert_s, _certificate_status(cert_s),
-                        "no safe plan and no safe stop found; the stopping trajectory is the least bad: "
-                        + "; ".join(cert_s.reasons), best[6], best[7])
-        q, prop, rr, cert, status, message, k, clipped = best
-        cert = replace(cert, assumption=assumption)
+        return best, out_of_time
+
+    def _candidate(self, call: "_Call", k: int, p: np.ndarray) -> "_Candidate | None":
+        """Proposal ``k`` with the executed rows filled in, refined (or only certified); None if not finite."""
+        obs, lim = call.obs, self.refiner.robot.limits
+        prop = p.copy()
+        prop[:call.n_fixed] = obs.joints
+        if not np.all(np.isfinite(prop)):
+            return None
+        clipped = bool(np.any(prop < lim.q_min) or np.any(prop > lim.q_max))
+        if clipped:  # explicit, reported: diffusion outputs may overshoot a limit by a hair
+            prop = np.clip(prop, lim.q_min, lim.q_max)
+        prop_x = np.vstack([call.hist, prop]) if call.h else prop
+        t0 = time.perf_counter()
+        if call.n_fixed == STEPS_PER_PHASE:  # nothing left to plan
+            cert = self.refiner.certify(prop_x, call.obst_x, n_fixed=call.h + call.n_fixed - 1, target_pose=obs.target)
+            call.timings["refine_s"] += time.perf_counter() - t0
+            return _Candidate(prop, prop, None, cert, _certificate_status(cert), "the phase is over; nothing to plan",
+                              k, clipped)
+        if not self.refine_enabled:
+            cert = self.refiner.certify(prop_x, call.obst_x, n_fixed=call.h + call.n_fixed, target_pose=obs.target,
+                                        collision_horizon=call.until)
+            call.timings["refine_s"] += time.perf_counter() - t0
+            return _Candidate(prop, prop, None, cert, _certificate_status(cert),
+                              "unrefined proposal: " + ("; ".join(cert.reasons) or "certified"), k, clipped)
+        goal_q = self._ik_goal(call, prop) if self.target_mode == "ik" else None
+        t0 = time.perf_counter()
+        rr = self.refiner.refine(prop_x, call.obst_x, q_executed=call.executed, target_pose=obs.target, goal_q=goal_q,
+                                 deadline=call.soft, collision_horizon=call.until)
+        call.timings["refine_s"] += time.perf_counter() - t0
+        return _Candidate(rr.q[call.h:], prop, rr, rr.certificate, rr.status, rr.message, k, clipped)
+
+    def _ik_goal(self, call: "_Call", prop: np.ndarray) -> np.ndarray:
+        """``target_mode="ik"``: a collision-aware IK goal seeded at the proposal's end (the closest IK
+        solution when none is collision-free; the certificate then says so)."""
+        from .ik import solve_ik
+
+        t0 = time.perf_counter()
+        obs = call.obs
+        ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot,
+                      sphere_model=self.refiner.spheres, obstacle_spheres=call.obstacles[-1], deadline=call.soft)
+        if not ik.success:
+            ik = solve_ik(obs.target, seed_q=prop[-1], seed=self.seed, robot=self.refiner.robot, deadline=call.soft)
+        call.timings["ik_s"] += time.perf_counter() - t0
+        return ik.q
+
+    def _fallback_stop(self, call: "_Call", best: "_Candidate") -> "_Candidate":
+        """Nothing safe in time: brake along the current motion and hold, verified against the forecast;
+        the stop replaces ``best`` when it is safe, or when it ranks higher (honestly labelled)."""
+        t0 = time.perf_counter()
+        rr_s, cert_s = self._stop(call.obs, call.hist, call.executed, call.obst_x,
+                                  None if call.hard is None else call.hard + self.stop_extension_s)
+        call.timings["stop_s"] = time.perf_counter() - t0
+        if cert_s.safe:
+            return best._replace(q=rr_s.q[call.h:], refine_result=rr_s, certificate=cert_s, status="fallback_stop",
+                                 message=f"no safe plan found ({best.status}: {best.message}); stopping: braking along "
+                                         f"the current motion within the limits, clear of the forecast")
+        if cert_s.rank() < best.certificate.rank():
+            return best._replace(q=rr_s.q[call.h:], refine_result=rr_s, certificate=cert_s,
+                                 status=_certificate_status(cert_s),
+                                 message="no safe plan and no safe stop found; the stopping trajectory is the least "
+                                         "bad: " + "; ".join(cert_s.reasons))
+        return best
+
+    def _result(self, call: "_Call", best: "_Candidate", out_of_time: bool) -> PlanResult:
+        """The :class:`PlanResult` of the chosen candidate, its certificate stating the call's assumption."""
+        cert = replace(best.certificate, assumption=call.assumption)
         reach_fn = None
-        if self.reachable_steps and n_fixed < STEPS_PER_PHASE:  # a report, computed when asked for
-            q_plan = np.array(q, copy=True)
-            reach_fn = functools.partial(self._reachable, obs, q_plan)
-        timings["total_s"] = time.perf_counter() - t_start
+        if self.reachable_steps and call.n_fixed < STEPS_PER_PHASE:  # a report, computed when asked for
+            reach_fn = functools.partial(self._reachable, call.obs, np.array(best.q, copy=True))
+        call.timings["total_s"] = time.perf_counter() - call.t_start
+        message = best.message
         if out_of_time:
             message += f" (deadline {self.deadline_s * 1e3:g} ms reached)"
-        if notes:
+        if call.notes:
             out_of_time = True
-            message += "; " + "; ".join(notes)
-        return PlanResult(np.array(q, copy=True), status, bool(cert.certified), message, prop, rr, cert, timings,
-                          obstacles, k, clipped, h, fname, bool(out_of_time), reach_fn)
+            message += "; " + "; ".join(call.notes)
+        return PlanResult(np.array(best.q, copy=True), best.status, bool(cert.certified), message, best.proposal,
+                          best.refine_result, cert, call.timings, call.obstacles, best.index, best.clipped, call.h,
+                          call.forecast_name, bool(out_of_time), reach_fn)
 
     def _check_panda_spheres(self, obs: Observation) -> None:
         """``obs.panda_spheres`` must be this planner's sphere model at ``obs.joints`` (the policy reads them)."""

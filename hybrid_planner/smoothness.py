@@ -15,8 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ._validate import as_array, check_range
-from .errors import OutOfRangeError
+from ._validate import as_array, check_int_in, check_range
 from .limits import DT, N_JOINTS, PLANNING_LIMITS, JointLimits
 
 __all__ = ["pad_rest", "finite_differences", "difference_matrix", "LimitReport", "check_limits", "min_jerk"]
@@ -29,8 +28,7 @@ def min_jerk(q0, q1, n: int) -> np.ndarray:
     refinement's fallbacks, the synthetic episodes and data)."""
     a = as_array("q0", q0, (None,))
     b = as_array("q1", q1, a.shape)
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-        raise OutOfRangeError("n", f"expected an integer >= 2 rows, got {n!r}")
+    check_int_in("n", n, 2, note=" rows")
     tau = np.linspace(0.0, 1.0, int(n))[:, None]
     return a + (10 * tau**3 - 15 * tau**4 + 6 * tau**5) * (b - a)
 

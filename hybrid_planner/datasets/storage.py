@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validate import check_choice
+from .._validate import check_choice, check_int_in
 from .._atomic import atomic_open
 from ..errors import FileFormatError, InputError, MissingFileError, OutOfRangeError, ShapeError
 from ..limits import N_JOINTS, STEPS_PER_PHASE
@@ -159,8 +159,7 @@ class Dataset:
         return np.flatnonzero(self.arrays["split"] == (0 if which == "train" else 1))
 
     def _check_ep(self, episode: int, phase: int | None = None) -> tuple[int, int | None]:
-        if isinstance(episode, bool) or not isinstance(episode, (int, np.integer)) or not 0 <= episode < self.episodes:
-            raise OutOfRangeError("episode", f"must be an integer in [0, {self.episodes - 1}], got {episode!r}")
+        check_int_in("episode", episode, 0, self.episodes - 1, verb="must be")
         if phase is not None and (isinstance(phase, bool) or not isinstance(phase, (int, np.integer))
                                   or not 0 <= phase < N_PHASES):
             raise OutOfRangeError("phase", f"must be 0 (pick), 1 (place) or 2 (retract), got {phase!r}")
@@ -231,8 +230,7 @@ class Dataset:
         its ghost-sphere columns are zero."""
         from ..observation import make_history
 
-        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < STEPS_PER_PHASE:
-            raise OutOfRangeError("t", f"must be an integer step in [0, {STEPS_PER_PHASE - 1}], got {t!r}")
+        check_int_in("t", t, 0, STEPS_PER_PHASE - 1, note=" (a step)", verb="must be")
         p = self.phase(episode, phase)
         n = int(t) + 1
         ghost = p.ghost_spheres[:n] if p.ghost_spheres is not None else np.zeros((n,) + p.panda_spheres.shape[1:])

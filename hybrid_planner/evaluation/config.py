@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from .._validate import check_choice, check_positive_int, check_range
+from .._validate import check_choice, check_int_in, check_positive_int, check_range
 from ..errors import OutOfRangeError, ShapeError
 from ..limits import DATASHEET_LIMITS, DT, N_JOINTS, STEPS_PER_PHASE
 from ..scenes import COLLISION_AVOIDANCE_SCENE
@@ -146,14 +146,8 @@ class EvalConfig:
             raise OutOfRangeError("ghost_display", "'panda' needs ghost_placement='rotate_180' "
                                   "(a mirrored Panda cannot stand there; use 'spheres')")
         check_range("limit_snap_rad", self.limit_snap_rad, 0.0, 1e-3)
-        if (isinstance(self.ghost_before_steps, bool) or not isinstance(self.ghost_before_steps, (int, np.integer))
-                or not 0 <= self.ghost_before_steps < STEPS_PER_PHASE):
-            raise OutOfRangeError("ghost_before_steps", f"expected an integer in [0, {STEPS_PER_PHASE - 1}], "
-                                                        f"got {self.ghost_before_steps!r}")
-        if (isinstance(self.oracle_after_steps, bool) or not isinstance(self.oracle_after_steps, (int, np.integer))
-                or not 0 <= self.oracle_after_steps <= STEPS_PER_PHASE):
-            raise OutOfRangeError("oracle_after_steps", f"expected an integer in [0, {STEPS_PER_PHASE}], "
-                                                        f"got {self.oracle_after_steps!r}")
+        check_int_in("ghost_before_steps", self.ghost_before_steps, 0, STEPS_PER_PHASE - 1)
+        check_int_in("oracle_after_steps", self.oracle_after_steps, 0, STEPS_PER_PHASE)
         for name in ("gui", "realtime", "mesh_check", "substep_check", "blend_smooth", "soft_limits"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OutOfRangeError(name, f"expected True or False, got {getattr(self, name)!r}")
@@ -162,8 +156,7 @@ class EvalConfig:
         check_positive_int("steps_per_phase", self.steps_per_phase)
         if self.steps_per_phase < 2:
             raise OutOfRangeError("steps_per_phase", f"must be >= 2, got {self.steps_per_phase}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
-            raise OutOfRangeError("seed", f"expected an integer, got {self.seed!r}")
+        check_int_in("seed", self.seed)
 
     # ------------------------------------------------------------------ derived
     @property

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validate import as_array, check_cap, check_positive_int
+from .._validate import as_array, check_cap, check_int_in, check_positive_int
 from ..errors import OutOfRangeError, ShapeError
 from ..limits import N_JOINTS, STEPS_PER_PHASE
 from ..observation import HISTORY_SHAPE, OBS_LAYOUT
@@ -165,8 +165,7 @@ class DiffusionPolicy:
     @staticmethod
     def make_generator(seed: int) -> "torch.Generator":
         """The CPU ``torch.Generator`` that :meth:`sample` expects, seeded (an integer in [0, :data:`MAX_SEED`])."""
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED:
-            raise OutOfRangeError("seed", f"expected an integer in [0, 2**63 - 1], got {seed!r}")
+        check_int_in("seed", seed, 0, MAX_SEED)
         return torch.Generator().manual_seed(int(seed))
 
     def sample_actions(self, history, n: int = 1, generator: "torch.Generator | None" = None,

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validate import check_choice, check_positive_int, check_range
+from .._validate import check_choice, check_int_in, check_positive_int, check_range
 from ..errors import OutOfRangeError
 from ..limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, JointLimits
 from ..smoothness import LimitReport
@@ -185,9 +185,7 @@ class RefineConfig:
         elif self.margin_m == 0.0:
             raise OutOfRangeError("sample_spacing_m", "must be given (> 0 m) when margin_m is 0")
         check_positive_int("min_substeps", self.min_substeps)
-        if isinstance(self.max_bisections, bool) or not isinstance(self.max_bisections, (int, np.integer)) \
-                or not 0 <= self.max_bisections <= 12:
-            raise OutOfRangeError("max_bisections", f"expected an integer in [0, 12], got {self.max_bisections!r}")
+        check_int_in("max_bisections", self.max_bisections, 0, 12)
         check_range("trust_region_min_rad", self.trust_region_min_rad, 0.0, lo_open=True)
         check_range("trust_region_max_rad", self.trust_region_max_rad, self.trust_region_min_rad, 2 * math.pi)
         check_range("trust_region_rad", self.trust_region_rad, self.trust_region_min_rad, self.trust_region_max_rad)

@@ -22,7 +22,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from .._validate import as_array
+from .._validate import as_array, check_int_in
 from ..errors import OutOfRangeError, ShapeError
 from ..limits import N_JOINTS
 from ..pose import validate_pose
@@ -170,8 +170,7 @@ class Refiner:
         arr = as_array("q", q, (None, N_JOINTS))
         if arr.shape[0] < 2:
             raise ShapeError("q", f"needs at least 2 steps, got shape {arr.shape}")
-        if isinstance(n_fixed, bool) or not isinstance(n_fixed, (int, np.integer)) or not 1 <= n_fixed < arr.shape[0]:
-            raise OutOfRangeError("n_fixed", f"expected an integer in [1, {arr.shape[0] - 1}], got {n_fixed!r}")
+        check_int_in("n_fixed", n_fixed, 1, arr.shape[0] - 1)
         obs = check_obstacles(obstacles, arr.shape[0])
         tp = None if target_pose is None else validate_pose("target_pose", target_pose)
         gq = None if goal_q is None else as_array("goal_q", goal_q, (N_JOINTS,))
