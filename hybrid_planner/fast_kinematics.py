@@ -36,7 +36,7 @@ import numpy as np
 
 from ._validate import as_array, check_choice, check_positive_int
 from .errors import InputError, ShapeError
-from .refinement._kernels import HAVE_NUMBA, require_numba
+from .refinement._kernels import HAVE_NUMBA, _inline, require_numba
 from .robot import RobotModel
 from .spheres import SphereModel, _plan, load_sphere_model, sphere_positions
 
@@ -160,6 +160,90 @@ def _sincos_into(x, s, c):
         c[i] = -cv if (quad == 1.0) | (quad == 2.0) else cv
 
 
+@_inline
+def _block_sincos_into(Q, m0, nb, X, Sn, Cs):
+    """The block's joint positions ``X[k, :nb] = Q[m0:m0 + nb, k]`` (rad) and their sines ``Sn`` and
+    cosines ``Cs`` (:func:`_sincos_into`), for every joint coordinate ``k``."""
+    for k in range(Q.shape[1]):
+        xk = X[k]
+        for b in range(nb):
+            xk[b] = Q[m0 + b, k]
+        _sincos_into(xk[:nb], Sn[k, :nb], Cs[k, :nb])
+
+
+@_inline
+def _world_frame_into(F0, nb):
+    """``F0 (12, B)``: the identity rotation and zero origin in the first ``nb`` columns."""
+    for e in range(12):
+        v = 1.0 if e == 0 or e == 4 or e == 8 else 0.0
+        for b in range(nb):
+            F0[e, b] = v
+
+
+@_inline
+def _placement_into(Fp, Fj, rows, coefs, nterms, j, nb):
+    """``Fj (12, B)`` = the parent frame ``Fp`` times joint ``j``'s placement: row ``e`` is the sum of
+    the ``nterms[j, e]`` terms ``Fp[rows[j, e, t]] * coefs[j, e, t]`` (before the joint's motion)."""
+    for e in range(12):
+        n = nterms[j, e]
+        r0, r1, r2, r3 = rows[j, e, 0], rows[j, e, 1], rows[j, e, 2], rows[j, e, 3]
+        c0, c1, c2, c3 = coefs[j, e, 0], coefs[j, e, 1], coefs[j, e, 2], coefs[j, e, 3]
+        y = Fj[e]
+        if n == 1:
+            for b in range(nb):
+                y[b] = Fp[r0, b] * c0
+        elif n == 2:
+            for b in range(nb):
+                y[b] = Fp[r0, b] * c0 + Fp[r1, b] * c1
+        elif n == 3:
+            for b in range(nb):
+                y[b] = Fp[r0, b] * c0 + Fp[r1, b] * c1 + Fp[r2, b] * c2
+        elif n == 4:
+            for b in range(nb):
+                y[b] = Fp[r0, b] * c0 + Fp[r1, b] * c1 + Fp[r2, b] * c2 + Fp[r3, b] * c3
+        else:
+            for b in range(nb):
+                y[b] = 0.0
+
+
+@_inline
+def _rotate_z_into(Fj, s_, c_, nb):
+    """Revolute joint about +z: ``R_j = RM @ Rot_z(x)`` in the rotation rows of ``Fj (12, B)``, from the
+    sines ``s_`` and cosines ``c_ (B,)`` of the joint positions."""
+    for a in range(3):
+        r0, r1 = Fj[3 * a], Fj[3 * a + 1]
+        for b in range(nb):
+            u, w = r0[b], r1[b]
+            r0[b] = u * c_[b] + w * s_[b]
+            r1[b] = w * c_[b] - u * s_[b]
+
+
+@_inline
+def _rotate_axis_into(Fj, ux, uy, uz, s_, c_, nb):
+    """Revolute joint about the unit axis ``(ux, uy, uz)``: ``R_j = RM @ (I + s K + (1 - c) K K)``
+    (Rodrigues, as in :func:`_joint_frames_into`) in the rotation rows of ``Fj (12, B)``."""
+    for b in range(nb):
+        sb, C = s_[b], 1.0 - c_[b]
+        m00, m01, m02 = 1.0 + C * (ux * ux - 1.0), -sb * uz + C * ux * uy, sb * uy + C * ux * uz
+        m10, m11, m12 = sb * uz + C * ux * uy, 1.0 + C * (uy * uy - 1.0), -sb * ux + C * uy * uz
+        m20, m21, m22 = -sb * uy + C * ux * uz, sb * ux + C * uy * uz, 1.0 + C * (uz * uz - 1.0)
+        for a in range(3):
+            r0, r1, r2 = Fj[3 * a, b], Fj[3 * a + 1, b], Fj[3 * a + 2, b]
+            Fj[3 * a, b] = r0 * m00 + r1 * m10 + r2 * m20
+            Fj[3 * a + 1, b] = r0 * m01 + r1 * m11 + r2 * m21
+            Fj[3 * a + 2, b] = r0 * m02 + r1 * m12 + r2 * m22
+
+
+@_inline
+def _translate_axis_into(Fj, ax0, ax1, ax2, xk, nb):
+    """Prismatic joint along the axis ``(ax0, ax1, ax2)``: ``p_j = pM + (RM @ axis) x`` in the origin
+    rows of ``Fj (12, B)``, ``xk (B,)`` the joint positions (m)."""
+    for a in range(3):
+        r0, r1, r2, pa = Fj[3 * a], Fj[3 * a + 1], Fj[3 * a + 2], Fj[9 + a]
+        for b in range(nb):
+            pa[b] += (r0[b] * ax0 + r1[b] * ax1 + r2[b] * ax2) * xk[b]
+
+
 @_jit
 def _frames_block_into(Q, m0, nb, parent, rows, coefs, nterms, kind, axis, iq, zaxis, X, Sn, Cs, F):
     """Joint frames of the configurations ``Q[m0:m0 + nb]`` (rad) into ``F (nj, 12, B)``, ``nb <= B``.
@@ -168,69 +252,21 @@ def _frames_block_into(Q, m0, nb, parent, rows, coefs, nterms, kind, axis, iq, z
     rows 9-11 the origin (m); ``F[0]`` is the world. The placement of joint ``j`` in its parent
     frame is the ``nterms[j, e]`` terms ``F[parent, rows[j, e, t]] * coefs[j, e, t]`` per row
     ``e`` (:meth:`SphereKinematics.block_chain_arrays`); then the joint's motion. Scratch:
-    ``X``, ``Sn``, ``Cs (nq, B)``: the block's joint positions, sines and cosines."""
-    nq = Q.shape[1]
-    for k in range(nq):
-        xk = X[k]
-        for b in range(nb):
-            xk[b] = Q[m0 + b, k]
-        _sincos_into(xk[:nb], Sn[k, :nb], Cs[k, :nb])
-    F0 = F[0]
-    for e in range(12):
-        v = 1.0 if e == 0 or e == 4 or e == 8 else 0.0
-        for b in range(nb):
-            F0[e, b] = v
+    ``X``, ``Sn``, ``Cs (nq, B)``: the block's joint positions, sines and cosines. The steps are
+    ``inline="always"`` helpers: this compiles to the one loop nest they spell out."""
+    _block_sincos_into(Q, m0, nb, X, Sn, Cs)
+    _world_frame_into(F[0], nb)
     for j in range(1, parent.shape[0]):
-        Fp, Fj = F[parent[j]], F[j]
-        for e in range(12):  # the placement: row e = sum of nterms[j, e] parent rows x coefficients
-            n = nterms[j, e]
-            r0, r1, r2, r3 = rows[j, e, 0], rows[j, e, 1], rows[j, e, 2], rows[j, e, 3]
-            c0, c1, c2, c3 = coefs[j, e, 0], coefs[j, e, 1], coefs[j, e, 2], coefs[j, e, 3]
-            y = Fj[e]
-            if n == 1:
-                for b in range(nb):
-                    y[b] = Fp[r0, b] * c0
-            elif n == 2:
-                for b in range(nb):
-                    y[b] = Fp[r0, b] * c0 + Fp[r1, b] * c1
-            elif n == 3:
-                for b in range(nb):
-                    y[b] = Fp[r0, b] * c0 + Fp[r1, b] * c1 + Fp[r2, b] * c2
-            elif n == 4:
-                for b in range(nb):
-                    y[b] = Fp[r0, b] * c0 + Fp[r1, b] * c1 + Fp[r2, b] * c2 + Fp[r3, b] * c3
-            else:
-                for b in range(nb):
-                    y[b] = 0.0
+        Fj = F[j]
+        _placement_into(F[parent[j]], Fj, rows, coefs, nterms, j, nb)
         k = iq[j]
         if kind[j] == 0:
-            s_, c_ = Sn[k], Cs[k]
-            if zaxis[j]:  # R_j = RM @ Rot_z(x)
-                for a in range(3):
-                    r0, r1 = Fj[3 * a], Fj[3 * a + 1]
-                    for b in range(nb):
-                        u, w = r0[b], r1[b]
-                        r0[b] = u * c_[b] + w * s_[b]
-                        r1[b] = w * c_[b] - u * s_[b]
-            else:  # Rodrigues: I + s K + (1 - c) K K, as in _joint_frames_into
-                ux, uy, uz = axis[j, 0], axis[j, 1], axis[j, 2]
-                for b in range(nb):
-                    sb, C = s_[b], 1.0 - c_[b]
-                    m00, m01, m02 = 1.0 + C * (ux * ux - 1.0), -sb * uz + C * ux * uy, sb * uy + C * ux * uz
-                    m10, m11, m12 = sb * uz + C * ux * uy, 1.0 + C * (uy * uy - 1.0), -sb * ux + C * uy * uz
-                    m20, m21, m22 = -sb * uy + C * ux * uz, sb * ux + C * uy * uz, 1.0 + C * (uz * uz - 1.0)
-                    for a in range(3):
-                        r0, r1, r2 = Fj[3 * a, b], Fj[3 * a + 1, b], Fj[3 * a + 2, b]
-                        Fj[3 * a, b] = r0 * m00 + r1 * m10 + r2 * m20
-                        Fj[3 * a + 1, b] = r0 * m01 + r1 * m11 + r2 * m21
-                        Fj[3 * a + 2, b] = r0 * m02 + r1 * m12 + r2 * m22
-        else:  # prismatic: p_j = pM + (RM @ axis) x
-            ax0, ax1, ax2 = axis[j, 0], axis[j, 1], axis[j, 2]
-            xk = X[k]
-            for a in range(3):
-                r0, r1, r2, pa = Fj[3 * a], Fj[3 * a + 1], Fj[3 * a + 2], Fj[9 + a]
-                for b in range(nb):
-                    pa[b] += (r0[b] * ax0 + r1[b] * ax1 + r2[b] * ax2) * xk[b]
+            if zaxis[j]:
+                _rotate_z_into(Fj, Sn[k], Cs[k], nb)
+            else:
+                _rotate_axis_into(Fj, axis[j, 0], axis[j, 1], axis[j, 2], Sn[k], Cs[k], nb)
+        else:
+            _translate_axis_into(Fj, axis[j, 0], axis[j, 1], axis[j, 2], X[k], nb)
 
 
 @_jit

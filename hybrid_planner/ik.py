@@ -354,6 +354,165 @@ def _validated_seed(robot, seed_q) -> np.ndarray:
     return np.array(q, dtype=np.float64)
 
 
+# ---------------------------------------------------------------------------- solve_ik's steps
+@dataclass
+class _Problem:
+    """One :func:`solve_ik` call's validated inputs and what its attempts share (see :func:`_prepare`)."""
+
+    cfg: IKConfig
+    robot: object
+    fid: int  # the frame placed
+    q_seed: np.ndarray  # (7,) rad, the first attempt's start
+    q_pref: np.ndarray  # (7,) rad, the null-space pull target
+    clearance_fn: _ClearanceFn | None  # None without obstacle spheres
+    seed: object  # the caller's seed: the restarts' Generator is made from it on the first restart
+    model: object
+    data: object
+    lo: np.ndarray  # (7,) rad, the joint limits less cfg.limit_margin
+    hi: np.ndarray
+    oMdes: pin.SE3  # the target
+    dist: float  # m, target position to joint 1's origin
+    radius: float  # m, the reach bound (inf for another frame than the end effector)
+    out_of_reach: bool
+    n_attempts: int  # planned attempts: 1 when out of reach, else cfg.max_restarts + 1
+
+
+@dataclass
+class _Search:
+    """The attempts' running state (see :func:`_search`)."""
+
+    rng: np.random.Generator | None  # None until the first restart needs it (unless passed)
+    n_attempts: int  # attempts made when the deadline stopped the search, else as planned
+    best_fail: _Attempt | None = None  # smallest error among non-converged attempts
+    best_coll: tuple[_Attempt, float] | None = None  # largest clearance among converged, colliding ones
+    iterations: int = 0  # over all attempts
+    timed_out: bool = False
+    solution: tuple[_Attempt, int, float | None] | None = None  # accepted: attempt, its index, clearance
+
+
+def _check_config(config) -> IKConfig:
+    """``config`` or the default :class:`IKConfig`; anything else raises."""
+    cfg = IKConfig() if config is None else config
+    if not isinstance(cfg, IKConfig):
+        raise OutOfRangeError("config", f"expected an IKConfig, got {type(cfg).__name__}")
+    return cfg
+
+
+def _check_seed(seed) -> None:
+    """Raise the typed error naming ``seed`` for what no Generator can be made from (not made here)."""
+    if not (seed is None or isinstance(seed, (int, np.integer, np.random.Generator))) or isinstance(seed, bool):
+        rng_from(seed)  # raises the typed error naming ``seed``
+
+
+def _check_deadline(deadline) -> None:
+    """``deadline`` must be None or a finite ``time.perf_counter()`` value (s)."""
+    if deadline is not None and (isinstance(deadline, bool) or not isinstance(deadline, (int, float, np.floating))
+                                 or not math.isfinite(deadline)):
+        raise OutOfRangeError("deadline", f"expected a finite time.perf_counter() value in seconds, got {deadline!r}")
+
+
+def _prepare(target_pose, seed_q, robot, config, seed, obstacle_spheres, sphere_model, ee_frame,
+             q_preferred) -> _Problem:
+    """Validate :func:`solve_ik`'s inputs (config, target, seed_q, q_preferred, ee_frame,
+    obstacle_spheres, seed: the first bad one raises) and set up the problem: the Pinocchio data,
+    the limits less the margin, the target transform and the reach test."""
+    cfg = _check_config(config)
+    robot = _default_robot(robot)
+    target = validate_pose("target_pose", target_pose)
+    q_seed = _validated_seed(robot, seed_q)
+    q_pref = q_seed if q_preferred is None else _validated_seed(robot, q_preferred).copy()
+    fid = robot.ee_frame_id if ee_frame is None else robot.frame_id(ee_frame)
+    obstacles = _obstacle_spheres(obstacle_spheres)
+    clearance_fn = _ClearanceFn(robot, sphere_model, obstacles) if obstacles is not None else None
+    _check_seed(seed)
+
+    cache = _RobotCache.get(robot)
+    model, data = robot.model, cache["data"]
+    lo = robot.limits.q_min + cfg.limit_margin
+    hi = robot.limits.q_max - cfg.limit_margin
+    T = transform_from_pose(target)
+    oMdes = pin.SE3(T[:3, :3], T[:3, 3])
+    dist = float(np.linalg.norm(target[:3] - cache["reach_origin"]))
+    radius = cache["reach_radius"] if fid == robot.ee_frame_id else math.inf
+    out_of_reach = cfg.check_reach and dist > radius
+    n_attempts = 1 if out_of_reach else cfg.max_restarts + 1
+    return _Problem(cfg, robot, fid, q_seed, q_pref, clearance_fn, seed, model, data, lo, hi, oMdes,
+                    dist, radius, out_of_reach, n_attempts)
+
+
+def _search(p: _Problem, deadline: float | None) -> _Search:
+    """Run the attempts — the seed first, then the restarts — until one is accepted (:func:`_accept`),
+    all planned ones ran, or (from the second on) ``deadline`` has passed before one starts."""
+    s = _Search(p.seed if isinstance(p.seed, np.random.Generator) else None, p.n_attempts)
+    for attempt in range(p.n_attempts):
+        if attempt and deadline is not None and time.perf_counter() >= deadline:
+            s.n_attempts, s.timed_out = attempt, True
+            break
+        if attempt == 1 and s.rng is None:
+            s.rng = rng_from(p.seed)
+        q_start = _restart_start(attempt, p.q_seed, s.best_fail, p.lo, p.hi, s.rng, p.cfg)
+        res = _lm_attempt(p.model, p.data, p.fid, p.oMdes, q_start, p.q_pref, p.lo, p.hi, p.cfg)
+        s.iterations += res.iterations
+        if _accept(p, s, res, attempt):
+            break
+    return s
+
+
+def _accept(p: _Problem, s: _Search, res: _Attempt, attempt: int) -> bool:
+    """The collision-aware acceptance of attempt ``attempt``'s result ``res``.
+
+    A converged result with (given obstacles) clearance >= ``collision_margin`` is accepted: it is
+    stored as ``s.solution`` with its clearance. A rejected one is kept when it is the best so far:
+    a non-converged one as ``s.best_fail`` (smallest ``pos_err + 0.1 * ang_err``), a colliding one
+    as ``s.best_coll`` (largest clearance).
+    """
+    if not res.converged:
+        if s.best_fail is None or (res.pos_err + 0.1 * res.ang_err) < (s.best_fail.pos_err + 0.1 * s.best_fail.ang_err):
+            s.best_fail = res
+        return False
+    clearance = p.clearance_fn(res.q) if p.clearance_fn is not None else None
+    if clearance is not None and clearance < p.cfg.collision_margin:
+        if s.best_coll is None or clearance > s.best_coll[1]:
+            s.best_coll = (res, clearance)
+        return False
+    s.solution = (res, attempt, clearance)
+    return True
+
+
+def _result(p: _Problem, s: _Search, t0: float) -> IKResult:
+    """The :class:`IKResult` of the search: the accepted solution, else the best colliding solution
+    (``in_collision``), else the best failure (``unreachable`` or ``max_iterations``)."""
+    if s.solution is not None:
+        res, attempt, clearance = s.solution
+        return IKResult(res.q, True, "converged", f"converged in {s.iterations} iterations after {attempt} restarts",
+                        res.pos_err, res.ang_err, s.iterations, attempt, time.perf_counter() - t0, clearance)
+    restarts = s.n_attempts - 1
+    if s.best_coll is not None:
+        res, clearance = s.best_coll
+        status = "in_collision"
+        message = (f"every solution found came closer than collision_margin={p.cfg.collision_margin} m to the "
+                   f"obstacles (best clearance {clearance:.4f} m) after {restarts} restarts")
+    else:
+        res = s.best_fail
+        clearance = p.clearance_fn(res.q) if p.clearance_fn is not None else None
+        status, message = _failure_message(p, s.iterations, restarts)
+    if s.timed_out:
+        message += f" (stopped at the deadline after {restarts} restarts)"
+    return IKResult(res.q, False, status, message, res.pos_err, res.ang_err, s.iterations, restarts,
+                    time.perf_counter() - t0, clearance)
+
+
+def _failure_message(p: _Problem, iterations: int, restarts: int) -> tuple[str, str]:
+    """Status and message when no attempt converged: ``unreachable`` (beyond the reach bound) or
+    ``max_iterations``."""
+    if p.out_of_reach:
+        return "unreachable", (f"target position is {p.dist:.3f} m from the arm's base joint, beyond its reach of "
+                               f"{p.radius:.3f} m; returning the closest configuration found")
+    return "max_iterations", (f"no solution within tolerance_pos={p.cfg.tolerance_pos} m and tolerance_ang="
+                              f"{p.cfg.tolerance_ang} rad after {restarts} restarts ({iterations} iterations); "
+                              f"the target may be unreachable within the joint limits")
+
+
 # ---------------------------------------------------------------------------- public API
 def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = None, seed=0,
              obstacle_spheres=None, sphere_model=None, ee_frame: str | None = None,
@@ -382,83 +541,9 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
         :class:`~hybrid_planner.errors.InputError` naming the field.
     """
     t0 = time.perf_counter()
-    cfg = IKConfig() if config is None else config
-    if not isinstance(cfg, IKConfig):
-        raise OutOfRangeError("config", f"expected an IKConfig, got {type(cfg).__name__}")
-    robot = _default_robot(robot)
-    target = validate_pose("target_pose", target_pose)
-    q_seed = _validated_seed(robot, seed_q)
-    q_pref = q_seed if q_preferred is None else _validated_seed(robot, q_preferred).copy()
-    fid = robot.ee_frame_id if ee_frame is None else robot.frame_id(ee_frame)
-    obstacles = _obstacle_spheres(obstacle_spheres)
-    clearance_fn = _ClearanceFn(robot, sphere_model, obstacles) if obstacles is not None else None
-    if not (seed is None or isinstance(seed, (int, np.integer, np.random.Generator))) or isinstance(seed, bool):
-        rng_from(seed)  # raises the typed error naming ``seed``
-    rng = seed if isinstance(seed, np.random.Generator) else None  # else made on the first restart
-
-    cache = _RobotCache.get(robot)
-    model, data = robot.model, cache["data"]
-    lo = robot.limits.q_min + cfg.limit_margin
-    hi = robot.limits.q_max - cfg.limit_margin
-    T = transform_from_pose(target)
-    oMdes = pin.SE3(T[:3, :3], T[:3, 3])
-
-    dist = float(np.linalg.norm(target[:3] - cache["reach_origin"]))
-    radius = cache["reach_radius"] if fid == robot.ee_frame_id else math.inf
-    out_of_reach = cfg.check_reach and dist > radius
-    n_attempts = 1 if out_of_reach else cfg.max_restarts + 1
-
-    best_fail: _Attempt | None = None  # smallest error among non-converged attempts
-    best_coll: tuple[_Attempt, float] | None = None  # largest clearance among converged, colliding ones
-    iterations = 0
-    if deadline is not None and (isinstance(deadline, bool) or not isinstance(deadline, (int, float, np.floating))
-                                 or not math.isfinite(deadline)):
-        raise OutOfRangeError("deadline", f"expected a finite time.perf_counter() value in seconds, got {deadline!r}")
-    timed_out = False
-    for attempt in range(n_attempts):
-        if attempt and deadline is not None and time.perf_counter() >= deadline:
-            n_attempts, timed_out = attempt, True
-            break
-        if attempt == 1 and rng is None:
-            rng = rng_from(seed)
-        q_start = _restart_start(attempt, q_seed, best_fail, lo, hi, rng, cfg)
-        res = _lm_attempt(model, data, fid, oMdes, q_start, q_pref, lo, hi, cfg)
-        iterations += res.iterations
-        if not res.converged:
-            if best_fail is None or (res.pos_err + 0.1 * res.ang_err) < (best_fail.pos_err + 0.1 * best_fail.ang_err):
-                best_fail = res
-            continue
-        clearance = clearance_fn(res.q) if clearance_fn is not None else None
-        if clearance is not None and clearance < cfg.collision_margin:
-            if best_coll is None or clearance > best_coll[1]:
-                best_coll = (res, clearance)
-            continue
-        return IKResult(res.q, True, "converged",
-                        f"converged in {iterations} iterations after {attempt} restarts",
-                        res.pos_err, res.ang_err, iterations, attempt, time.perf_counter() - t0, clearance)
-
-    restarts = n_attempts - 1
-    if best_coll is not None:
-        res, clearance = best_coll
-        status = "in_collision"
-        message = (f"every solution found came closer than collision_margin={cfg.collision_margin} m to the "
-                   f"obstacles (best clearance {clearance:.4f} m) after {restarts} restarts")
-    else:
-        res = best_fail
-        clearance = clearance_fn(res.q) if clearance_fn is not None else None
-        if out_of_reach:
-            status = "unreachable"
-            message = (f"target position is {dist:.3f} m from the arm's base joint, beyond its reach of "
-                       f"{radius:.3f} m; returning the closest configuration found")
-        else:
-            status = "max_iterations"
-            message = (f"no solution within tolerance_pos={cfg.tolerance_pos} m and tolerance_ang="
-                       f"{cfg.tolerance_ang} rad after {restarts} restarts ({iterations} iterations); "
-                       f"the target may be unreachable within the joint limits")
-    if timed_out:
-        message += f" (stopped at the deadline after {restarts} restarts)"
-    return IKResult(res.q, False, status, message, res.pos_err, res.ang_err, iterations, restarts,
-                    time.perf_counter() - t0, clearance)
+    p = _prepare(target_pose, seed_q, robot, config, seed, obstacle_spheres, sphere_model, ee_frame, q_preferred)
+    _check_deadline(deadline)
+    return _result(p, _search(p, deadline), t0)
 
 
 def solve_ik_batch(target_poses, *, seed_q=None, seed=0, **kwargs) -> list[IKResult]:
