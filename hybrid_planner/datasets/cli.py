@@ -4,6 +4,7 @@ Examples::
 
     hybrid-planner data generate --dataset all --workers 2          # thesis sizes, into ./datasets
     hybrid-planner data generate --dataset ghost --episodes 10 --out-dir /tmp/ds --work-dir /tmp/ds/work
+    hybrid-planner data generate --dataset ghost --backend ray --address HEAD:6379   # on a Ray cluster
     hybrid-planner data verify --json verify.json                   # the shipped datasets
     hybrid-planner data export --dataset collision_avoidance --format parquet --out ca.parquet
 
@@ -30,7 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = sub.add_parser("generate", help="generate or resume a dataset (atomic chunks; safe to interrupt)")
     g.add_argument("--dataset", choices=("ghost", "collision_avoidance", "all"), default="all")
     g.add_argument("--episodes", type=positive_int, default=None, help="kept episodes (default: thesis size 2000 / 501)")
-    g.add_argument("--workers", type=positive_int, default=2, help="parallel processes (default 2)")
+    g.add_argument("--workers", type=positive_int, default=None,
+                   help="parallel processes (default 2); with --backend ray: at most this many chunks at once "
+                        "(default: the cluster's CPUs)")
     g.add_argument("--seed", type=seed_int, default=0)
     g.add_argument("--out-dir", type=output_dir, default=DEFAULT_GENERATE_DIR,
                    help=f"dataset folder (default: ./{DEFAULT_GENERATE_DIR}, never the installed package)")
@@ -47,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "does (the rest are training): --episodes 5000 --split-from 501 keeps the shipped split")
     g.add_argument("--chunk-size", type=positive_int, default=None)
     g.add_argument("--no-progress", action="store_true")
+    from ..cluster import add_backend_arguments
+
+    add_backend_arguments(g, "chunk of attempts")
     v = sub.add_parser("verify", help="check the datasets and write a JSON report (exit 1 when a dataset is "
                                       "damaged or none is found)")
     v.add_argument("--out-dir", type=input_dir, default=None, help="dataset folder (default: shipped)")
@@ -75,6 +81,9 @@ def run(args) -> int:
         from .._cli_args import check_output
         from .generate import _preflight, default_config, generate
 
+        from ..cluster import ray_config_from_args, ray_session
+
+        cluster = ray_config_from_args(args)
         work = check_output(args.work_dir if args.work_dir else out_dir / "_work", "dir", "--work-dir")
         names = ["ghost", "collision_avoidance"] if args.dataset == "all" else [args.dataset]
         ghost_dir = str(args.ghost_dir) if args.ghost_dir else str(out_dir)
@@ -95,9 +104,15 @@ def run(args) -> int:
             cfgs.append(default_config(name, args.episodes, **kw))
         if args.dataset == "collision_avoidance":  # with "all" the ghost dataset is made first
             _preflight(cfgs[0])  # fails at once, before any worker starts
-        for cfg in cfgs:
-            summary = generate(cfg, work, workers=args.workers, progress=not args.no_progress, out_dir=out_dir)
-            print(json.dumps(summary))
+        workers = args.workers if args.workers is not None or cluster is not None else 2
+        if cluster is None:
+            for cfg in cfgs:
+                print(json.dumps(generate(cfg, work, workers=workers, progress=not args.no_progress, out_dir=out_dir)))
+            return 0
+        with ray_session(cluster):  # one Ray for both datasets
+            for cfg in cfgs:
+                print(json.dumps(generate(cfg, work, workers=workers, progress=not args.no_progress, out_dir=out_dir,
+                                          cluster=cluster)))
         return 0
     if cmd == "verify":
         from .verify import format_summary, verify_all

@@ -42,6 +42,7 @@ import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -52,7 +53,11 @@ from ..limits import N_JOINTS, STEPS_PER_PHASE
 from .storage import (DATASET_NAMES, FORMAT, N_PHASES, PHASES, dataset_path, load_dataset, save_npz_atomic,
                       write_json_atomic)
 
-__all__ = ["GenerationConfig", "default_config", "run_attempt", "run_chunk", "generate", "assemble",
+if TYPE_CHECKING:
+    from ..cluster import RayConfig, RaySession
+
+__all__ = ["GenerationConfig", "default_config", "run_attempt", "run_chunk", "compute_chunk", "write_chunk",
+           "generate", "assemble",
            "chunk_dir", "FULL_SIZES", "GenerationError", "load_chunks", "read_attempt_log"]
 
 #: Thesis sizes.
@@ -322,8 +327,12 @@ def run_attempt(ctx: _Context, attempt: int) -> dict:
     return out
 
 
-def run_chunk(cfg: GenerationConfig, work_dir: str | os.PathLike, chunk: int, ctx: _Context | None = None) -> dict:
-    """Run the attempts of one chunk and write ``chunk_XXXXX.npz`` atomically. Returns a summary."""
+def compute_chunk(cfg: GenerationConfig, chunk: int, ctx: _Context | None = None) -> tuple[dict, dict]:
+    """Run the attempts of one chunk without writing anything: ``(arrays, meta)`` of its file.
+
+    What :func:`run_chunk` writes; a cluster backend (:mod:`hybrid_planner.cluster`) runs this on a
+    worker and writes the result on the driver with :func:`write_chunk`, so workers need no shared
+    folder and a killed worker can leave nothing behind."""
     t0 = time.perf_counter()
     ctx = ctx or _Context(cfg)
     results = [run_attempt(ctx, a) for a in range(chunk * cfg.chunk_size, (chunk + 1) * cfg.chunk_size)]
@@ -345,14 +354,28 @@ def run_chunk(cfg: GenerationConfig, work_dir: str | os.PathLike, chunk: int, ct
             "phases": r["log"]} for r in results]
     meta = {"chunk": chunk, "fingerprint": cfg.fingerprint(), "wall_s": wall, "pid": os.getpid(),
             "spheres_sha256": ctx.spheres_sha256, "log": log}
+    return arrays, meta
+
+
+def write_chunk(cfg: GenerationConfig, work_dir: str | os.PathLike, arrays: dict, meta: dict) -> dict:
+    """Write ``chunk_XXXXX.npz`` (``meta["chunk"]``) atomically from :func:`compute_chunk`'s result;
+    returns the chunk's summary."""
+    chunk = int(meta["chunk"])
     path = chunk_dir(work_dir, cfg) / f"chunk_{chunk:05d}.npz"
     save_npz_atomic(path, meta=np.array(json.dumps(meta)), **arrays)
-    return {"chunk": chunk, "kept": E, "attempts": len(results), "wall_s": wall,
-            "phases": sum(len(r["log"]) for r in results)}
+    return {"chunk": chunk, "kept": int(arrays["attempt"].shape[0]), "attempts": len(meta["log"]),
+            "wall_s": meta["wall_s"], "phases": sum(len(e["phases"]) for e in meta["log"])}
+
+
+def run_chunk(cfg: GenerationConfig, work_dir: str | os.PathLike, chunk: int, ctx: _Context | None = None) -> dict:
+    """Run the attempts of one chunk and write ``chunk_XXXXX.npz`` atomically. Returns a summary."""
+    arrays, meta = compute_chunk(cfg, chunk, ctx)
+    return write_chunk(cfg, work_dir, arrays, meta)
 
 
 # ============================================================================ driver
-#: Test hook, read only by the pool worker (:func:`_worker_run`) and never set by the package: a chunk
+#: Test hook, read by the pool worker (:func:`_worker_run`; on Ray by the driver, which hands it to the
+#: tasks) and never set by the package: a chunk
 #: index ``"C"``; the worker that starts chunk C kills itself with SIGKILL before writing it, as the
 #: out-of-memory killer would (``"C:exit"``: ``os._exit(3)`` instead). Used by tests/test_workers.py.
 TEST_KILL_AT_CHUNK_ENV = "HYBRID_PLANNER_TEST_KILL_WORKER_AT_CHUNK"
@@ -418,9 +441,10 @@ def _hold(chunk: int) -> None:
         board[2 * slot + 1] = chunk
 
 
-def _test_kill_hook(chunk: int) -> None:
-    """Die without an exception at chunk ``TEST_KILL_AT_CHUNK_ENV`` (tests only; see there)."""
-    spec = os.environ.get(TEST_KILL_AT_CHUNK_ENV)
+def _test_kill_hook(chunk: int, spec: str | None = None) -> None:
+    """Die without an exception at chunk ``TEST_KILL_AT_CHUNK_ENV`` (tests only; see there; ``spec``:
+    its value, read by the driver, on Ray)."""
+    spec = spec if spec is not None else os.environ.get(TEST_KILL_AT_CHUNK_ENV)
     if not spec:
         return
     at, _, how = spec.partition(":")
@@ -483,6 +507,7 @@ class _WorkerPool:
 
         mpctx = mp.get_context("spawn")
         self.cfg, self.work_dir = cfg, str(work_dir)
+        self.window = 2 * workers  # chunks queued at once: every worker has its next one ready
         self.board = _Board(mpctx, workers)
         self._before = {p.pid for p in mp.active_children()}
         self._procs: dict[int, mp.process.BaseProcess] = {}  # pid -> Process, this pool's workers
@@ -580,6 +605,119 @@ class _WorkerPool:
             lost=lost, path=work)
 
 
+#: Test hook like :data:`TEST_KILL_AT_CHUNK_ENV`, for the Ray backend only, never set by the package:
+#: ``"C:PATH"``: the Ray worker that starts chunk C kills itself with SIGKILL unless the file PATH
+#: exists (it creates it first), so Ray's retry of the task succeeds. Read by the driver and handed
+#: to the tasks (as is ``TEST_KILL_AT_CHUNK_ENV`` on Ray). Used by tests/test_cluster.py.
+TEST_KILL_ONCE_ENV = "HYBRID_PLANNER_TEST_RAY_KILL_ONCE_AT_CHUNK"
+
+
+def _ray_chunk_task(cfg_bytes: bytes, chunk: int, hooks: tuple) -> tuple[dict, dict]:
+    """One chunk on a Ray worker: :func:`compute_chunk`'s (arrays, meta); the driver writes the file."""
+    import pickle
+    from pathlib import Path as _Path
+
+    from ..cluster import worker_cached
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    cfg = pickle.loads(cfg_bytes)
+    ctx = worker_cached("data", hashlib.sha256(cfg_bytes).hexdigest(), lambda: _Context(cfg))
+    every, once = hooks
+    if every:
+        _test_kill_hook(chunk, every)
+    if once:
+        at, _, path = once.partition(":")
+        if at.strip() == str(chunk) and path and not _Path(path).exists():
+            _Path(path).touch()
+            os.kill(os.getpid(), signal.SIGKILL)
+    return compute_chunk(cfg, chunk, ctx)
+
+
+class _RayChunkPool:
+    """One Ray task per chunk (:func:`_ray_chunk_task`), with the local pool's interface for
+    :func:`generate`'s driver loop (``window``, ``submit``, ``finished``); the driver writes the chunks.
+
+    ``workers``: at most this many chunks at once (default: the cluster's CPUs, with as many queued)."""
+
+    def __init__(self, cfg: GenerationConfig, work_dir, session: RaySession, workers: int | None = None):
+        import pickle
+
+        from ..cluster import remote
+
+        self.cfg, self.work_dir, self.session = cfg, str(work_dir), session
+        cpus = session.cpus
+        self.workers = cpus if workers is None else int(workers)
+        self.window = 2 * cpus if workers is None else self.workers
+        self._cfg_ref = session.ray.put(pickle.dumps(cfg))
+        self._task = remote(session, _ray_chunk_task)
+        self._hooks = (os.environ.get(TEST_KILL_AT_CHUNK_ENV) or None, os.environ.get(TEST_KILL_ONCE_ENV) or None)
+        self._inflight: dict = {}  # ObjectRef -> chunk
+
+    def __enter__(self) -> "_RayChunkPool":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.stop()
+
+    def submit(self, chunk: int):
+        """Queue chunk ``chunk``; returns its ObjectRef."""
+        ref = self._task.remote(self._cfg_ref, int(chunk), self._hooks)
+        self._inflight[ref] = int(chunk)
+        return ref
+
+    def finished(self, futures: dict, timeout: float) -> list[tuple[int, dict]]:
+        """Wait up to ``timeout`` s for tasks (``{ref: chunk}``); writes the finished chunks, pops and
+        returns their ``(chunk, summary)``. A task's exception is raised here as itself; a worker lost
+        past its retries raises :class:`~hybrid_planner.errors.WorkerDiedError`."""
+        from ..cluster import fetch, is_worker_loss
+
+        ray = self.session.ray
+        if not futures:
+            return []
+        ready, _ = ray.wait(list(futures), num_returns=1, timeout=timeout)
+        if ready:
+            ready, _ = ray.wait(list(futures), num_returns=len(futures), timeout=0)
+        out = []
+        for ref in ready:
+            chunk = futures.pop(ref)
+            self._inflight.pop(ref, None)
+            try:
+                arrays, meta = fetch(self.session, ref)
+            except Exception as exc:
+                if is_worker_loss(self.session, exc):
+                    raise self._died(chunk, exc) from None
+                raise
+            out.append((chunk, write_chunk(self.cfg, self.work_dir, arrays, meta)))
+        return out
+
+    def stop(self) -> None:
+        """Cancel every task in flight (their workers are ended; their chunks were never written)."""
+        from ..cluster import cancel
+
+        cancel(self.session, self._inflight)
+        self._inflight.clear()
+
+    def _died(self, chunk: int, exc):
+        from ..cluster import first_line
+        from ..errors import WorkerDiedError
+
+        work = chunk_dir(self.work_dir, self.cfg)
+        lost = tuple(sorted({chunk} | {c for c in self._inflight.values()
+                                       if not (work / f"chunk_{c:05d}.npz").is_file()}))
+        self.stop()
+        n_kept = len(list(work.glob("chunk_*.npz")))
+        lost_text = (f"chunk {lost[0]} was not written" if len(lost) == 1
+                     else f"chunks {', '.join(map(str, lost))} were not written")
+        retries = self.session.config.max_retries
+        return WorkerDiedError(
+            f"a Ray worker died while generating chunk {chunk} of the {self.cfg.name} dataset ({first_line(exc)}), "
+            f"and Ray's {retries} retr{'y' if retries == 1 else 'ies'} did not finish it; the other tasks were "
+            f"cancelled and {lost_text}. The finished chunks ({n_kept}) are kept in {str(work)!r}: run the same "
+            "command again to resume (unwritten chunks are redone with the same seeds, nothing is duplicated)",
+            field="backend", task=f"chunk {chunk}", lost=lost, path=work)
+
+
 def _preflight(cfg: GenerationConfig) -> None:
     """What every worker needs, checked once in the parent before any worker starts (typed errors)."""
     if cfg.name == "collision_avoidance":
@@ -615,19 +753,24 @@ def _done_chunks(cfg: GenerationConfig, work_dir) -> dict[int, dict]:
     return out
 
 
-def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int = 1, progress: bool = True,
-             out_dir: str | os.PathLike | None = None, assemble_output: bool = True) -> dict:
+def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int | None = None, progress: bool = True,
+             out_dir: str | os.PathLike | None = None, assemble_output: bool = True,
+             cluster: RayConfig | None = None) -> dict:
     """Generate (or resume) a dataset into ``work_dir`` chunks, then :func:`assemble` it into ``out_dir``.
 
-    ``workers`` > 1 runs the chunks in that many spawned processes. Returns a summary dict (episodes
-    kept, attempts, wall time, throughput of this run).
+    ``workers`` > 1 runs the chunks in that many spawned processes (default 1). ``cluster``: a
+    :class:`hybrid_planner.cluster.RayConfig` runs one chunk per Ray task instead (the ``cluster``
+    extra), ``workers`` then caps the chunks running at once (default: the cluster's CPUs); the
+    chunks, their seeds and the dataset are the same as with the local backend. Returns a summary
+    dict (episodes kept, attempts, wall time, throughput of this run).
 
     Raises:
-        WorkerDiedError: a worker ended without an exception (killed by a signal, ``os._exit``); the
-            finished chunks are kept, so calling again resumes.
+        WorkerDiedError: a worker ended without an exception (killed by a signal, ``os._exit``; on Ray:
+            after its retries); the finished chunks are kept, so calling again resumes.
         GenerationError: the episodes cannot be made (see :func:`_check_progress`, :func:`_preflight`).
     """
-    workers = check_positive_int("workers", workers)
+    if cluster is None or workers is not None:
+        workers = check_positive_int("workers", 1 if workers is None else workers)
     _check_reachable(cfg)
     _preflight(cfg)
     work = chunk_dir(work_dir, cfg)
@@ -652,65 +795,84 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
         bar = tqdm(total=cfg.n_episodes, initial=min(have, cfg.n_episodes), desc=f"{cfg.name} episodes", unit="ep",
                    dynamic_ncols=True)
     new_phases, new_chunks = 0, 0
+    backend = {"backend": "ray" if cluster is not None else "local"}
+    pending: set = set()
+    next_chunk = 0
+
+    def next_todo():
+        nonlocal next_chunk
+        while next_chunk in done or next_chunk in pending:
+            next_chunk += 1
+        return next_chunk
+
+    def needed_more() -> bool:
+        h, _ = kept_prefix(done)
+        attempts = sum(v["attempts"] for v in done.values())
+        kept_rate = max(0.05, sum(v["kept"] for v in done.values()) / max(1, attempts)) if done else 0.5
+        expect = h + len(pending) * cfg.chunk_size * kept_rate
+        return expect < cfg.n_episodes
+
+    def record(c: int, r: dict) -> None:
+        nonlocal new_phases, new_chunks
+        done[c] = r
+        new_phases += r["phases"]
+        new_chunks += 1
+        if bar is not None:
+            bar.update(min(kept_prefix(done)[0], cfg.n_episodes) - bar.n)
+
+    def drive(pool) -> None:
+        """Keep ``pool.window`` chunks queued until enough episodes are kept (any pool with
+        ``submit(chunk) -> handle`` and ``finished({handle: chunk}, timeout) -> [(chunk, summary)]``)."""
+        futures: dict = {}  # handle -> chunk
+        while True:
+            _check_progress(cfg, done)
+            while len(pending) < pool.window and (needed_more()
+                                                  or kept_prefix(done)[0] < cfg.n_episodes and not pending):
+                c = next_todo()
+                pending.add(c)
+                futures[pool.submit(c)] = c
+            if not pending:
+                break
+            # a worker's exception, or WorkerDiedError for one that died without any, is raised
+            # here (every worker is then stopped)
+            for c, r in pool.finished(futures, timeout=1.0):
+                pending.discard(c)
+                record(c, r)
+            if kept_prefix(done)[0] >= cfg.n_episodes and not pending:
+                break
+
     try:
         if have < cfg.n_episodes:
-            pending = set()
-            next_chunk = 0
+            if cluster is not None:
+                from ..cluster import ray_session
 
-            def next_todo():
-                nonlocal next_chunk
-                while next_chunk in done or next_chunk in pending:
-                    next_chunk += 1
-                return next_chunk
-
-            def needed_more() -> bool:
-                h, _ = kept_prefix(done)
-                kept_rate = max(0.05, sum(v["kept"] for v in done.values()) / max(1, sum(v["attempts"] for v in done.values()))) if done else 0.5
-                expect = h + len(pending) * cfg.chunk_size * kept_rate
-                return expect < cfg.n_episodes
-
-            if workers == 1:
+                with ray_session(cluster) as session, _RayChunkPool(cfg, work_dir, session, workers) as pool:
+                    workers = pool.workers
+                    backend = {"backend": "ray", **session.describe()}
+                    drive(pool)
+            elif workers == 1:
                 ctx = _Context(cfg)
                 while kept_prefix(done)[0] < cfg.n_episodes:
                     _check_progress(cfg, done)
                     c = next_todo()
-                    r = run_chunk(cfg, work_dir, c, ctx)
-                    done[c] = r
-                    new_phases += r["phases"]
-                    new_chunks += 1
-                    if bar is not None:
-                        bar.update(min(kept_prefix(done)[0], cfg.n_episodes) - bar.n)
+                    record(c, run_chunk(cfg, work_dir, c, ctx))
             else:
                 with _WorkerPool(cfg, work_dir, workers) as pool:
-                    futures: dict = {}  # Future -> chunk
-                    while True:
-                        _check_progress(cfg, done)
-                        while len(pending) < 2 * workers and (needed_more() or kept_prefix(done)[0] < cfg.n_episodes and not pending):
-                            c = next_todo()
-                            pending.add(c)
-                            futures[pool.submit(c)] = c
-                        if not pending:
-                            break
-                        # a worker's exception, or WorkerDiedError for one that died without any, is raised
-                        # here (every worker is then stopped)
-                        for c, r in pool.finished(futures, timeout=1.0):
-                            pending.discard(c)
-                            done[c] = r
-                            new_phases += r["phases"]
-                            new_chunks += 1
-                            if bar is not None:
-                                bar.update(min(kept_prefix(done)[0], cfg.n_episodes) - bar.n)
-                        if kept_prefix(done)[0] >= cfg.n_episodes and not pending:
-                            break
+                    drive(pool)
     finally:
         if bar is not None:
             bar.close()
         wall = time.perf_counter() - t0
-        _append_run_log(work, {"workers": workers, "wall_s": wall, "new_chunks": new_chunks, "new_phase_attempts": new_phases,
-                               "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        entry = {"workers": workers if workers is not None else 0, "wall_s": wall, "new_chunks": new_chunks,
+                 "new_phase_attempts": new_phases, "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        if cluster is not None:
+            entry.update(backend)
+        _append_run_log(work, entry)
     summary = {"name": cfg.name, "wall_s": wall, "workers": workers, "new_chunks": new_chunks,
                "new_phase_attempts": new_phases,
                "phase_attempts_per_s": new_phases / wall if wall > 0 and new_phases else None}
+    if cluster is not None:
+        summary.update(backend)
     if assemble_output:
         path = assemble(cfg, work_dir, out_dir)
         summary["path"] = str(path)

@@ -9,6 +9,7 @@ Examples::
     hybrid-planner eval --model linear --refine --forecast library --episodes validation   # tune here
     hybrid-planner eval --model linear --refine --forecast library --episodes test         # report
     hybrid-planner eval --model linear --episodes fresh_rotate180 --n 10   # 10 fresh episodes, rotate_180
+    hybrid-planner eval --model linear --episodes 101 --backend ray --address HEAD:6379   # episodes as Ray tasks
 
 ``--episodes`` takes a number (the first N of the eval split, as before) or an episode set's name
 (:data:`~hybrid_planner.evaluation.episodes.EPISODE_SETS`; docs/evaluation.md → Protocol).
@@ -65,6 +66,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-resume", action="store_true", help="re-run even if a matching run file exists")
     parser.add_argument("--json", type=output_file, metavar="PATH", help="also write the summary row as JSON")
     parser.add_argument("--threads", type=positive_int, default=1, help="torch threads for the policies, >= 1 (default 1)")
+    from ..cluster import add_backend_arguments
+
+    add_backend_arguments(parser, "episode")
+
+
+def build_planner(model: str, refine: bool, forecast: str | None, seed: int, sphere_model, ghost_placement: str,
+                  ghost_x_offset: float, threads: int):
+    """The planner of one configuration, as ``run`` builds it (each Ray worker calls this, through a
+    ``functools.partial``, to build its own)."""
+    from .planners import make_planner, set_torch_threads
+
+    if model not in ("expert", "linear"):
+        set_torch_threads(threads)
+    return make_planner(model, refine=refine, forecast=forecast, seed=seed, sphere_model=sphere_model,
+                        ghost_placement=ghost_placement, ghost_x_offset=ghost_x_offset)
 
 
 def _episodes_arg(text: str):
@@ -118,7 +134,7 @@ def format_row(s: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     from .config import EvalConfig
     from .episodes import FRESH_SETS, load_episode_set, load_eval_episodes
-    from .planners import Unavailable, config_name, make_planner, set_torch_threads
+    from .planners import Unavailable, config_name
     from .run import run_config
 
     by_name = isinstance(args.episodes, str)
@@ -129,24 +145,29 @@ def run(args: argparse.Namespace) -> int:
         print("hybrid-planner eval: --n goes with a set name (--episodes validation --n 10)", file=sys.stderr)
         return 2
     from .._cli_args import check_output
+    from ..cluster import ray_config_from_args
 
+    cluster = ray_config_from_args(args)
+    if cluster is not None and args.gui:
+        print("hybrid-planner eval: --gui shows the episodes here; it does not go with --backend ray", file=sys.stderr)
+        return 2
     out = args.out if args.out is not None else ("runs/eval/" + args.episodes if by_name else "runs/eval")
     check_output(out, "dir", "--out")  # before any episode runs
     cfg = EvalConfig(blend=not args.no_blend, blend_smooth=args.blend_all, replan_every=args.replan_every, ghost_placement=placement,
                      mesh_check=not args.no_mesh, substep_check=not args.no_substeps, gui=args.gui, realtime=args.gui,
                      seed=args.seed)
-    if args.model not in ("expert", "linear"):
-        set_torch_threads(args.threads)
     refine = bool(args.refine)
     forecast = args.forecast if refine else None
     if by_name:
         episodes, source = load_episode_set(args.episodes, args.n, cfg, cache_dir=args.cache_dir, progress=True)
     else:
         episodes, source = load_eval_episodes(args.episodes, seed=args.seed, config=cfg, prefer=args.source)
+    import functools
+
+    factory = functools.partial(build_planner, args.model, refine, forecast, args.seed, episodes[0].sphere_model,
+                                cfg.ghost_placement, cfg.ghost_x_offset, args.threads)
     try:
-        planner = make_planner(args.model, refine=refine, forecast=forecast, seed=args.seed,
-                               sphere_model=episodes[0].sphere_model, ghost_placement=cfg.ghost_placement,
-                               ghost_x_offset=cfg.ghost_x_offset)
+        planner = factory()
     except Unavailable as exc:
         print(f"hybrid-planner eval: {args.model}: not available: {exc}", file=sys.stderr)
         return 3
@@ -156,7 +177,8 @@ def run(args: argparse.Namespace) -> int:
     name = config_name(args.model, refine, forecast, blend=cfg.blend, replan_every=cfg.replan_every,
                        blend_smooth=cfg.blend_smooth)
     print(f"episodes: {source}")
-    res = run_config(name, planner, episodes, cfg, out_dir=out, resume=not args.no_resume, source=source)
+    res = run_config(name, planner, episodes, cfg, out_dir=out, resume=not args.no_resume, source=source,
+                     cluster=cluster, planner_factory=factory if cluster is not None else None)
     print(format_row(res.summary))
     if res.paths:
         print(f"run file: {res.paths[0]}")

@@ -14,6 +14,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,7 +24,10 @@ from .config import EvalConfig
 from .episodes import EvalEpisode
 from .metrics import EpisodeMetrics, episode_metrics, link_reach, summarize, upgrade_summary
 
-__all__ = ["RUN_FORMAT", "RunResult", "run_config", "save_run", "load_run", "run_arrays", "safe_name",
+if TYPE_CHECKING:
+    from ..cluster import RayConfig
+
+__all__ = ["RUN_FORMAT", "RunResult", "run_config", "save_run", "load_run", "run_arrays", "safe_name", "metric_tools",
            "episodes_fingerprint", "planner_fingerprint", "code_fingerprint"]
 
 RUN_FORMAT = "hybrid_planner.evaluation.run/1"
@@ -340,7 +344,8 @@ def load_run(path, *, arrays: bool = True) -> RunResult:
                      paths=(p, npz), extra=meta.get("extra", {}))
 
 
-def _progress(name: str, i: int, n: int, t0: float, stream=sys.stderr) -> None:
+def _progress(name: str, i: int, n: int, t0: float, stream=None) -> None:
+    stream = stream if stream is not None else sys.stderr  # looked up now: sys.stderr may have been replaced
     el = time.perf_counter() - t0
     eta = el / max(i, 1) * (n - i)
     stream.write(f"\r  {name}: episode {i}/{n}  {el:6.1f} s elapsed, ~{eta:5.0f} s left ")
@@ -349,10 +354,104 @@ def _progress(name: str, i: int, n: int, t0: float, stream=sys.stderr) -> None:
     stream.flush()
 
 
+def metric_tools(cfg: EvalConfig, robot) -> tuple:
+    """(exact-mesh checker or None, link reaches for the substep check or None) of ``cfg``."""
+    from ..mesh_distance import MeshDistanceChecker
+
+    checker = (MeshDistanceChecker(robot, placement=cfg.ghost_placement, x_offset=cfg.ghost_x_offset,
+                                   geometry=cfg.mesh_geometry, check_limits=False) if cfg.mesh_check else None)
+    reach = None
+    if checker is not None and cfg.substep_check:
+        reach = (link_reach(checker.robot, checker.links_a.names), link_reach(checker.second, checker.links_b.names))
+    return checker, reach
+
+
+def _run_here(executor, planner, episodes: list[EvalEpisode], cfg: EvalConfig, name: str | None,
+              t0: float) -> tuple[list, list[EpisodeMetrics]]:
+    """Execute the episodes one after the other in this process: (records, metrics)."""
+    from ..robot import load_panda
+    from .executor import Executor
+
+    own = executor is None
+    ex = executor or Executor(cfg)
+    robot = load_panda()
+    checker, reach = metric_tools(cfg, robot)
+    records, metrics = [], []
+    try:
+        for i, ep in enumerate(episodes):
+            rec = ex.run_episode(planner, ep)
+            records.append(rec)
+            metrics.append(episode_metrics(rec, config=cfg, robot=robot, mesh_checker=checker, reach=reach))
+            if name is not None:
+                _progress(name, i + 1, len(episodes), t0)
+    finally:
+        if own:
+            ex.close()
+    return records, metrics
+
+
+@dataclass(frozen=True)
+class _Given:
+    """A planner factory that hands out a planner built by the caller (sent to the workers pickled)."""
+
+    planner: object
+
+    def __call__(self):
+        return self.planner
+
+
+class _RayEvalWorker:
+    """A Ray worker's planner, PyBullet executor and metric checkers for one run (built once per worker)."""
+
+    def __init__(self, planner_factory, config: EvalConfig):
+        from ..robot import load_panda
+        from .executor import Executor
+
+        self.config = config
+        self.planner = planner_factory()
+        self.executor = Executor(config)
+        self.robot = load_panda()
+        self.checker, self.reach = metric_tools(config, self.robot)
+
+    def run(self, episode: EvalEpisode) -> tuple:
+        rec = self.executor.run_episode(self.planner, episode)
+        m = episode_metrics(rec, config=self.config, robot=self.robot, mesh_checker=self.checker, reach=self.reach)
+        return rec.phases, rec.wall_s, m  # the driver has the episode
+
+    def close(self) -> None:
+        self.executor.close()
+
+
+def _ray_episode_task(token: str, planner_factory, config: EvalConfig, episode: EvalEpisode) -> tuple:
+    """One episode on a Ray worker: (phase records, wall s, metrics)."""
+    from ..cluster import worker_cached
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    return worker_cached("eval", token, lambda: _RayEvalWorker(planner_factory, config)).run(episode)
+
+
+def _run_on_ray(cluster: RayConfig, planner_factory, episodes: list[EvalEpisode], cfg: EvalConfig, name: str | None,
+                t0: float) -> tuple[list, list[EpisodeMetrics], dict]:
+    """Execute the episodes as Ray tasks, one each (:func:`hybrid_planner.cluster.map_tasks`): (records,
+    metrics, where they ran)."""
+    import uuid
+
+    from ..cluster import map_tasks, ray_session
+    from .executor import EpisodeRecord
+
+    progress = None if name is None else (lambda i, n: _progress(name, i, n, t0))
+    with ray_session(cluster) as session:
+        where = {"backend": "ray", **session.describe()}
+        outs = map_tasks(session, _ray_episode_task, episodes, shared=(uuid.uuid4().hex, planner_factory, cfg),
+                         label=lambda i: f"episode {episodes[i].episode_id}", progress=progress)
+    records = [EpisodeRecord(episode=ep, phases=phases, wall_s=wall) for ep, (phases, wall, _) in zip(episodes, outs)]
+    return records, [m for _, _, m in outs], where
+
+
 def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConfig | None = None, *,
                model: str | None = None, refine: bool | None = None, forecast: str | None = None,
                out_dir=None, resume: bool = True, progress: bool = True, source: str = "",
-               executor=None) -> RunResult:
+               executor=None, cluster: RayConfig | None = None, planner_factory=None) -> RunResult:
     """Execute ``episodes`` with ``planner`` in PyBullet, compute the metrics, write the run file.
 
     Args:
@@ -365,11 +464,11 @@ def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConf
         resume: load an existing run file with the same name, settings and episodes instead of running.
         progress: print progress to stderr.
         executor: reuse an :class:`~hybrid_planner.evaluation.executor.Executor` (its config must be ``config``).
+        cluster: a :class:`hybrid_planner.cluster.RayConfig`: run one episode per Ray task (the ``cluster``
+            extra) instead of here; the run file is the same (``extra["backend"]`` says where it ran).
+        planner_factory: with ``cluster``: a picklable callable with no arguments that builds the planner
+            on each worker (default: ``planner`` itself is sent to the workers).
     """
-    from ..mesh_distance import MeshDistanceChecker
-    from ..robot import load_panda
-    from .executor import Executor
-
     cfg = config or EvalConfig()
     if not episodes:
         raise ShapeError("episodes", "need at least one episode")
@@ -392,29 +491,18 @@ def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConf
                     return old
             except (InputError, KeyError, ValueError, OSError):
                 pass
-    t0 = time.perf_counter()
-    own = executor is None
-    ex = executor or Executor(cfg)
-    robot = load_panda()
+    if cluster is not None and executor is not None:
+        raise InputError("executor", "runs the episodes here; it cannot be combined with cluster=")
     placements = {ep.placement for ep in episodes} | {cfg.ghost_placement}
     if len(placements) != 1:
-        raise InputError("episodes", f"episodes placed with {sorted(placements)} but the config says {cfg.ghost_placement!r}")
-    checker = (MeshDistanceChecker(robot, placement=cfg.ghost_placement, x_offset=cfg.ghost_x_offset,
-                                   geometry=cfg.mesh_geometry, check_limits=False) if cfg.mesh_check else None)
-    reach = None
-    if checker is not None and cfg.substep_check:
-        reach = (link_reach(checker.robot, checker.links_a.names), link_reach(checker.second, checker.links_b.names))
-    records, metrics = [], []
-    try:
-        for i, ep in enumerate(episodes):
-            rec = ex.run_episode(planner, ep)
-            records.append(rec)
-            metrics.append(episode_metrics(rec, config=cfg, robot=robot, mesh_checker=checker, reach=reach))
-            if progress:
-                _progress(name, i + 1, len(episodes), t0)
-    finally:
-        if own:
-            ex.close()
+        raise InputError("episodes", f"episodes placed with {sorted(placements)} but the config says "
+                                     f"{cfg.ghost_placement!r}")
+    t0 = time.perf_counter()
+    if cluster is not None:
+        records, metrics, keys["backend"] = _run_on_ray(cluster, planner_factory or _Given(planner), episodes, cfg,
+                                                        name if progress else None, t0)
+    else:
+        records, metrics = _run_here(executor, planner, episodes, cfg, name if progress else None, t0)
     summary = {"name": name, "model": model, "refine": refine, "forecast": forecast, **summarize(metrics)}
     result = RunResult(name=name, model=model, refine=refine, forecast=forecast, config=cfg, summary=summary,
                        episodes=[m.to_dict() for m in metrics], arrays=run_arrays(records, metrics, cfg),

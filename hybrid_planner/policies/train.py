@@ -17,6 +17,10 @@ One run (:func:`train`) writes into ``out_dir``:
 Each epoch visits every (training phase, step t) pair once; batches are masked on the fly
 (:class:`~hybrid_planner.policies.data.PhaseBatcher`). AdamW with linear warm-up and a cosine
 decay (diffusers' ``get_cosine_schedule_with_warmup``), gradient clipping, EMA after every step.
+
+``train(..., distributed=True)`` is the same loop data-parallel over the processes ``torchrun``
+starts (:mod:`hybrid_planner.policies.distributed`: ``batch_size`` is the global batch, a
+DistributedSampler with the seed splits each epoch, rank 0 writes the same files).
 """
 
 from __future__ import annotations
@@ -258,8 +262,28 @@ def _restore(tensors, state, model, ema, optimizer, lr_sched, gen, dev):
     return epoch0, step, train_time, history, resumed_from
 
 
+def _check_resume_world(state: dict, path: Path, world_size: int) -> None:
+    """A resume file continues exactly only with the world size that wrote it (1: one process)."""
+    saved = state.get("distributed", {}).get("world_size", 1) if isinstance(state.get("distributed", {}), dict) else 1
+    if saved != world_size:
+        raise InputError("resume", f"{str(path)!r} was written by a run of {saved} process(es), this one has "
+                                   f"{world_size}: resume with the same torchrun --nproc_per_node (1: without "
+                                   "--distributed), or use another --out / --no-resume")
+
+
+def _rank_batches(batcher: PhaseBatcher, dctx, seed: int, epoch: int, batch: int):
+    """This rank's batches of ``epoch`` (:func:`~hybrid_planner.policies.distributed.epoch_indices`)."""
+    from . import distributed as dd
+
+    idx = dd.epoch_indices(batcher.n_samples, dctx, seed, epoch, device=batcher.rows_n.device)
+    for i in range(0, len(idx), batch):
+        j = idx[i:i + batch]
+        yield batcher.batch(j // STEPS_PER_PHASE, j % STEPS_PER_PHASE)
+
+
 def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, out_dir, *, device="cpu",
-          resume: bool = True, progress: bool = True, log=print, stop_after_epochs: int | None = None) -> TrainResult:
+          resume: bool = True, progress: bool = True, log=print, stop_after_epochs: int | None = None,
+          distributed: bool = False) -> TrainResult:
     """Train (or resume training) one policy; see the module docstring for what is written.
 
     Args:
@@ -271,6 +295,10 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
         progress: show a tqdm progress bar.
         log: a print-like function for one line per epoch.
         stop_after_epochs: end this call after that many epochs (for tests; the run stays resumable).
+        distributed: one process of a torch.distributed group (``torchrun``; the group must be
+            initialised, see :func:`~hybrid_planner.policies.distributed.init_process_group`): DDP
+            over the processes, ``batch_size`` the global batch (``batch_size / world_size`` per
+            process), rank 0 logs and writes; resumable with the same world size.
     """
     diffusers = require_diffusers()
     from .checkpoint import load_train_state, n_parameters, save_model, save_train_state, atomic_write_json
@@ -280,6 +308,14 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
     t_start = time.perf_counter()
     tc = config.train
     dev = _device(device)
+    dctx = None
+    if distributed:
+        from . import distributed as dd
+
+        dctx = dd.current_context()
+        per_rank = dd.per_rank_batch(tc.batch_size, dctx.world_size)
+        if not dctx.is_main:  # rank 0 logs and shows progress
+            progress, log = False, (lambda *a, **k: None)
     if tc.num_threads:
         torch.set_num_threads(tc.num_threads)
     out_dir = Path(out_dir)
@@ -291,6 +327,7 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
         if not isinstance(state["config"], dict) or not isinstance(state["config"].get("train"), dict):
             raise FileFormatError("resume", resume_path, "its 'config' is not a policy config (no 'train' part)")
         _check_resume_config(state["config"], config)
+        _check_resume_world(state, resume_path, dctx.world_size if dctx is not None else 1)
         try:
             obs_norm = MinMaxNormalizer.from_dict(state["normalizer"]["obs"])
             act_norm = MinMaxNormalizer.from_dict(state["normalizer"]["action"])
@@ -304,8 +341,13 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
     ema = EMA(model, tc.ema_decay, tc.ema_power, tc.ema_inv_gamma)
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tc.betas, weight_decay=tc.weight_decay)
     rows_n, act_n = _tensors(train_set, model, dev)
-    batcher = PhaseBatcher(rows_n, act_n, tc.batch_size)
-    steps_per_epoch = len(batcher)
+    if dctx is None:
+        batcher = PhaseBatcher(rows_n, act_n, tc.batch_size)
+        steps_per_epoch = len(batcher)
+    else:
+        batcher = PhaseBatcher(rows_n, act_n, per_rank)
+        steps_per_epoch = dd.steps_per_epoch(batcher.n_samples, dctx, per_rank)
+        ddp = dd.wrap(model, dev)
     total_steps = steps_per_epoch * tc.epochs
     lr_sched = diffusers.optimization.get_cosine_schedule_with_warmup(optimizer, min(tc.warmup_steps, total_steps // 2), total_steps)
     gen = torch.Generator().manual_seed(tc.seed + 1)
@@ -322,6 +364,8 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
                "n_parameters": n_parameters(model.net), "train_phases": len(train_set),
                "eval_phases": len(eval_set) if eval_set is not None else 0, "device": str(dev),
                "threads": torch.get_num_threads()}
+    if dctx is not None:
+        history["distributed"] = {**dctx.to_dict(), "global_batch": tc.batch_size, "per_rank_batch": per_rank}
     epoch0, step, train_time, resumed_from = 0, 0, 0.0, None
     if state is not None:
         try:
@@ -340,17 +384,26 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
                 "eval_phases": len(eval_set) if eval_set is not None else 0, "seed": tc.seed,
                 "final_train_loss": history["epochs"][-1]["train_loss"] if history["epochs"] else None,
                 "final_eval_loss": history["epochs"][-1].get("eval_loss") if history["epochs"] else None,
-                "last_eval": last_eval, "torch": torch.__version__, "diffusers": diffusers.__version__}
+                "last_eval": last_eval, "torch": torch.__version__, "diffusers": diffusers.__version__,
+                **({"distributed": dctx.to_dict()} if dctx is not None else {})}
 
     def checkpoint(epoch):
+        if dctx is not None and not dctx.is_main:  # rank 0 writes; every rank waits until it has
+            dd.barrier()
+            return
         extra = {}
         if dev.type == "cuda":
             extra["rng.cuda"] = torch.cuda.get_rng_state()
+        run_state = {"epoch": epoch, "step": step, "train_time_s": train_time, "history": history}
+        if dctx is not None:
+            run_state["distributed"] = dctx.to_dict()
         save_train_state(resume_path, model=model, ema=ema, optimizer=optimizer, lr_scheduler=lr_sched, generator=gen,
-                         state={"epoch": epoch, "step": step, "train_time_s": train_time, "history": history})
+                         state=run_state)
         save_model(out_dir, ema.model, facts(epoch))
         atomic_write_json(out_dir / "history.json", history)
         _plot(history, out_dir)
+        if dctx is not None:
+            dd.barrier()
 
     bar = None
     if progress:
@@ -365,8 +418,13 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
             t_ep = time.perf_counter()
             model.train()
             tot, cnt = 0.0, 0
-            for obs, t, act in batcher.epoch(gen):
-                loss = model.loss(obs, t, act, gen)
+            if dctx is None:
+                batches, noise = batcher.epoch(gen), gen
+            else:
+                batches, noise = _rank_batches(batcher, dctx, tc.seed, epoch, per_rank), dd.noise_generator(
+                    tc.seed, epoch, dctx.rank)
+            for obs, t, act in batches:
+                loss = model.loss(obs, t, act, noise) if dctx is None else ddp(obs, t, act, noise)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if tc.grad_clip > 0:
@@ -380,10 +438,13 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(epoch=epoch, loss=f"{lv:.4f}", lr=f"{lr_sched.get_last_lr()[0]:.2e}", refresh=False)
+            if dctx is not None:  # the mean over every rank's samples
+                tot, cnt = dd.sum_across(tot, cnt)
             rec = {"epoch": epoch, "step": step, "train_loss": tot / max(cnt, 1), "lr": lr_sched.get_last_lr()[0]}
-            if ev is not None:
+            if ev is not None and (dctx is None or dctx.is_main):
                 rec["eval_loss"] = _eval_loss(ema.model, ev[0], ev[1], ev[2], ev[3], tc.seed + 3, tc.batch_size)
-            do_eval = ev is not None and ((tc.eval_every and epoch % tc.eval_every == 0) or epoch == tc.epochs)
+            do_eval = ev is not None and (dctx is None or dctx.is_main) and (
+                (tc.eval_every and epoch % tc.eval_every == 0) or epoch == tc.epochs)
             if do_eval:
                 t_e = time.perf_counter()
                 r = evaluate_rollouts(ema.model, eval_set, steps=eval_steps(tc.eval_steps), n_phases=tc.eval_phases,
@@ -403,6 +464,8 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
                 msg += f"  final {history['evals'][-1]['final_pos_cm_median']:.2f} cm / {history['evals'][-1]['final_ang_deg_median']:.2f} deg"
             log(msg + f"  ({dt:.1f} s)")
             out_of_time = tc.max_minutes and (time.perf_counter() - t_start) > 60.0 * tc.max_minutes
+            if dctx is not None:  # rank 0's clock decides for all: every rank stops after the same epoch
+                out_of_time = dd.broadcast_flag(bool(out_of_time))
             stop_now = stop_after_epochs is not None and epochs_this_call >= stop_after_epochs
             if epoch % tc.checkpoint_every == 0 or epoch == tc.epochs or out_of_time or stop_now:
                 checkpoint(epoch)

@@ -6,8 +6,11 @@
     hybrid-planner train --model joint-unet --size thesis --device cuda --out runs/ju   # thesis size on a GPU
     hybrid-planner train --model joint-transformer --estimate                            # time per epoch, then exit
     hybrid-planner train --model joint-unet --synthetic 64 --epochs 2 --out /tmp/smoke   # no dataset needed
+    torchrun --nproc_per_node 2 -m hybrid_planner.cli train --distributed --model joint-unet --threads 1 --out runs/ju
 
 Run it again with the same arguments after a kill and it resumes from ``<out>/last.safetensors``.
+``--distributed`` (under ``torchrun``): DistributedDataParallel over its processes, ``--batch-size``
+the global batch; rank 0 writes the same files (docs/scale.md, :mod:`hybrid_planner.policies.distributed`).
 The model folder to ship is ``<out>`` itself (``model.safetensors`` + ``config.json``).
 """
 
@@ -45,6 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--synthetic", type=nonneg_int, default=0, metavar="N",
                    help="train on N synthetic phases instead of the dataset (smoke tests)")
     p.add_argument("--estimate", action="store_true", help="time a few training steps, print the time per epoch, exit")
+    p.add_argument("--distributed", action="store_true",
+                   help="data-parallel over the processes torchrun starts (DDP; gloo on cpu, NCCL on cuda, one GPU per "
+                        "process): torchrun --nproc_per_node N -m hybrid_planner.cli train --distributed ...; "
+                        "--batch-size is then the global batch, split evenly over the N processes")
 
 
 def load_phase_sets(dataset_dir=None, max_episodes=None, synthetic: int = 0, progress: bool = True):
@@ -72,11 +79,25 @@ def _config(args):
 
 def run(args) -> int:
     import json
+    import os
 
     from ._deps import require_torch
 
     torch = require_torch()
+    from .distributed import check_launch
+
+    check_launch(args.distributed)
+    if args.distributed and args.estimate:
+        from ..errors import InputError
+
+        raise InputError("--estimate", "times one process; run it without torchrun and --distributed")
     cfg = _config(args)
+    main = True
+    if args.distributed:
+        from .distributed import per_rank_batch
+
+        per_rank_batch(cfg.train.batch_size, int(os.environ["WORLD_SIZE"]))  # before any data is loaded
+        main = os.environ["RANK"] == "0"
     out = args.out or f"runs/{cfg.name}"
     if not args.estimate:
         from .._cli_args import check_output
@@ -87,9 +108,11 @@ def run(args) -> int:
         device = "cuda" if torch.cuda.is_available() else "cpu"
     if cfg.train.num_threads:
         torch.set_num_threads(cfg.train.num_threads)
-    train_set, eval_set = load_phase_sets(args.dataset_dir, args.max_episodes, args.synthetic, not args.no_progress)
-    print(f"{cfg.name} ({cfg.size}): {len(train_set)} train phases, {len(eval_set)} eval phases, device {device}, "
-          f"{torch.get_num_threads()} threads")
+    train_set, eval_set = load_phase_sets(args.dataset_dir, args.max_episodes, args.synthetic,
+                                          not args.no_progress and main)
+    if main:
+        print(f"{cfg.name} ({cfg.size}): {len(train_set)} train phases, {len(eval_set)} eval phases, device {device}, "
+              f"{torch.get_num_threads()} threads")
     if args.estimate:
         from .train import estimate_epoch_time
 
@@ -98,11 +121,36 @@ def run(args) -> int:
         return 0
     from .train import train
 
+    if args.distributed:
+        return _run_distributed(args, cfg, train_set, eval_set, out, device)
     res = train(cfg, train_set, eval_set, out, device=device, resume=not args.no_resume, progress=not args.no_progress)
+    _report(res)
+    return 0
+
+
+def _run_distributed(args, cfg, train_set, eval_set, out, device: str) -> int:
+    """One torchrun process: join the group, train its share, leave; rank 0 reports."""
+    from .distributed import destroy_process_group, init_process_group
+    from .train import train
+
+    ctx, dev = init_process_group(device)
+    try:
+        if ctx.is_main:
+            print(f"distributed: {ctx.world_size} processes ({ctx.backend}), global batch {cfg.train.batch_size} = "
+                  f"{cfg.train.batch_size // ctx.world_size} per process")
+        res = train(cfg, train_set, eval_set, out, device=dev, resume=not args.no_resume,
+                    progress=not args.no_progress, distributed=True)
+        if ctx.is_main:
+            _report(res)
+    finally:
+        destroy_process_group()
+    return 0
+
+
+def _report(res) -> None:
     print(f"{res.status}: {res.epochs_done} epochs, {res.steps} steps, {res.n_parameters:,} parameters, "
           f"{res.seconds_per_epoch:.1f} s/epoch, train loss {res.train_loss:.4f}"
           + (f", eval loss {res.eval_loss:.4f}" if res.eval_loss is not None else "") + f"; model folder {res.out_dir}")
     if res.last_eval:
         print(f"last eval: final position {res.last_eval['final_pos_cm_median']:.2f} cm (median), "
               f"angle {res.last_eval['final_ang_deg_median']:.2f} deg (median)")
-    return 0
