@@ -723,12 +723,16 @@ class Planner:
             return make_forecast("committed", truth=_pad_rows(obs.other_plan, need), **kw), "committed"
         if self.forecast == "auto":
             lib = self._library_forecast()
-            if lib is not None and self._placement(obs.ghost_spheres[-1]) is not None:
-                if until_t is None or time.perf_counter() + self._stage_costs("library") <= until_t:
-                    return lib, "library"
+            if lib is None:
+                return self._bounded, "bounded"
+            # the budget first: the library's estimate includes recognising the other arm's placement
+            if until_t is not None and time.perf_counter() + self._stage_costs("library") > until_t:
                 if notes is not None:
                     notes.append(f"the bounded forecast instead of the motion library: its usual "
                                  f"{self._stage_costs('library') * 1e3:.0f} ms do not fit the deadline")
+                return self._bounded, "bounded"
+            if self._placement(obs.ghost_spheres[-1]) is not None:
+                return lib, "library"
             return self._bounded, "bounded"
         f = self._forecast_obj
         return f, getattr(f, "name", type(f).__name__)
@@ -846,8 +850,9 @@ class Planner:
             q = np.vstack([obs.joints, np.repeat(obs.joints[-1:], STEPS_PER_PHASE - call.n_fixed, axis=0)])
             return PlanResult(q, "proposal_failed", False, "the policy returned no finite proposal", None, None, None,
                               call.timings, call.obstacles, forecast=call.forecast_name)
-        if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE:
-            best = self._fallback_stop(call, best)
+        if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE \
+                and (call.hard is None or time.perf_counter() < call.hard + self.stop_extension_s):
+            best = self._fallback_stop(call, best)  # (with no time left a stop could not be checked: none)
         return self._result(call, best, out_of_time)
 
     def _prepare(self, obs: Observation, t_start: float) -> "_Call":
