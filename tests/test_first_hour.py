@@ -294,17 +294,17 @@ def test_setup_installs_once_then_only_checks(tmp_path):
         return proc.stdout + proc.stderr, calls
 
     out, calls = setup()  # no record of an install yet: installs (torch is already importable here)
-    assert "installing" in out and any("install -e .[all]" in c for c in calls), calls
+    assert "installing" in out and any("install -e .[all,cluster]" in c for c in calls), calls
     assert len(out.splitlines()) <= 3, out  # quiet
     out, calls = setup()
     assert calls == [] and "already installed" in out, (out, calls)
     with open(repo / "pyproject.toml", "a") as f:
         f.write("\n# changed\n")
     out, calls = setup()
-    assert any("install -e .[all]" in c for c in calls), calls
+    assert any("install -e .[all,cluster]" in c for c in calls), calls
     env["HP_REINSTALL"] = "1"
     out, calls = setup()
-    assert any("install -e .[all]" in c for c in calls), calls
+    assert any("install -e .[all,cluster]" in c for c in calls), calls
 
 
 def test_setup_passes_the_torch_index_when_torch_is_missing(tmp_path):

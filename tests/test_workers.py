@@ -133,8 +133,10 @@ def _start_generating(out: Path) -> tuple[subprocess.Popen, set[int]]:
     cmd = [sys.executable, "-m", "hybrid_planner.cli", "data", "generate", "--dataset", "ghost", "--episodes", "50",
            "--chunk-size", "1", "--workers", "2", "--out-dir", str(out), "--no-progress"]
     env = {k: v for k, v in os.environ.items() if k != TEST_KILL_AT_CHUNK_ENV}
+    # SIGINT back to its default in the child: a test run started in the background (nohup, `cmd &`)
+    # inherits it ignored, and Python then installs no KeyboardInterrupt handler — as a terminal would not
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     work = out / "_work" / "ghost"
     deadline = time.monotonic() + TIMEOUT_S
     while not list(work.glob("chunk_*.npz")) and proc.poll() is None and time.monotonic() < deadline:
