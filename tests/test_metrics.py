@@ -438,3 +438,16 @@ def test_upgrade_summary_fills_missing_columns_with_none():
     assert new["collision_free"]["per_step"] == {"spheres": 0.5, "meshes": 0.75, "both": 0.5}
     assert new["collision_free"]["substep"]["meshes"] is None
     assert "collision_free" not in old  # the input is not modified
+
+
+def test_link_reach_rejects_a_joint_it_cannot_bound_with_a_typed_error():
+    """(was a NameError: the module raised InputError without importing it)"""
+    from hybrid_planner.errors import InputError
+    from hybrid_planner.evaluation.metrics import _joint_axis
+
+    class Prismatic:
+        def shortname(self):
+            return "JointModelPX"
+
+    with pytest.raises(InputError, match="robot"):
+        _joint_axis(Prismatic())

@@ -48,7 +48,7 @@ import numpy as np
 
 from .._validate import check_choice, check_positive_int, check_range
 from ..errors import InputError, OutOfRangeError
-from ..expert.optimizer import OBSTACLE_MODES, ExpertConfig, min_clearance_profile, obstacle_schedule, plan_phase
+from ..expert.optimizer import OBSTACLE_MODES, ExpertConfig, min_clearance_profile, plan_phase
 from ..limits import N_JOINTS, STEPS_PER_PHASE
 from .storage import (DATASET_NAMES, FORMAT, N_PHASES, PHASES, dataset_path, load_dataset, save_npz_atomic,
                       write_json_atomic)

@@ -21,7 +21,6 @@ The run file (``<out>/<name>.json`` + ``.npz``, see docs/evaluation.md) is what
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 __all__ = ["add_arguments", "run", "format_row"]

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validate import as_array
-from ..errors import ShapeError
+from ..errors import InputError, ShapeError
 from ..limits import DATASHEET_LIMITS, DT, N_JOINTS, PLANNING_LIMITS, JointLimits
 from ..smoothness import check_limits, finite_differences
 

@@ -378,7 +378,6 @@ class QPStructure:
             return False
         x = xf.ravel()
         for name, (rows, lo, hi) in consts["dyn"].items():
-            Df = self._dyn[name]
             r = self._rows_matrix(name) @ x
             if np.any(r < lo - tol) or np.any(r > hi + tol):
                 return False
