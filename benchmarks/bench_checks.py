@@ -57,10 +57,11 @@ import numpy as np  # noqa: E402
 
 from hybrid_planner.config_check import ConfigurationChecker  # noqa: E402
 from hybrid_planner.datasets import load_dataset  # noqa: E402
-from hybrid_planner.fast_kinematics import SphereKinematics, compiled_sphere_positions  # noqa: E402
+from hybrid_planner.robot.fast_kinematics import SphereKinematics, compiled_sphere_positions  # noqa: E402
 from hybrid_planner.refinement import _kernels  # noqa: E402
 from hybrid_planner.robot import load_panda  # noqa: E402
-from hybrid_planner.spheres import load_sphere_model, sphere_positions  # noqa: E402
+from hybrid_planner.robot.spheres import load_sphere_model  # noqa: E402
+from hybrid_planner.robot.sphere_kinematics import sphere_positions  # noqa: E402
 
 from calibration import calibration_ms  # noqa: E402  (the shared workload)
 
@@ -184,7 +185,7 @@ def bench_checks(args, robot, spheres, ds) -> dict:
 def bench_narrowphase(args, robot, spheres, ds) -> dict:
     """Path evaluations of expert plans against the library forecast (366 spheres), numpy vs numba."""
     from hybrid_planner.forecast import with_terminal_hold
-    from hybrid_planner.limits import STEPS_PER_PHASE as T
+    from hybrid_planner.robot.limits import STEPS_PER_PHASE as T
     from hybrid_planner.motion_library import MotionLibraryForecast
     from hybrid_planner.refinement.config import RefineConfig
     from hybrid_planner.refinement.geometry import SphereGeometry

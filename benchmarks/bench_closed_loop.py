@@ -76,9 +76,10 @@ def certified_violations(run, episodes, horizon: int | None, path_margin_m: floa
     spheres over the steps their certificate covers, at the steps and 8 samples between them — where
     both arms move as real arms do, joint-linearly (the ghost's spheres from its recorded joints by
     forward kinematics, on their arcs: not the chords the certificate interpolates)."""
-    from hybrid_planner.mesh_distance import placement_matrix
+    from hybrid_planner.robot.mesh_distance import placement_matrix
     from hybrid_planner.robot import load_panda
-    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+    from hybrid_planner.robot.spheres import load_sphere_model
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     robot, sm = load_panda(), load_sphere_model("panda")
     M = placement_matrix(placement)

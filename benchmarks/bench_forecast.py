@@ -25,7 +25,7 @@ import numpy as np
 
 from hybrid_planner.evaluation.episodes import episodes_from_dataset
 from hybrid_planner.forecast import make_forecast
-from hybrid_planner.limits import STEPS_PER_PHASE
+from hybrid_planner.robot.limits import STEPS_PER_PHASE
 
 
 def worst_sphere_error(pred: np.ndarray, truth: np.ndarray) -> float:

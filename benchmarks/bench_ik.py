@@ -1,4 +1,4 @@
-"""Benchmark of :func:`hybrid_planner.ik.solve_ik` on targets sampled in the scenes' areas.
+"""Benchmark of :func:`hybrid_planner.robot.ik.solve_ik` on targets sampled in the scenes' areas.
 
 1,000 seeded top-down targets, split evenly over the pick and place areas of both shipped scenes,
 each solved from the home configuration. A target counts as reached when FK of the returned
@@ -24,7 +24,7 @@ from dataclasses import asdict
 import numpy as np
 import pinocchio as pin
 
-from hybrid_planner.ik import IKConfig, solve_ik
+from hybrid_planner.robot.ik import IKConfig, solve_ik
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.scenes import COLLISION_AVOIDANCE_SCENE, GHOST_RECORDING_SCENE, sample_targets
 

@@ -42,12 +42,13 @@ from pathlib import Path
 
 import numpy as np
 
-from hybrid_planner.collision import signed_distances
-from hybrid_planner.limits import STEPS_PER_PHASE
+from hybrid_planner.robot.collision import signed_distances
+from hybrid_planner.robot.limits import STEPS_PER_PHASE
 from hybrid_planner.refine import SOLVER_CHOICES, RefineConfig, Refiner
 from hybrid_planner.refinement.crafted import crafted_problem, min_jerk
 from hybrid_planner.robot import load_panda
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -17,7 +17,7 @@ tested is the certificate's own: *safe if the other arm moves as the forecast sa
 does, and it moves as a real arm does, joint-linearly between steps, its links on arcs.
 
 Every certified plan is then checked independently of the refinement's code: exact link meshes of
-both Pandas (coal, convex hulls; :class:`~hybrid_planner.mesh_distance.MeshDistanceChecker`) at
+both Pandas (coal, convex hulls; :class:`~hybrid_planner.robot.mesh_distance.MeshDistanceChecker`) at
 every step and ``--samples`` points between the steps its certificate covers, along both arms'
 joint-linear motion; the sphere model on the same arcs; the limits by finite differences of the
 plan; the target by forward kinematics. ``--chords`` also runs the same problems with the oracle's
@@ -72,7 +72,7 @@ class Problems:
 
     def _near_target(self, target, placement, rng) -> np.ndarray:
         """One of the 20 recorded configurations whose hand is nearest the arm's target."""
-        from hybrid_planner.mesh_distance import placement_matrix
+        from hybrid_planner.robot.mesh_distance import placement_matrix
 
         M = placement_matrix(placement)
         local = (target[:3] - M[:3, 3]) @ M[:3, :3]  # the target in the recordings' frame
@@ -81,7 +81,7 @@ class Problems:
 
     def __call__(self, i: int) -> dict:
         from hybrid_planner.arcs import implied_speed_ratio
-        from hybrid_planner.limits import DATASHEET_LIMITS, DT
+        from hybrid_planner.robot.limits import DATASHEET_LIMITS, DT
 
         rng = np.random.default_rng([self.seed, i])
         placement = PLACEMENTS[i % 2]
@@ -126,9 +126,9 @@ class Checker:
     """The independent check of one certified plan."""
 
     def __init__(self, samples: int):
-        from hybrid_planner.mesh_distance import MeshDistanceChecker
+        from hybrid_planner.robot.mesh_distance import MeshDistanceChecker
         from hybrid_planner.robot import load_panda
-        from hybrid_planner.spheres import load_sphere_model
+        from hybrid_planner.robot.spheres import load_sphere_model
 
         self.robot = load_panda()
         self.sm = load_sphere_model("panda")
@@ -136,8 +136,8 @@ class Checker:
         self.mesh = {p: MeshDistanceChecker(self.robot, placement=p, check_limits=False) for p in PLACEMENTS}
 
     def __call__(self, prob: dict, q: np.ndarray, first: int, last: int, hold: int, cfg) -> dict:
-        from hybrid_planner.mesh_distance import placement_matrix
-        from hybrid_planner.spheres import sphere_positions
+        from hybrid_planner.robot.mesh_distance import placement_matrix
+        from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
         g = prob["ghost_q"]
         K = self.samples + 1
@@ -177,10 +177,11 @@ class Checker:
 
 def plan_problem(planner_cls, prob: dict, arcs: bool):
     from hybrid_planner.forecast import OracleForecast
-    from hybrid_planner.mesh_distance import placement_matrix
+    from hybrid_planner.robot.mesh_distance import placement_matrix
     from hybrid_planner.planner import Observation
     from hybrid_planner.robot import load_panda
-    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+    from hybrid_planner.robot.spheres import load_sphere_model
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     M = placement_matrix(prob["placement"])
     spheres = sphere_positions(load_panda(), load_sphere_model("panda"), prob["ghost_q"], check_limits=False)

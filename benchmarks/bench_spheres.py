@@ -23,11 +23,12 @@ import time
 
 import numpy as np
 
-from hybrid_planner.collision import phase_collides
-from hybrid_planner.limits import STEPS_PER_PHASE
-from hybrid_planner.mesh_distance import MeshDistanceChecker, apply_placement_spheres
+from hybrid_planner.robot.collision import phase_collides
+from hybrid_planner.robot.limits import STEPS_PER_PHASE
+from hybrid_planner.robot.mesh_distance import MeshDistanceChecker, apply_placement_spheres
 from hybrid_planner.robot import HOME_Q, load_panda
-from hybrid_planner.spheres import load_sphere_model, sphere_jacobians, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_jacobians, sphere_positions
 
 
 def median_ms(fn, repeats: int, warmup: int = 2) -> float:

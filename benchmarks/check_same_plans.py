@@ -105,7 +105,7 @@ def _short(prob) -> np.ndarray:
 def _blocked_end_problems(p0, robot, spheres) -> list[dict]:
     """An obstacle on the elbow of the proposal's final configuration (terminal-IK bend), with and
     without the repairs; a ball on the grasp point (occupied target)."""
-    from hybrid_planner.spheres import sphere_positions
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     P = sphere_positions(robot, spheres, p0.proposal[-1])
     elbow = np.broadcast_to(np.r_[P[spheres.indices_of("panda_link4"), :3].mean(axis=0), 0.03], (34, 1, 4))
@@ -165,7 +165,7 @@ def _path_problems(probs, robot, spheres) -> list[dict]:
     collision horizon, an infeasible executed prefix, settings, an already certified proposal."""
     from hybrid_planner.refinement.crafted import min_jerk
     from hybrid_planner.robot import HOME_Q
-    from hybrid_planner.spheres import sphere_positions
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     p0, p1 = probs[0], probs[1]
     straight = min_jerk(HOME_Q, p0.goal_q, 34)
@@ -196,7 +196,7 @@ def forced_problems() -> list[dict]:
     """Problems built to run every strategy and every exit of the refinement (deterministic)."""
     from hybrid_planner.refinement.crafted import crafted_problem
     from hybrid_planner.robot import load_panda
-    from hybrid_planner.spheres import load_sphere_model
+    from hybrid_planner.robot.spheres import load_sphere_model
 
     robot, spheres = load_panda(), load_sphere_model("panda")
     probs = [crafted_problem(s) for s in range(4)]

@@ -16,7 +16,7 @@ from .errors import (
     ShapeError,
     UnknownNameError,
 )
-from .limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, STEPS_PER_PHASE, JointLimits
+from .robot.limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, STEPS_PER_PHASE, JointLimits
 
 __version__ = "0.1.0"
 

@@ -42,7 +42,7 @@ import numpy as np
 
 from ._validate import as_array, check_positive_int, check_range
 from .errors import ShapeError
-from .limits import DATASHEET_LIMITS, DT, JointLimits
+from .robot.limits import DATASHEET_LIMITS, DT, JointLimits
 
 __all__ = ["chord_deviation", "speed_limit_deviation", "grow_radii", "joint_path_from_spheres",
            "implied_speed_ratio", "DEFAULT_SUBSTEPS"]
@@ -61,7 +61,7 @@ def _arc(robot, sphere_model) -> np.ndarray:
 
 def _defaults(robot, sphere_model):
     from .robot import load_panda
-    from .spheres import load_sphere_model
+    from .robot.spheres import load_sphere_model
 
     return (load_panda() if robot is None else robot,
             load_sphere_model("panda") if sphere_model is None else sphere_model)
@@ -88,7 +88,7 @@ def chord_deviation(q, *, robot=None, sphere_model=None, substeps: int = DEFAULT
         (T - 1, S) m, ``δ[t, s] >= max_τ |p_s(τ) - chord_s(τ)|`` over the interval from step ``t`` to
         ``t + 1`` (time-matched: the chord point at the same fraction of the step).
     """
-    from .fast_kinematics import compiled_sphere_positions
+    from .robot.fast_kinematics import compiled_sphere_positions
 
     robot, sm = _defaults(robot, sphere_model)
     q = as_array("q", q, (None, 7))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
 
 __all__ = ["add_arguments", "run", "check_ik"]
 
@@ -25,12 +26,13 @@ def check_ik(seed: int = 0, scene_name: str = "collision_avoidance") -> dict:
     """Run the check and return its results as a dict (printed by :func:`run`)."""
     import numpy as np
 
-    from .collision import closest_pair
-    from .ik import solve_ik
-    from .mesh_distance import MeshDistanceChecker
     from .robot import HOME_Q, load_panda
+    from .robot.collision import closest_pair
+    from .robot.ik import solve_ik
+    from .robot.mesh_distance import MeshDistanceChecker
+    from .robot.sphere_kinematics import sphere_positions
+    from .robot.spheres import load_sphere_model
     from .scenes import get_scene, place_ghost_spheres, sample_episode_targets
-    from .spheres import load_sphere_model, sphere_positions
 
     rng = np.random.default_rng(seed)
     robot = load_panda()
@@ -44,7 +46,7 @@ def check_ik(seed: int = 0, scene_name: str = "collision_avoidance") -> dict:
     else:
         obstacles = scene.static_obstacle_spheres()
         checker = None
-    out = {"seed": seed, "scene": scene.name, "n_spheres": spheres.n_spheres, "phases": {}}
+    out: dict[str, Any] = {"seed": seed, "scene": scene.name, "n_spheres": spheres.n_spheres, "phases": {}}
     seed_q = np.asarray(HOME_Q)
     for phase, target in targets.items():
         t0 = time.perf_counter()

@@ -1,7 +1,7 @@
 """Compiled configuration checks: is the arm at ``q`` clear of a set of obstacle spheres?
 
 :class:`ConfigurationChecker` fuses the sphere forward kinematics of
-:mod:`hybrid_planner.fast_kinematics` with a bounding-sphere hierarchy on both sides, in one
+:mod:`hybrid_planner.robot.fast_kinematics` with a bounding-sphere hierarchy on both sides, in one
 compiled loop per batch of configurations (numba, the optional extra ``fast``):
 
 * robot: per link, one bounding sphere rigid in its joint frame; within a link, chunks of up to
@@ -22,7 +22,7 @@ near them.
 Two kernels (``ConfigurationChecker(kernel=...)``), the same answers:
 
 * ``"blocked"`` (the default): blocks of configurations; their joint frames in vectorised loops
-  (:mod:`hybrid_planner.fast_kinematics`), then on the grid path every link bound of the block
+  (:mod:`hybrid_planner.robot.fast_kinematics`), then on the grid path every link bound of the block
   looked up in three branch-free passes, the grid capped above the largest bound radius so that a
   link far from the obstacles is cleared there; per configuration only the links left open are
   taken down to chunks, spheres and pairs, the first pair below the margin ending it. About 3x
@@ -34,7 +34,7 @@ Two kernels (``ConfigurationChecker(kernel=...)``), the same answers:
 clearance found so far is skipped). Both are exact for the sphere model: ``clear`` is True exactly
 when every robot/obstacle pair's clearance ``|c - o| - r_c - r_o`` is at least the margin, and
 ``min_clearance`` is the least clearance over all pairs — the same numbers as
-:func:`hybrid_planner.spheres.sphere_positions` followed by all pairwise distances, to rounding
+:func:`hybrid_planner.robot.sphere_kinematics.sphere_positions` followed by all pairwise distances, to rounding
 (1e-12 m; ``tests/test_fast_geometry.py`` and ``tests/test_fk_blocked.py`` check both kernels
 against that brute force). Bounds cull only when they clear by 1e-9 m more than needed, so
 rounding in a bound never hides a pair.
@@ -56,9 +56,10 @@ import numpy as np
 
 from ._validate import as_array, check_positive_int, check_range
 from .errors import InputError, OutOfRangeError, ShapeError
-from .fast_kinematics import SphereKinematics, _block_scratch, _frames_block_into, _jit, _joint_frames_into
+from .refinement._kernels import _inline
 from .robot import RobotModel
-from .spheres import SphereModel
+from .robot.fast_kinematics import SphereKinematics, _block_scratch, _frames_block_into, _jit, _joint_frames_into
+from .robot.spheres import SphereModel
 
 __all__ = ["ConfigurationChecker"]
 
@@ -68,7 +69,8 @@ _SLACK = 1e-9  # m: a bound culls only when it clears by this much more (roundin
 # ---------------------------------------------------------------------------- compiled loops
 @_jit
 def _bound_of(ob, idx, out):
-    """``out (4,)``: the bound (mean centre, largest reach) of the obstacle spheres ``ob[idx]`` (-1 = skip)."""
+    """``out (4,)``: the bound (mean centre, largest reach) of the spheres ``ob[idx]`` (-1 = skip): obstacle
+    spheres, or bounding spheres, whose bound then bounds their contents."""
     gx = gy = gz = 0.0
     n = 0
     for b in range(idx.shape[0]):
@@ -91,30 +93,6 @@ def _bound_of(ob, idx, out):
 
 
 @_jit
-def _bound_of_bounds(B, idx, out):
-    """``out (4,)``: a bound (mean centre) of the bounding spheres ``B[idx]`` (-1 = skip): it bounds their contents."""
-    gx = gy = gz = 0.0
-    n = 0
-    for b in range(idx.shape[0]):
-        h = idx[b]
-        if h >= 0:
-            gx += B[h, 0]
-            gy += B[h, 1]
-            gz += B[h, 2]
-            n += 1
-    gx, gy, gz = gx / n, gy / n, gz / n
-    reach = 0.0
-    for b in range(idx.shape[0]):
-        h = idx[b]
-        if h >= 0:
-            dx, dy, dz = B[h, 0] - gx, B[h, 1] - gy, B[h, 2] - gz
-            r = np.sqrt(dx * dx + dy * dy + dz * dz) + B[h, 3]
-            if r > reach:
-                reach = r
-    out[0], out[1], out[2], out[3] = gx, gy, gz, reach
-
-
-@_jit
 def _obstacle_bounds_into(ob, ogroups, osuper, osuper_sph, tight, obound, osbound, whole):
     """Bounds of the obstacle chunks ``obound (Go, 4)``, super-chunks ``osbound (Gs, 4)`` and of all
     obstacles ``whole (1, 4)`` for ``ob (N, 4)``: with ``tight`` each from the spheres themselves,
@@ -127,8 +105,8 @@ def _obstacle_bounds_into(ob, ogroups, osuper, osuper_sph, tight, obound, osboun
         _bound_of(ob, np.arange(ob.shape[0]), whole[0])
     else:
         for u in range(osuper.shape[0]):
-            _bound_of_bounds(obound, osuper[u], osbound[u])
-        _bound_of_bounds(osbound, np.arange(osuper.shape[0]), whole[0])
+            _bound_of(obound, osuper[u], osbound[u])
+        _bound_of(osbound, np.arange(osuper.shape[0]), whole[0])
 
 
 @_jit
@@ -251,6 +229,29 @@ def _scan(R, p, links, chunks, sph, ob, ogroups, osuper, obound, osbound, whole,
     return best if want_min else 1.0
 
 
+@_inline
+def _cell_range(o, reach, lo, h, n):
+    """Cells ``[i0, i1)`` along one axis (low corner ``lo``, cell size ``h``, ``n`` cells) within ``reach``
+    of ``o`` (m), one cell more on either side."""
+    return max(0, int(np.floor((o - reach - lo) / h)) - 1), min(n, int(np.ceil((o + reach - lo) / h)) + 1)
+
+
+@_jit
+def _grid_extent(ob, cap, h):
+    """The grid of cell size ``h`` (m) over the spheres ``ob (N, 4)`` grown by ``cap``: its low corner
+    ``lo (3,)`` m and cell counts ``n (3,)``."""
+    lo = np.empty(3)
+    n = np.empty(3, np.int64)
+    for a in range(3):
+        mn, mx = np.inf, -np.inf
+        for j in range(ob.shape[0]):
+            v0, v1 = ob[j, a] - ob[j, 3] - cap, ob[j, a] + ob[j, 3] + cap
+            mn, mx = min(mn, v0), max(mx, v1)
+        lo[a] = mn
+        n[a] = max(1, int(np.ceil((mx - mn) / h)))
+    return lo, n
+
+
 @_jit
 def _grid_build(ob, h, cap):
     """A distance grid of the obstacles ``ob (N, 4)``: ``D[cell] = min(cap, min_j |g - o_j| - r_j)`` at the
@@ -258,25 +259,14 @@ def _grid_build(ob, h, cap):
 
     Returns ``(D (nx, ny, nz), lo (3,))``. A point outside the box is more than ``cap`` from every sphere."""
     N = ob.shape[0]
-    lo = np.empty(3)
-    n = np.empty(3, np.int64)
-    for a in range(3):
-        mn, mx = np.inf, -np.inf
-        for j in range(N):
-            v0, v1 = ob[j, a] - ob[j, 3] - cap, ob[j, a] + ob[j, 3] + cap
-            mn, mx = min(mn, v0), max(mx, v1)
-        lo[a] = mn
-        n[a] = max(1, int(np.ceil((mx - mn) / h)))
+    lo, n = _grid_extent(ob, cap, h)
     D = np.full((n[0], n[1], n[2]), cap)
     for j in range(N):
         ox, oy, oz, r = ob[j, 0], ob[j, 1], ob[j, 2], ob[j, 3]
         reach = r + cap
-        i0 = max(0, int(np.floor((ox - reach - lo[0]) / h)) - 1)
-        i1 = min(n[0], int(np.ceil((ox + reach - lo[0]) / h)) + 1)
-        j0 = max(0, int(np.floor((oy - reach - lo[1]) / h)) - 1)
-        j1 = min(n[1], int(np.ceil((oy + reach - lo[1]) / h)) + 1)
-        k0 = max(0, int(np.floor((oz - reach - lo[2]) / h)) - 1)
-        k1 = min(n[2], int(np.ceil((oz + reach - lo[2]) / h)) + 1)
+        i0, i1 = _cell_range(ox, reach, lo[0], h, n[0])
+        j0, j1 = _cell_range(oy, reach, lo[1], h, n[1])
+        k0, k1 = _cell_range(oz, reach, lo[2], h, n[2])
         for ix in range(i0, i1):
             dx = lo[0] + (ix + 0.5) * h - ox
             for iy in range(j0, j1):
@@ -418,15 +408,7 @@ def _grid_build_rows(ob, h, cap):
     (beyond, a cell's distance is at least ``cap``: no change), each row's minimum in one
     vectorisable loop."""
     N = ob.shape[0]
-    lo = np.empty(3)
-    n = np.empty(3, np.int64)
-    for a in range(3):
-        mn, mx = np.inf, -np.inf
-        for j in range(N):
-            v0, v1 = ob[j, a] - ob[j, 3] - cap, ob[j, a] + ob[j, 3] + cap
-            mn, mx = min(mn, v0), max(mx, v1)
-        lo[a] = mn
-        n[a] = max(1, int(np.ceil((mx - mn) / h)))
+    lo, n = _grid_extent(ob, cap, h)
     D = np.full((n[0], n[1], n[2]), cap)
     zc = np.empty(n[2])  # cell centres along z, as _grid_build computes them
     for iz in range(n[2]):
@@ -434,10 +416,8 @@ def _grid_build_rows(ob, h, cap):
     for j in range(N):
         ox, oy, oz, r = ob[j, 0], ob[j, 1], ob[j, 2], ob[j, 3]
         reach = r + cap
-        i0 = max(0, int(np.floor((ox - reach - lo[0]) / h)) - 1)
-        i1 = min(n[0], int(np.ceil((ox + reach - lo[0]) / h)) + 1)
-        j0 = max(0, int(np.floor((oy - reach - lo[1]) / h)) - 1)
-        j1 = min(n[1], int(np.ceil((oy + reach - lo[1]) / h)) + 1)
+        i0, i1 = _cell_range(ox, reach, lo[0], h, n[0])
+        j0, j1 = _cell_range(oy, reach, lo[1], h, n[1])
         for ix in range(i0, i1):
             dx = lo[0] + (ix + 0.5) * h - ox
             for iy in range(j0, j1):
@@ -708,7 +688,7 @@ class ConfigurationChecker:
 
     Attributes:
         compiled: True when the numba kernel runs; False: the numpy brute force gives the same answers.
-        kinematics: the :class:`~hybrid_planner.fast_kinematics.SphereKinematics` in use.
+        kinematics: the :class:`~hybrid_planner.robot.fast_kinematics.SphereKinematics` in use.
         kernel: the kernel in use.
     """
 
@@ -824,7 +804,7 @@ class ConfigurationChecker:
 
     def _reference(self, Q, ob, margin, want_min, chunk: int = 512) -> np.ndarray:
         """The numpy brute force (the fallback without numba): FK, then every pair."""
-        from .spheres import sphere_positions
+        from .robot.sphere_kinematics import sphere_positions
 
         out = np.empty(Q.shape[0])
         if ob.shape[1] == 0:
@@ -838,7 +818,7 @@ class ConfigurationChecker:
         return out
 
     # ------------------------------------------------------------------ API
-    def clear(self, q, obstacles, margin_m: float = 0.0, *, check_limits: bool = True) -> np.ndarray:
+    def clear(self, q, obstacles, margin_m: float = 0.0, *, check_limits: bool = True) -> np.ndarray | bool:
         """Whether each configuration keeps every robot sphere at least ``margin_m`` from every obstacle sphere.
 
         Args:
@@ -855,7 +835,7 @@ class ConfigurationChecker:
         out = self._run(Q, ob, margin, False) > 0.5
         return bool(out[0]) if np.ndim(q) == 1 else out
 
-    def min_clearance(self, q, obstacles, *, check_limits: bool = True) -> np.ndarray:
+    def min_clearance(self, q, obstacles, *, check_limits: bool = True) -> np.ndarray | float:
         """Least clearance ``|c - o| - r_c - r_o`` over all robot/obstacle sphere pairs, per configuration.
 
         Args:

@@ -47,7 +47,7 @@ import numpy as np
 
 from ._validate import as_array, check_choice, check_int_in, check_positive_int, check_range
 from .errors import InputError, OutOfRangeError, ShapeError
-from .limits import DT, STEPS_PER_PHASE
+from .robot.limits import DT, STEPS_PER_PHASE
 
 __all__ = ["Forecast", "StaticForecast", "ConstantVelocityForecast", "BoundedForecast", "CommittedPlanForecast",
            "OracleForecast", "FORECAST_NAMES", "PLANNER_FORECASTS", "STRAIGHT_LINES", "make_forecast",
@@ -240,10 +240,10 @@ class BoundedForecast:
 
 
 def _panda_acceleration_bound() -> np.ndarray:
-    from .limits import DATASHEET_LIMITS
     from .refinement.geometry import arc_length_coefficients
     from .robot import load_panda
-    from .spheres import load_sphere_model
+    from .robot.limits import DATASHEET_LIMITS
+    from .robot.spheres import load_sphere_model
 
     global _ACC_BOUND
     if _ACC_BOUND is None:
@@ -360,8 +360,8 @@ def _arc_growth(known: np.ndarray) -> tuple[np.ndarray | None, str]:
     if hit is not None:
         return hit
     from .arcs import chord_deviation, grow_radii, joint_path_from_spheres
-    from .mesh_distance import placement_matrix
     from .motion_library import detect_placement
+    from .robot.mesh_distance import placement_matrix
 
     result: tuple[np.ndarray | None, str] = (None, STRAIGHT_LINES + ": the spheres are not the shipped Panda's "
                                                                   "at a recognised placement")

@@ -28,14 +28,18 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._validate import as_array, check_int_in, check_positive_int, check_range
 from .arcs import chord_deviation, grow_radii
 from .errors import InputError, ShapeError
-from .limits import DT, N_JOINTS, STEPS_PER_PHASE
 from .robot import load_panda
+from .robot.limits import DT, N_JOINTS, STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    from .robot.spheres import SphereModel
 
 __all__ = ["MotionLibrary", "MotionLibraryForecast", "PlacementNotRecognisedError", "build_library", "default_library",
            "NAMED_PLACEMENTS",
@@ -84,7 +88,7 @@ class MotionLibrary:
     step_sq: np.ndarray
     descriptor_index: np.ndarray
     episodes: np.ndarray
-    sphere_model: object = field(repr=False)
+    sphere_model: SphereModel = field(repr=False)
 
     @property
     def n_episodes(self) -> int:
@@ -102,7 +106,7 @@ class MotionLibrary:
 
     def spheres(self, e: int, rows: np.ndarray) -> np.ndarray:
         """(len(rows), N, 4) m, spheres of library episode ``e`` at ``rows`` (clamped), in the recordings' frame."""
-        from .spheres import sphere_positions
+        from .robot.sphere_kinematics import sphere_positions
 
         r = np.clip(np.asarray(rows, dtype=int) - self.pad, 0, self.q.shape[1] - 1)
         return sphere_positions(load_panda(), self.sphere_model, self.q[e, r].astype(np.float64), check_limits=False)
@@ -110,7 +114,7 @@ class MotionLibrary:
 
 def _descriptor_model(sm):
     """The descriptor spheres' indices (D,) and the sphere model made of them alone."""
-    from .spheres import SphereModel
+    from .robot.spheres import SphereModel
 
     links = list(sm.links)
     d_index = []
@@ -141,8 +145,8 @@ def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17
             largest delay a replayed ghost may have (the collision-avoidance scene: 17 steps).
         chunk: configurations per forward-kinematics batch (>= 1).
     """
-    from .fast_kinematics import compiled_sphere_positions
-    from .spheres import load_sphere_model
+    from .robot.fast_kinematics import compiled_sphere_positions
+    from .robot.spheres import load_sphere_model
 
     q = as_array("recorded_q", recorded_q, (None, None, N_JOINTS))
     if q.shape[0] < 1 or q.shape[1] < 2:
@@ -195,7 +199,7 @@ def _default_library(hold_out_split: str) -> MotionLibrary:
     return build_library(q[keep].astype(np.float64), sphere_model=ghost.sphere_model, episodes=keep)
 
 
-#: Placements :func:`detect_placement` tries (see :func:`~hybrid_planner.mesh_distance.placement_matrix`).
+#: Placements :func:`detect_placement` tries (see :func:`~hybrid_planner.robot.mesh_distance.placement_matrix`).
 NAMED_PLACEMENTS = ("mirror_x", "rotate_180")
 
 
@@ -210,8 +214,8 @@ def detect_placement(observed_now, sphere_model=None, *, x_offset: float = 1.0, 
         observed_now: (N, 4) m, the other robot's spheres now (the sphere model's order).
         sphere_model: its sphere model (default the shipped Panda model).
     """
-    from .mesh_distance import apply_placement
-    from .spheres import load_sphere_model
+    from .robot.mesh_distance import apply_placement
+    from .robot.spheres import load_sphere_model
 
     sm = load_sphere_model("panda") if sphere_model is None else sphere_model
     obs = as_array("observed_now", observed_now, (sm.n_spheres, 4))
@@ -228,7 +232,7 @@ def detect_placement(observed_now, sphere_model=None, *, x_offset: float = 1.0, 
 @functools.lru_cache(maxsize=4)
 def _base_centres(sm) -> np.ndarray:
     from .robot import HOME_Q
-    from .spheres import sphere_positions
+    from .robot.sphere_kinematics import sphere_positions
 
     return sphere_positions(load_panda(), sm, np.asarray(HOME_Q), check_limits=False)[:, :3]
 
@@ -252,7 +256,7 @@ class MotionLibraryForecast:
             call from the observed base spheres, :func:`detect_placement`; an observation that
             matches no named placement raises :class:`PlacementNotRecognisedError`), one of
             :data:`NAMED_PLACEMENTS`, or a (4, 4) placement matrix
-            (:func:`~hybrid_planner.mesh_distance.placement_matrix`).
+            (:func:`~hybrid_planner.robot.mesh_distance.placement_matrix`).
         x_offset: m, the named placements' x shift.
         dt: step duration, s.
         arcs: grow the radii of the current and the forecast rows by the deviation of the recorded
@@ -277,7 +281,7 @@ class MotionLibraryForecast:
     name: str = field(default="library", init=False)
 
     def __post_init__(self):
-        from .mesh_distance import placement_matrix
+        from .robot.mesh_distance import placement_matrix
 
         if not isinstance(self.library, MotionLibrary):
             raise InputError("library", f"expected a MotionLibrary, got {type(self.library).__name__}")
@@ -304,7 +308,7 @@ class MotionLibraryForecast:
 
     def placement_for(self, observed) -> np.ndarray:
         """(4, 4) placement matrix for an observation ``(t+1, N, 4)`` (detected when ``placement="auto"``)."""
-        from .mesh_distance import placement_matrix
+        from .robot.mesh_distance import placement_matrix
 
         if isinstance(self.placement, str) and self.placement == "auto":
             name = detect_placement(np.asarray(observed)[-1], self.library.sphere_model, x_offset=self.x_offset)

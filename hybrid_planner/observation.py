@@ -26,8 +26,8 @@ import numpy as np
 from ._validate import as_array, check_int_in
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import InputError, NonFiniteError, OutOfRangeError, ShapeError
-from .limits import DATASHEET_LIMITS, N_JOINTS, STEPS_PER_PHASE, JointLimits
-from .pose import validate_pose
+from .robot.limits import DATASHEET_LIMITS, N_JOINTS, STEPS_PER_PHASE, JointLimits
+from .robot.pose import validate_pose
 
 __all__ = [
     "Observation",
@@ -255,12 +255,13 @@ def state_parts(q, target_pose, other_q, *, placement="mirror_x", x_offset: floa
     (what :meth:`Observation.from_state` uses; see there).
 
     The other arm is a Panda like ours: its spheres are the shipped sphere model at ``other_q`` (our FK),
-    mapped to where it stands by :func:`~hybrid_planner.mesh_distance.apply_placement_spheres` — the
+    mapped to where it stands by :func:`~hybrid_planner.robot.mesh_distance.apply_placement_spheres` — the
     same construction as the datasets' and the evaluation's ghost.
     """
-    from .mesh_distance import apply_placement_spheres, placement_matrix
     from .robot import load_panda
-    from .spheres import load_sphere_model, sphere_positions
+    from .robot.mesh_distance import apply_placement_spheres, placement_matrix
+    from .robot.sphere_kinematics import sphere_positions
+    from .robot.spheres import load_sphere_model
 
     robot = load_panda() if robot is None else robot
     model = load_sphere_model("panda") if spheres is None else spheres
@@ -430,7 +431,7 @@ class Observation:
     @property
     def history(self) -> np.ndarray:
         """(34, 509) masked history (:func:`hybrid_planner.observation.make_history`), read-only."""
-        return self._history
+        return self._history  # type: ignore[attr-defined]  # set in __post_init__
 
     @property
     def q_current(self) -> np.ndarray:
@@ -452,7 +453,8 @@ class Observation:
             other_plan: the other arm's committed plan (see the class attributes), or None.
         """
         from .robot import load_panda
-        from .spheres import load_sphere_model, sphere_positions
+        from .robot.sphere_kinematics import sphere_positions
+        from .robot.spheres import load_sphere_model
 
         q = as_array("joints", joints, ndim_options=(1, 2))
         q = q[None] if q.ndim == 1 else q
@@ -495,7 +497,7 @@ class Observation:
             target_pose: (7,) the phase's target pose (x, y, z, w, i, j, k).
             other_q: (7,) rad, the other arm's joints now, or (t+1, 7): one row per row of ``q``.
             placement: where the other arm stands: ``"mirror_x"``, ``"rotate_180"`` or a (4, 4) map of
-                world points (:func:`~hybrid_planner.mesh_distance.placement_matrix`).
+                world points (:func:`~hybrid_planner.robot.mesh_distance.placement_matrix`).
             x_offset: m, the x shift of the named placements.
             other_history: (k, 7) rad, the other arm's joints at the ``k`` steps (``DT`` apart) before
                 ``other_q``'s first row, oldest first, or None: lets the forecast see how it moves now.

@@ -40,18 +40,26 @@ import numpy as np
 
 from ._validate import as_array, check_cap, check_choice, check_int_in, check_positive_int, check_seconds
 from .columns import N_SPHERES
+from .contingency import Contingency, plan_contingency
 from .errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
-from .forecast import (PLANNER_FORECASTS, STRAIGHT_LINES, BoundedForecast, CommittedPlanForecast, Forecast,
-                       make_forecast, with_terminal_hold)
-from .limits import N_JOINTS, STEPS_PER_PHASE
+from .forecast import (
+    PLANNER_FORECASTS,
+    STRAIGHT_LINES,
+    BoundedForecast,
+    CommittedPlanForecast,
+    Forecast,
+    make_forecast,
+    with_terminal_hold,
+)
 from .observation import Observation, split_history
 from .policy_api import POLICY_NAMES, Policy, Proposal, as_proposal, make_generator, policy_uses_torch, proposal_joints
-from .robot import HOME_Q
-from .spheres import load_sphere_model
+from .refinement.budget import StepCosts
 from .refinement.certificate import Certificate, SafetyAssumption
 from .refinement.config import RefineConfig, RefineResult
-from .refinement.budget import StepCosts
 from .refinement.scp import Refiner, get_refiner
+from .robot import HOME_Q
+from .robot.limits import N_JOINTS, STEPS_PER_PHASE
+from .robot.spheres import load_sphere_model
 
 __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError", "plan",
            "Policy", "Proposal", "DEFAULT_POLICY", "POLICY_NAMES", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS",
@@ -88,6 +96,9 @@ STOP_RESERVE_S = 0.012
 #: the budget (a machine under load): returning an unrefined proposal or a stop on every call would
 #: make no progress. A call may then overrun its deadline by about this much.
 MIN_REFINE_S = 0.015
+#: :meth:`Planner.prepare_next`'s default budget (s): planning the next call's contingency while the
+#: arm runs this call's plan (0.8 s until the next replan).
+DEFAULT_AHEAD_S = 0.25
 
 
 class _StageCosts(StepCosts):
@@ -213,7 +224,7 @@ class LinearInterpolationPolicy:
     sample is the same. A :class:`~hybrid_planner.policy_api.Policy` (``uses_torch`` False).
 
     Args:
-        ik_config: an :class:`~hybrid_planner.ik.IKConfig` (default ``IKConfig()``).
+        ik_config: an :class:`~hybrid_planner.robot.ik.IKConfig` (default ``IKConfig()``).
         seed: the IK's restart seed.
     """
 
@@ -231,9 +242,9 @@ class LinearInterpolationPolicy:
         Returns:
             a :class:`~hybrid_planner.policy_api.Proposal`: joints (n, 34, 7) rad, ``ik_time_s`` the
             IK's seconds, ``sample_time_s`` the rest of the call's, ``extras["ik"]`` the
-            :class:`~hybrid_planner.ik.IKResult` of the goal.
+            :class:`~hybrid_planner.robot.ik.IKResult` of the goal.
         """
-        from .ik import solve_ik
+        from .robot.ik import solve_ik
         from .smoothness import min_jerk
 
         t_start = time.perf_counter()
@@ -267,7 +278,8 @@ class PlanResult:
             its ``assumption`` (the forecast, the steps covered, the margins).
         timings: seconds: ``diffusion_s`` (the policy's sampling), ``ik_s`` (Cartesian proposals,
             the baseline's and the goal's IK), ``forecast_s``, ``refine_s`` (all refinement and
-            certification), ``stop_s`` (the stopping trajectory), ``total_s``.
+            certification), ``stop_s`` (the stopping trajectory: the contingency re-certified, or a new
+            stop), ``total_s``.
         obstacles: (34, N, 4) the obstacles planned against (observed + forecast).
         candidate: index of the chosen proposal among the ``n_samples``.
         proposal_clipped: the chosen proposal had joints outside the position limits and was
@@ -510,7 +522,14 @@ class Planner:
             which), one of :data:`~hybrid_planner.forecast.FORECAST_NAMES` (``"oracle"`` needs
             ``Observation.ghost_future``, ``"committed"`` needs ``Observation.other_plan``) or a
             :class:`~hybrid_planner.forecast.Forecast`.
-        n_samples: proposals drawn per call; they are refined in order until one is certified.
+        n_samples: proposals drawn per call (in one batched ``sample`` call); they are refined in
+            order until one is certified.
+        select: ``"order"`` (default: the order drawn) or ``"score"`` (best-of-N: best score first,
+            :func:`hybrid_planner.proposal_scoring.score_proposals` against this call's obstacles over
+            the receding horizon; ``timings["score_s"]`` its cost). With ``refine=False`` the
+            best-scored proposal is certified first and executed unless a later one ranks higher.
+        top_k: with ``select="score"``, refine at most this many of the best (None: all, while the
+            deadline allows).
         seed: the policy's sampling seed (the same observation gives the same plan, deadline permitting).
         target_mode: ``"pose"`` (the QP reaches the target pose, linearised; a blocked end gets a
             collision-aware IK goal inside the refinement) or ``"ik"`` (collision-aware IK against the
@@ -549,6 +568,9 @@ class Planner:
         stop_extension_s: seconds (0..1) past the deadline that the verified stop may take when nothing
             safe was found by then (default 0: the deadline is the call's bound; otherwise the bound is
             ``deadline_s + stop_extension_s``, spent only on calls that would otherwise return no safe plan).
+        contingency: keep what :meth:`prepare_next` needs to plan the stop the next call may need
+            (:mod:`hybrid_planner.contingency`), and let a call that finds nothing safe in time use
+            the one planned for it. False: every stop is searched for by the call that needs it.
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
@@ -557,8 +579,8 @@ class Planner:
                  hold_steps: int = 1, history_steps: int = 3, forecast_kwargs: dict | None = None,
                  deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
                  horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1,
-                 blas_threads: int | None = 1, stop_extension_s: float = 0.0, robot=None,
-                 spheres=None):
+                 blas_threads: int | None = 1, stop_extension_s: float = 0.0, contingency: bool = True,
+                 robot=None, spheres=None, select: str = "order", top_k: int | None = None):
         t_init = time.perf_counter()
         self.policy = _check_policy(load_default_policy() if policy is None
                                     else load_named_policy(policy) if isinstance(policy, str) else policy)
@@ -574,6 +596,8 @@ class Planner:
         self.n_samples = check_cap("n_samples", check_positive_int("n_samples", n_samples), "MAX_SAMPLES", MAX_SAMPLES,
                                    "proposals per call")
         self.seed = check_int_in("seed", seed, 0, 2**63 - 1)
+        self.select = check_choice("select", select, ("order", "score"))  # proposal_scoring.SELECT_MODES
+        self.top_k = None if top_k is None else check_positive_int("top_k", top_k)
         self.target_mode = check_choice("target_mode", target_mode, ("pose", "ik"))
         self.hold_steps = check_int_in("hold_steps", hold_steps, 0, 34)
         self.history_steps = check_int_in("history_steps", history_steps, 0, 3)
@@ -585,6 +609,11 @@ class Planner:
         self.torch_threads = None if torch_threads is None else check_positive_int("torch_threads", torch_threads)
         self.blas_threads = None if blas_threads is None else check_positive_int("blas_threads", blas_threads)
         self.stop_extension_s = check_seconds("stop_extension_s", stop_extension_s, 0.0, 1.0)
+        if not isinstance(contingency, bool):
+            raise InputError("contingency", f"expected True or False, got {contingency!r}")
+        self.contingency = contingency
+        self._contingency: Contingency | None = None  # the stop prepare_next() planned, for the next call
+        self._pending: tuple | None = None  # what prepare_next() plans it from
         self.static_obstacles = None
         if static_obstacles is not None:
             so = as_array("static_obstacles", static_obstacles, (None, 4))
@@ -604,7 +633,10 @@ class Planner:
 
     def reset(self) -> None:
         """Start of a phase (the evaluation's :class:`~hybrid_planner.evaluation.planners.PlannerAdapter`
-        calls it before each one): nothing to reset, since a plan depends only on its observation."""
+        calls it before each one): forget the contingency the last call planned (:mod:`hybrid_planner.contingency`).
+        A plan depends on its observation and, only through that contingency, on the previous call of
+        the same phase."""
+        self._contingency = self._pending = None
 
     def warmup(self, obs: Observation | None = None) -> dict:
         """Pay the cold start now instead of in the first :meth:`plan` call, and say what it cost.
@@ -638,12 +670,12 @@ class Planner:
         from .refinement._kernels import warm_kernels
 
         warm_kernels()  # both narrowphase kernels: which one a call needs depends on its obstacles
-        seed = self._ghost_seed
+        seed, contingency, pending = self._ghost_seed, self._contingency, self._pending
         res = self.plan(obs)
         t2 = time.perf_counter()
         _ = res.reachable
         t3 = time.perf_counter()
-        self._ghost_seed = seed  # the warm-up leaves no trace in later plans
+        self._ghost_seed, self._contingency, self._pending = seed, contingency, pending  # the warm-up leaves no trace in later plans
         out = {"init_s": self.init_s, "plan_s": t2 - t0, "reachable_s": t3 - t2, "total_s": self.init_s + t3 - t0}
         self.warmup_timings = out
         return dict(out)
@@ -695,8 +727,8 @@ class Planner:
 
     def _placement(self, observed_now) -> np.ndarray | None:
         """(4, 4) placement of the other arm if it is recognised (explicit library setting or detected), else None."""
-        from .mesh_distance import placement_matrix
         from .motion_library import detect_placement
+        from .robot.mesh_distance import placement_matrix
 
         kw = self.forecast_kwargs.get("library", {}) if self.forecast == "auto" else self.forecast_kwargs
         placement, x_offset = kw.get("placement", "auto"), float(kw.get("x_offset", 1.0))
@@ -850,9 +882,12 @@ class Planner:
             q = np.vstack([obs.joints, np.repeat(obs.joints[-1:], STEPS_PER_PHASE - call.n_fixed, axis=0)])
             return PlanResult(q, "proposal_failed", False, "the policy returned no finite proposal", None, None, None,
                               call.timings, call.obstacles, forecast=call.forecast_name)
-        if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE \
-                and (call.hard is None or time.perf_counter() < call.hard + self.stop_extension_s):
-            best = self._fallback_stop(call, best)  # (with no time left a stop could not be checked: none)
+        if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE:
+            best = self._planned_stop(call, best)
+            if not best.certificate.safe and (call.hard is None
+                                              or time.perf_counter() < call.hard + self.stop_extension_s):
+                best = self._fallback_stop(call, best)  # (with no time left a stop could not be checked: none)
+        self._keep_for_contingency(call, best)
         return self._result(call, best, out_of_time)
 
     def _prepare(self, obs: Observation, t_start: float) -> "_Call":
@@ -882,8 +917,9 @@ class Planner:
         """The proposals refined (or certified) in order until one is certified or the budget ends:
         the best candidate by certificate rank, and whether the deadline cut the search."""
         best, out_of_time = None, False
-        for k, p in enumerate(call.proposals):
-            if k and call.soft is not None and time.perf_counter() >= call.soft:
+        for i, k in enumerate(self._order(call)):
+            p = call.proposals[k]
+            if i and call.soft is not None and time.perf_counter() >= call.soft:
                 return best, True
             cand = self._candidate(call, k, p)
             if cand is None:
@@ -894,6 +930,21 @@ class Planner:
             if cand.certificate.certified:
                 break
         return best, out_of_time
+
+    def _order(self, call: "_Call") -> list[int]:
+        """The proposals' indices in the order :meth:`_search` tries them: as drawn, or (``select="score"``)
+        best score first (:mod:`hybrid_planner.proposal_scoring`), cut to ``top_k``."""
+        n = call.proposals.shape[0]
+        if self.select == "order" or n == 1:
+            return list(range(n))
+        from .proposal_scoring import score_proposals, with_executed
+
+        t0 = time.perf_counter()
+        q, _ = with_executed(call.proposals, call.executed, call.h, self.refiner.robot.limits)
+        sc = score_proposals(self.refiner.geometry, q, call.obst_x, n_fixed=call.h + call.n_fixed,
+                             target_pose=call.obs.target, config=self.refiner.config, until=call.until)
+        call.timings["score_s"] = time.perf_counter() - t0
+        return [int(k) for k in sc.top(self.top_k)]
 
     def _candidate(self, call: "_Call", k: int, p: np.ndarray) -> "_Candidate | None":
         """Proposal ``k`` with the executed rows filled in, refined (or only certified); None if not finite."""
@@ -928,7 +979,7 @@ class Planner:
     def _ik_goal(self, call: "_Call", prop: np.ndarray) -> np.ndarray:
         """``target_mode="ik"``: a collision-aware IK goal seeded at the proposal's end (the closest IK
         solution when none is collision-free; the certificate then says so)."""
-        from .ik import solve_ik
+        from .robot.ik import solve_ik
 
         t0 = time.perf_counter()
         obs = call.obs
@@ -945,7 +996,7 @@ class Planner:
         t0 = time.perf_counter()
         rr_s, cert_s = self._stop(call.obs, call.hist, call.executed, call.obst_x,
                                   None if call.hard is None else call.hard + self.stop_extension_s)
-        call.timings["stop_s"] = time.perf_counter() - t0
+        call.timings["stop_s"] += time.perf_counter() - t0
         if cert_s.safe:
             return best._replace(q=rr_s.q[call.h:], refine_result=rr_s, certificate=cert_s, status="fallback_stop",
                                  message=f"no safe plan found ({best.status}: {best.message}); stopping: braking along "
@@ -956,6 +1007,73 @@ class Planner:
                                  message="no safe plan and no safe stop found; the stopping trajectory is the least "
                                          "bad: " + "; ".join(cert_s.reasons))
         return best
+
+    def _planned_stop(self, call: "_Call", best: "_Candidate") -> "_Candidate":
+        """The contingency the previous call planned for this step, re-certified against this call's
+        forecast: ``best`` replaced by it when it is safe (a check of a few ms, where a new stop is a search)."""
+        c, obs = self._contingency, call.obs
+        if not self.contingency or c is None or not c.applies(obs.t, obs.target, obs.joints):
+            return best
+        t0 = time.perf_counter()
+        q = c.q.copy()
+        q[:call.n_fixed] = obs.joints
+        qx = np.vstack([call.hist, q]) if call.h else q
+        cert = self.refiner.certify(qx, call.obst_x, n_fixed=call.h + call.n_fixed, target_pose=obs.target,
+                                    collision_horizon=call.until,
+                                    deadline=None if call.hard is None else call.hard + self.stop_extension_s)
+        call.timings["stop_s"] += time.perf_counter() - t0
+        if not cert.safe:
+            return best
+        return best._replace(q=q, refine_result=None, certificate=cert, status="fallback_stop",
+                             message=f"no safe plan found ({best.status}: {best.message}); stopping as planned at "
+                                     f"step {c.t_made}: braking from step {c.t_from} along the last plan, re-verified "
+                                     f"clear of this call's forecast")
+
+    def _keep_for_contingency(self, call: "_Call", best: "_Candidate") -> None:
+        """Remember what :meth:`prepare_next` needs to plan this plan's contingency (nothing when the plan
+        is not safe: a stop continuing an unsafe plan helps no one)."""
+        self._contingency = None
+        self._pending = None
+        if self.contingency and self.refine_enabled and self.horizon_steps is not None and best.certificate.safe:
+            self._pending = (call.hist, np.array(best.q, copy=True), call.obs.t, call.obs.target, call.obst_x)
+
+    @property
+    def next_stop(self) -> Contingency | None:
+        """The stop :meth:`prepare_next` planned for the next call (a
+        :class:`~hybrid_planner.contingency.Contingency`), or None."""
+        return self._contingency
+
+    def prepare_next(self, budget_s: float | None = DEFAULT_AHEAD_S) -> float:
+        """Plan the stop the next :meth:`plan` call may need, while the arm executes this call's plan.
+
+        A plan is certified until the next replan, ``horizon_steps`` ahead; this plans the
+        **contingency** from there (:mod:`hybrid_planner.contingency`: brake along the plan from step
+        ``t + horizon_steps``, refined to stay clear of the forecast when braking straight does not).
+        The next call of the same phase that finds nothing safe within its deadline re-certifies it
+        against its own forecast (a check of a few milliseconds, where a new stop is a search of up to
+        several times the deadline) and returns it as its ``fallback_stop`` when it is clear.
+
+        Call it between :meth:`plan` calls, in the time the executor spends running the plan (the
+        evaluation's executor does, after it timed the plan call); a loop that never calls it plans
+        every stop in the call that needs it, as with ``Planner(contingency=False)``.
+
+        Args:
+            budget_s: seconds it may take (in (0, 10]; None: no bound). Default :data:`DEFAULT_AHEAD_S`,
+                well inside the 0.8 s the executor runs between replans.
+
+        Returns:
+            the seconds it took (0 when there was nothing to plan).
+        """
+        budget = None if budget_s is None else check_seconds("budget_s", budget_s, 0.0, 10.0, lo_open=True,
+                                                             note=" or None (no bound)")
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return 0.0
+        t0 = time.perf_counter()
+        hist, q, t, target, obst_x = pending
+        self._contingency = plan_contingency(self.refiner, hist, q, t, self.horizon_steps, target, obst_x,
+                                             None if budget is None else t0 + budget)
+        return time.perf_counter() - t0
 
     def _result(self, call: "_Call", best: "_Candidate", out_of_time: bool) -> PlanResult:
         """The :class:`PlanResult` of the chosen candidate, its certificate stating the call's assumption."""
@@ -976,7 +1094,7 @@ class Planner:
 
     def _check_panda_spheres(self, obs: Observation) -> None:
         """``obs.panda_spheres`` must be this planner's sphere model at ``obs.joints`` (the policy reads them)."""
-        from .fast_kinematics import compiled_sphere_positions
+        from .robot.fast_kinematics import compiled_sphere_positions
 
         fk = compiled_sphere_positions(self.refiner.robot, self.refiner.spheres, obs.joints)
         if fk.shape != obs.panda_spheres.shape:

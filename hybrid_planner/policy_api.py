@@ -30,8 +30,8 @@ from typing import Any, Mapping, Protocol, runtime_checkable
 import numpy as np
 
 from .errors import InputError, OptionalDependencyError, OutOfRangeError, ShapeError
-from .limits import N_JOINTS, STEPS_PER_PHASE
 from .policies.config import MODEL_NAMES
+from .robot.limits import N_JOINTS, STEPS_PER_PHASE
 
 __all__ = ["Policy", "Proposal", "POLICY_NAMES", "LINEAR_POLICY", "as_proposal", "proposal_joints",
            "policy_uses_torch", "make_generator"]

@@ -3,7 +3,7 @@ and the strict safety check behind ``PlanResult.reachable_safe``.
 
 A forecast says where the other arm *will probably* be; this module says where it *can* be. Given
 the other Panda's joints now, ``q_t``, and one step before, ``q_{t-1}``, and its limits (the
-datasheet's, :data:`~hybrid_planner.limits.DATASHEET_LIMITS`), every joint ``j`` at look-ahead
+datasheet's, :data:`~hybrid_planner.robot.limits.DATASHEET_LIMITS`), every joint ``j`` at look-ahead
 ``τ`` lies in
 
 * ``|q_j(t+τ) - q_j(t)| <= v_j τ`` (velocity limit), and
@@ -37,7 +37,7 @@ import numpy as np
 
 from ._validate import as_array, check_positive_int, check_range
 from .errors import ShapeError
-from .limits import DATASHEET_LIMITS, DT, N_JOINTS, JointLimits
+from .robot.limits import DATASHEET_LIMITS, DT, N_JOINTS, JointLimits
 
 __all__ = ["joints_from_spheres", "reachable_covers", "reachable_check", "ReachableCheck", "JOINT_FIT_TOLERANCE_M"]
 
@@ -60,7 +60,7 @@ def joints_from_spheres(spheres, placement: np.ndarray, *, robot=None, sphere_mo
     Args:
         spheres: (N, 4) m, the other arm's world spheres (the sphere model's order).
         placement: (4, 4) placement matrix of the other arm
-            (:func:`~hybrid_planner.mesh_distance.placement_matrix`).
+            (:func:`~hybrid_planner.robot.mesh_distance.placement_matrix`).
         seeds: (k, 7) rad starting points (default: the home configuration and four spread ones).
         iterations: Gauss–Newton iterations per seed (>= 1).
 
@@ -69,7 +69,8 @@ def joints_from_spheres(spheres, placement: np.ndarray, *, robot=None, sphere_mo
         :data:`JOINT_FIT_TOLERANCE_M` means the spheres are not this arm's at any configuration found.
     """
     from .robot import HOME_Q, load_panda
-    from .spheres import load_sphere_model, sphere_jacobians, sphere_positions
+    from .robot.sphere_kinematics import sphere_jacobians, sphere_positions
+    from .robot.spheres import load_sphere_model
 
     robot = load_panda() if robot is None else robot
     sm = load_sphere_model("panda") if sphere_model is None else sphere_model
@@ -119,7 +120,8 @@ def reachable_covers(q_now, q_before, steps: int, placement: np.ndarray, *, limi
     """
     from .refinement.geometry import arc_length_coefficients
     from .robot import load_panda
-    from .spheres import load_sphere_model, sphere_positions
+    from .robot.sphere_kinematics import sphere_positions
+    from .robot.spheres import load_sphere_model
 
     robot = load_panda() if robot is None else robot
     sm = load_sphere_model("panda") if sphere_model is None else sphere_model

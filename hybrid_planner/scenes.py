@@ -23,8 +23,8 @@ import numpy as np
 
 from ._validate import as_array, check_choice, check_positive_int, check_range, rng_from
 from .errors import InputError, OutOfRangeError, ShapeError
-from .limits import DATASHEET_LIMITS, DT, N_JOINTS, STEPS_PER_PHASE
-from .pose import yaw_down_quat
+from .robot.limits import DATASHEET_LIMITS, DT, N_JOINTS, STEPS_PER_PHASE
+from .robot.pose import yaw_down_quat
 
 __all__ = [
     "Area",
@@ -48,7 +48,7 @@ __all__ = [
     "home_ee_pose",
 ]
 
-#: Placements of the recorded second robot (see :func:`hybrid_planner.mesh_distance.apply_placement`).
+#: Placements of the recorded second robot (see :func:`hybrid_planner.robot.mesh_distance.apply_placement`).
 GHOST_PLACEMENTS: tuple[str, ...] = ("mirror_x", "rotate_180")
 #: Default yaw range (rad) of top-down targets: a parallel gripper is symmetric under yaw + pi.
 DEFAULT_YAW_RANGE: tuple[float, float] = (-math.pi / 2, math.pi / 2)
@@ -450,7 +450,7 @@ def sample_targets(area: Area, rng, n: int, yaw_range=DEFAULT_YAW_RANGE) -> np.n
     """(n, 7) top-down target poses ``(x, y, z, w, i, j, k)``, uniform in ``area``, uniform yaw.
 
     The gripper's z axis points straight down; the yaw about world z is uniform in ``yaw_range``
-    (rad). Quaternions are unit with ``w >= 0`` (:func:`~hybrid_planner.pose.yaw_down_quat`).
+    (rad). Quaternions are unit with ``w >= 0`` (:func:`~hybrid_planner.robot.pose.yaw_down_quat`).
     """
     if not isinstance(area, Area):
         raise InputError("area", f"expected an Area, got {type(area).__name__}")
@@ -533,11 +533,11 @@ def ghost_step_index(step, offset: int, n_steps_total: int = 3 * STEPS_PER_PHASE
 def place_ghost_spheres(scene: Scene, spheres) -> np.ndarray:
     """Recorded spheres ``(..., N, 4)`` mapped to where the scene's ghost stands (radii kept).
 
-    Uses :func:`hybrid_planner.mesh_distance.apply_placement_spheres` with ``scene.ghost_placement``
+    Uses :func:`hybrid_planner.robot.mesh_distance.apply_placement_spheres` with ``scene.ghost_placement``
     and ``scene.ghost_x_offset``; scenes without a ghost raise.
     """
     if scene.ghost_placement is None:
         raise InputError("scene", f"scene {scene.name!r} has no ghost (ghost_placement is None)")
-    from .mesh_distance import apply_placement_spheres
+    from .robot.mesh_distance import apply_placement_spheres
 
     return apply_placement_spheres(spheres, scene.ghost_placement, scene.ghost_x_offset)

@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._validate import as_array, check_int_in, check_range
-from .limits import DT, N_JOINTS, PLANNING_LIMITS, JointLimits
+from .robot.limits import DT, N_JOINTS, PLANNING_LIMITS, JointLimits
 
 __all__ = ["pad_rest", "finite_differences", "difference_matrix", "LimitReport", "check_limits", "min_jerk"]
 

@@ -6,7 +6,7 @@ import pytest
 from hybrid_planner.errors import OutOfRangeError, UnknownNameError
 from hybrid_planner.policies.actions import decode_actions, encode_actions
 from hybrid_planner.policies.config import PolicyConfig, preset
-from hybrid_planner.pose import canonical_quat, quat_angle, quat_to_matrix, yaw_down_quat
+from hybrid_planner.robot.pose import canonical_quat, quat_angle, quat_to_matrix, yaw_down_quat
 
 
 def _poses(rng, n):
@@ -31,7 +31,7 @@ def test_grasp_coordinates_are_continuous_where_world_flips():
     yaw = np.linspace(-1.2, 1.2, 241)
     tilt = np.array([np.cos(0.05), 0.0, np.sin(0.05), 0.0])  # 0.1 rad about y
     R = quat_to_matrix(yaw_down_quat(yaw)) @ quat_to_matrix(tilt)
-    from hybrid_planner.pose import matrix_to_quat
+    from hybrid_planner.robot.pose import matrix_to_quat
 
     poses = np.concatenate([np.zeros((yaw.size, 3)), matrix_to_quat(R)], axis=-1)
     world = encode_actions(poses, "cartesian", "world")[:, 3:]

@@ -8,10 +8,11 @@ from hybrid_planner.arcs import (chord_deviation, grow_radii, implied_speed_rati
                                  speed_limit_deviation)
 from hybrid_planner.errors import ShapeError
 from hybrid_planner.forecast import STRAIGHT_LINES, OracleForecast
-from hybrid_planner.limits import DATASHEET_LIMITS
-from hybrid_planner.mesh_distance import placement_matrix
+from hybrid_planner.robot.limits import DATASHEET_LIMITS
+from hybrid_planner.robot.mesh_distance import placement_matrix
 from hybrid_planner.robot import HOME_Q, load_panda
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT, SM = load_panda(), load_sphere_model("panda")
 

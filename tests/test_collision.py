@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hybrid_planner.collision import (
+from hybrid_planner.robot.collision import (
     ClosestPair,
     closest_pair,
     min_clearance,

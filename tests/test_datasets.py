@@ -6,20 +6,20 @@ import json
 import numpy as np
 import pytest
 
-from hybrid_planner.collision import min_clearance
+from hybrid_planner.robot.collision import min_clearance
 from hybrid_planner.columns import COLLISION_AVOIDANCE_TABLE, GHOST_TABLE
 from hybrid_planner.datasets import load_dataset
 from hybrid_planner.datasets.generate import (GenerationConfig, GenerationError, assemble, default_config, generate,
                                               load_chunks)
 from hybrid_planner.datasets.verify import verify_dataset
 from hybrid_planner.errors import InputError, OutOfRangeError
-from hybrid_planner.limits import FINGER_OPENING, STEPS_PER_PHASE
-from hybrid_planner.mesh_distance import apply_placement_spheres
+from hybrid_planner.robot.limits import FINGER_OPENING, STEPS_PER_PHASE
+from hybrid_planner.robot.mesh_distance import apply_placement_spheres
 from hybrid_planner.observation import OBS_LAYOUT
-from hybrid_planner.pose import pose_error
+from hybrid_planner.robot.pose import pose_error
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.scenes import Area, ghost_step_index
-from hybrid_planner.spheres import sphere_positions
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 T = STEPS_PER_PHASE
 

@@ -15,7 +15,8 @@ from hybrid_planner.refinement.crafted import crafted_problem, min_jerk
 from hybrid_planner.refinement.scp import MAX_OBSTACLE_SPHERES, Refiner
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.solvers.base import make_backend
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")

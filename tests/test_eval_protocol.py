@@ -112,9 +112,10 @@ def test_fresh_ghost_recordings_are_not_in_the_shipped_ghost_dataset(fresh_pair,
 
 
 def test_the_rotated_fresh_set_places_its_ghost_by_rotate_180(fresh_pair):
-    from hybrid_planner.mesh_distance import apply_placement_spheres
+    from hybrid_planner.robot.mesh_distance import apply_placement_spheres
     from hybrid_planner.robot import load_panda
-    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+    from hybrid_planner.robot.spheres import load_sphere_model
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     ep = fresh_pair[1]["fresh_rotate180"][0]
     assert ep.placement == "rotate_180" and ep.x_offset == 1.0
@@ -122,7 +123,7 @@ def test_the_rotated_fresh_set_places_its_ghost_by_rotate_180(fresh_pair):
                                    "rotate_180", 1.0)
     np.testing.assert_allclose(ep.ghost_spheres[1], want, atol=1e-9)
     # its expert plan avoids that ghost
-    from hybrid_planner.collision import min_clearance
+    from hybrid_planner.robot.collision import min_clearance
 
     own = sphere_positions(load_panda(), load_sphere_model("panda"), ep.reference_q[1])
     assert np.min(min_clearance(own, ep.ghost_spheres[1])) > 0

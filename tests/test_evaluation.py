@@ -12,7 +12,7 @@ from hybrid_planner.errors import InputError, OutOfRangeError
 from hybrid_planner.evaluation import (EvalConfig, Executor, ReferencePlanner, SimplePlan, load_run, run_config,
                                        synthetic_episodes)
 from hybrid_planner.evaluation.sim import PandaSim
-from hybrid_planner.mesh_distance import apply_placement
+from hybrid_planner.robot.mesh_distance import apply_placement
 from hybrid_planner.robot import HOME_Q, load_panda
 
 
@@ -259,7 +259,7 @@ def test_a_planner_error_is_recorded_and_the_arm_keeps_to_the_previous_plan(epis
 
 
 def test_observations_are_snapped_onto_a_limit_only_within_the_tolerance():
-    from hybrid_planner.limits import DATASHEET_LIMITS as D
+    from hybrid_planner.robot.limits import DATASHEET_LIMITS as D
 
     with Executor(EvalConfig(mesh_check=False)) as ex:
         q = np.tile(HOME_Q, (3, 1))
@@ -306,7 +306,7 @@ def test_substep_check_of_executed_phases_matches_a_brute_force_check():
     m = res.episodes[0]
     A = res.arrays
     assert m["mesh"]["pick"]["collides"]  # the case this test is about
-    from hybrid_planner.mesh_distance import MeshDistanceChecker
+    from hybrid_planner.robot.mesh_distance import MeshDistanceChecker
 
     checker = MeshDistanceChecker(load_panda(), placement="mirror_x", x_offset=1.0, check_limits=False)
     QS, Q, G = A["q_sub"].astype(float)[0], A["q"][0], ep[0].ghost_q

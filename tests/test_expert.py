@@ -3,14 +3,15 @@
 import numpy as np
 import pytest
 
-from hybrid_planner.collision import min_clearance
+from hybrid_planner.robot.collision import min_clearance
 from hybrid_planner.errors import InputError, OutOfRangeError, UnknownNameError
 from hybrid_planner.expert import ExpertConfig, obstacle_schedule, plan_joint_goal, plan_phase
-from hybrid_planner.limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, STEPS_PER_PHASE
-from hybrid_planner.pose import pose_error, yaw_down_quat
+from hybrid_planner.robot.limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, STEPS_PER_PHASE
+from hybrid_planner.robot.pose import pose_error, yaw_down_quat
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.smoothness import check_limits, finite_differences
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 TARGET = np.r_[0.45, 0.35, 0.15, yaw_down_quat(0.0)]
 
@@ -145,26 +146,27 @@ def test_bad_input_raises():
             ExpertConfig(**kw)
 
 
-def test_casadi_fk_matches_pinocchio(robot):
-    """The CasADi chain built from the joint placements against Pinocchio's FK and sphere positions,
-    and its Jacobian against the numpy sphere Jacobians."""
-    import casadi as ca
+def test_expert_picks_its_solver_through_the_shared_selection():
+    """The expert's solver names and options come from hybrid_planner.solvers (one selection for the
+    expert and the refiner): the same keyword dicts the expert passed to qpsolvers before."""
+    import qpsolvers
 
-    from hybrid_planner.expert.casadi_fk import CasadiFK
-    from hybrid_planner.spheres import sphere_jacobians
+    from hybrid_planner.expert.optimizer import EXPERT_QP_TOLERANCES, QP_SOLVERS
+    from hybrid_planner.solvers.base import (
+        AUTO_QPSOLVERS,
+        QPSOLVERS_NAMES,
+        SOLVER_CHOICES,
+        resolve_qpsolvers_solver,
+        tolerance_options,
+    )
 
-    spheres = load_sphere_model("panda")
-    fk = CasadiFK(robot, spheres)
-    f = fk.function()
-    qs = ca.SX.sym("q", 7)
-    jac = ca.Function("J", [qs], [ca.jacobian(ca.vec(fk.sphere_centers(qs).T), qs)])
-    rng = np.random.default_rng(3)
-    for _ in range(5):
-        q = rng.uniform(PLANNING_LIMITS.q_min, PLANNING_LIMITS.q_max)
-        p, R, C = (np.array(x) for x in f(q))
-        T = robot.frame_transforms(q)
-        np.testing.assert_allclose(p.ravel(), T[:3, 3], atol=1e-12)
-        np.testing.assert_allclose(R, T[:3, :3], atol=1e-12)
-        np.testing.assert_allclose(C, sphere_positions(robot, spheres, q)[:, :3], atol=1e-12)
-        J = np.array(jac(q)).reshape(spheres.n_spheres, 3, 7)
-        np.testing.assert_allclose(J, sphere_jacobians(robot, spheres, q), atol=1e-10)
+    assert QP_SOLVERS == ("auto", *QPSOLVERS_NAMES)
+    assert {f"qpsolvers:{n}" for n in QPSOLVERS_NAMES} <= set(SOLVER_CHOICES)
+    assert tolerance_options("piqp", *EXPERT_QP_TOLERANCES["piqp"]) == {"eps_abs": 1e-8, "eps_rel": 1e-8}
+    assert tolerance_options("clarabel", *EXPERT_QP_TOLERANCES["clarabel"]) == {
+        "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+    assert tolerance_options("osqp", *EXPERT_QP_TOLERANCES["osqp"]) == {
+        "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000, "polishing": True, "verbose": False}
+    assert tolerance_options("proxqp", 1e-6, 4000) == {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 4000}
+    assert resolve_qpsolvers_solver("clarabel") == "clarabel"
+    assert resolve_qpsolvers_solver("auto") == next(s for s in AUTO_QPSOLVERS if s in qpsolvers.available_solvers)

@@ -8,11 +8,12 @@ import pytest
 
 from hybrid_planner.config_check import ConfigurationChecker
 from hybrid_planner.errors import NonFiniteError, OutOfRangeError, ShapeError
-from hybrid_planner.fast_kinematics import SphereKinematics, compiled_sphere_positions
+from hybrid_planner.robot.fast_kinematics import SphereKinematics, compiled_sphere_positions
 from hybrid_planner.refinement import _kernels
 from hybrid_planner.refinement.geometry import SphereGeometry, _bounding, _obstacle_groups
 from hybrid_planner.robot import HOME_Q, load_panda
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT, SPHERES = load_panda(), load_sphere_model("panda")
 GEOM = SphereGeometry(ROBOT, SPHERES, "numpy")
@@ -259,3 +260,15 @@ def test_checker_input_errors():
         CHECKER.clear(q, GHOST[0], -0.01)
     with pytest.raises(OutOfRangeError, match="^robot_group"):
         ConfigurationChecker(robot_group=0)
+
+
+@needs_numba
+def test_least_clearance_kernel_is_the_numpy_minimum_to_the_bit():
+    from hybrid_planner.refinement.geometry import _pairwise
+
+    rng = np.random.default_rng(7)
+    for na, nb in ((61, 366), (1, 1), (5, 200)):
+        a = np.c_[rng.uniform(-1, 1, (na, 3)), rng.uniform(0.01, 0.1, na)]
+        b = np.c_[rng.uniform(-1, 1, (nb, 3)), rng.uniform(0.01, 0.1, nb)]
+        assert _kernels.least_clearance(a, b) == float(_pairwise(a, b).min())
+    assert _kernels.least_clearance(np.zeros((0, 4)), np.zeros((3, 4))) == np.inf

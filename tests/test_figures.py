@@ -15,7 +15,7 @@ from hybrid_planner.errors import InputError  # noqa: E402
 from hybrid_planner.evaluation import EvalConfig  # noqa: E402
 from hybrid_planner.evaluation import figures  # noqa: E402
 from hybrid_planner.evaluation.run import RunResult  # noqa: E402
-from hybrid_planner.limits import STEPS_PER_PHASE  # noqa: E402
+from hybrid_planner.robot.limits import STEPS_PER_PHASE  # noqa: E402
 from hybrid_planner.robot import HOME_Q  # noqa: E402
 
 T = STEPS_PER_PHASE

@@ -19,11 +19,12 @@ import pytest
 from hybrid_planner import HOME_Q, Observation, Planner
 from hybrid_planner.datasets import load_dataset
 from hybrid_planner.errors import InputError, NonFiniteError, OutOfRangeError, ShapeError, UnknownNameError
-from hybrid_planner.mesh_distance import apply_placement_spheres
+from hybrid_planner.robot.mesh_distance import apply_placement_spheres
 from hybrid_planner.planner import POLICY_NAMES, LinearInterpolationPolicy, PlanResult
 from hybrid_planner.robot import load_panda
 from hybrid_planner.scenes import ghost_step_index
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -13,11 +13,17 @@ import pytest
 
 from hybrid_planner.config_check import ConfigurationChecker, _grid_build, _grid_build_rows
 from hybrid_planner.errors import OutOfRangeError, UnknownNameError
-from hybrid_planner.fast_kinematics import (BLOCK_SIZE, SphereKinematics, _placement_terms, _sincos_into,
-                                            compiled_sphere_positions)
+from hybrid_planner.robot.fast_kinematics import (
+    BLOCK_SIZE,
+    SphereKinematics,
+    _placement_terms,
+    _sincos_into,
+    compiled_sphere_positions,
+)
 from hybrid_planner.refinement import _kernels
 from hybrid_planner.robot import RobotModel, load_panda
-from hybrid_planner.spheres import SphereModel, load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import SphereModel, load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 pytestmark = pytest.mark.skipif(not _kernels.HAVE_NUMBA,
                                 reason="numba not installed: pip install 'hybrid-planner[fast]'")

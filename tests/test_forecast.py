@@ -6,7 +6,7 @@ import pytest
 from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
 from hybrid_planner.forecast import (ConstantVelocityForecast, Forecast, OracleForecast, StaticForecast,
                                      make_forecast)
-from hybrid_planner.limits import DT
+from hybrid_planner.robot.limits import DT
 
 
 def translating(v=(0.3, -0.1, 0.05), T=34, N=61, seed=0):

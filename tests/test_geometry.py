@@ -8,7 +8,7 @@ from hybrid_planner.errors import OptionalDependencyError, UnknownNameError
 from hybrid_planner.refinement import _kernels
 from hybrid_planner.refinement.geometry import SphereGeometry, _pairwise
 from hybrid_planner.robot import HOME_Q, load_panda
-from hybrid_planner.spheres import load_sphere_model
+from hybrid_planner.robot.spheres import load_sphere_model
 
 ROBOT, SPHERES = load_panda(), load_sphere_model("panda")
 GEOMS = {"numpy": SphereGeometry(ROBOT, SPHERES, "numpy")}

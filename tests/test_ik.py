@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hybrid_planner.errors import NonFiniteError, OutOfRangeError, QuaternionError, ShapeError
-from hybrid_planner.ik import IK_STATUSES, IKConfig, reach_radius, solve_ik, solve_ik_batch, solve_ik_trajectory
+from hybrid_planner.robot.ik import IK_STATUSES, IKConfig, reach_radius, solve_ik, solve_ik_batch, solve_ik_trajectory
 from hybrid_planner.robot import HOME_Q, load_panda
 
 POS_TOL = 1e-3  # m
@@ -129,7 +129,8 @@ def test_solution_stays_near_the_seed(robot):
 
 
 def _world_spheres(robot, q):
-    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+    from hybrid_planner.robot.spheres import load_sphere_model
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     return sphere_positions(robot, load_sphere_model("panda"), q)
 
@@ -145,7 +146,7 @@ def test_solution_touching_an_obstacle_is_rejected(robot):
     free = solve_ik(target, seed=0)
     _assert_solved(robot, free, target)
     # An obstacle sphere centred on the first solution's elbow (a link4 sphere).
-    from hybrid_planner.spheres import load_sphere_model
+    from hybrid_planner.robot.spheres import load_sphere_model
 
     elbow = _world_spheres(robot, free.q)[load_sphere_model("panda").indices_of("panda_link4")[0]]
     obstacle = np.array([[*elbow[:3], 0.06]])

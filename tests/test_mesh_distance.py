@@ -6,16 +6,18 @@ import textwrap
 import numpy as np
 import pytest
 
-from hybrid_planner.collision import min_clearance, spheres_collide
+from hybrid_planner.robot.collision import min_clearance, spheres_collide
 from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
-from hybrid_planner.mesh_distance import (
+from hybrid_planner.robot.mesh_distance import (
     MeshDistanceChecker,
     apply_placement,
     apply_placement_spheres,
     placement_matrix,
 )
 from hybrid_planner.robot import HOME_Q, RobotModel, load_panda
-from hybrid_planner.spheres import link_collision_meshes, load_sphere_model, sphere_positions
+from hybrid_planner.robot.meshes import link_collision_meshes
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 H = 0.05  # half side of the cube, m
 _CUBE_OBJ = "\n".join(

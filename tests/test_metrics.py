@@ -8,8 +8,8 @@ from hybrid_planner.evaluation.metrics import (EpisodeMetrics, PhaseCollision, c
                                                join_phases, max_abs_profiles, mesh_phase_collision,
                                                sphere_phase_collision, step_profiles, summarize,
                                                target_distance_profile)
-from hybrid_planner.limits import DATASHEET_LIMITS, PLANNING_LIMITS
-from hybrid_planner.pose import pose_from_transform, transform_from_pose
+from hybrid_planner.robot.limits import DATASHEET_LIMITS, PLANNING_LIMITS
+from hybrid_planner.robot.pose import pose_from_transform, transform_from_pose
 from hybrid_planner.robot import HOME_Q, load_panda
 
 DT = 0.1
@@ -122,9 +122,10 @@ def test_sphere_collision_at_one_step_counts_once():
 
 
 def test_mesh_collision_at_one_step_and_spheres_agree():
-    from hybrid_planner.mesh_distance import MeshDistanceChecker
-    from hybrid_planner.spheres import load_sphere_model, sphere_positions
-    from hybrid_planner.mesh_distance import apply_placement_spheres
+    from hybrid_planner.robot.mesh_distance import MeshDistanceChecker
+    from hybrid_planner.robot.spheres import load_sphere_model
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
+    from hybrid_planner.robot.mesh_distance import apply_placement_spheres
 
     robot = load_panda()
     # the ghost stands 0.8 m away at home; at step 3 the arm reaches forward into it
@@ -217,15 +218,16 @@ S = 20
 
 
 def _checker(x_offset=0.8):
-    from hybrid_planner.mesh_distance import MeshDistanceChecker
+    from hybrid_planner.robot.mesh_distance import MeshDistanceChecker
 
     return MeshDistanceChecker(load_panda(), placement="mirror_x", x_offset=x_offset, check_limits=False)
 
 
 def _sphere_arrays(q_sub, ghost_sub, x_offset=0.8):
     """World spheres of the arm (T, S, N, 4) and of the placed ghost (T, S, M, 4) at every substep."""
-    from hybrid_planner.mesh_distance import apply_placement_spheres
-    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+    from hybrid_planner.robot.mesh_distance import apply_placement_spheres
+    from hybrid_planner.robot.spheres import load_sphere_model
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     robot, sm = load_panda(), load_sphere_model("panda")
     shape = q_sub.shape[:2]
@@ -237,8 +239,8 @@ def _sphere_arrays(q_sub, ghost_sub, x_offset=0.8):
 
 def test_link_reach_bounds_how_far_every_mesh_vertex_moves():
     from hybrid_planner.evaluation.metrics import link_reach
-    from hybrid_planner.limits import DATASHEET_LIMITS as D
-    from hybrid_planner.spheres import link_collision_meshes
+    from hybrid_planner.robot.limits import DATASHEET_LIMITS as D
+    from hybrid_planner.robot.meshes import link_collision_meshes
 
     robot = load_panda()
     reach = link_reach(robot)

@@ -9,8 +9,9 @@ from hybrid_planner.forecast import FORECAST_NAMES, make_forecast
 from hybrid_planner.motion_library import (MotionLibraryForecast, PlacementNotRecognisedError, build_library,
                                           default_library, detect_placement)
 from hybrid_planner.robot import HOME_Q, load_panda
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
-from hybrid_planner.mesh_distance import apply_placement_spheres
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
+from hybrid_planner.robot.mesh_distance import apply_placement_spheres
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")

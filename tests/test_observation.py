@@ -91,9 +91,10 @@ def test_history_bad_input():
 def test_observations_whose_parts_contradict_the_joints_are_rejected():
     from hybrid_planner import Observation, Planner
     from hybrid_planner.errors import InputError, OutOfRangeError
-    from hybrid_planner.mesh_distance import apply_placement_spheres
+    from hybrid_planner.robot.mesh_distance import apply_placement_spheres
     from hybrid_planner.robot import HOME_Q, load_panda
-    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+    from hybrid_planner.robot.spheres import load_sphere_model
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     robot, sm = load_panda(), load_sphere_model("panda")
     ghost = apply_placement_spheres(sphere_positions(robot, sm, HOME_Q), "mirror_x")

@@ -5,7 +5,7 @@ import pytest
 
 import hybrid_planner
 from hybrid_planner import Observation, Planner, plan
-from hybrid_planner.collision import signed_distances
+from hybrid_planner.robot.collision import signed_distances
 from hybrid_planner.columns import COLLISION_AVOIDANCE_TABLE, GHOST_TABLE
 from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
 from hybrid_planner.observation import make_history
@@ -14,7 +14,8 @@ from hybrid_planner.refine import RefineConfig
 from hybrid_planner.refinement.crafted import crafted_problem
 from hybrid_planner.robot import load_panda
 from hybrid_planner.smoothness import check_limits
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")

@@ -6,17 +6,18 @@ import numpy as np
 import pytest
 
 from hybrid_planner import Observation, Planner
-from hybrid_planner.collision import signed_distances
+from hybrid_planner.robot.collision import signed_distances
 from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError
 from hybrid_planner.forecast import BoundedForecast, CommittedPlanForecast, make_forecast
-from hybrid_planner.limits import DT, PLANNING_LIMITS
-from hybrid_planner.mesh_distance import apply_placement_spheres
+from hybrid_planner.robot.limits import DT, PLANNING_LIMITS
+from hybrid_planner.robot.mesh_distance import apply_placement_spheres
 from hybrid_planner.planner import LinearInterpolationPolicy
 from hybrid_planner.refine import RefineConfig, certify
 from hybrid_planner.refinement.stopping import braking_proposal
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.smoothness import check_limits
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")
@@ -260,7 +261,7 @@ def test_other_plan_is_validated():
 def test_refine_and_ik_stop_at_their_deadline():
     import time
 
-    from hybrid_planner.ik import solve_ik
+    from hybrid_planner.robot.ik import solve_ik
     from hybrid_planner.refine import refine
 
     obs, q, obstacle = moving_observation()
@@ -274,7 +275,7 @@ def test_refine_and_ik_stop_at_their_deadline():
     for bad in (float("nan"), "soon", True):
         with pytest.raises(OutOfRangeError, match="deadline"):
             refine(q, obst, q_executed=q[:9], deadline=bad)
-    from hybrid_planner.ik import IKConfig
+    from hybrid_planner.robot.ik import IKConfig
 
     # every solution collides with a sphere around the whole arm: the search would use all restarts
     blocker = np.array([[0.0, 0.0, 0.5, 1.5]])

@@ -84,7 +84,7 @@ def test_joint_proposals_carry_fk_poses(phases):
 
 
 def test_cartesian_proposals_become_joints_by_warm_started_ik(phases):
-    from hybrid_planner.ik import IKConfig
+    from hybrid_planner.robot.ik import IKConfig
     from hybrid_planner.policies.policy import DiffusionPolicy
 
     pol = make_policy("cartesian-transformer", phases)

@@ -8,11 +8,12 @@ import pytest
 
 from hybrid_planner import Observation, Planner, Policy, Proposal
 from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError
-from hybrid_planner.mesh_distance import apply_placement_spheres
+from hybrid_planner.robot.mesh_distance import apply_placement_spheres
 from hybrid_planner.planner import DEFAULT_POLICY, POLICY_NAMES, LinearInterpolationPolicy
 from hybrid_planner.policy_api import as_proposal, make_generator, policy_uses_torch
 from hybrid_planner.robot import HOME_Q, load_panda
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")

@@ -4,11 +4,18 @@ import numpy as np
 import pytest
 
 from hybrid_planner.errors import QuaternionError, ShapeError
-from hybrid_planner.limits import DATASHEET_LIMITS, PLANNING_LIMITS, JointLimits
+from hybrid_planner.robot.limits import DATASHEET_LIMITS, PLANNING_LIMITS, JointLimits
 from hybrid_planner.errors import OutOfRangeError
-from hybrid_planner.pose import (
-    canonical_quat, matrix_to_quat, pose_error, quat_angle, quat_to_matrix, transform_from_pose,
-    pose_from_transform, validate_pose, yaw_down_quat,
+from hybrid_planner.robot.pose import (
+    canonical_quat,
+    matrix_to_quat,
+    pose_error,
+    quat_angle,
+    quat_to_matrix,
+    transform_from_pose,
+    pose_from_transform,
+    validate_pose,
+    yaw_down_quat,
 )
 
 

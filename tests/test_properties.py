@@ -21,11 +21,12 @@ from hypothesis import strategies as st  # noqa: E402
 from hybrid_planner import Observation, Planner  # noqa: E402
 from hybrid_planner.errors import (CapExceededError, FileFormatError, HybridPlannerError,  # noqa: E402
                                    MissingFileError, OutOfRangeError)
-from hybrid_planner.limits import DT  # noqa: E402
+from hybrid_planner.robot.limits import DT  # noqa: E402
 from hybrid_planner.planner import LinearInterpolationPolicy  # noqa: E402
 from hybrid_planner.refine import RefineConfig, certify, refine  # noqa: E402
 from hybrid_planner.robot import HOME_Q, load_panda  # noqa: E402
-from hybrid_planner.spheres import load_sphere_model, sphere_positions  # noqa: E402
+from hybrid_planner.robot.spheres import load_sphere_model  # noqa: E402
+from hybrid_planner.robot.sphere_kinematics import sphere_positions  # noqa: E402
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")

@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 
 from hybrid_planner.errors import OutOfRangeError, ShapeError
-from hybrid_planner.limits import DATASHEET_LIMITS, DT
-from hybrid_planner.mesh_distance import apply_placement_spheres, placement_matrix
+from hybrid_planner.robot.limits import DATASHEET_LIMITS, DT
+from hybrid_planner.robot.mesh_distance import apply_placement_spheres, placement_matrix
 from hybrid_planner.reachability import (JOINT_FIT_TOLERANCE_M, joints_from_spheres, reachable_check,
                                          reachable_covers)
 from hybrid_planner.refinement.geometry import SphereGeometry
 from hybrid_planner.robot import HOME_Q, load_panda
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")

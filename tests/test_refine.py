@@ -4,16 +4,17 @@ finite differences, determinism, typed errors."""
 import numpy as np
 import pytest
 
-from hybrid_planner.collision import signed_distances
+from hybrid_planner.robot.collision import signed_distances
 from hybrid_planner.errors import InputError, NonFiniteError, OutOfRangeError, ShapeError, UnknownNameError
-from hybrid_planner.limits import DT, PLANNING_LIMITS
-from hybrid_planner.pose import pose_error
+from hybrid_planner.robot.limits import DT, PLANNING_LIMITS
+from hybrid_planner.robot.pose import pose_error
 from hybrid_planner.refine import RefineConfig, build_refinement_qp, certify, get_refiner, refine
 from hybrid_planner.refinement.crafted import crafted_problem, min_jerk
 from hybrid_planner.refinement.qp import target_residual
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.smoothness import check_limits, finite_differences
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")
@@ -303,7 +304,7 @@ def test_end_effector_rigid_spheres():
     assert {"panda_hand", "panda_leftfinger", "panda_rightfinger"} <= links
     assert "panda_link6" not in links and "panda_link4" not in links
     # the centres in the end-effector frame reproduce the spheres at any configuration
-    from hybrid_planner.pose import transform_from_pose
+    from hybrid_planner.robot.pose import transform_from_pose
 
     q = np.random.default_rng(5).uniform(ROBOT.limits.q_min, ROBOT.limits.q_max, (6, 7))
     T = transform_from_pose(ROBOT.ee_pose(q))

@@ -18,7 +18,8 @@ from hybrid_planner.refinement.scp_run import run_scp
 from hybrid_planner.refinement.state import (Candidate, Progress, ScpContext, Start, Trace, better, ranks_higher,
                                              without_goal)
 from hybrid_planner.robot import load_panda
-from hybrid_planner.spheres import load_sphere_model, sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
 ROBOT = load_panda()
 SPHERES = load_sphere_model("panda")

@@ -6,8 +6,8 @@ import pytest
 
 from hybrid_planner import DATASHEET_LIMITS, HOME_Q, load_panda
 from hybrid_planner.errors import NonFiniteError, OutOfRangeError, ShapeError, UnknownNameError
-from hybrid_planner.limits import FINGER_OPENING
-from hybrid_planner.pose import quat_angle
+from hybrid_planner.robot.limits import FINGER_OPENING
+from hybrid_planner.robot.pose import quat_angle
 from hybrid_planner.robot import panda_urdf_path
 
 FRAMES = ["panda_link1", "panda_link3", "panda_link5", "panda_link7", "panda_hand", "panda_leftfinger", "panda_grasptarget"]
@@ -49,7 +49,7 @@ def test_fk_matches_pybullet(robot, bullet):
             pos = np.array(st[4])
             x, y, z, w = st[5]
             quat_pb = np.array([w, x, y, z])
-            from hybrid_planner.pose import matrix_to_quat
+            from hybrid_planner.robot.pose import matrix_to_quat
             quat_pin = matrix_to_quat(T[n, k, :3, :3])
             max_pos = max(max_pos, np.linalg.norm(pos - T[n, k, :3, 3]))
             max_ang = max(max_ang, float(quat_angle(quat_pb, quat_pin)))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hybrid_planner.errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
-from hybrid_planner.pose import quat_to_matrix
+from hybrid_planner.robot.pose import quat_to_matrix
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.scenes import (
     COLLISION_AVOIDANCE_SCENE,
@@ -236,7 +236,8 @@ def test_place_ghost_spheres():
 
 
 def test_home_is_clear_of_static_obstacles_and_worst_random_sphere():
-    from hybrid_planner.spheres import load_sphere_model, sphere_positions
+    from hybrid_planner.robot.spheres import load_sphere_model
+    from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
     robot = load_panda()
     home = sphere_positions(robot, load_sphere_model("panda"), np.array(GHOST_RECORDING_SCENE.home_q))

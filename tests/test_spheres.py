@@ -9,21 +9,15 @@ import pytest
 
 from hybrid_planner.errors import InputError, NonFiniteError, OutOfRangeError, ShapeError, UnknownNameError
 from hybrid_planner.robot import HOME_Q, PANDA_COLLISION_LINKS, RobotModel, load_panda
-from hybrid_planner.spheres import (
+from hybrid_planner.robot.spheres import (
     PANDA_SPHERE_COUNTS,
-    FitConfig,
     SphereModel,
-    fit_report,
-    fit_spheres,
-    link_collision_meshes,
     load_sphere_model,
     outside_distances,
-    sample_surface,
-    sphere_jacobians,
-    sphere_point_jacobians,
-    sphere_positions,
-    winding_numbers,
 )
+from hybrid_planner.robot.sphere_fit import FitConfig, fit_report, fit_spheres
+from hybrid_planner.robot.meshes import link_collision_meshes, sample_surface, winding_numbers
+from hybrid_planner.robot.sphere_kinematics import sphere_jacobians, sphere_point_jacobians, sphere_positions
 
 TOL_OUTSIDE = 0.005  # m: every surface point within 5 mm of its link's spheres
 
@@ -295,8 +289,75 @@ def test_fit_is_deterministic(small_robot):
     np.testing.assert_array_equal(a.radii, b.radii)
 
 
+def _hand_written_kmeans(points, k, rng, iters=30):
+    """The Lloyd loop the fitter had before it used scipy's kmeans2 (the reference), from the same
+    seeded k-means++ start (the seeding was not changed)."""
+    from hybrid_planner.robot.sphere_fit import _kmeans_pp
+
+    centers = _kmeans_pp(points, k, rng)
+    for _ in range(iters):
+        lab = np.argmin(np.sum((points[:, None] - centers[None]) ** 2, axis=2), axis=1)
+        for i in range(k):
+            sel = points[lab == i]
+            if len(sel):
+                centers[i] = sel.mean(axis=0)
+    return centers
+
+
+@pytest.mark.parametrize("link", ["panda_link0", "panda_link5", "panda_hand"])
+def test_kmeans2_gives_the_hand_written_centres(link, meshes):
+    """scipy's kmeans2 (minit="matrix") from the same seeded k-means++ start: bit for bit the old loop."""
+    from hybrid_planner.robot.sphere_fit import _kmeans
+
+    mesh = meshes[link]
+    P = np.vstack([mesh.vertices, sample_surface(mesh, 2000, seed=0)])
+    P = (P - P.mean(axis=0)) / np.ptp(P, axis=0).max()
+    for k, seed in ((2, 0), (5, 1), (18, 2)):
+        for iters in (10, 30):
+            ref = _hand_written_kmeans(P, k, np.random.default_rng(seed), iters)
+            np.testing.assert_array_equal(_kmeans(P, k, np.random.default_rng(seed), iters), ref)
+
+
+def test_fit_numbers_are_pinned(small_robot):
+    """The fitter's numbers for one seed, as the code before the robot/ split (its own k-means loop,
+    the ctypes OpenBLAS switch) gave them bit for bit (rounded here to 1e-12 m)."""
+    cfg = FitConfig(surface_samples=800, cover_samples=2000, restarts=2, volume_points=3000,
+                    eval_samples=500, volume_samples=5000, max_iter=80)
+    m = fit_spheres(small_robot, {"base": 2, "arm": 3, "tip": 1}, seed=3, config=cfg, report=False)
+    centres = [[3.6183e-08, 2.1617e-08, 0.024837432843], [-5.6782e-08, 3.991e-09, 0.075648448961],
+               [0.193738701761, 0.051209778561, -0.001648696933], [0.105320642916, 0.00290769887, 0.019125741311],
+               [0.011104010566, -0.048557255214, 0.040557137161], [-3.602e-09, -3.722e-09, 0.029999991593]]
+    radii = [0.065097560584, 0.064917202455, 0.070790791728, 0.075842999002, 0.074988531208, 0.030000009803]
+    np.testing.assert_allclose(m.centers_link, centres, rtol=0, atol=2e-12)
+    np.testing.assert_allclose(m.radii, radii, rtol=0, atol=2e-12)
+
+
+def test_fit_runs_blas_on_one_thread(monkeypatch):
+    """L-BFGS-B's BLAS runs on one thread inside the fit (threadpoolctl), and is restored after."""
+    from threadpoolctl import threadpool_info
+
+    from hybrid_planner.robot import sphere_fit
+
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append([i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"])
+        return real(*args, **kwargs)
+
+    import scipy.optimize
+
+    real = scipy.optimize.minimize
+    monkeypatch.setattr(scipy.optimize, "minimize", spy)
+    before = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    P = np.random.default_rng(0).normal(size=(50, 3))
+    cfg = FitConfig(max_iter=5, penalty_rounds=(1e4,))
+    sphere_fit._minimise(P, P[:2].copy(), np.ones(2), cfg)
+    assert seen and all(n == 1 for s in seen for n in s)
+    assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
+
+
 def test_main_fit_cli(small_robot, tmp_path, capsys):
-    from hybrid_planner.spheres import main_fit
+    from hybrid_planner.robot.sphere_fit import main_fit
 
     out = tmp_path / "tiny.json"
     model = main_fit(["--urdf", small_robot.urdf_path, "--counts", "arm=3,tip=1", "--out", str(out),

@@ -20,10 +20,11 @@ umsgpack = pytest.importorskip("umsgpack")
 
 from hybrid_planner.cli import main as cli_main  # noqa: E402
 from hybrid_planner.errors import InputError, OutOfRangeError, QuaternionError, ShapeError, UnknownNameError  # noqa: E402
-from hybrid_planner.limits import STEPS_PER_PHASE  # noqa: E402
-from hybrid_planner.mesh_distance import apply_placement_spheres  # noqa: E402
+from hybrid_planner.robot.limits import STEPS_PER_PHASE  # noqa: E402
+from hybrid_planner.robot.mesh_distance import apply_placement_spheres  # noqa: E402
 from hybrid_planner.robot import HOME_Q, load_panda  # noqa: E402
-from hybrid_planner.spheres import load_sphere_model, sphere_positions  # noqa: E402
+from hybrid_planner.robot.spheres import load_sphere_model  # noqa: E402
+from hybrid_planner.robot.sphere_kinematics import sphere_positions  # noqa: E402
 from hybrid_planner.viz import COLORS, EpisodeView, PathSegment, SceneOptions, build_scene, demo_episode, ee_points  # noqa: E402
 from hybrid_planner.viz.html import page_html, write_html  # noqa: E402
 from hybrid_planner.viz.meshes import robot_meshes  # noqa: E402

@@ -17,7 +17,7 @@ umsgpack = pytest.importorskip("umsgpack")
 from hybrid_planner import Observation, Planner  # noqa: E402
 from hybrid_planner.datasets import load_dataset  # noqa: E402
 from hybrid_planner.errors import InputError, OptionalDependencyError, ShapeError  # noqa: E402
-from hybrid_planner.limits import STEPS_PER_PHASE  # noqa: E402
+from hybrid_planner.robot.limits import STEPS_PER_PHASE  # noqa: E402
 from hybrid_planner.viz import plan_view, show_plan  # noqa: E402
 
 T = 8  # plan at step 8 of the place phase of dataset episode 32: the proposal runs into the forecast

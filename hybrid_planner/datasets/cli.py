@@ -19,7 +19,6 @@ import argparse
 import json
 import sys
 
-
 #: ``data generate``'s default output folder, relative to the current directory (never the package).
 DEFAULT_GENERATE_DIR = "datasets"
 
@@ -79,9 +78,8 @@ def run(args) -> int:
     out_dir = Path(args.out_dir) if args.out_dir else default_dataset_dir()
     if cmd == "generate":
         from .._cli_args import check_output
-        from .generate import _preflight, default_config, generate
-
         from ..cluster import ray_config_from_args, ray_session
+        from .generate import _preflight, default_config, generate
 
         cluster = ray_config_from_args(args)
         work = check_output(args.work_dir if args.work_dir else out_dir / "_work", "dir", "--work-dir")

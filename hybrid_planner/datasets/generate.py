@@ -49,9 +49,17 @@ import numpy as np
 from .._validate import check_choice, check_positive_int, check_range
 from ..errors import InputError, OutOfRangeError
 from ..expert.optimizer import OBSTACLE_MODES, ExpertConfig, min_clearance_profile, plan_phase
-from ..limits import N_JOINTS, STEPS_PER_PHASE
-from .storage import (DATASET_NAMES, FORMAT, N_PHASES, PHASES, dataset_path, load_dataset, save_npz_atomic,
-                      write_json_atomic)
+from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
+from .storage import (
+    DATASET_NAMES,
+    FORMAT,
+    N_PHASES,
+    PHASES,
+    dataset_path,
+    load_dataset,
+    save_npz_atomic,
+    write_json_atomic,
+)
 
 if TYPE_CHECKING:
     from ..cluster import RayConfig, RaySession
@@ -189,7 +197,7 @@ class _Context:
 
     def __init__(self, cfg: GenerationConfig):
         from ..robot import HOME_Q, load_panda
-        from ..spheres import load_sphere_model
+        from ..robot.spheres import load_sphere_model
 
         self.cfg = cfg
         self.robot = load_panda()
@@ -210,8 +218,8 @@ class _Context:
 
     def ghost_spheres(self, ghost_episode: int, offset: int) -> np.ndarray:
         """(102, 61, 4) placed ghost spheres seen at our global steps 0..101."""
+        from ..robot.sphere_kinematics import sphere_positions
         from ..scenes import ghost_step_index, place_ghost_spheres
-        from ..spheres import sphere_positions
 
         key = ghost_episode
         if key not in self._ghost_cache:
@@ -245,7 +253,7 @@ def _plan_summary(res, collides: bool | None, clearance: float | None) -> dict:
 
 def run_attempt(ctx: _Context, attempt: int) -> dict:
     """Plan one candidate episode. Returns ``{"kept": bool, "log": [...], ...arrays}``."""
-    from ..scenes import sample_ghost_offset, sample_static_sphere, sample_target, home_ee_pose
+    from ..scenes import home_ee_pose, sample_ghost_offset, sample_static_sphere, sample_target
 
     cfg = ctx.cfg
     scene = cfg.scene
@@ -885,8 +893,8 @@ class GenerationError(InputError):
 
 def _check_reachable(cfg: GenerationConfig) -> None:
     """Areas wholly beyond the arm's reach are rejected before any planning."""
-    from ..ik import reach_radius
     from ..robot import load_panda
+    from ..robot.ik import reach_radius
 
     robot = load_panda()
     R = reach_radius(robot)
@@ -997,7 +1005,7 @@ def assemble(cfg: GenerationConfig, work_dir, out_dir=None, *, sphere_model=None
     from .verify import generation_stats
 
     stats = generation_stats(cfg, logs)
-    from ..spheres import load_sphere_model
+    from ..robot.spheres import load_sphere_model
 
     if sphere_model is not None:
         spheres = sphere_model

@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validate import check_choice, check_int_in
 from .._atomic import atomic_open
+from .._validate import check_choice, check_int_in
 from ..errors import FileFormatError, InputError, MissingFileError, OutOfRangeError, ShapeError
-from ..limits import N_JOINTS, STEPS_PER_PHASE
+from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 
 __all__ = ["DATASET_NAMES", "FORMAT", "PHASES", "PhaseData", "Dataset", "load_dataset", "dataset_path",
            "save_npz_atomic", "write_json_atomic", "default_dataset_dir"]
@@ -181,7 +181,7 @@ class Dataset:
         """The 61-sphere model the data was generated and checked with (stored in the file's metadata;
         the shipped ``load_sphere_model("panda")`` for files without one)."""
         if "sphere_model" not in self._cache:
-            from ..spheres import SphereModel, load_sphere_model
+            from ..robot.spheres import SphereModel, load_sphere_model
 
             d = self.meta.get("sphere_model")
             self._cache["sphere_model"] = SphereModel.from_dict(d) if d else load_sphere_model("panda")
@@ -210,7 +210,7 @@ class Dataset:
     def phase(self, episode: int, phase: int) -> PhaseData:
         """Everything about one phase (FK computed on the fly)."""
         from ..robot import load_panda
-        from ..spheres import sphere_positions
+        from ..robot.sphere_kinematics import sphere_positions
 
         ep, ph = self._check_ep(episode, phase)
         robot = load_panda()

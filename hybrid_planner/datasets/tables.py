@@ -3,7 +3,7 @@
 Column positions come only from :mod:`hybrid_planner.columns` (``GHOST_TABLE``,
 ``COLLISION_AVOIDANCE_TABLE``). Everything FK can recompute (end-effector pose, both robots'
 spheres) is recomputed here; the fingers (columns 7 and 8 of ``joints``) are the fixed
-opening :data:`~hybrid_planner.limits.FINGER_OPENING`.
+opening :data:`~hybrid_planner.robot.limits.FINGER_OPENING`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import numpy as np
 
 from .._validate import check_choice
 from ..columns import COLLISION_AVOIDANCE_TABLE, GHOST_TABLE, N_SPHERES, SPHERES_DIM
-from ..errors import OutOfRangeError, OptionalDependencyError
-from ..limits import FINGER_OPENING, STEPS_PER_PHASE
+from ..errors import OptionalDependencyError, OutOfRangeError
+from ..robot.limits import FINGER_OPENING, STEPS_PER_PHASE
 
 __all__ = ["layout_of", "ghost_spheres_for", "static_obstacles_for", "materialise", "column_names",
            "to_dataframe", "export"]
@@ -33,10 +33,10 @@ def ghost_spheres_for(ghost_ds, ghost_episode: int, offset: int, placement: str,
                       sphere_model=None) -> np.ndarray:
     """(102, 61, 4) world spheres of ghost episode ``ghost_episode`` placed by ``placement`` and
     shown at our global steps 0..101 with delay ``offset`` (:func:`~hybrid_planner.scenes.ghost_step_index`)."""
-    from ..mesh_distance import apply_placement_spheres
     from ..robot import load_panda
+    from ..robot.mesh_distance import apply_placement_spheres
+    from ..robot.sphere_kinematics import sphere_positions
     from ..scenes import ghost_step_index
-    from ..spheres import sphere_positions
 
     if not 0 <= ghost_episode < ghost_ds.episodes:
         raise OutOfRangeError("ghost_episode", f"must be in [0, {ghost_ds.episodes - 1}], got {ghost_episode}")
@@ -70,7 +70,7 @@ def _episodes(ds, episodes) -> np.ndarray:
 def materialise(ds, episodes=None) -> np.ndarray:
     """The wide table: (len(episodes) * 102, 282) for the ghost dataset, (..., 522) for collision avoidance."""
     from ..robot import load_panda
-    from ..spheres import sphere_positions
+    from ..robot.sphere_kinematics import sphere_positions
 
     L = layout_of(ds.name)
     eps = _episodes(ds, episodes)

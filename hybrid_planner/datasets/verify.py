@@ -8,13 +8,11 @@ stored data: goal errors, limits (datasheet and cuRobo), clearance against the o
 
 from __future__ import annotations
 
-import json
 import time
-from pathlib import Path
 
 import numpy as np
 
-from ..limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, STEPS_PER_PHASE
+from ..robot.limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, STEPS_PER_PHASE
 from .storage import PHASES, Dataset, load_dataset, write_json_atomic
 
 __all__ = ["generation_stats", "verify_dataset", "verify_all", "format_summary"]
@@ -92,7 +90,6 @@ def _limit_stats(q: np.ndarray, limits) -> dict:
     mv = np.zeros(7)
     ma = np.zeros(7)
     mj = np.zeros(7)
-    viol = 0
     for ph in q.reshape(-1, STEPS_PER_PHASE, 7):
         v, a, j = finite_differences(ph, DT, rest_start=True, rest_end=True)
         mv = np.maximum(mv, np.abs(v).max(0))
@@ -109,8 +106,8 @@ def _limit_stats(q: np.ndarray, limits) -> dict:
 def verify_dataset(ds: Dataset, *, mesh_check: bool = True, max_mesh_episodes: int | None = None,
                    substeps: int = 4) -> dict:
     """Recompute checks from the stored data of ``ds``."""
-    from ..pose import pose_error
     from ..robot import load_panda
+    from ..robot.pose import pose_error
 
     t0 = time.perf_counter()
     robot = load_panda()
@@ -141,7 +138,7 @@ def verify_dataset(ds: Dataset, *, mesh_check: bool = True, max_mesh_episodes: i
 
 def _phase_clearances(ds: Dataset, q: np.ndarray, substeps: int, robot, batch: int = 8) -> np.ndarray:
     """(E * 3,) least robot-to-obstacle sphere distance per phase over steps and sub-steps."""
-    from ..spheres import sphere_positions
+    from ..robot.sphere_kinematics import sphere_positions
 
     T = STEPS_PER_PHASE
     idx = np.repeat(np.arange(T - 1), substeps)
@@ -175,8 +172,8 @@ def _phase_clearances(ds: Dataset, q: np.ndarray, substeps: int, robot, batch: i
 
 def _mesh_check(ds: Dataset, max_episodes: int | None) -> dict:
     """Exact convex-mesh (coal) distances of every kept step against the placed ghost's meshes."""
-    from ..mesh_distance import MeshDistanceChecker
     from ..robot import load_panda
+    from ..robot.mesh_distance import MeshDistanceChecker
     from ..scenes import ghost_step_index
 
     robot = load_panda()

@@ -12,8 +12,16 @@ See ``docs/evaluation.md`` (the run-file format is documented there).
 """
 
 from .config import GHOST_DISPLAYS, EvalConfig
-from .episodes import (EPISODE_SETS, FRESH_SETS, EvalEpisode, episodes_from_dataset, load_episode_set,
-                       load_eval_episodes, synthetic_episodes, validation_test_split)
+from .episodes import (
+    EPISODE_SETS,
+    FRESH_SETS,
+    EvalEpisode,
+    episodes_from_dataset,
+    load_episode_set,
+    load_eval_episodes,
+    synthetic_episodes,
+    validation_test_split,
+)
 from .executor import EpisodeRecord, Executor, ExecutorObservation, PhaseRecord, PlanCall, blend_command
 from .metrics import EpisodeMetrics, SubstepCollision, episode_metrics, link_reach, summarize
 from .planners import PlannerAdapter, ReferencePlanner, SimplePlan

@@ -2,7 +2,7 @@
 
 Defaults reproduce the thesis's simulated evaluation (section 4.2): replan every 8 steps,
 blend the first two steps after a replan (1/3 new + 2/3 old, then 2/3 new + 1/3 old),
-20 PyBullet substeps per trajectory step of :data:`~hybrid_planner.limits.DT`, position
+20 PyBullet substeps per trajectory step of :data:`~hybrid_planner.robot.limits.DT`, position
 control, the ghost placed as in :data:`~hybrid_planner.scenes.COLLISION_AVOIDANCE_SCENE`.
 """
 
@@ -16,7 +16,7 @@ import numpy as np
 
 from .._validate import check_choice, check_int_in, check_positive_int, check_range
 from ..errors import OutOfRangeError, ShapeError
-from ..limits import DATASHEET_LIMITS, DT, N_JOINTS, STEPS_PER_PHASE
+from ..robot.limits import DATASHEET_LIMITS, DT, N_JOINTS, STEPS_PER_PHASE
 from ..scenes import COLLISION_AVOIDANCE_SCENE
 
 __all__ = ["EvalConfig", "GHOST_DISPLAYS", "PANDA_MAX_TORQUES", "COMMAND_MODES"]
@@ -66,7 +66,7 @@ class EvalConfig:
             as ``observation_snaps``); the metrics use the measured values as they are.
         gravity: m/s^2 along z.
         ghost_placement: ``"mirror_x"`` (thesis) or ``"rotate_180"``; the ghost's recorded joints are
-            placed by :func:`hybrid_planner.mesh_distance.apply_placement` with it.
+            placed by :func:`hybrid_planner.robot.mesh_distance.apply_placement` with it.
         ghost_x_offset: m, the placement's x shift (1 m).
         ghost_display: one of :data:`GHOST_DISPLAYS`.
         gui: open PyBullet's GUI instead of ``DIRECT``.
@@ -101,7 +101,7 @@ class EvalConfig:
     soft_limits: bool = True
     limit_snap_rad: float = 1e-6
     gravity: float = -9.81
-    ghost_placement: str = COLLISION_AVOIDANCE_SCENE.ghost_placement
+    ghost_placement: str = COLLISION_AVOIDANCE_SCENE.ghost_placement  # type: ignore[assignment]  # this scene has one
     ghost_x_offset: float = COLLISION_AVOIDANCE_SCENE.ghost_x_offset
     ghost_display: str = "auto"
     gui: bool = False

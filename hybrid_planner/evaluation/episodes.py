@@ -24,7 +24,7 @@ import numpy as np
 
 from .._validate import as_array, check_choice, check_positive_int, rng_from
 from ..errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
-from ..limits import N_JOINTS, STEPS_PER_PHASE
+from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 
 __all__ = ["PHASES", "EvalEpisode", "episodes_from_dataset", "synthetic_episodes", "place_ghost",
            "load_eval_episodes", "EPISODE_SETS", "FRESH_SETS", "FreshSet", "SPLIT_RULE", "validation_test_split",
@@ -45,12 +45,12 @@ class EvalEpisode:
         targets: (3, 7) target pose per phase (x, y, z, w, i, j, k).
         ghost_q: (3, 34, 7) rad, the ghost's *recorded* joints shown at each step (before placement).
         ghost_spheres: (3, 34, 61, 4) m, the ghost's world spheres at each step (placed).
-        placement, x_offset: how the recording is placed (:func:`~hybrid_planner.mesh_distance.apply_placement`).
+        placement, x_offset: how the recording is placed (:func:`~hybrid_planner.robot.mesh_distance.apply_placement`).
         reference_q: (3, 34, 7) rad, the expert's ground-truth joints, or None.
         pick_area, place_area: (4,) (x_min, x_max, y_min, y_max) m.
         ghost_episode, ghost_offset: the ghost recording and its delay in steps.
         source: ``"dataset"`` or ``"synthetic"``.
-        sphere_model: the :class:`~hybrid_planner.spheres.SphereModel` the episode's spheres come from
+        sphere_model: the :class:`~hybrid_planner.robot.spheres.SphereModel` the episode's spheres come from
             (a dataset's own, recorded in its metadata; None: the shipped ``load_sphere_model("panda")``).
             The executor's observations and the sphere-collision metric use it for both robots.
     """
@@ -94,15 +94,16 @@ def place_ghost(recorded_q: np.ndarray, offset: int, placement: str, x_offset: f
     Args:
         recorded_q: (N, 7) rad, the ghost's recorded episode (N = 102: pick, place, retract).
         offset: its delay in steps (:func:`~hybrid_planner.scenes.ghost_step_index`).
-        placement, x_offset: as in :func:`~hybrid_planner.mesh_distance.apply_placement`.
+        placement, x_offset: as in :func:`~hybrid_planner.robot.mesh_distance.apply_placement`.
 
     Returns:
         ``(ghost_q (N, 7) rad recorded joints shown, ghost_spheres (N, 61, 4) m placed)``.
     """
-    from ..mesh_distance import apply_placement_spheres
     from ..robot import load_panda
+    from ..robot.mesh_distance import apply_placement_spheres
+    from ..robot.sphere_kinematics import sphere_positions
+    from ..robot.spheres import load_sphere_model
     from ..scenes import ghost_step_index
-    from ..spheres import load_sphere_model, sphere_positions
 
     rq = as_array("recorded_q", recorded_q, (None, N_JOINTS))
     robot = robot or load_panda()
@@ -171,9 +172,14 @@ def synthetic_episodes(n: int, seed=0, *, config=None, max_tries: int = 6) -> li
     """
     from ..expert import plan_phase
     from ..robot import HOME_Q, load_panda
-    from ..scenes import (COLLISION_AVOIDANCE_SCENE, GHOST_RECORDING_SCENE, home_ee_pose, sample_ghost_offset,
-                          sample_target)
-    from ..spheres import load_sphere_model
+    from ..robot.spheres import load_sphere_model
+    from ..scenes import (
+        COLLISION_AVOIDANCE_SCENE,
+        GHOST_RECORDING_SCENE,
+        home_ee_pose,
+        sample_ghost_offset,
+        sample_target,
+    )
     from .config import EvalConfig
 
     n = check_positive_int("n", n)

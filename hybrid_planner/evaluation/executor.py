@@ -33,7 +33,10 @@ evaluation's ``phase``, ``episode_id`` and ``dt``;
 optional attributes of the result that the executor records: ``timings`` (dict of seconds or
 milliseconds, see :func:`_timings_ms`), ``proposal`` (34, 7) (the raw proposal before refinement),
 ``status`` (str), ``certified`` (bool). A planner may define ``begin_phase(episode, phase)``,
-called before each phase (the expert reference uses it to pick its recorded trajectory). A
+called before each phase (the expert reference uses it to pick its recorded trajectory), and
+``prepare_next()``, called after each timed plan call — work for the next call done while the arm
+runs this plan (:meth:`Planner.prepare_next <hybrid_planner.planner.Planner.prepare_next>`); it returns
+its seconds, recorded as the call's ``ahead_ms`` and not counted in ``wall_ms``. A
 planner that raises a library error (:class:`~hybrid_planner.errors.HybridPlannerError`) does not
 stop the run: the call is recorded with status ``"error"`` and its message, and the arm keeps to
 the previous plan (holds still if there is none); so does an observation that fails its validation
@@ -51,8 +54,8 @@ import numpy as np
 
 from .._validate import as_array
 from ..errors import HybridPlannerError, InputError, OutOfRangeError, ShapeError
-from ..limits import N_JOINTS
 from ..observation import Observation
+from ..robot.limits import N_JOINTS
 from .config import EvalConfig
 from .episodes import EvalEpisode
 
@@ -219,7 +222,7 @@ class Executor:
 
     def __init__(self, config: EvalConfig | None = None, sim=None):
         from ..robot import load_panda
-        from ..spheres import load_sphere_model
+        from ..robot.spheres import load_sphere_model
         from .sim import PandaSim
 
         self.config = config or EvalConfig()
@@ -243,7 +246,7 @@ class Executor:
     # ------------------------------------------------------------------ one episode
     def run_episode(self, planner: PlannerLike, episode: EvalEpisode, progress=None) -> EpisodeRecord:
         """Execute the three phases of ``episode`` with ``planner`` in the loop."""
-        from ..spheres import sphere_positions
+        from ..robot.sphere_kinematics import sphere_positions
 
         if not isinstance(episode, EvalEpisode):
             raise InputError("episode", f"expected an EvalEpisode, got {type(episode).__name__}")
@@ -362,7 +365,11 @@ class Executor:
                 prop = None
         cert = getattr(res, "certified", None)
         wl = getattr(getattr(res, "certificate", None), "within_limits", None)
+        timings_ms = _timings_ms(getattr(res, "timings", None))
+        ahead = getattr(planner, "prepare_next", None)
+        if callable(ahead):  # work for the next call, done while the arm runs this plan: not in wall_ms
+            timings_ms["ahead_ms"] = 1e3 * float(ahead())
         return PlanCall(step=obs.t, q=qp.copy(), proposal=None if prop is None else prop.copy(), wall_ms=wall,
-                        timings_ms=_timings_ms(getattr(res, "timings", None)),
+                        timings_ms=timings_ms,
                         status=str(getattr(res, "status", "") or ""), certified=None if cert is None else bool(cert),
                         within_limits=None if wl is None else bool(wl))

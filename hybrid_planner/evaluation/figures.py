@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, OptionalDependencyError
-from ..limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS
+from ..robot.limits import DATASHEET_LIMITS, PLANNING_LIMITS
 
 __all__ = ["accuracy_maps", "smoothness_profiles", "joint_smoothness", "collision_heatmap", "log_distance",
            "plt_module"]
@@ -71,7 +71,7 @@ def _save(fig, path) -> Path:
 
 def _yaw(quat_wijk: np.ndarray) -> np.ndarray:
     """Yaw (rad) of the gripper's x axis projected on the table, from (..., 4) (w, i, j, k)."""
-    from ..pose import quat_to_matrix
+    from ..robot.pose import quat_to_matrix
 
     R = quat_to_matrix(quat_wijk)
     return np.arctan2(R[..., 1, 0], R[..., 0, 0])
@@ -353,7 +353,7 @@ def collision_heatmap(runs, path) -> Path:
 def log_distance(runs, path, *, band: bool = True) -> Path:
     """log10 of the end effector's distance (m) and angle (rad) to the current phase's target over
     the episode (3 x 34 steps); one row per run, mean line and range over episodes."""
-    from ..pose import pose_error
+    from ..robot.pose import pose_error
 
     plt = plt_module()
     runs = _runs(runs)

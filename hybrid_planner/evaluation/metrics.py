@@ -17,7 +17,7 @@ Every function takes plain arrays, so each can be checked on hand-made trajector
   acceleration 15) and the datasheet's.
 * **Collisions** (figure 4.9, table 4.2): a phase collides when, at any of its 34 steps, any sphere
   of the arm intersects any sphere of the ghost (signed distance below the margin); at most one
-  collision per phase. The same on the exact link meshes (coal, :class:`~hybrid_planner.mesh_distance.MeshDistanceChecker`)
+  collision per phase. The same on the exact link meshes (coal, :class:`~hybrid_planner.robot.mesh_distance.MeshDistanceChecker`)
   between the arm and the placed ghost Panda. An episode succeeds when no phase collided.
 * **Substep collisions** (issue 13): the same two checks at every physics substep (5 ms) instead
   of every trajectory step (0.1 s). The arm's joints are the ones PyBullet measured after each
@@ -44,7 +44,7 @@ import numpy as np
 
 from .._validate import as_array
 from ..errors import InputError, ShapeError
-from ..limits import DATASHEET_LIMITS, DT, N_JOINTS, PLANNING_LIMITS, JointLimits
+from ..robot.limits import DATASHEET_LIMITS, DT, N_JOINTS, PLANNING_LIMITS, JointLimits
 from ..smoothness import check_limits, finite_differences
 
 __all__ = [
@@ -76,8 +76,8 @@ def final_pose_errors(q_final, targets, robot=None) -> tuple[np.ndarray, np.ndar
     Returns:
         ``(pos_m (P,), ang_rad (P,))``.
     """
-    from ..pose import pose_error
     from ..robot import load_panda
+    from ..robot.pose import pose_error
 
     robot = robot or load_panda()
     q = as_array("q_final", q_final, (None, N_JOINTS))
@@ -88,8 +88,8 @@ def final_pose_errors(q_final, targets, robot=None) -> tuple[np.ndarray, np.ndar
 def target_distance_profile(q, target, robot=None) -> tuple[np.ndarray, np.ndarray]:
     """Distance (m) and angle (rad) of the end effector to ``target (7,)`` at every step of ``q (T, 7)``
     (the log-distance plots, thesis A.1–A.4)."""
-    from ..pose import pose_error
     from ..robot import load_panda
+    from ..robot.pose import pose_error
 
     robot = robot or load_panda()
     q = as_array("q", q, (None, N_JOINTS))
@@ -181,8 +181,8 @@ class PhaseCollision:
 
 def sphere_phase_collision(panda_spheres, ghost_spheres, margin: float = 0.0) -> PhaseCollision:
     """Sphere-model check of one phase: ``panda_spheres (T, N, 4)`` against ``ghost_spheres (T, M, 4)``
-    (or a static ``(M, 4)``), via :func:`hybrid_planner.collision.phase_collides`."""
-    from ..collision import min_clearance, phase_collides
+    (or a static ``(M, 4)``), via :func:`hybrid_planner.robot.collision.phase_collides`."""
+    from ..robot.collision import min_clearance, phase_collides
 
     A = as_array("panda_spheres", panda_spheres, (None, None, 4))
     collides, first = phase_collides(A, ghost_spheres, margin)
@@ -192,7 +192,7 @@ def sphere_phase_collision(panda_spheres, ghost_spheres, margin: float = 0.0) ->
 
 def mesh_phase_collision(checker, q, ghost_q, margin: float = 0.0) -> PhaseCollision:
     """Exact-mesh check of one phase: the arm at ``q (T, 7)`` against the placed ghost Panda at its
-    recorded joints ``ghost_q (T, 7)`` (``checker``: a :class:`~hybrid_planner.mesh_distance.MeshDistanceChecker`
+    recorded joints ``ghost_q (T, 7)`` (``checker``: a :class:`~hybrid_planner.robot.mesh_distance.MeshDistanceChecker`
     built with the episode's placement). Contact (distance <= 0) always collides."""
     Q = as_array("q", q, (None, N_JOINTS))
     G = as_array("ghost_q", ghost_q, Q.shape)
@@ -287,7 +287,7 @@ def sphere_substep_collision(panda_spheres, ghost_spheres, margin: float = 0.0, 
         margin: m; a substep collides when a signed distance is below it (as :func:`sphere_phase_collision`).
         start_step: row 0 holds a step (a later phase's handover); False: only row 0 itself counts.
     """
-    from ..collision import min_clearance
+    from ..robot.collision import min_clearance
 
     A = as_array("panda_spheres", panda_spheres, (None, None, None, 4))
     B = as_array("ghost_spheres", ghost_spheres, A.shape[:2] + (None, 4))
@@ -354,9 +354,9 @@ def _joint_axis(joint_model) -> np.ndarray:
 
 def link_reach(robot=None, links=None) -> LinkReach:
     """The :class:`LinkReach` of ``robot``'s collision meshes (default: the Panda, every link with
-    collision geometry, in :func:`hybrid_planner.spheres.link_collision_meshes` order)."""
+    collision geometry, in :func:`hybrid_planner.robot.meshes.link_collision_meshes` order)."""
     from ..robot import load_panda
-    from ..spheres import link_collision_meshes
+    from ..robot.meshes import link_collision_meshes
 
     robot = robot or load_panda()
     model = robot.model
@@ -432,7 +432,7 @@ def mesh_substep_collision(checker, q_sub, ghost_sub, q_start, ghost_start, marg
     Every colliding substep is therefore found and computed exactly.
 
     Args:
-        checker: a :class:`~hybrid_planner.mesh_distance.MeshDistanceChecker` with the episode's placement.
+        checker: a :class:`~hybrid_planner.robot.mesh_distance.MeshDistanceChecker` with the episode's placement.
         q_sub: (T, S, 7) rad, the arm's measured joints at every substep (``q_sub[r, -1]`` = row ``r``).
         ghost_sub: (T, S, 7) rad, the ghost's recorded joints at every substep (:func:`ghost_substeps`).
         q_start, ghost_start: (7,) rad, both robots one row before row 0 (the start of row 0's step).
@@ -608,7 +608,8 @@ def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_
     import time
 
     from ..robot import load_panda
-    from ..spheres import load_sphere_model, sphere_positions
+    from ..robot.sphere_kinematics import sphere_positions
+    from ..robot.spheres import load_sphere_model
     from .config import EvalConfig
 
     cfg = config or EvalConfig()
@@ -629,7 +630,7 @@ def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_
     seconds: dict = {}
     QS = getattr(record, "q_sub", None) if cfg.substep_check else None
     if QS is not None:
-        from ..mesh_distance import apply_placement_spheres
+        from ..robot.mesh_distance import apply_placement_spheres
 
         S = QS.shape[2]
         t0 = time.perf_counter()

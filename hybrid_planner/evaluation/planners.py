@@ -127,6 +127,11 @@ class PlannerAdapter:
         """The planner's ``PlanResult`` for ``observation`` (an ``ExecutorObservation``, passed as it is)."""
         return self.planner.plan(observation)
 
+    def prepare_next(self) -> float:
+        """The planner's :meth:`~hybrid_planner.planner.Planner.prepare_next` (seconds; 0 for a planner without one)."""
+        ahead = getattr(self.planner, "prepare_next", None)
+        return float(ahead()) if callable(ahead) else 0.0
+
 
 def set_torch_threads(n: int | None) -> None:
     """``torch.set_num_threads(n)`` if torch is installed (batch-1 sampling is fastest on one thread,
@@ -151,7 +156,7 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
         forecast: one of :data:`FORECASTS` when refining.
         seed: the policy's sampling seed.
         refine_config: a :class:`~hybrid_planner.refine.RefineConfig` (default: the Planner's).
-        sphere_model: the :class:`~hybrid_planner.spheres.SphereModel` the Planner refines and
+        sphere_model: the :class:`~hybrid_planner.robot.spheres.SphereModel` the Planner refines and
             certifies the arm with (default the shipped one); the evaluation passes the episodes'
             model, so that planner, observations and the sphere metric agree.
         ghost_placement, ghost_x_offset: where the episodes place the ghost (the ``library`` forecast

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import HybridPlannerError, InputError, ShapeError
-from ..limits import N_JOINTS
+from ..robot.limits import N_JOINTS
 from .config import EvalConfig
 from .episodes import EvalEpisode
 from .metrics import EpisodeMetrics, episode_metrics, link_reach, summarize, upgrade_summary
@@ -85,7 +85,7 @@ def _sphere_sha(episodes) -> str:
     """sha256 of the sphere model the episodes use (the shipped one where they carry none)."""
     import hashlib
 
-    from ..spheres import load_sphere_model
+    from ..robot.spheres import load_sphere_model
 
     shas = set()
     for ep in episodes:
@@ -356,7 +356,7 @@ def _progress(name: str, i: int, n: int, t0: float, stream=None) -> None:
 
 def metric_tools(cfg: EvalConfig, robot) -> tuple:
     """(exact-mesh checker or None, link reaches for the substep check or None) of ``cfg``."""
-    from ..mesh_distance import MeshDistanceChecker
+    from ..robot.mesh_distance import MeshDistanceChecker
 
     checker = (MeshDistanceChecker(robot, placement=cfg.ghost_placement, x_offset=cfg.ghost_x_offset,
                                    geometry=cfg.mesh_geometry, check_limits=False) if cfg.mesh_check else None)

@@ -35,7 +35,7 @@ import numpy as np
 
 from .._validate import as_array
 from ..errors import InputError
-from ..limits import FINGER_OPENING, N_JOINTS
+from ..robot.limits import FINGER_OPENING, N_JOINTS
 from .config import EvalConfig
 
 __all__ = ["PandaSim", "ARM_JOINT_NAMES", "FINGER_JOINT_NAMES"]
@@ -77,7 +77,7 @@ class PandaSim:
         self.arm_joints = [names[n] for n in ARM_JOINT_NAMES]
         self.finger_joints = [names[n] for n in FINGER_JOINT_NAMES]
         if self.config.soft_limits:
-            from ..limits import DATASHEET_LIMITS
+            from ..robot.limits import DATASHEET_LIMITS
 
             for k, j in enumerate(self.arm_joints):
                 p.changeDynamics(self.robot_id, j, jointLowerLimit=float(DATASHEET_LIMITS.q_min[k]),

@@ -2,7 +2,7 @@
 
 It stands in for cuRobo (which needs an NVIDIA GPU). For one phase it
 
-1. solves collision-aware IK for the target pose (:func:`hybrid_planner.ik.solve_ik`), against
+1. solves collision-aware IK for the target pose (:func:`hybrid_planner.robot.ik.solve_ik`), against
    the obstacles as they stand at the phase's last step;
 2. solves, by sequential convex programming (SCP, TrajOpt-style) with OSQP,
 
@@ -16,7 +16,7 @@ It stands in for cuRobo (which needs an NVIDIA GPU). For one phase it
    where ``tau`` runs over the 34 steps and ``substeps - 1`` interpolated points between
    consecutive steps (the joints and, in ``time_indexed`` mode, the obstacles interpolated
    linearly), and ``d`` is the surface-to-surface distance of two spheres. The collision rows
-   are linearised with the sphere Jacobians of :func:`hybrid_planner.spheres.sphere_jacobians`
+   are linearised with the sphere Jacobians of :func:`hybrid_planner.robot.sphere_kinematics.sphere_jacobians`
    around the current iterate, only for pairs within ``activation_distance`` (the union of
    pairs seen along all iterates is kept, so rows never flicker), given ℓ1-penalised slacks
    so that no QP is infeasible, and a trust box on the joints shrinks when the true merit
@@ -38,16 +38,18 @@ Static obstacles (the ghost-recording scene's bar and sphere) are the same in bo
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from .._validate import as_array, check_choice, check_positive_int, check_range, rng_from
-from ..errors import OutOfRangeError, ShapeError
-from ..limits import DT, N_JOINTS, PLANNING_LIMITS, STEPS_PER_PHASE, JointLimits
-from ..pose import pose_error, validate_pose
+from ..errors import OutOfRangeError
+from ..robot.limits import DT, N_JOINTS, PLANNING_LIMITS, STEPS_PER_PHASE, JointLimits
+from ..robot.pose import pose_error, validate_pose
 from ..smoothness import LimitReport, check_limits, difference_matrix
+from ..solvers.base import QPSOLVERS_NAMES, resolve_qpsolvers_solver, tolerance_options
 
 __all__ = [
     "OBSTACLE_MODES",
@@ -63,8 +65,13 @@ __all__ = [
 #: How moving obstacles enter the optimisation.
 OBSTACLE_MODES = ("static_initial", "time_indexed")
 
-#: QP solvers the SCP can use (through qpsolvers).
-QP_SOLVERS = ("auto", "piqp", "clarabel", "osqp", "proxqp")
+#: QP solvers the SCP can use (through qpsolvers; the names of :data:`~hybrid_planner.solvers.base.QPSOLVERS_NAMES`).
+QP_SOLVERS = ("auto", *QPSOLVERS_NAMES)
+#: The expert's (tolerance, iteration limit) per solver, mapped to each solver's keywords by
+#: :func:`~hybrid_planner.solvers.base.tolerance_options` (None: the solver's default limit); tighter
+#: than the refinement's, since the datasets are made from these plans. Other solvers run at their defaults.
+EXPERT_QP_TOLERANCES: dict[str, tuple[float, int | None]] = {"piqp": (1e-8, None), "clarabel": (1e-10, None),
+                                                             "osqp": (1e-7, 20000)}
 
 #: Every status an :class:`ExpertResult` can carry (``success`` is True only for ``"converged"``).
 EXPERT_STATUSES = ("converged", "ik_failed", "start_in_collision", "collision", "limits", "goal_error",
@@ -78,7 +85,7 @@ class ExpertConfig:
     Attributes:
         n_steps: steps per phase (34).
         dt: step duration, s.
-        limits: limits enforced (default cuRobo's :data:`~hybrid_planner.limits.PLANNING_LIMITS`).
+        limits: limits enforced (default cuRobo's :data:`~hybrid_planner.robot.limits.PLANNING_LIMITS`).
         limit_safety: the QP enforces ``limit_safety`` x the velocity/acceleration/jerk limits, so that
             solver tolerances never push a result over the true limits (checked afterwards).
         w_acc, w_jerk: weights of the summed squared acceleration (rad/s^2)^2 and jerk (rad/s^3)^2.
@@ -95,7 +102,7 @@ class ExpertConfig:
         tol_violation: m, the largest margin violation accepted at the samples.
         tol_step: rad, the SCP stops when the step's inf-norm falls below this (and no violation).
         goal_tol_pos, goal_tol_ang: the final end-effector pose must be within these (m, rad) of the target.
-        ik_config: an :class:`~hybrid_planner.ik.IKConfig` or None (default).
+        ik_config: an :class:`~hybrid_planner.robot.ik.IKConfig` or None (default).
         ik_margin: m, the IK rejects goals closer than this to the goal-time obstacles.
         via_seeds: extra initial guesses tried when the collision-free optimum penetrates the obstacles
             by more than ``seed_violation_threshold`` (m, deepest pair): each is the smoothness optimum
@@ -263,14 +270,15 @@ def _interp(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-step samples of a per-step array x (T, ...): (samples, step index i, weight alpha) with
     sample = (1 - alpha) x_i + alpha x_{i+1}; the last step is sample alpha = 0 of index T-1."""
     T = x.shape[0]
-    idx, al = [], []
+    idx_l: list[int] = []
+    al_l: list[float] = []
     for i in range(T - 1):
         for j in range(k):
-            idx.append(i)
-            al.append(j / k)
-    idx.append(T - 1)
-    al.append(0.0)
-    idx, al = np.array(idx), np.array(al)
+            idx_l.append(i)
+            al_l.append(j / k)
+    idx_l.append(T - 1)
+    al_l.append(0.0)
+    idx, al = np.array(idx_l), np.array(al_l)
     nxt = np.minimum(idx + 1, T - 1)
     shape = (-1,) + (1,) * (x.ndim - 1)
     xs = (1 - al).reshape(shape) * x[idx] + al.reshape(shape) * x[nxt]
@@ -290,7 +298,8 @@ def min_clearance_profile(q, obstacles, *, substeps: int = 4, robot=None, sphere
     Returns ((T - 1) * substeps + 1,) m (inf where there are no obstacles).
     """
     from ..robot import load_panda
-    from ..spheres import load_sphere_model, sphere_positions
+    from ..robot.sphere_kinematics import sphere_positions
+    from ..robot.spheres import load_sphere_model
 
     robot = robot or load_panda()
     sphere_model = sphere_model or load_sphere_model("panda")
@@ -346,17 +355,6 @@ class _Problem:
         return lo, hi
 
 
-def _resolve_solver(name: str) -> str:
-    if name != "auto":
-        return name
-    import qpsolvers
-
-    for cand in ("piqp", "clarabel", "osqp"):
-        if cand in qpsolvers.available_solvers:
-            return cand
-    raise OutOfRangeError("qp_solver", f"none of piqp, clarabel, osqp is installed (available: {qpsolvers.available_solvers})")
-
-
 def _solve_qp(prob: _Problem, rows: sp.csc_matrix | None, rhs: np.ndarray | None, penalty: float,
               x_ref: np.ndarray | None, radius: float, x_warm: np.ndarray | None, via: np.ndarray | None = None):
     """One QP; collision rows ``rows @ x + s >= rhs`` with slack s >= 0 penalised by ``penalty``.
@@ -377,6 +375,7 @@ def _solve_qp(prob: _Problem, rows: sp.csc_matrix | None, rhs: np.ndarray | None
     Aeq = sp.csc_matrix((np.ones(len(fixed)), (np.arange(len(fixed)), fixed)), shape=(len(fixed), nx + m))
     beq = lo[fixed]
     if m:
+        assert rows is not None and rhs is not None
         P = sp.block_diag([prob.P, sp.identity(m) * 1e-8], format="csc")
         G = sp.bmat([[prob.A_lim, None], [-prob.A_lim, None], [-rows, -sp.identity(m)]], format="csc")
         h = np.concatenate([prob.u_lim, -prob.l_lim, -rhs])
@@ -388,11 +387,11 @@ def _solve_qp(prob: _Problem, rows: sp.csc_matrix | None, rhs: np.ndarray | None
         lb, ub = free_lo, free_hi
     qv = np.concatenate([np.zeros(nx), np.full(m, penalty)])
     problem = qpsolvers.Problem(P, qv, G, h, Aeq, beq, lb, ub)
-    solver = _resolve_solver(prob.cfg.qp_solver)
-    kwargs = {"piqp": {"eps_abs": 1e-8, "eps_rel": 1e-8}, "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
-              "tol_feas": 1e-10}, "osqp": {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000, "polishing": True}}
+    solver = resolve_qpsolvers_solver(prob.cfg.qp_solver)
+    tol = EXPERT_QP_TOLERANCES.get(solver)
+    options = {} if tol is None else tolerance_options(solver, *tol)
     try:
-        sol = qpsolvers.solve_problem(problem, solver=solver, **kwargs.get(solver, {}))
+        sol = qpsolvers.solve_problem(problem, solver=solver, **options)
     except Exception as exc:  # a solver error is a failed iteration, never a crash
         return None, f"{solver} raised {type(exc).__name__}: {exc}"
     if not sol.found or sol.x is None or not np.all(np.isfinite(sol.x)):
@@ -411,6 +410,7 @@ class _Collision:
             self.obs_s, self.idx, self.alpha = _interp(obstacles, cfg.substeps)
         self.pairs: set = set()  # (sample, robot sphere, obstacle sphere): this and the previous iterate's
         self._prev: set = set()
+        self._val: Any = None  # the last _distances_uncached result, for the iterate with bytes _key
 
     def _distances(self, X: np.ndarray):
         key = X.tobytes()
@@ -421,7 +421,7 @@ class _Collision:
         return self._val
 
     def _distances_uncached(self, X: np.ndarray):
-        from ..spheres import sphere_positions
+        from ..robot.sphere_kinematics import sphere_positions
 
         qs = (1 - self.alpha)[:, None] * X[self.idx] + self.alpha[:, None] * X[np.minimum(self.idx + 1, X.shape[0] - 1)]
         rs = sphere_positions(self.robot, self.spheres, qs, check_limits=False)
@@ -446,7 +446,7 @@ class _Collision:
 
     def linearise(self, X: np.ndarray, nx: int):
         """Rows (m, nx) and rhs (m,) with rows @ x >= rhs ~ d(x) >= margin, for active pairs."""
-        from ..spheres import sphere_jacobians
+        from ..robot.sphere_kinematics import sphere_jacobians
 
         if not self.has:
             return None, None
@@ -480,9 +480,13 @@ class _Collision:
         rr, cc, vv = [], [], []
         cols = np.arange(n)
         for r in range(len(M)):
-            rr.append(np.full(n, r)); cc.append(i0[r] * n + cols); vv.append((1 - al[r]) * g[r])
+            rr.append(np.full(n, r))
+            cc.append(i0[r] * n + cols)
+            vv.append((1 - al[r]) * g[r])
             if al[r] > 0:
-                rr.append(np.full(n, r)); cc.append(i1[r] * n + cols); vv.append(al[r] * g[r])
+                rr.append(np.full(n, r))
+                cc.append(i1[r] * n + cols)
+                vv.append(al[r] * g[r])
         rows = sp.csc_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=(len(M), nx))
         # d(x) ~ dval + g (q_s(x) - q_s(X)) >= margin  <=>  rows x >= margin - dval + rows X
         rhs = cfg.margin - dval + rows @ X.ravel()
@@ -491,7 +495,7 @@ class _Collision:
 
 def _default_models(robot, sphere_model):
     from ..robot import load_panda
-    from ..spheres import load_sphere_model
+    from ..robot.spheres import load_sphere_model
 
     return robot or load_panda(), sphere_model or load_sphere_model("panda")
 
@@ -538,7 +542,7 @@ def plan_joint_goal(q_start, q_goal, obstacles=None, *, config: ExpertConfig | N
 
     # the start itself must be clear of the obstacles at step 0 (nothing can fix it)
     if coll.has:
-        from ..spheres import sphere_positions
+        from ..robot.sphere_kinematics import sphere_positions
         d0 = _surface_distances(sphere_positions(robot, sphere_model, q_start[None], check_limits=False), obs[:1])
         if d0.min() < 0.0:
             return finish(None, "start_in_collision",
@@ -639,7 +643,7 @@ def plan_phase(q_start, target_pose, *, static_obstacles=None, moving_obstacles=
         :class:`ExpertResult`; failures (IK, solver, collision, limits) come back with
         ``success=False`` and a status, never raise. Bad inputs raise an ``InputError``.
     """
-    from ..ik import solve_ik
+    from ..robot.ik import solve_ik
 
     t0 = time.perf_counter()
     cfg = ExpertConfig() if config is None else config
@@ -651,9 +655,9 @@ def plan_phase(q_start, target_pose, *, static_obstacles=None, moving_obstacles=
     target = validate_pose("target_pose", target_pose)
     obs = obstacle_schedule(cfg.n_steps, static_obstacles, moving_obstacles, obstacle_mode)
     rng = rng_from(seed)
-    ik_kwargs = {} if cfg.ik_config is None else {"config": cfg.ik_config}
+    ik_kwargs: dict[str, Any] = {} if cfg.ik_config is None else {"config": cfg.ik_config}
     if obs.shape[1] > 0 and cfg.ik_config is None:
-        from ..ik import IKConfig
+        from ..robot.ik import IKConfig
         ik_kwargs["config"] = IKConfig(collision_margin=cfg.ik_margin)
     ik = solve_ik(target, seed_q=q_start if ik_seed_q is None else ik_seed_q, seed=rng,
                   obstacle_spheres=obs[-1] if obs.shape[1] else None, sphere_model=sphere_model, robot=robot,

@@ -23,9 +23,13 @@ Heavy dependencies (torch, diffusers) are imported only when a model is built or
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import InputError, UnknownNameError
 from .config import MODEL_NAMES, SIZES, PolicyConfig, preset
+
+if TYPE_CHECKING:
+    from .policy import DiffusionPolicy
 
 __all__ = ["MODEL_NAMES", "SIZES", "PolicyConfig", "preset", "load_policy", "checkpoint_dir", "shipped_models",
            "CheckpointNotShippedError", "DiffusionPolicy", "Proposals"]

@@ -8,7 +8,7 @@ quaternions must learn a discontinuous target.
 
 ``rotation="grasp"`` removes the flip: the network predicts the quaternion of
 ``R_grasp^T R`` (w >= 0), the rotation relative to the top-down grasp
-``R_grasp = Rx(pi)`` (:func:`hybrid_planner.pose.yaw_down_quat` at yaw 0). The dataset's grasps
+``R_grasp = Rx(pi)`` (:func:`hybrid_planner.robot.pose.yaw_down_quat` at yaw 0). The dataset's grasps
 lie within about 70 deg of it, far from the flip at 180 deg. ``rotation="world"`` keeps the
 world-frame quaternion (the checkpoints trained before this option).
 """
@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UnknownNameError
-from ..pose import canonical_quat, matrix_to_quat, quat_to_matrix, yaw_down_quat
+from ..robot.pose import canonical_quat, matrix_to_quat, quat_to_matrix, yaw_down_quat
 
 __all__ = ["ROTATIONS", "encode_actions", "decode_actions"]
 

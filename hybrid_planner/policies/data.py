@@ -20,8 +20,8 @@ import numpy as np
 
 from .._validate import as_array, check_positive_int, rng_from
 from ..errors import InputError, ShapeError
-from ..limits import N_JOINTS, STEPS_PER_PHASE
 from ..observation import OBS_DIM, OBS_LAYOUT, _pack, make_history
+from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 
 __all__ = ["PhaseSet", "synthetic_phases", "PhaseBatcher"]
 
@@ -114,11 +114,12 @@ def synthetic_phases(n_phases: int = 16, seed=0) -> PhaseSet:
     spheres come from FK; the target is the final pose; the "ghost" is the Panda's sphere set of a
     second random motion placed opposite ((x, y, z) -> (1 - x, -y, z)).
     """
-    from ..mesh_distance import apply_placement_spheres
-    from ..pose import canonical_quat
     from ..robot import HOME_Q, load_panda
+    from ..robot.mesh_distance import apply_placement_spheres
+    from ..robot.pose import canonical_quat
+    from ..robot.sphere_kinematics import sphere_positions
+    from ..robot.spheres import load_sphere_model
     from ..smoothness import min_jerk
-    from ..spheres import load_sphere_model, sphere_positions
 
     n = check_positive_int("n_phases", n_phases)
     rng = rng_from(seed)

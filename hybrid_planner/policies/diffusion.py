@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..limits import N_JOINTS, STEPS_PER_PHASE
 from ..observation import OBS_DIM, OBS_LAYOUT
+from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 from ._deps import require_diffusers, require_torch
 from .config import DiffusionConfig, PolicyConfig
 from .normalizer import MinMaxNormalizer
@@ -121,21 +121,29 @@ class DiffusionModel(nn.Module):
     @torch.no_grad()
     def sample_normalized(self, obs_n: torch.Tensor, t_idx: torch.Tensor, n: int = 1,
                           generator: torch.Generator | None = None, num_inference_steps: int | None = None,
-                          scheduler: str = "ddim") -> torch.Tensor:
+                          scheduler: str = "ddim", fast: bool = True) -> torch.Tensor:
         """(B, n, 34, 7) actions in [-1, 1] by reverse diffusion from seeded Gaussian noise.
 
         The initial noise is drawn from ``generator`` on its device (CPU by default), so the result
         for a fixed generator does not depend on where the network runs.
+
+        ``fast`` (default): the exact fast sampler of :mod:`~hybrid_planner.policies.sampling` where it
+        applies (DDIM, eta = 0, eval mode) — the same samples to float32 round-off as ``fast=False``,
+        the reference loop of ``net(x, k, cond)`` calls and diffusers' ``DDIMScheduler.step``.
         """
+        from . import sampling
+
         B = obs_n.shape[0]
         dev = obs_n.device
         cond = self.net.encode(obs_n, t_idx)
-        if n > 1:
-            from .networks import repeat_cond
-            cond = repeat_cond(cond, n)
         gdev = generator.device if generator is not None else torch.device("cpu")
         x = torch.randn((B * n, STEPS_PER_PHASE, N_JOINTS), generator=generator, device=gdev).to(dev)
         sched = self._scheduler(scheduler, num_inference_steps)
+        if fast and sampling.supports_fast(self, scheduler):
+            return sampling.fast_sample(self, cond, x, B, n, sched).view(B, n, STEPS_PER_PHASE, N_JOINTS)
+        if n > 1:
+            from .networks import repeat_cond
+            cond = repeat_cond(cond, n)
         for k in sched.timesteps:
             kk = torch.full((B * n,), int(k), device=dev, dtype=torch.long)
             eps = self.net(x, kk, cond)
@@ -149,8 +157,10 @@ class DiffusionModel(nn.Module):
         if kind == "ddim":
             if steps is None or steps == len(self.ddim.timesteps):
                 return self.ddim
-            _, sched = make_schedulers(self.config.diffusion.replace(num_inference_steps=steps))
-            return sched
+            cache = self.__dict__.setdefault("_ddim_by_steps", {})
+            if steps not in cache:
+                _, cache[steps] = make_schedulers(self.config.diffusion.replace(num_inference_steps=steps))
+            return cache[steps]
         if kind == "ddpm":
             import copy
             sched = copy.deepcopy(self.ddpm)
@@ -161,9 +171,11 @@ class DiffusionModel(nn.Module):
 
     @torch.no_grad()
     def sample(self, history: torch.Tensor, n: int = 1, generator: torch.Generator | None = None,
-               num_inference_steps: int | None = None, t_idx: torch.Tensor | None = None) -> torch.Tensor:
+               num_inference_steps: int | None = None, t_idx: torch.Tensor | None = None,
+               fast: bool = True) -> torch.Tensor:
         """Raw histories (B, 34, 509) -> raw actions (B, n, 34, 7) (normalisation both ways included)."""
         if t_idx is None:
             t_idx = infer_step(history)
         obs_n = self.normalize_history(history, t_idx)
-        return self.unnormalize_action(self.sample_normalized(obs_n, t_idx, n, generator, num_inference_steps))
+        return self.unnormalize_action(self.sample_normalized(obs_n, t_idx, n, generator, num_inference_steps,
+                                                              fast=fast))

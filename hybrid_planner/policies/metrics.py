@@ -9,7 +9,7 @@ models already keep them, see :class:`~hybrid_planner.policies.policy.Proposals`
   phase target — FK of the joints (joint models), the predicted pose and, after IK, the FK of the
   IK joints (Cartesian models);
 * ghost hit: any of the Panda's 61 spheres (FK of the proposal) intersects any of the ghost's
-  spheres at the same step, with the ghost moving as recorded (:func:`hybrid_planner.collision.phase_collides`);
+  spheres at the same step, with the ghost moving as recorded (:func:`hybrid_planner.robot.collision.phase_collides`);
 * smoothness: max |velocity|, |acceleration|, |jerk| per proposal from forward differences at
   DT (the arm at rest before the phase), and whether they stay within cuRobo's planning limits
   (acceleration 15, jerk 500) and the datasheet (:func:`hybrid_planner.smoothness.check_limits`);
@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from .._validate import check_positive_int
-from ..limits import DATASHEET_LIMITS, PLANNING_LIMITS
+from ..robot.limits import DATASHEET_LIMITS, PLANNING_LIMITS
 
 __all__ = ["offline_metrics", "format_metrics", "PHASE_NAMES"]
 
@@ -56,11 +56,12 @@ def offline_metrics(policy, phases, *, steps=(0, 8, 16, 24, 32), n: int = 4, see
     """
     import torch
 
-    from ..collision import phase_collides
-    from ..pose import pose_error
     from ..robot import load_panda
+    from ..robot.collision import phase_collides
+    from ..robot.pose import pose_error
+    from ..robot.sphere_kinematics import sphere_positions
+    from ..robot.spheres import load_sphere_model
     from ..smoothness import check_limits
-    from ..spheres import load_sphere_model, sphere_positions
 
     n = check_positive_int("n", n)
     robot, spheres = load_panda(), load_sphere_model("panda")

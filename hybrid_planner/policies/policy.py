@@ -5,7 +5,7 @@ history ((34, 509) or (B, 34, 509), finite, row 0 seen), normalises it, runs the
 reverse diffusion for ``n`` proposals per history and undoes the normalisation. Joint-space
 models return the joints (and their FK poses); Cartesian models return poses — quaternions
 normalised and mapped to w >= 0 — and the joints found by the foundation IK
-(:func:`hybrid_planner.ik.solve_ik_trajectory`), warm-started step to step.
+(:func:`hybrid_planner.robot.ik.solve_ik_trajectory`), warm-started step to step.
 
 For the joints of a Cartesian proposal the executed past is kept: rows ``0..t`` are the joints of
 the history, and rows ``t+1..33`` are solved from the predicted poses starting at the current
@@ -23,9 +23,9 @@ import numpy as np
 
 from .._validate import as_array, check_cap, check_int_in, check_positive_int
 from ..errors import OutOfRangeError, ShapeError
-from ..limits import N_JOINTS, STEPS_PER_PHASE
 from ..observation import HISTORY_SHAPE, OBS_LAYOUT
 from ..policy_api import Proposal
+from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 from ._deps import require_torch
 from .actions import decode_actions
 from .config import MAX_SAMPLES
@@ -93,7 +93,7 @@ def validate_histories(history) -> tuple[np.ndarray, bool]:
 
 def canonical_poses(poses: np.ndarray) -> np.ndarray:
     """Poses (..., 7) with the quaternion normalised and mapped to w >= 0."""
-    from ..pose import canonical_quat
+    from ..robot.pose import canonical_quat
 
     out = np.array(poses, dtype=np.float64)
     q = out[..., 3:7]
@@ -110,7 +110,7 @@ class DiffusionPolicy:
         model: the model (EMA weights).
         meta: the checkpoint's JSON (config, normalisers, training facts), if loaded from one.
         device: where the network runs (``"cpu"``, ``"cuda"``).
-        ik_kwargs: passed to :func:`hybrid_planner.ik.solve_ik_trajectory` for Cartesian models
+        ik_kwargs: passed to :func:`hybrid_planner.robot.ik.solve_ik_trajectory` for Cartesian models
             (e.g. ``config=IKConfig(max_restarts=0)``).
     """
 
@@ -247,7 +247,7 @@ class DiffusionPolicy:
                          sample_time_s=t1 - t0, ik_time_s=t2 - t1)
 
     def _ik(self, poses: np.ndarray, q0: np.ndarray, seed: int):
-        from ..ik import IKConfig, solve_ik_trajectory
+        from ..robot.ik import IKConfig, solve_ik_trajectory
 
         kwargs = dict(self.ik_kwargs)
         kwargs.setdefault("config", IKConfig(max_restarts=2, check_reach=True))

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FileFormatError, InputError
-from ..limits import CUROBO_JERK, DT, STEPS_PER_PHASE
+from ..robot.limits import CUROBO_JERK, DT, STEPS_PER_PHASE
 from ._deps import require_diffusers, require_torch
 from .actions import decode_actions, encode_actions
 from .config import PolicyConfig
@@ -116,8 +116,8 @@ def evaluate_rollouts(model, phases: PhaseSet, *, steps=(0,), n_phases: int = 0,
     Cartesian: cm RMS), and smoothness of the predicted trajectory (joint models: |jerk| in rad/s^3
     and the fraction of jerk entries above cuRobo's 500 rad/s^3; Cartesian: end-effector |jerk| in m/s^3).
     """
-    from ..pose import pose_error
     from ..robot import load_panda
+    from ..robot.pose import pose_error
     from ..smoothness import finite_differences
 
     model.eval()
@@ -193,8 +193,9 @@ def _plot(history: dict, out_dir: Path) -> None:
         import matplotlib.pyplot as plt
     except ImportError:  # plots are optional (the 'plot' extra); the JSON always exists
         return
-    from .checkpoint import atomic_write_bytes
     import io
+
+    from .checkpoint import atomic_write_bytes
 
     ep = [e["epoch"] for e in history["epochs"]]
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -301,7 +302,7 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
             process), rank 0 logs and writes; resumable with the same world size.
     """
     diffusers = require_diffusers()
-    from .checkpoint import load_train_state, n_parameters, save_model, save_train_state, atomic_write_json
+    from .checkpoint import atomic_write_json, load_train_state, n_parameters, save_model, save_train_state
     from .diffusion import DiffusionModel
     from .ema import EMA
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import OptionalDependencyError
 
-__all__ = ["HAVE_NUMBA", "require_numba", "near_scan", "near_groups"]
+__all__ = ["HAVE_NUMBA", "require_numba", "near_scan", "near_groups", "least_clearance"]
 
 try:  # pragma: no cover - depends on the environment
     import numba as _numba
@@ -199,13 +199,28 @@ def _near_groups_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
     return lb, ps[:cnt], pr[:cnt], po[:cnt], pd[:cnt]
 
 
+def _least_clearance_loops(a, b):
+    """The least of ``sqrt(dx*dx + dy*dy + dz*dz) - ra - rb`` over all pairs of ``a (Na, 4)`` and
+    ``b (Nb, 4)``, with the operations of ``geometry._pairwise`` in its order (the same bits)."""
+    best = np.inf
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            dx = a[i, 0] - b[j, 0]
+            dy = a[i, 1] - b[j, 1]
+            dz = a[i, 2] - b[j, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz) - a[i, 3] - b[j, 3]
+            if d < best:
+                best = d
+    return best
+
+
 _COMPILED: dict = {}
 
 
 def _compiled(name: str):
     fn = _COMPILED.get(name)
     if fn is None:
-        loops = {"scan": _near_scan_loops, "groups": _near_groups_loops}[name]
+        loops = {"scan": _near_scan_loops, "groups": _near_groups_loops, "least": _least_clearance_loops}[name]
         fn = _COMPILED[name] = require_numba().njit(cache=True)(loops)
     return fn
 
@@ -230,6 +245,7 @@ def warm_kernels() -> None:
     groups = np.array([[0, 1]])
     for name in ("scan", "groups"):
         _call(name, rob, rob[:, :1], groups, obst, obst[:, :1], groups, 0.1)
+    least_clearance(rob[0], obst[0])
 
 
 def near_scan(rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: np.ndarray, obound: np.ndarray,
@@ -262,3 +278,11 @@ def near_groups(rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: n
     (sample, robot group, member).
     """
     return _call("groups", rob, rbound, groups, obst, obound, ogroups, threshold)
+
+
+def least_clearance(a: np.ndarray, b: np.ndarray) -> float:
+    """The least clearance (m) between the spheres ``a (Na, 4)`` and ``b (Nb, 4)`` (x, y, z, r): the
+    minimum of ``geometry._pairwise(a, b)``, bit for bit, without its (Na, Nb) temporaries (numba
+    required; see :data:`HAVE_NUMBA`). +inf when either set is empty."""
+    c = np.ascontiguousarray
+    return float(_compiled("least")(c(a, dtype=np.float64), c(b, dtype=np.float64)))

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from ..pose import quat_to_matrix
+from ..robot.pose import quat_to_matrix
 from ..smoothness import LimitReport, check_limits
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry
@@ -317,7 +317,7 @@ def target_clearance_bound(geometry: SphereGeometry, target_pose: np.ndarray, ob
     so no certified plan can exist when the bound is below ``config.margin_m``: the obstacles at the
     last step (``obstacles_last (N, 4)``) occupy the target. +inf without obstacles.
     """
-    from ..pose import transform_from_pose
+    from ..robot.pose import transform_from_pose
 
     obs = np.asarray(obstacles_last, dtype=float).reshape(-1, 4)
     idx = geometry.ee_rigid

@@ -9,7 +9,7 @@ import numpy as np
 
 from .._validate import check_choice, check_int_in, check_positive_int, check_range
 from ..errors import OutOfRangeError
-from ..limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, JointLimits
+from ..robot.limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, JointLimits
 from ..smoothness import LimitReport
 from ..solvers.base import SOLVER_CHOICES
 

@@ -14,12 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validate import rng_from
-from ..ik import solve_ik
-from ..limits import PLANNING_LIMITS, STEPS_PER_PHASE
-from ..pose import yaw_down_quat
 from ..robot import HOME_Q, load_panda
+from ..robot.ik import solve_ik
+from ..robot.limits import PLANNING_LIMITS, STEPS_PER_PHASE
+from ..robot.pose import yaw_down_quat
+from ..robot.sphere_kinematics import sphere_positions
+from ..robot.spheres import load_sphere_model
 from ..smoothness import check_limits, min_jerk  # min_jerk: re-exported (tests, benchmarks)
-from ..spheres import load_sphere_model, sphere_positions
 
 __all__ = ["CraftedProblem", "min_jerk", "crafted_problem", "crafted_problems", "mirror_x"]
 
@@ -46,8 +47,8 @@ class CraftedProblem:
 
 def mirror_x(spheres: np.ndarray) -> np.ndarray:
     """The thesis's ghost placement ``(x, y, z) -> (1 - x, y, z)`` applied to spheres (..., 4)
-    (:func:`~hybrid_planner.mesh_distance.apply_placement_spheres`, the one implementation)."""
-    from ..mesh_distance import apply_placement_spheres
+    (:func:`~hybrid_planner.robot.mesh_distance.apply_placement_spheres`, the one implementation)."""
+    from ..robot.mesh_distance import apply_placement_spheres
 
     return apply_placement_spheres(spheres, "mirror_x")
 

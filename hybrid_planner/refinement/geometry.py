@@ -23,8 +23,9 @@ import numpy as np
 
 from .._validate import check_choice
 from ..robot import RobotModel
-from ..spheres import SphereModel, sphere_jacobians, sphere_point_jacobians, sphere_positions
-from ._kernels import HAVE_NUMBA, near_groups, near_scan, require_numba
+from ..robot.sphere_kinematics import sphere_jacobians, sphere_point_jacobians, sphere_positions
+from ..robot.spheres import SphereModel
+from ._kernels import HAVE_NUMBA, least_clearance, near_groups, near_scan, require_numba
 
 __all__ = ["PathEvaluation", "SphereGeometry", "arc_length_coefficients", "GEOMETRY_BACKENDS"]
 
@@ -295,7 +296,7 @@ def _least_clearance(lbs: np.ndarray, rob: np.ndarray, obst: np.ndarray, thresho
             break
         if deadline is not None and time.perf_counter() >= deadline:
             return lbs, float(lbs[m]), m, True
-        exact = float(_pairwise(rob[m], obst[m]).min())
+        exact = least_clearance(rob[m], obst[m]) if HAVE_NUMBA else float(_pairwise(rob[m], obst[m]).min())
         lbs[m] = exact
         if exact < best:
             best, where = exact, m
@@ -345,8 +346,8 @@ class SphereGeometry:
         end-effector frame is the same (to 1e-9 m) at five configurations (the home and four
         fixed ones spread over the joint range).
         """
-        from ..pose import transform_from_pose
         from ..robot import HOME_Q
+        from ..robot.pose import transform_from_pose
 
         lim = self.robot.limits
         frac = np.array([[0.2, 0.7, 0.4, 0.6, 0.3, 0.8, 0.5], [0.8, 0.3, 0.6, 0.2, 0.7, 0.4, 0.1],

@@ -17,8 +17,8 @@ import numpy as np
 
 from .._validate import as_array, check_cap
 from ..errors import OutOfRangeError, ShapeError
-from ..limits import N_JOINTS
-from ..pose import validate_pose
+from ..robot.limits import N_JOINTS
+from ..robot.pose import validate_pose
 from .certificate import Certificate, _target_error, certify_trajectory, target_clearance_bound
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry

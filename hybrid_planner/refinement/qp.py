@@ -30,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 import scipy.sparse as sp
 
-from ..limits import N_JOINTS
+from ..robot.limits import N_JOINTS
 from ..smoothness import difference_matrix
 from ..solvers.base import INF, QPData
 from .config import RefineConfig
@@ -69,7 +69,7 @@ def target_residual(robot, q_last: np.ndarray, target_pose: np.ndarray, *,
                     jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Terminal pose residual r (6,) = [p* - p; log3(R* R^T)] and G (6, 7) with r(q + dq) ≈ r - G dq
     (G is None with ``jacobian=False``)."""
-    from ..pose import quat_to_matrix
+    from ..robot.pose import quat_to_matrix
 
     T = robot.frame_transforms(q_last, check_limits=False)
     R_star = quat_to_matrix(target_pose[3:7])

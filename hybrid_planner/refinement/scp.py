@@ -24,18 +24,25 @@ import numpy as np
 
 from .._validate import as_array, check_int_in
 from ..errors import OutOfRangeError, ShapeError
-from ..limits import N_JOINTS
-from ..pose import validate_pose
 from ..robot import RobotModel, load_panda
+from ..robot.limits import N_JOINTS
+from ..robot.pose import validate_pose
+from ..robot.spheres import SphereModel, load_sphere_model
 from ..solvers.base import make_backend
-from ..spheres import SphereModel, load_sphere_model
 from .budget import StepCosts, eval_units
 from .certificate import Certificate, certify_trajectory
 from .config import RefineConfig, RefineResult
 from .geometry import PathEvaluation, SphereGeometry
 from .pipeline import refine_problem
-from .problem import (MAX_OBSTACLE_SPHERES, check_deadline, check_horizon, check_obstacles, check_problem,
-                      target_mode, unchecked_certificate)
+from .problem import (
+    MAX_OBSTACLE_SPHERES,
+    check_deadline,
+    check_horizon,
+    check_obstacles,
+    check_problem,
+    target_mode,
+    unchecked_certificate,
+)
 from .qp import QPStructure, RefinementQP, linearize
 
 __all__ = ["Refiner", "refine", "certify", "build_refinement_qp", "get_refiner", "MAX_OBSTACLE_SPHERES"]
@@ -80,7 +87,7 @@ class Refiner:
     Args:
         config: :class:`RefineConfig` (default ``RefineConfig()``).
         robot: :class:`~hybrid_planner.robot.RobotModel` (default the Panda).
-        spheres: :class:`~hybrid_planner.spheres.SphereModel` of the robot (default ``"panda"``).
+        spheres: :class:`~hybrid_planner.robot.spheres.SphereModel` of the robot (default ``"panda"``).
     """
 
     def __init__(self, config: RefineConfig | None = None, robot: RobotModel | None = None,

@@ -18,7 +18,7 @@ import numpy as np
 
 from .._validate import as_array, check_positive_int, check_range
 from ..errors import ShapeError
-from ..limits import DT, N_JOINTS, JointLimits
+from ..robot.limits import DT, N_JOINTS, JointLimits
 
 __all__ = ["braking_proposal"]
 

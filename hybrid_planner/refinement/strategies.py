@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from ..limits import N_JOINTS, JointLimits
+from ..robot.limits import N_JOINTS, JointLimits
 from ..smoothness import min_jerk
 from .certificate import certify_trajectory
 from .config import RefineConfig, RefineResult
@@ -58,7 +58,7 @@ def terminal_goal(refiner: Refiner, q_end: np.ndarray, target_pose: np.ndarray, 
     Returns:
         (goal or None, whether both searches ran in full).
     """
-    from ..ik import IKConfig, solve_ik
+    from ..robot.ik import IKConfig, solve_ik
 
     cfg = refiner.config
     if obstacles_last.shape[0] == 0:

@@ -23,10 +23,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .._validate import check_choice
-from ..errors import OptionalDependencyError
+from ..errors import OptionalDependencyError, OutOfRangeError
 
 __all__ = ["QPData", "QPSolution", "QPBackend", "SOLVER_CHOICES", "QP_STATUSES", "DEFAULT_TOLERANCES", "make_backend", "INF",
-           "objective"]
+           "objective", "QPSOLVERS_NAMES", "AUTO_QPSOLVERS", "resolve_qpsolvers_solver", "tolerance_options"]
 
 #: What OSQP treats as infinity; used for one-sided rows.
 INF = 1e30
@@ -37,6 +37,14 @@ INF = 1e30
 #: converted and handed over on every solve; for comparison).
 SOLVER_CHOICES = ("osqp", "piqp", "qpsolvers:osqp", "qpsolvers:proxqp", "qpsolvers:clarabel", "qpsolvers:daqp",
                   "qpsolvers:piqp")
+
+#: The solvers asked for by their qpsolvers name: the refinement's ``qpsolvers:<name>`` choices and the
+#: expert's ``ExpertConfig.qp_solver`` (which adds ``"auto"``, :func:`resolve_qpsolvers_solver`).
+QPSOLVERS_NAMES = tuple(c.split(":", 1)[1] for c in SOLVER_CHOICES if c.startswith("qpsolvers:"))
+
+#: ``"auto"``: the first installed of these (interior point first: OSQP's ADMM needs thousands of
+#: iterations on badly conditioned costs such as the expert's third differences).
+AUTO_QPSOLVERS = ("piqp", "clarabel", "osqp")
 
 #: Default tolerance per solver: OSQP (first-order, polished) at 1e-4, the others at their usual 1e-6.
 DEFAULT_TOLERANCES = {"osqp": 1e-4, "piqp": 1e-6, "qpsolvers:osqp": 1e-4, "qpsolvers:proxqp": 1e-6,
@@ -71,6 +79,13 @@ class QPData:
     @property
     def n(self) -> int:
         return self.P.shape[0]
+
+    def set_values(self, *, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> None:
+        """New values for the same pattern, copied (``Ax`` in the CSC order of ``A``)."""
+        self.q = np.array(q, dtype=float, copy=True)
+        self.l = np.array(l, dtype=float, copy=True)
+        self.u = np.array(u, dtype=float, copy=True)
+        self.A = sp.csc_matrix((np.array(Ax, dtype=float, copy=True), self.A.indices, self.A.indptr), shape=self.A.shape)
 
     @property
     def m(self) -> int:
@@ -126,6 +141,38 @@ def objective(qp_P: sp.csc_matrix, q: np.ndarray, x: np.ndarray) -> float:
     """1/2 x'Px + q'x for an upper-triangular ``P``."""
     Px = qp_P @ x + qp_P.T @ x - qp_P.diagonal() * x
     return float(0.5 * x @ Px + q @ x)
+
+
+def resolve_qpsolvers_solver(name: str, field: str = "qp_solver") -> str:
+    """A qpsolvers solver name: ``name`` itself, or for ``"auto"`` the first installed of
+    :data:`AUTO_QPSOLVERS` (none installed raises :class:`~hybrid_planner.errors.OutOfRangeError`)."""
+    if name != "auto":
+        return name
+    import qpsolvers
+
+    for cand in AUTO_QPSOLVERS:
+        if cand in qpsolvers.available_solvers:
+            return cand
+    raise OutOfRangeError(field, f"none of {', '.join(AUTO_QPSOLVERS)} is installed (available: {qpsolvers.available_solvers})")
+
+
+def tolerance_options(solver: str, tolerance: float, max_iter: int | None) -> dict:
+    """Each qpsolvers solver's own keyword names for a primal/dual (or gap) tolerance and an iteration
+    limit (``max_iter=None``: the solver's default limit); ``{}`` for a solver not listed."""
+    if solver == "osqp":
+        opts = dict(eps_abs=tolerance, eps_rel=tolerance, max_iter=max_iter, polishing=True, verbose=False)
+    elif solver == "proxqp":
+        opts = dict(eps_abs=tolerance, eps_rel=0.0, max_iter=max_iter)
+    elif solver == "clarabel":
+        opts = dict(tol_feas=tolerance, tol_gap_abs=tolerance, tol_gap_rel=tolerance,
+                    max_iter=None if max_iter is None else max(200, max_iter // 20))
+    elif solver == "daqp":
+        opts = dict(primal_tol=tolerance, iter_limit=None if max_iter is None else max(1000, max_iter))
+    elif solver == "piqp":
+        opts = dict(eps_abs=tolerance, eps_rel=tolerance, max_iter=None if max_iter is None else max(250, max_iter // 20))
+    else:
+        return {}
+    return {k: v for k, v in opts.items() if v is not None}
 
 
 def make_backend(name: str, *, tolerance: float = 1e-5, max_iter: int = 4000, polish: bool = True,

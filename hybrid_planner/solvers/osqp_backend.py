@@ -12,6 +12,7 @@ Traps handled here (seen with osqp 1.1.3, see design notes):
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -50,10 +51,10 @@ class OSQPBackend:
                              adaptive_rho_interval=50, adaptive_rho_tolerance=2.0, polish_refine_iter=5)
         self.settings.update(options or {})
         self.reset_rho = bool(reset_rho)
-        self._solver = None
+        self._solver: Any = None
         self._bad_bounds = False
-        self._P = None
-        self._q = None
+        self._P: Any = None
+        self._q: Any = None
         self.n_setups = 0
 
     def setup(self, qp: QPData) -> None:

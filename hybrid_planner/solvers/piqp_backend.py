@@ -10,6 +10,7 @@ Interior-point methods gain little from a warm start; the saving is the symbolic
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -37,7 +38,7 @@ class PIQPBackend:
         self.tolerance = float(tolerance)
         self.max_iter = int(max_iter)
         self.options = dict(options or {})
-        self._solver = None
+        self._solver: Any = None
         self.n_setups = 0
 
     def _split(self, qp: QPData):
@@ -100,10 +101,7 @@ class PIQPBackend:
 
     def update(self, *, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> None:
         qp = self._qp
-        qp.q = np.array(q, dtype=float, copy=True)
-        qp.l = np.array(l, dtype=float, copy=True)
-        qp.u = np.array(u, dtype=float, copy=True)
-        qp.A = sp.csc_matrix((np.array(Ax, dtype=float, copy=True), qp.A.indices, qp.A.indptr), shape=qp.A.shape)
+        qp.set_values(q=q, l=l, u=u, Ax=Ax)
         rest_l, rest_u = qp.l[self._eq], qp.u[self._eq]
         eq_now = np.array_equal(rest_l, rest_u) and np.all(qp.l[self._ineq] != qp.u[self._ineq])
         if not eq_now:

@@ -13,26 +13,11 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from .base import INF, QPData, QPSolution, _require
+from .base import QPData, QPSolution, _require, tolerance_options
 
 __all__ = ["QpsolversBackend", "tolerance_options"]
 
 _BIG = 1e20  # |bound| at or above this counts as absent
-
-
-def tolerance_options(solver: str, tolerance: float, max_iter: int) -> dict:
-    """Each solver's own keyword names for a primal/dual tolerance and an iteration limit."""
-    if solver == "osqp":
-        return dict(eps_abs=tolerance, eps_rel=tolerance, max_iter=max_iter, polishing=True, verbose=False)
-    if solver == "proxqp":
-        return dict(eps_abs=tolerance, eps_rel=0.0, max_iter=max_iter)
-    if solver == "clarabel":
-        return dict(tol_feas=tolerance, tol_gap_abs=tolerance, tol_gap_rel=tolerance, max_iter=max(200, max_iter // 20))
-    if solver == "daqp":
-        return dict(primal_tol=tolerance, iter_limit=max(1000, max_iter))
-    if solver == "piqp":
-        return dict(eps_abs=tolerance, eps_rel=tolerance, max_iter=max(250, max_iter // 20))
-    return {}
 
 
 class QpsolversBackend:
@@ -44,6 +29,8 @@ class QpsolversBackend:
         options: extra keyword arguments for the solver.
     """
 
+    _qp: QPData  # set by setup()
+
     def __init__(self, solver: str, *, tolerance: float = 1e-5, max_iter: int = 4000, options: dict | None = None):
         self._qps = _require("qpsolvers")
         if solver not in self._qps.available_solvers:
@@ -54,7 +41,6 @@ class QpsolversBackend:
         self.name = f"qpsolvers:{solver}"
         self.options = tolerance_options(solver, tolerance, max_iter)
         self.options.update(options or {})
-        self._qp: QPData | None = None
 
     def setup(self, qp: QPData) -> None:
         self._qp = QPData(qp.P.copy(), np.array(qp.q, copy=True), qp.A.copy(), np.array(qp.l, copy=True),
@@ -65,10 +51,7 @@ class QpsolversBackend:
 
     def update(self, *, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> None:
         qp = self._qp
-        qp.q = np.array(q, dtype=float, copy=True)
-        qp.l = np.array(l, dtype=float, copy=True)
-        qp.u = np.array(u, dtype=float, copy=True)
-        qp.A = sp.csc_matrix((np.array(Ax, dtype=float, copy=True), qp.A.indices, qp.A.indptr), shape=qp.A.shape)
+        qp.set_values(q=q, l=l, u=u, Ax=Ax)
 
     def _problem(self):
         qp = self._qp

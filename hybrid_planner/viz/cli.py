@@ -68,10 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _view(args):
     from dataclasses import replace
 
+    from ..errors import InputError
     from .episode import demo_episode
     from .sources import from_dataset, from_run
-
-    from ..errors import InputError
 
     phase = None if args.phase == "all" else args.phase
     if args.demo:

@@ -15,7 +15,7 @@ evaluation run; anything else (a notebook, a test) can build one directly from a
                               "ground_truth": [PathSegment(ee_points(q_expert))]})
     write_html(view, "episode.html")
 
-Collisions are the thesis's sphere test (:func:`hybrid_planner.collision.signed_distances`
+Collisions are the thesis's sphere test (:func:`hybrid_planner.robot.collision.signed_distances`
 below ``collision_margin``) between the actuated Panda's spheres and the ghost's (and any
 static obstacle spheres), step by step.
 """
@@ -29,10 +29,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validate import as_array, check_choice, check_range
-from ..collision import check_spheres, signed_distances
 from ..errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
-from ..limits import DT, N_JOINTS, STEPS_PER_PHASE
-from ..pose import validate_pose
+from ..robot.collision import check_spheres, signed_distances
+from ..robot.limits import DT, N_JOINTS, STEPS_PER_PHASE
+from ..robot.pose import validate_pose
 from ..smoothness import min_jerk
 from .colors import PATH_KINDS
 
@@ -50,7 +50,7 @@ __all__ = [
 #: Phase number (as in the thesis tables' ``phase`` column) -> name.
 PHASE_NAMES: dict[int, str] = {1: "pick", 2: "place", 3: "retract"}
 
-#: How the ghost's recording is placed (see :func:`hybrid_planner.mesh_distance.apply_placement`).
+#: How the ghost's recording is placed (see :func:`hybrid_planner.robot.mesh_distance.apply_placement`).
 GHOST_PLACEMENTS: tuple[str, ...] = ("mirror_x", "rotate_180")
 
 
@@ -312,7 +312,8 @@ class EpisodeView:
         """(T, S, 4) world spheres of the actuated Panda (given, or FK of ``q``)."""
         if self.robot_spheres is not None:
             return self.robot_spheres
-        from ..spheres import load_sphere_model, sphere_positions
+        from ..robot.sphere_kinematics import sphere_positions
+        from ..robot.spheres import load_sphere_model
 
         return sphere_positions(_robot(), load_sphere_model("panda"), self.q, check_limits=False)
 
@@ -346,6 +347,7 @@ class EpisodeView:
         return m
 
     def phase_name(self, step: int) -> str:
+        assert self.phases is not None  # set in __post_init__
         p = int(self.phases[step])
         return PHASE_NAMES.get(p, f"phase {p}")
 
@@ -376,9 +378,10 @@ def demo_episode(*, ghost_placement: str = "mirror_x", seed: int = 0) -> Episode
     motion with smooth noise, the refined plan 40 % of that noise, the ground truth 15 %; the
     executed motion is the animated one. Deterministic for a seed.
     """
-    from ..mesh_distance import apply_placement_spheres
     from ..robot import HOME_Q
-    from ..spheres import load_sphere_model, sphere_positions
+    from ..robot.mesh_distance import apply_placement_spheres
+    from ..robot.sphere_kinematics import sphere_positions
+    from ..robot.spheres import load_sphere_model
 
     check_choice("ghost_placement", ghost_placement, GHOST_PLACEMENTS)
     rng = np.random.default_rng(seed)

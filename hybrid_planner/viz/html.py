@@ -190,7 +190,8 @@ def clearance_chart(scene: Scene) -> tuple[str, dict]:
         parts.append(f'<line x1="{x0}" x2="{x0 + W:.1f}" y1="{ym:.1f}" y2="{ym:.1f}" stroke="#ddd" '
                      f'stroke-dasharray="3,3" stroke-width="1"/>')
     for kind, v in curves.items():
-        pts, runs = [], []
+        pts: list = []
+        runs: list = []
         for t, x in enumerate(v):
             if x is None:
                 if pts:

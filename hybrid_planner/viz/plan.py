@@ -36,7 +36,7 @@ import os
 import numpy as np
 
 from ..errors import InputError, OptionalDependencyError, ShapeError
-from ..limits import N_JOINTS, STEPS_PER_PHASE
+from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 from .episode import EpisodeView, PathSegment, ee_points
 
 __all__ = ["plan_view", "plan_scene", "show_plan"]
@@ -72,8 +72,8 @@ def _check(obs, result):
 
 def _clearance(q: np.ndarray, obstacles: np.ndarray, robot, spheres) -> np.ndarray:
     """(T,) least signed distance (m) of the arm's spheres at each row of ``q`` to that row's obstacles."""
-    from ..collision import signed_distances
-    from ..spheres import sphere_positions
+    from ..robot.collision import signed_distances
+    from ..robot.sphere_kinematics import sphere_positions
 
     R = sphere_positions(robot, spheres, q, check_limits=False)  # (T, S, 4)
     return np.array([signed_distances(R[t], obstacles[t]).min() for t in range(q.shape[0])])
@@ -99,7 +99,7 @@ def plan_view(obs, result, *, robot=None, sphere_model=None) -> EpisodeView:
         ShapeError: ``result`` with arrays of the wrong shape.
     """
     from ..robot import load_panda
-    from ..spheres import load_sphere_model
+    from ..robot.spheres import load_sphere_model
 
     q, ob = _check(obs, result)
     robot = robot or load_panda()
@@ -153,7 +153,7 @@ def plan_view(obs, result, *, robot=None, sphere_model=None) -> EpisodeView:
 
     return EpisodeView(
         q=q, ghost_spheres=ghost, ghost_forecast_from=min(t + 1, STEPS_PER_PHASE), targets=obs.target[None],
-        target_steps=[0], phases=np.ones(STEPS_PER_PHASE, dtype=int), paths=paths, title=f"plan() at step {t}: {result.status}", info={"forecast": result.forecast or "-",
+        target_steps=np.array([0]), phases=np.ones(STEPS_PER_PHASE, dtype=int), paths=paths, title=f"plan() at step {t}: {result.status}", info={"forecast": result.forecast or "-",
                                                              "certified": _yes(result.certified)},
         notes=notes, step_notes=step_notes, clearance_curves=curves,
         clearance_margin=None if a is None else float(a.margin_m),

@@ -35,7 +35,7 @@ import numpy as np
 
 from .._validate import check_choice, check_range
 from ..errors import InputError, OptionalDependencyError
-from ..pose import matrix_to_quat, transform_from_pose
+from ..robot.pose import matrix_to_quat, transform_from_pose
 from .colors import COLORS, OPACITY, PATH_KINDS, hex_color
 from .episode import EpisodeView
 from .meshes import MESH_KINDS, robot_meshes
@@ -394,7 +394,7 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
 
     # --- the ghost
     if ghost_mode == "meshes":
-        from ..mesh_distance import placement_matrix
+        from ..robot.mesh_distance import placement_matrix
 
         B = placement_matrix(view.ghost_placement)
         gmeshes = robot_meshes(robot, "collision")

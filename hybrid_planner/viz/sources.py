@@ -19,7 +19,7 @@ import numpy as np
 
 from .._validate import check_choice
 from ..errors import InputError, OutOfRangeError, UnknownNameError
-from ..limits import N_JOINTS, STEPS_PER_PHASE
+from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 from .episode import EpisodeView, PathSegment, ee_points
 
 __all__ = ["from_dataset", "from_run", "PHASE_CHOICES", "phase_index"]

@@ -7,8 +7,8 @@ import math
 import torch
 from torch import nn
 
-from ...limits import STEPS_PER_PHASE
 from ...observation import OBS_DIM
+from ...robot.limits import STEPS_PER_PHASE
 
 __all__ = ["SinusoidalPosEmb", "ObservationEncoder", "repeat_cond", "seen_rows", "activation"]
 

@@ -18,8 +18,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ...limits import N_JOINTS, STEPS_PER_PHASE
 from ...observation import OBS_DIM
+from ...robot.limits import N_JOINTS, STEPS_PER_PHASE
 from .common import ObservationEncoder, SinusoidalPosEmb, activation
 
 __all__ = ["ConditionalUnet1D"]

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._validate import as_array
-from .errors import OutOfRangeError
+from .._validate import as_array
+from ..errors import OutOfRangeError
 
 __all__ = [
     "JointLimits",
@@ -84,7 +84,7 @@ class JointLimits:
         """Raise :class:`OutOfRangeError` if any joint of ``q`` (..., 7) is outside the limits."""
         q = as_array(name, q)
         if q.shape[-1:] != (N_JOINTS,):
-            from .errors import ShapeError
+            from ..errors import ShapeError
             raise ShapeError(name, f"last dimension must be {N_JOINTS} joints, got shape {q.shape}")
         lo = q < self.q_min - tol
         hi = q > self.q_max + tol
@@ -102,16 +102,16 @@ class JointLimits:
         return {"name": self.name, **{f: getattr(self, f).tolist() for f in ("q_min", "q_max", "v_max", "a_max", "j_max")}}
 
 
-_Q_MIN = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973]
-_Q_MAX = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973]
+_Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+_Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 
 #: Franka datasheet limits: the outer bound every plan is reported against.
 DATASHEET_LIMITS = JointLimits(
     q_min=_Q_MIN,
     q_max=_Q_MAX,
-    v_max=[2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61],
-    a_max=[15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0],
-    j_max=[7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0],
+    v_max=np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]),
+    a_max=np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]),
+    j_max=np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0]),
     name="datasheet",
 )
 

@@ -3,8 +3,8 @@
 :func:`compiled_sphere_positions` computes the world collision spheres of many configurations in
 compiled loops: the joint frames down the kinematic chain (joint placements, kinds and axes read
 from the Pinocchio model — the same chain description that
-:func:`hybrid_planner.spheres.sphere_positions` uses, nothing hard-coded), then every sphere centre
-``R_j c_s + p_j`` in its parent joint's frame. It equals :func:`~hybrid_planner.spheres.sphere_positions`
+:func:`hybrid_planner.robot.sphere_kinematics.sphere_positions` uses, nothing hard-coded), then every sphere centre
+``R_j c_s + p_j`` in its parent joint's frame. It equals :func:`~hybrid_planner.robot.sphere_kinematics.sphere_positions`
 (``check_limits=False``) to rounding (1e-12 m; tested) and runs many times faster on large batches
 (``python benchmarks/bench_checks.py``).
 
@@ -25,7 +25,7 @@ Both evaluate every sum in the same order, so their frames differ only by the si
 (:func:`_sincos_into` is within 1.2e-16 of libm; the frames within 1e-15).
 
 Without numba (or for a model whose joints are not all 1-DoF revolute/prismatic) it falls back to
-:func:`~hybrid_planner.spheres.sphere_positions` itself — the same numbers, at numpy speed;
+:func:`~hybrid_planner.robot.sphere_kinematics.sphere_positions` itself — the same numbers, at numpy speed;
 :attr:`SphereKinematics.compiled` says which runs. numba compiles the kernels on the first call
 (a few seconds) and caches the machine code on disk.
 """
@@ -34,11 +34,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validate import as_array, check_choice, check_positive_int
-from .errors import InputError, ShapeError
-from .refinement._kernels import HAVE_NUMBA, _inline, require_numba
-from .robot import RobotModel
-from .spheres import SphereModel, _plan, load_sphere_model, sphere_positions
+from .._validate import as_array, check_choice, check_positive_int
+from ..errors import InputError, ShapeError
+from ..refinement._kernels import HAVE_NUMBA, _inline, require_numba
+from .model import RobotModel
+from .sphere_kinematics import _plan, sphere_positions
+from .spheres import SphereModel, load_sphere_model
 
 __all__ = ["SphereKinematics", "compiled_sphere_positions", "BLOCK_SIZE", "KERNELS"]
 
@@ -344,7 +345,7 @@ class SphereKinematics:
 
     Built from the Pinocchio model (joint placements, joint kinds and axes) and the sphere model
     (each sphere's centre moved into its parent joint's frame), through the same chain description
-    as :func:`hybrid_planner.spheres.sphere_positions`.
+    as :func:`hybrid_planner.robot.sphere_kinematics.sphere_positions`.
 
     Args:
         robot: the robot (default :func:`hybrid_planner.robot.load_panda`).
@@ -367,7 +368,7 @@ class SphereKinematics:
     def __init__(self, robot: RobotModel | None = None, spheres: SphereModel | None = None, *,
                  kernel: str = "blocked"):
         if robot is None:
-            from .robot import load_panda
+            from .model import load_panda
 
             robot = load_panda()
         if spheres is None:
@@ -464,7 +465,7 @@ def compiled_sphere_positions(robot: RobotModel | None, sphere_model: SphereMode
         it *is* that function (numpy speed).
     """
     if robot is None:
-        from .robot import load_panda
+        from .model import load_panda
 
         robot = load_panda()
     if sphere_model is None:

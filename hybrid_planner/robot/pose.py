@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validate import as_array
-from .errors import QuaternionError, ShapeError
+from .._validate import as_array
+from ..errors import QuaternionError
 
 __all__ = [
     "canonical_quat",

@@ -1,6 +1,6 @@
 """The one robot model: the Franka Panda URDF of pybullet_data, loaded by Pinocchio.
 
-The fingers are locked open (:data:`~hybrid_planner.limits.FINGER_OPENING`) so the
+The fingers are locked open (:data:`~hybrid_planner.robot.limits.FINGER_OPENING`) so the
 model has exactly the 7 arm joints. Every function is batched over a trajectory
 ``q: (T, 7) rad`` and also accepts a single configuration ``(7,)``.
 
@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import functools
 import os
-from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
-from ._validate import as_array
-from .errors import ShapeError, UnknownNameError
-from .limits import DATASHEET_LIMITS, FINGER_OPENING, N_JOINTS, JointLimits
+from .._validate import as_array
+from ..errors import ShapeError, UnknownNameError
+from .limits import DATASHEET_LIMITS, FINGER_OPENING, JointLimits
 from .pose import pose_from_transform
 
 __all__ = ["RobotModel", "panda_urdf_path", "panda_package_dir", "load_panda", "EE_FRAME", "HOME_Q"]
@@ -48,12 +47,6 @@ def panda_package_dir() -> str:
 def panda_urdf_path() -> str:
     """Path to pybullet_data's ``franka_panda/panda.urdf``: the one source of truth."""
     return os.path.join(panda_package_dir(), "panda.urdf")
-
-
-@dataclass(frozen=True)
-class _Frames:
-    names: tuple[str, ...]
-    ids: dict
 
 
 class RobotModel:
@@ -132,7 +125,12 @@ class RobotModel:
         """
         arr = self.check_q(q, check_limits=check_limits)
         single = frames is None or isinstance(frames, str)
-        names = [self.ee_frame if frames is None else frames] if single else list(frames)
+        if frames is None:
+            names = [self.ee_frame]
+        elif isinstance(frames, str):
+            names = [frames]
+        else:
+            names = list(frames)
         ids = [self.frame_id(n) for n in names]
         Q = np.atleast_2d(arr)
         out = np.empty((Q.shape[0], len(ids), 4, 4))

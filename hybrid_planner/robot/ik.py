@@ -38,8 +38,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg.lapack import dposv as _dposv  # Cholesky solve of a 6x6 SPD system
 
-from ._validate import as_array, check_int_in, check_positive_int, check_range, rng_from
-from .errors import OutOfRangeError, ShapeError
+from .._validate import as_array, check_int_in, check_positive_int, check_range, rng_from
+from ..errors import OutOfRangeError, ShapeError
 from .pose import transform_from_pose, validate_pose
 
 __all__ = [
@@ -227,7 +227,7 @@ def _reach_origin(robot) -> np.ndarray:
 
 def _default_robot(robot):
     if robot is None:
-        from .robot import load_panda
+        from .model import load_panda
 
         return load_panda()
     return robot
@@ -247,7 +247,8 @@ class _ClearanceFn:
 
     def __init__(self, robot, sphere_model, obstacles: np.ndarray):
         from .collision import min_clearance
-        from .spheres import load_sphere_model, sphere_positions
+        from .sphere_kinematics import sphere_positions
+        from .spheres import load_sphere_model
 
         self._robot = robot
         self._spheres = load_sphere_model("panda") if sphere_model is None else sphere_model
@@ -329,7 +330,7 @@ def _lm_attempt(model, data, fid: int, oMdes: pin.SE3, q_start: np.ndarray, q_pr
 
 
 def _restart_start(attempt: int, q_seed: np.ndarray, best_fail: "_Attempt | None", lo: np.ndarray,
-                   hi: np.ndarray, rng: np.random.Generator, cfg: IKConfig) -> np.ndarray:
+                   hi: np.ndarray, rng: np.random.Generator | None, cfg: IKConfig) -> np.ndarray:
     """Start (7,) rad of attempt ``attempt``: the seed, then random configurations within the limits.
 
     Every ``cfg.perturb_every``-th restart instead perturbs the best non-converged iterate so far
@@ -338,13 +339,14 @@ def _restart_start(attempt: int, q_seed: np.ndarray, best_fail: "_Attempt | None
     """
     if attempt == 0:
         return np.clip(q_seed, lo, hi)
+    assert rng is not None  # made before the first restart
     if cfg.perturb_every and best_fail is not None and attempt % cfg.perturb_every == 0:
         return np.clip(best_fail.q + rng.normal(0.0, cfg.perturb_std, size=lo.shape), lo, hi)
     return rng.uniform(lo, hi)
 
 
 def _validated_seed(robot, seed_q) -> np.ndarray:
-    from .robot import HOME_Q
+    from .model import HOME_Q
 
     if seed_q is None:
         return np.array(HOME_Q, dtype=np.float64)
@@ -493,6 +495,7 @@ def _result(p: _Problem, s: _Search, t0: float) -> IKResult:
         message = (f"every solution found came closer than collision_margin={p.cfg.collision_margin} m to the "
                    f"obstacles (best clearance {clearance:.4f} m) after {restarts} restarts")
     else:
+        assert s.best_fail is not None  # no solution, so at least one failed attempt
         res = s.best_fail
         clearance = p.clearance_fn(res.q) if p.clearance_fn is not None else None
         status, message = _failure_message(p, s.iterations, restarts)

@@ -27,10 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validate import as_array, check_choice, check_range
-from .errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
-from .robot import RobotModel
-from .spheres import link_collision_meshes
+from .._validate import as_array, check_choice, check_range
+from ..errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
+from .meshes import link_collision_meshes
+from .model import RobotModel
 
 __all__ = [
     "PLACEMENTS",
@@ -224,6 +224,7 @@ class MeshDistanceChecker:
             raise InputError("placement", "this checker has no second robot (placement=None)")
         T = self.second.frame_transforms(np.atleast_2d(q), list(self.links_b.names), check_limits=self.check_limits)
         M = self.placement
+        assert M is not None  # set with the second robot
         out = np.empty_like(T)
         A = M[:3, :3] @ T[..., :3, :3]
         out[..., :3, :3] = A @ _S if self._reflect else A
@@ -244,8 +245,8 @@ class MeshDistanceChecker:
               - self.links_a.radii[:, None] - radii_b[None])
         order = np.argsort(lb, axis=None)
         nb = lb.shape[1]
-        best = (np.inf, -1, -1, None, None)
-        tfa = [None] * len(Ta)
+        best: tuple[float, int, int, np.ndarray | None, np.ndarray | None] = (np.inf, -1, -1, None, None)
+        tfa: list = [None] * len(Ta)
         checked = 0
         for flat in order:
             i, j = divmod(int(flat), nb)

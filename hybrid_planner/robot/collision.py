@@ -1,7 +1,7 @@
 """Sphere-sphere collision tests (pure numpy).
 
 Sphere sets are arrays ``(..., N, 4)`` of ``(x, y, z, r)`` in one common frame (the world),
-metres — as returned by :func:`hybrid_planner.spheres.sphere_positions`. Leading dimensions
+metres — as returned by :func:`hybrid_planner.robot.sphere_kinematics.sphere_positions`. Leading dimensions
 ``...`` (e.g. trajectory steps ``T``) broadcast between the two sets.
 
 The thesis's collision test: two robots collide when any sphere of one intersects any
@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validate import as_array, check_range
-from .errors import OutOfRangeError, ShapeError
+from .._validate import as_array, check_range
+from ..errors import OutOfRangeError, ShapeError
 
 __all__ = [
     "ClosestPair",
