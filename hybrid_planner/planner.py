@@ -99,6 +99,10 @@ MIN_REFINE_S = 0.015
 #: :meth:`Planner.prepare_next`'s default budget (s): planning the next call's contingency while the
 #: arm runs this call's plan (0.8 s until the next replan).
 DEFAULT_AHEAD_S = 0.25
+#: Of the budget of a call with a stop planned for it (:meth:`Planner.prepare_next`), this much is kept
+#: back from the search to re-check that stop and mend it when the forecast moved (s; tuned on the
+#: validation sets, docs/refinement.md).
+PLANNED_STOP_RESERVE_S = 0.025
 
 
 class _StageCosts(StepCosts):
@@ -571,6 +575,10 @@ class Planner:
         contingency: keep what :meth:`prepare_next` needs to plan the stop the next call may need
             (:mod:`hybrid_planner.contingency`), and let a call that finds nothing safe in time use
             the one planned for it. False: every stop is searched for by the call that needs it.
+        planned_stop_reserve_s: on a call with such a planned stop, this much of the deadline (s, 0..1)
+            is kept back from the search to re-check the stop and, when this call's forecast has moved
+            into it, to refine it (default :data:`PLANNED_STOP_RESERVE_S`; at least ``STOP_RESERVE_S``
+            is always kept).
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
@@ -580,6 +588,7 @@ class Planner:
                  deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
                  horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1,
                  blas_threads: int | None = 1, stop_extension_s: float = 0.0, contingency: bool = True,
+                 planned_stop_reserve_s: float = PLANNED_STOP_RESERVE_S,
                  robot=None, spheres=None, select: str = "order", top_k: int | None = None):
         t_init = time.perf_counter()
         self.policy = _check_policy(load_default_policy() if policy is None
@@ -612,6 +621,7 @@ class Planner:
         if not isinstance(contingency, bool):
             raise InputError("contingency", f"expected True or False, got {contingency!r}")
         self.contingency = contingency
+        self.planned_stop_reserve_s = check_seconds("planned_stop_reserve_s", planned_stop_reserve_s, 0.0, 1.0)
         self._contingency: Contingency | None = None  # the stop prepare_next() planned, for the next call
         self._pending: tuple | None = None  # what prepare_next() plans it from
         self.static_obstacles = None
@@ -876,6 +886,10 @@ class Planner:
 
     def _plan(self, obs: Observation) -> PlanResult:
         call = self._prepare(obs, time.perf_counter())
+        planned = self._applicable_contingency(obs)
+        if planned is not None and call.soft is not None:  # keep time to re-check (and mend) the planned stop
+            now_min = min(call.soft, time.perf_counter() + MIN_REFINE_S)  # the refinement's minimum still holds
+            call.soft = max(min(call.soft, call.hard - self.planned_stop_reserve_s), now_min)
         best, out_of_time = self._search(call)
         if best is None:
             call.timings["total_s"] = time.perf_counter() - call.t_start
@@ -883,7 +897,7 @@ class Planner:
             return PlanResult(q, "proposal_failed", False, "the policy returned no finite proposal", None, None, None,
                               call.timings, call.obstacles, forecast=call.forecast_name)
         if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE:
-            best = self._planned_stop(call, best)
+            best = self._planned_stop(call, best, planned)
             if not best.certificate.safe and (call.hard is None
                                               or time.perf_counter() < call.hard + self.stop_extension_s):
                 best = self._fallback_stop(call, best)  # (with no time left a stop could not be checked: none)
@@ -1008,26 +1022,43 @@ class Planner:
                                          "bad: " + "; ".join(cert_s.reasons))
         return best
 
-    def _planned_stop(self, call: "_Call", best: "_Candidate") -> "_Candidate":
-        """The contingency the previous call planned for this step, re-certified against this call's
-        forecast: ``best`` replaced by it when it is safe (a check of a few ms, where a new stop is a search)."""
-        c, obs = self._contingency, call.obs
+    def _applicable_contingency(self, obs: Observation) -> Contingency | None:
+        """The stop :meth:`prepare_next` planned for this call, if it applies to ``obs`` (same phase, the
+        replan step it was planned for, the plan followed)."""
+        c = self._contingency
         if not self.contingency or c is None or not c.applies(obs.t, obs.target, obs.joints):
+            return None
+        return c
+
+    def _planned_stop(self, call: "_Call", best: "_Candidate", planned: Contingency | None) -> "_Candidate":
+        """``best`` replaced by the stop planned for this call when, re-certified against this call's
+        forecast, it is safe — a check of a few ms, where a new stop is a search; when the forecast has
+        moved into it, the planned stop is refined against this forecast first (a warm start: it is
+        usually close)."""
+        if planned is None:
             return best
+        obs = call.obs
+        end = None if call.hard is None else call.hard + self.stop_extension_s
         t0 = time.perf_counter()
-        q = c.q.copy()
+        q = planned.q.copy()
         q[:call.n_fixed] = obs.joints
         qx = np.vstack([call.hist, q]) if call.h else q
         cert = self.refiner.certify(qx, call.obst_x, n_fixed=call.h + call.n_fixed, target_pose=obs.target,
-                                    collision_horizon=call.until,
-                                    deadline=None if call.hard is None else call.hard + self.stop_extension_s)
+                                    collision_horizon=call.until, deadline=end)
+        rr, how = None, "re-verified"
+        if not cert.safe and (end is None or time.perf_counter() < end):
+            rr = self.refiner.refine(qx, call.obst_x, q_executed=call.executed, deadline=end,
+                                     collision_horizon=call.until)
+            cert = self.refiner.certify(rr.q, call.obst_x, n_fixed=call.h + call.n_fixed, target_pose=obs.target,
+                                        collision_horizon=call.until, deadline=end)
+            q, how = rr.q[call.h:], "refined"
         call.timings["stop_s"] += time.perf_counter() - t0
         if not cert.safe:
             return best
-        return best._replace(q=q, refine_result=None, certificate=cert, status="fallback_stop",
+        return best._replace(q=q, refine_result=rr, certificate=cert, status="fallback_stop",
                              message=f"no safe plan found ({best.status}: {best.message}); stopping as planned at "
-                                     f"step {c.t_made}: braking from step {c.t_from} along the last plan, re-verified "
-                                     f"clear of this call's forecast")
+                                     f"step {planned.t_made}: braking from step {planned.t_from} along the last plan, "
+                                     f"{how} clear of this call's forecast")
 
     def _keep_for_contingency(self, call: "_Call", best: "_Candidate") -> None:
         """Remember what :meth:`prepare_next` needs to plan this plan's contingency (nothing when the plan
