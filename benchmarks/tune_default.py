@@ -14,6 +14,10 @@ Since session 6 the default is tuned on a larger validation pool: the validation
 with the test half or the fresh test sets), 450 episodes in all::
 
     python benchmarks/tune_default.py --grid session7 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
+
+Session 8 (the stop planned one call ahead; docs/refinement.md → Session 8)::
+
+    python benchmarks/tune_default.py --grid session8 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
 """
 
 from __future__ import annotations
@@ -57,7 +61,16 @@ def session7_grid() -> dict:
     return rows
 
 
-GRIDS = {"session5": grid, "session7": session7_grid}
+def session8_grid() -> dict:
+    """The default with the stop planned one call ahead (session 8) against it switched off and a
+    smaller reserve for it."""
+    base = {"model": "linear", "forecast": "auto", "kwargs": {}}
+    return {"default": base,
+            "no-contingency": {**base, "kwargs": {"contingency": False}},
+            "planned-stop-reserve-12ms": {**base, "kwargs": {"planned_stop_reserve_s": 0.012}}}
+
+
+GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid}
 VALIDATION_SETS = ("validation", "fresh_validation", "fresh_validation_rotate180")
 
 

@@ -78,6 +78,11 @@ class TwoArmConfig:
             every pair of commitments stays clear until both hold, and keeping the previous commitment is
             always a safe fallback.
         deadlock_rule: apply the retreat rule (:meth:`TwoArmPlanner.retreat_needed`); False is the ablation.
+        limit_snap_rad: measured joints at most this far past a position limit (rad, 0..1e-3) are put on
+            the limit before they reach a planner — PyBullet's joint stop lets a joint driven to its limit
+            overshoot by a hair — and counted, once per observation that contains them
+            (``TwoArmPlanner.limit_snaps``, ``TwoArmRecord.limit_snaps``);
+            further past it the observation is refused with a typed error.
     """
 
     mode: str = "coordinated"
@@ -95,9 +100,11 @@ class TwoArmConfig:
     blend: bool = True
     horizon_steps: int | None = None
     deadlock_rule: bool = True
+    limit_snap_rad: float = 1e-4
 
     def __post_init__(self):
         check_choice("mode", self.mode, MODES)
+        check_range("limit_snap_rad", self.limit_snap_rad, 0.0, 1e-3)
         if self.deadline_s is not None:
             check_seconds("deadline_s", self.deadline_s, 0.0, 10.0, lo_open=True, note=" or None")
         if self.round_budget_s is not None:
@@ -319,6 +326,8 @@ class TwoArmPlanner:
         from ..robot.spheres import load_sphere_model
 
         self.config = TwoArmConfig() if config is None else config
+        #: measured joint entries put back on a position limit (``TwoArmConfig.limit_snap_rad``) so far
+        self.limit_snaps = 0
         if not isinstance(self.config, TwoArmConfig):
             raise InputError("config", f"expected a TwoArmConfig, got {type(self.config).__name__}")
         self.base_distance_m = check_range("base_distance_m", base_distance_m, 0.0, 5.0)
@@ -366,10 +375,11 @@ class TwoArmPlanner:
     # ------------------------------------------------------------------ observations
     def _snap(self, q: np.ndarray) -> np.ndarray:
         lim = self.robot.limits
-        tol = 1e-6
+        tol = self.config.limit_snap_rad
         out = q.copy()
         lo = (out < lim.q_min) & (out >= lim.q_min - tol)
         hi = (out > lim.q_max) & (out <= lim.q_max + tol)
+        self.limit_snaps += int(lo.sum() + hi.sum())
         out[lo] = np.broadcast_to(lim.q_min, out.shape)[lo]
         out[hi] = np.broadcast_to(lim.q_max, out.shape)[hi]
         return out

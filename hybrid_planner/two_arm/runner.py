@@ -68,6 +68,8 @@ class TwoArmRecord:
         retreats: per arm, how many times it yielded by detour.
         finished: every task of both arms completed.  capped: the step cap ended the episode.
         wall_s: the episode's wall time.
+        limit_snaps: measured joint entries put back on a position limit before planning
+            (``TwoArmConfig.limit_snap_rad``; once per observation that contains them).
     """
 
     tasks: TwoArmTasks
@@ -84,6 +86,7 @@ class TwoArmRecord:
     finished: bool = False
     capped: bool = False
     wall_s: float = 0.0
+    limit_snaps: int = 0
 
     @property
     def steps(self) -> int:
@@ -264,7 +267,7 @@ def run_episode(tasks: TwoArmTasks, config: TwoArmConfig | None = None, *, eval_
     return TwoArmRecord(tasks, cfg, np.array(Q), np.array(QD), np.array(CMD), np.array(SUB), np.array(ACT, dtype=np.int8),
                         phases, rounds, [list(a.status) for a in arms], [a.retreats for a in arms],
                         finished=all(s == "done" for a in arms for s in a.status), capped=capped,
-                        wall_s=time.perf_counter() - t_wall)
+                        wall_s=time.perf_counter() - t_wall, limit_snaps=coord.limit_snaps)
 
 
 def _pose_error(robot, q, target) -> tuple[float, float]:
