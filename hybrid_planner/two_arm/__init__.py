@@ -19,7 +19,7 @@ planned against the other's committed plan, priority, the conflict and deadlock 
 
 from __future__ import annotations
 
-import importlib
+from .._lazy import lazy_exports
 
 __all__ = ["ArmTask", "TwoArmTasks", "sample_two_arm_tasks", "validate_tasks", "task_order", "BasesTooCloseError",
            "TargetOutOfReachError", "TaskOrderError", "TwoArmConfig", "TwoArmPlanner", "plan_pair", "priority_order",
@@ -37,11 +37,4 @@ _WHERE = {
 }
 
 
-def __getattr__(name: str):
-    if name in _WHERE:
-        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE, __all__, globals())
