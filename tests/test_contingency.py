@@ -113,8 +113,10 @@ def test_applies_only_to_the_next_call_of_the_same_phase_that_followed_the_plan(
 # ---------------------------------------------------------------------------- in the planner
 def planner_with_no_refinement_time(**kw):
     # a refinement budget too short for any QP solve: the call at t = 8 finds no safe plan
-    return Planner(policy=FixedPolicy(turning()), forecast="static", refine=RefineConfig(max_time_s=1e-9),
-                   deadline_s=1.0, reachable_steps=0, **kw)
+    planner = Planner(policy=FixedPolicy(turning()), forecast="static", refine=RefineConfig(max_time_s=1e-9),
+                      deadline_s=1.0, reachable_steps=0, **kw)
+    planner.warmup()  # numba's first compilation (a fresh clone has no cache) must not eat the 1 s deadline
+    return planner
 
 
 def test_the_next_call_returns_the_planned_stop_recertified_against_its_own_obstacles():
