@@ -863,17 +863,19 @@ class Planner:
                                            f"within its datasheet velocity, acceleration and position limits, over "
                                            f"steps {obs.t}..{obs.t + k}", time.perf_counter() - t0)
 
-    def _stop(self, obs: Observation, hist: np.ndarray, executed: np.ndarray, obst_x: np.ndarray, deadline):
-        """A verified stopping trajectory (refined braking; certified against the target, honestly)."""
-        from .refinement.stopping import braking_proposal
+    def _stop(self, call: "_Call", deadline, start: np.ndarray | None = None):
+        """A stopping trajectory refined with no target from ``start`` ((h + 34, 7) rad, history rows
+        first; default: braking along the current motion), and its certificate against the target
+        (honestly: a stop never reaches it)."""
+        if start is None:
+            from .refinement.stopping import braking_proposal
 
-        h = hist.shape[0]
-        prop = braking_proposal(executed, h + STEPS_PER_PHASE, self.refiner.config.limits, self.refiner.config.dt)
-        until = self._until(obs.t)
-        until = None if until is None else h + until
-        rr = self.refiner.refine(prop, obst_x, q_executed=executed, deadline=deadline, collision_horizon=until)
-        cert = self.refiner.certify(rr.q, obst_x, n_fixed=executed.shape[0], target_pose=obs.target,
-                                    collision_horizon=until, deadline=deadline)
+            cfg = self.refiner.config
+            start = braking_proposal(call.executed, call.h + STEPS_PER_PHASE, cfg.limits, cfg.dt)
+        rr = self.refiner.refine(start, call.obst_x, q_executed=call.executed, deadline=deadline,
+                                 collision_horizon=call.until)
+        cert = self.refiner.certify(rr.q, call.obst_x, n_fixed=call.executed.shape[0], target_pose=call.obs.target,
+                                    collision_horizon=call.until, deadline=deadline)
         return rr, cert
 
     # ------------------------------------------------------------------ plan
@@ -1008,8 +1010,7 @@ class Planner:
         """Nothing safe in time: brake along the current motion and hold, verified against the forecast;
         the stop replaces ``best`` when it is safe, or when it ranks higher (honestly labelled)."""
         t0 = time.perf_counter()
-        rr_s, cert_s = self._stop(call.obs, call.hist, call.executed, call.obst_x,
-                                  None if call.hard is None else call.hard + self.stop_extension_s)
+        rr_s, cert_s = self._stop(call, None if call.hard is None else call.hard + self.stop_extension_s)
         call.timings["stop_s"] += time.perf_counter() - t0
         if cert_s.safe:
             return best._replace(q=rr_s.q[call.h:], refine_result=rr_s, certificate=cert_s, status="fallback_stop",
@@ -1047,10 +1048,7 @@ class Planner:
                                     collision_horizon=call.until, deadline=end)
         rr, how = None, "re-verified"
         if not cert.safe and (end is None or time.perf_counter() < end):
-            rr = self.refiner.refine(qx, call.obst_x, q_executed=call.executed, deadline=end,
-                                     collision_horizon=call.until)
-            cert = self.refiner.certify(rr.q, call.obst_x, n_fixed=call.h + call.n_fixed, target_pose=obs.target,
-                                        collision_horizon=call.until, deadline=end)
+            rr, cert = self._stop(call, end, start=qx)  # mended: the same stop refinement, warm-started
             q, how = rr.q[call.h:], "refined"
         call.timings["stop_s"] += time.perf_counter() - t0
         if not cert.safe:

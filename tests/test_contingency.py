@@ -181,3 +181,29 @@ def test_the_evaluation_adapter_passes_prepare_next_on():
     adapter = PlannerAdapter(planner, "test", True, "static")
     adapter.plan(obs_at(q, 0, obstacle_on_the_way(q, 22)))
     assert adapter.prepare_next() > 0 and planner.next_stop is not None
+
+
+def test_a_planned_stop_the_new_forecast_moved_into_is_mended_from_it_first():
+    q = turning()
+    planner = planner_with_no_refinement_time()
+    first = planner.plan(obs_at(q, 0, obstacle_on_the_way(q, 22)))
+    planner.prepare_next(None)
+    planned = planner.next_stop.q
+    starts = []
+    inner = planner._stop
+
+    def spy(call, deadline, start=None):
+        starts.append(None if start is None else start.copy())
+        return inner(call, deadline, start)
+
+    planner._stop = spy
+    moved = obstacle_on_the_way(planned, 20)  # the other arm now stands where the planned stop rests
+    res = planner.plan(obs_at(first.q, 8, moved))
+    assert starts and starts[0] is not None  # the mend starts from the planned stop, executed rows measured
+    np.testing.assert_array_equal(starts[0], planned)
+    # whatever was found is labelled honestly: a fallback stop only when it is clear of the moved obstacle
+    if res.status == "fallback_stop":
+        d = signed_distances(sphere_positions(ROBOT, SPHERES, res.q[9:17]), moved)
+        assert d.min() >= RefineConfig().margin_m - 1e-6
+    else:
+        assert not res.safe
