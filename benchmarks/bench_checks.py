@@ -49,7 +49,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 
@@ -64,6 +63,7 @@ from hybrid_planner.robot.spheres import load_sphere_model  # noqa: E402
 from hybrid_planner.robot.sphere_kinematics import sphere_positions  # noqa: E402
 
 from calibration import calibration_ms  # noqa: E402  (the shared workload)
+from results_file import write_results  # noqa: E402
 
 MARGIN_M = 0.01
 
@@ -272,10 +272,7 @@ def main(argv=None) -> dict:
     if args.phases:
         res["narrowphase_366"] = bench_narrowphase(args, robot, spheres, ds)
     res["machine"]["load_average_end"] = list(os.getloadavg())
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json, "w") as f:
-        json.dump(res, f, indent=1)
-    print(f"wrote {args.json}")
+    write_results(res, args.json)
     return res
 
 

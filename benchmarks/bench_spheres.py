@@ -15,7 +15,6 @@ Usage: ``python benchmarks/bench_spheres.py [--repeats 50] [--json benchmarks/re
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -29,6 +28,8 @@ from hybrid_planner.robot.mesh_distance import MeshDistanceChecker, apply_placem
 from hybrid_planner.robot import HOME_Q, load_panda
 from hybrid_planner.robot.spheres import load_sphere_model
 from hybrid_planner.robot.sphere_kinematics import sphere_jacobians, sphere_positions
+
+from results_file import write_results  # benchmarks/results_file.py (this folder)
 
 
 def median_ms(fn, repeats: int, warmup: int = 2) -> float:
@@ -108,10 +109,7 @@ def main(argv=None) -> dict:
     print(f"phase check (34 steps, mirrored ghost): spheres {res['sphere_phase_check_ms']:.3f} ms, "
           f"coal convex {res['mesh_phase_check_convex_ms']:.2f} ms ({res['mesh_phase_pairs_checked_convex']} pair queries), "
           f"coal mesh {res['mesh_phase_check_mesh_ms']:.2f} ms ({res['mesh_phase_pairs_checked_mesh']} pair queries)")
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json, "w") as f:
-        json.dump(res, f, indent=1)
-    print(f"wrote {args.json}")
+    write_results(res, args.json)
     return res
 
 

@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import IO, Any
 
 from ._validate import check_choice
 
@@ -24,7 +26,7 @@ __all__ = ["atomic_path", "atomic_open"]
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike):
+def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     """Yield the name of a temporary file beside ``path`` (its folder is created); when the block
     ends without an error the file becomes ``path`` (mode 644), otherwise it is removed."""
     path = Path(path)
@@ -42,7 +44,7 @@ def atomic_path(path: str | os.PathLike):
 
 
 @contextmanager
-def atomic_open(path: str | os.PathLike, mode: str = "wb"):
+def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
     """``open(path, mode)`` for writing (``"w"`` or ``"wb"``), atomically (see :func:`atomic_path`)."""
     check_choice("mode", mode, ("w", "wb"))
     with atomic_path(path) as tmp:

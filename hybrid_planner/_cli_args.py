@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from .errors import InputError
@@ -53,7 +54,7 @@ def seed_int(text: str) -> int:
     return v
 
 
-def int_in(lo: int, hi: int):
+def int_in(lo: int, hi: int) -> Callable[[str], int]:
     """A type: an integer in [lo, hi]."""
     def conv(text: str) -> int:
         v = _int(text)

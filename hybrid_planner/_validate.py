@@ -120,6 +120,11 @@ def check_choice(name: str, value: str, choices: Iterable[str]) -> str:
     return value
 
 
+#: What :func:`rng_from` accepts (the samplers' ``rng``): a seed, a numpy Generator (used as is) or None
+#: (fresh entropy).
+SeedLike = int | np.integer | np.random.Generator | None
+
+
 def rng_from(seed_or_generator) -> np.random.Generator:
     """A numpy Generator from a seed, a Generator (returned as is) or None (fresh entropy)."""
     if isinstance(seed_or_generator, np.random.Generator):

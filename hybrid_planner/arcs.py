@@ -37,12 +37,18 @@ say in their assumption that they take the chords.
 from __future__ import annotations
 
 import functools
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_positive_int, check_range
 from .errors import ShapeError
 from .robot.limits import DATASHEET_LIMITS, DT, JointLimits
+
+if TYPE_CHECKING:
+    from .robot import RobotModel
+    from .robot.spheres import SphereModel
 
 __all__ = ["chord_deviation", "speed_limit_deviation", "grow_radii", "joint_path_from_spheres",
            "implied_speed_ratio", "DEFAULT_SUBSTEPS"]
@@ -53,13 +59,13 @@ DEFAULT_SUBSTEPS = 4
 
 
 @functools.lru_cache(maxsize=4)
-def _arc(robot, sphere_model) -> np.ndarray:
+def _arc(robot: RobotModel, sphere_model: SphereModel) -> np.ndarray:
     from .refinement.geometry import arc_length_coefficients
 
     return arc_length_coefficients(robot, sphere_model)
 
 
-def _defaults(robot, sphere_model):
+def _defaults(robot: RobotModel | None, sphere_model: SphereModel | None) -> tuple[RobotModel, SphereModel]:
     from .robot import load_panda
     from .robot.spheres import load_sphere_model
 
@@ -76,7 +82,8 @@ def _curvature_bound(dq: np.ndarray, L: np.ndarray) -> np.ndarray:
     return (a[:, None, :] * (2.0 * L[None] * before[:, None, :] + tail)).sum(axis=-1)
 
 
-def chord_deviation(q, *, robot=None, sphere_model=None, substeps: int = DEFAULT_SUBSTEPS) -> np.ndarray:
+def chord_deviation(q: ArrayLike, *, robot: RobotModel | None = None, sphere_model: SphereModel | None = None,
+                    substeps: int = DEFAULT_SUBSTEPS) -> np.ndarray:
     """Bound on how far each sphere centre leaves its chord over each joint-linear interval.
 
     Args:
@@ -110,8 +117,8 @@ def chord_deviation(q, *, robot=None, sphere_model=None, substeps: int = DEFAULT
     return np.minimum(sampled + M / (8.0 * K * K), M / 8.0)  # both bound it; the smaller holds
 
 
-def speed_limit_deviation(*, limits: JointLimits = DATASHEET_LIMITS, dt: float = DT, robot=None,
-                          sphere_model=None) -> np.ndarray:
+def speed_limit_deviation(*, limits: JointLimits = DATASHEET_LIMITS, dt: float = DT, robot: RobotModel | None = None,
+                          sphere_model: SphereModel | None = None) -> np.ndarray:
     """(S,) m: the chord deviation any joint-linear step within the velocity limits can have
     (``|Δ_j| <= v_j dt``; the bound of the module docstring with one sub-interval). For the Panda
     at its datasheet speeds this is 0–20 cm — the price of not knowing the other arm's joints."""
@@ -120,7 +127,7 @@ def speed_limit_deviation(*, limits: JointLimits = DATASHEET_LIMITS, dt: float =
     return _curvature_bound((np.asarray(limits.v_max, dtype=float) * dt)[None], _arc(robot, sm))[0] / 8.0
 
 
-def grow_radii(spheres, deviation, first_row: int = 0) -> np.ndarray:
+def grow_radii(spheres: ArrayLike, deviation: ArrayLike, first_row: int = 0) -> np.ndarray:
     """Spheres whose linear interpolation between steps contains the real arm's.
 
     Args:
@@ -147,7 +154,8 @@ def grow_radii(spheres, deviation, first_row: int = 0) -> np.ndarray:
     return out
 
 
-def joint_path_from_spheres(spheres, placement: np.ndarray, *, robot=None, sphere_model=None,
+def joint_path_from_spheres(spheres: ArrayLike, placement: np.ndarray, *, robot: RobotModel | None = None,
+                            sphere_model: SphereModel | None = None,
                             tolerance_m: float | None = None) -> np.ndarray | None:
     """The joints ``(T, 7)`` of a Panda whose spheres, placed by ``placement``, are ``spheres (T, S, 4)``
     at every row, or None when some row is not such a configuration (residual above
@@ -173,7 +181,7 @@ def joint_path_from_spheres(spheres, placement: np.ndarray, *, robot=None, spher
     return out
 
 
-def implied_speed_ratio(q, *, limits: JointLimits = DATASHEET_LIMITS, dt: float = DT) -> float:
+def implied_speed_ratio(q: ArrayLike, *, limits: JointLimits = DATASHEET_LIMITS, dt: float = DT) -> float:
     """``max |Δq_j| / (v_j dt)`` over a joint path ``q (T, 7)``: above 1, the path is faster than the
     velocity limits allow (0 for fewer than two rows)."""
     q = as_array("q", q, (None, 7))

@@ -30,7 +30,10 @@ import argparse
 import math
 import os
 import socket
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from types import ModuleType
+from typing import Any, TypeVar
 
 from .errors import InputError, OptionalDependencyError, OutOfRangeError
 
@@ -40,6 +43,8 @@ __all__ = ["BACKENDS", "RayConfig", "RaySession", "ClusterUnreachableError", "re
 
 #: The backends of ``data generate`` / ``eval``: ``local`` (this machine's processes) or ``ray``.
 BACKENDS = ("local", "ray")
+
+_T = TypeVar("_T")
 
 
 class ClusterUnreachableError(InputError):
@@ -56,7 +61,7 @@ def ray_available() -> bool:
         return False
 
 
-def require_ray():
+def require_ray() -> ModuleType:
     """The ``ray`` module, or :class:`~hybrid_planner.errors.OptionalDependencyError` naming the
     ``cluster`` extra (``pip install 'hybrid-planner[cluster]'``)."""
     try:
@@ -102,7 +107,7 @@ class RayConfig:
     connect_timeout_s: float = 5.0
     max_retries: int = 3
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.address is not None:
             if not isinstance(self.address, str):
                 raise InputError("address", f"expected a string or None, got {type(self.address).__name__}")
@@ -168,7 +173,7 @@ class RaySession:
         self.started = True
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         if self.started:
             self.ray.shutdown()
             self.started = False
@@ -191,10 +196,10 @@ def ray_session(config: RayConfig | None = None) -> RaySession:
 
 # ============================================================================ tasks
 #: per worker process: slot -> (key, value); what a task builds once and later tasks of the same run reuse
-_WORKER_CACHE: dict = {}
+_WORKER_CACHE: dict[str, tuple[str, Any]] = {}
 
 
-def worker_cached(slot: str, key: str, build):
+def worker_cached(slot: str, key: str, build: Callable[[], _T]) -> _T:
     """On a Ray worker: the value built by ``build()`` for ``key`` in ``slot``, built once per worker
     process (a new key replaces, and ``close()`` s, the old value)."""
     old = _WORKER_CACHE.get(slot)
@@ -207,12 +212,12 @@ def worker_cached(slot: str, key: str, build):
     return value
 
 
-def remote(session: "RaySession", fn):
+def remote(session: "RaySession", fn: Callable[..., Any]) -> Any:
     """``fn`` as a Ray task of one CPU, retried ``session.config.max_retries`` times when its worker dies."""
     return session.ray.remote(num_cpus=1, max_retries=session.config.max_retries)(fn)
 
 
-def fetch(session: "RaySession", ref):
+def fetch(session: "RaySession", ref: Any) -> Any:
     """``ray.get(ref)``; an exception the task raised is raised as itself (not wrapped in
     ``RayTaskError``). A lost worker or node raises ``ray.exceptions.RayError`` (see :func:`is_worker_loss`)."""
     ray = session.ray
@@ -230,7 +235,7 @@ def is_worker_loss(session: "RaySession", exc: BaseException) -> bool:
     return isinstance(exc, session.ray.exceptions.RayError) and not isinstance(exc, session.ray.exceptions.RayTaskError)
 
 
-def cancel(session: "RaySession", refs) -> None:
+def cancel(session: "RaySession", refs: Iterable[Any]) -> None:
     """Cancel tasks (ending their workers); those already finished or gone are skipped."""
     for ref in list(refs):
         try:
@@ -245,7 +250,8 @@ def first_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text.splitlines()[0][:300]}" if text else type(exc).__name__
 
 
-def map_tasks(session: "RaySession", fn, items: list, *, shared: tuple = (), label=str, progress=None) -> list:
+def map_tasks(session: "RaySession", fn: Callable[..., _T], items: list, *, shared: tuple = (),
+              label: Callable[[int], str] = str, progress: Callable[[int, int], object] | None = None) -> list[_T]:
     """``[fn(*shared, item) for item in items]`` as Ray tasks (one CPU each), in order.
 
     ``shared`` values are put in the object store once. ``label(i)`` names item ``i`` in errors;
@@ -259,7 +265,7 @@ def map_tasks(session: "RaySession", fn, items: list, *, shared: tuple = (), lab
     task = remote(session, fn)
     refs = [ray.put(v) for v in shared]
     pending = {task.remote(*refs, item): i for i, item in enumerate(items)}
-    results: list = [None] * len(items)
+    results: list[Any] = [None] * len(items)
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
@@ -326,7 +332,7 @@ def add_backend_arguments(parser: argparse.ArgumentParser, what: str) -> None:
                         help="with --backend ray and no --address: CPUs of the local Ray (default: this machine's)")
 
 
-def ray_config_from_args(args) -> RayConfig | None:
+def ray_config_from_args(args: argparse.Namespace) -> RayConfig | None:
     """The :class:`RayConfig` of ``--backend ray`` (None for ``local``); InputError naming the option
     for ``--address`` / ``--num-cpus`` without ``--backend ray``."""
     if args.backend != "ray":

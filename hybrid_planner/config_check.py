@@ -53,6 +53,7 @@ Example::
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_positive_int, check_range
 from .errors import InputError, OutOfRangeError, ShapeError
@@ -134,6 +135,33 @@ def _beyond(x0, x1, x2, r, B, h, best):
     return dx * dx + dy * dy + dz * dz >= s * s
 
 
+@_inline
+def _frame_point(R, p, j, c0, c1, c2):
+    """``R_j c + p_j`` (m): the point ``c`` of joint ``j``'s frame in the world (frames ``R (nj, 3, 3)``,
+    ``p (nj, 3)``; the blocked kernels' form is :func:`_block_point`)."""
+    return (R[j, 0, 0] * c0 + R[j, 0, 1] * c1 + R[j, 0, 2] * c2 + p[j, 0],
+            R[j, 1, 0] * c0 + R[j, 1, 1] * c1 + R[j, 1, 2] * c2 + p[j, 1],
+            R[j, 2, 0] * c0 + R[j, 2, 1] * c1 + R[j, 2, 2] * c2 + p[j, 2])
+
+
+@_inline
+def _below_margin(z0, z1, z2, ri, ob, ogroups, obound, margin):
+    """Whether the robot sphere ``(z, ri)`` comes closer than ``margin`` to an obstacle sphere: the pairs
+    with the spheres of every obstacle chunk whose bound ``obound`` it does not clear (the grid kernels'
+    last step, for a sphere the grid could not clear; the first pair below ``margin`` ends it)."""
+    for g in range(ogroups.shape[0]):
+        if _apart(z0, z1, z2, ri, obound, g, margin):
+            continue
+        for b in range(ogroups.shape[1]):
+            o = ogroups[g, b]
+            if o < 0:
+                continue
+            dx, dy, dz = z0 - ob[o, 0], z1 - ob[o, 1], z2 - ob[o, 2]
+            if np.sqrt(dx * dx + dy * dy + dz * dz) - ri - ob[o, 3] < margin:
+                return True
+    return False
+
+
 @_jit
 def _scan(R, p, links, chunks, sph, ob, ogroups, osuper, obound, osbound, whole, margin, want_min, cent, near):
     """One configuration, its joint frames ``R (nj, 3, 3)``, ``p (nj, 3)`` given: ``clear`` (1.0 / 0.0,
@@ -148,10 +176,7 @@ def _scan(R, p, links, chunks, sph, ob, ogroups, osuper, obound, osbound, whole,
         cb, gb = 0, np.inf
         for c in range(chunk_r.shape[0]):
             j = chunk_joint[c]
-            c0, c1, c2 = chunk_c[c, 0], chunk_c[c, 1], chunk_c[c, 2]
-            y0 = R[j, 0, 0] * c0 + R[j, 0, 1] * c1 + R[j, 0, 2] * c2 + p[j, 0]
-            y1 = R[j, 1, 0] * c0 + R[j, 1, 1] * c1 + R[j, 1, 2] * c2 + p[j, 1]
-            y2 = R[j, 2, 0] * c0 + R[j, 2, 1] * c1 + R[j, 2, 2] * c2 + p[j, 2]
+            y0, y1, y2 = _frame_point(R, p, j, chunk_c[c, 0], chunk_c[c, 1], chunk_c[c, 2])
             g = _gap(y0, y1, y2, chunk_r[c], whole, 0)
             if g < gb:
                 cb, gb, b0, b1, b2 = c, g, y0, y1, y2
@@ -162,10 +187,7 @@ def _scan(R, p, links, chunks, sph, ob, ogroups, osuper, obound, osbound, whole,
                 hb, gb = h, g
         j = chunk_joint[cb]
         for i in range(chunk_sph[cb], chunk_sph[cb + 1]):
-            s0, s1, s2 = sph_c[i, 0], sph_c[i, 1], sph_c[i, 2]
-            z0 = R[j, 0, 0] * s0 + R[j, 0, 1] * s1 + R[j, 0, 2] * s2 + p[j, 0]
-            z1 = R[j, 1, 0] * s0 + R[j, 1, 1] * s1 + R[j, 1, 2] * s2 + p[j, 1]
-            z2 = R[j, 2, 0] * s0 + R[j, 2, 1] * s1 + R[j, 2, 2] * s2 + p[j, 2]
+            z0, z1, z2 = _frame_point(R, p, j, sph_c[i, 0], sph_c[i, 1], sph_c[i, 2])
             for b in range(ko):
                 o = ogroups[hb, b]
                 if o >= 0:
@@ -175,10 +197,7 @@ def _scan(R, p, links, chunks, sph, ob, ogroups, osuper, obound, osbound, whole,
                         best = d
     for l in range(link_joint.shape[0]):  # distal links first (they meet the other robot most)
         j = link_joint[l]
-        c0, c1, c2 = link_c[l, 0], link_c[l, 1], link_c[l, 2]
-        x0 = R[j, 0, 0] * c0 + R[j, 0, 1] * c1 + R[j, 0, 2] * c2 + p[j, 0]
-        x1 = R[j, 1, 0] * c0 + R[j, 1, 1] * c1 + R[j, 1, 2] * c2 + p[j, 1]
-        x2 = R[j, 2, 0] * c0 + R[j, 2, 1] * c1 + R[j, 2, 2] * c2 + p[j, 2]
+        x0, x1, x2 = _frame_point(R, p, j, link_c[l, 0], link_c[l, 1], link_c[l, 2])
         rl = link_r[l]
         if _beyond(x0, x1, x2, rl, whole, 0, best) if want_min else _apart(x0, x1, x2, rl, whole, 0, margin):
             continue
@@ -188,10 +207,7 @@ def _scan(R, p, links, chunks, sph, ob, ogroups, osuper, obound, osbound, whole,
                 near[nn] = u
                 nn += 1
         for c in range(link_chunk[l], link_chunk[l + 1]):
-            c0, c1, c2 = chunk_c[c, 0], chunk_c[c, 1], chunk_c[c, 2]
-            y0 = R[j, 0, 0] * c0 + R[j, 0, 1] * c1 + R[j, 0, 2] * c2 + p[j, 0]
-            y1 = R[j, 1, 0] * c0 + R[j, 1, 1] * c1 + R[j, 1, 2] * c2 + p[j, 1]
-            y2 = R[j, 2, 0] * c0 + R[j, 2, 1] * c1 + R[j, 2, 2] * c2 + p[j, 2]
+            y0, y1, y2 = _frame_point(R, p, j, chunk_c[c, 0], chunk_c[c, 1], chunk_c[c, 2])
             rc = chunk_r[c]
             i0, i1 = chunk_sph[c], chunk_sph[c + 1]
             placed = False
@@ -305,42 +321,24 @@ def _scan_grid(q, chain, links, chunks, sph, ob, ogroups, obound, margin, D, lo,
     chunk_c, chunk_r, chunk_sph, chunk_joint = chunks
     sph_c, sph_r = sph
     _joint_frames_into(q, parent, rot, trans, kind, axis, iq, zaxis, R, p)
-    ko = ogroups.shape[1]
     for l in range(link_joint.shape[0]):
         j = link_joint[l]
-        c0, c1, c2 = link_c[l, 0], link_c[l, 1], link_c[l, 2]
-        x0 = R[j, 0, 0] * c0 + R[j, 0, 1] * c1 + R[j, 0, 2] * c2 + p[j, 0]
-        x1 = R[j, 1, 0] * c0 + R[j, 1, 1] * c1 + R[j, 1, 2] * c2 + p[j, 1]
-        x2 = R[j, 2, 0] * c0 + R[j, 2, 1] * c1 + R[j, 2, 2] * c2 + p[j, 2]
+        x0, x1, x2 = _frame_point(R, p, j, link_c[l, 0], link_c[l, 1], link_c[l, 2])
         if _grid_free(x0, x1, x2, link_r[l] + margin, D, lo, h, hd, cap):
             continue
         single = link_chunk[l + 1] - link_chunk[l] == 1
         for c in range(link_chunk[l], link_chunk[l + 1]):
             if not single:
-                c0, c1, c2 = chunk_c[c, 0], chunk_c[c, 1], chunk_c[c, 2]
-                y0 = R[j, 0, 0] * c0 + R[j, 0, 1] * c1 + R[j, 0, 2] * c2 + p[j, 0]
-                y1 = R[j, 1, 0] * c0 + R[j, 1, 1] * c1 + R[j, 1, 2] * c2 + p[j, 1]
-                y2 = R[j, 2, 0] * c0 + R[j, 2, 1] * c1 + R[j, 2, 2] * c2 + p[j, 2]
+                y0, y1, y2 = _frame_point(R, p, j, chunk_c[c, 0], chunk_c[c, 1], chunk_c[c, 2])
                 if _grid_free(y0, y1, y2, chunk_r[c] + margin, D, lo, h, hd, cap):
                     continue
             for i in range(chunk_sph[c], chunk_sph[c + 1]):
-                s0, s1, s2 = sph_c[i, 0], sph_c[i, 1], sph_c[i, 2]
-                z0 = R[j, 0, 0] * s0 + R[j, 0, 1] * s1 + R[j, 0, 2] * s2 + p[j, 0]
-                z1 = R[j, 1, 0] * s0 + R[j, 1, 1] * s1 + R[j, 1, 2] * s2 + p[j, 1]
-                z2 = R[j, 2, 0] * s0 + R[j, 2, 1] * s1 + R[j, 2, 2] * s2 + p[j, 2]
+                z0, z1, z2 = _frame_point(R, p, j, sph_c[i, 0], sph_c[i, 1], sph_c[i, 2])
                 ri = sph_r[i]
                 if _grid_free(z0, z1, z2, ri + margin, D, lo, h, hd, cap):
                     continue
-                for g in range(ogroups.shape[0]):
-                    if _apart(z0, z1, z2, ri, obound, g, margin):
-                        continue
-                    for b in range(ko):
-                        o = ogroups[g, b]
-                        if o < 0:
-                            continue
-                        dx, dy, dz = z0 - ob[o, 0], z1 - ob[o, 1], z2 - ob[o, 2]
-                        if np.sqrt(dx * dx + dy * dy + dz * dz) - ri - ob[o, 3] < margin:
-                            return 0.0
+                if _below_margin(z0, z1, z2, ri, ob, ogroups, obound, margin):
+                    return 0.0
     return 1.0
 
 
@@ -362,6 +360,16 @@ def _clear_grid_loops(Q, chain, links, chunks, sph, ob, ogroups, margin, h, cap)
     return out
 
 
+@_inline
+def _scan_scratch(nj, kmax, ogroups, osuper):
+    """The scratch arrays of :func:`_scan` for ``nj`` joints, chunks of at most ``kmax`` robot spheres, the
+    obstacle chunks ``ogroups`` and super-chunks ``osuper``: the frames ``R (nj, 3, 3)``, ``p (nj, 3)``, the
+    chunk's sphere centres ``cent (kmax, 3)``, the bounds ``obound (Go, 4)``, ``osbound (Gs, 4)``, the
+    super-chunks near a link ``near (Gs,)`` and the bound of all obstacles ``whole (1, 4)``."""
+    return (np.empty((nj, 3, 3)), np.empty((nj, 3)), np.empty((kmax, 3)), np.empty((ogroups.shape[0], 4)),
+            np.empty((osuper.shape[0], 4)), np.empty(osuper.shape[0], np.int64), np.empty((1, 4)))
+
+
 @_jit
 def _check_loops(Q, chain, links, chunks, sph, obst, ogroups, osuper, osuper_sph, margin, want_min, kmax):
     """Per configuration ``Q (M, nq)``: 1.0 / 0.0 (clear by ``margin``) or the least clearance (m).
@@ -373,13 +381,7 @@ def _check_loops(Q, chain, links, chunks, sph, obst, ogroups, osuper, osuper_sph
     parent, rot, trans, kind, axis, iq, zaxis = chain
     nj = parent.shape[0]
     out = np.empty(M)
-    R = np.empty((nj, 3, 3))
-    p = np.empty((nj, 3))
-    cent = np.empty((kmax, 3))
-    obound = np.empty((ogroups.shape[0], 4))
-    osbound = np.empty((osuper.shape[0], 4))
-    near = np.empty(osuper.shape[0], np.int64)
-    whole = np.empty((1, 4))
+    R, p, cent, obound, osbound, near, whole = _scan_scratch(nj, kmax, ogroups, osuper)
     for m in range(M):
         if N == 0:
             out[m] = np.inf if want_min else 1.0
@@ -508,7 +510,6 @@ def _link_clear(F, b, l, links, chunks, sph, ob, ogroups, obound, margin, Df, n,
     link_joint, link_c, link_r, link_chunk = links
     chunk_c, chunk_r, chunk_sph, chunk_joint = chunks
     sph_c, sph_r = sph
-    ko = ogroups.shape[1]
     j = link_joint[l]
     single = link_chunk[l + 1] - link_chunk[l] == 1  # the chunk's bound is the link's: tested already
     for c in range(link_chunk[l], link_chunk[l + 1]):
@@ -521,16 +522,8 @@ def _link_clear(F, b, l, links, chunks, sph, ob, ogroups, obound, margin, Df, n,
             ri = sph_r[i]
             if _grid_free_at(z0, z1, z2, ri + margin, Df, n, lo, h, cap):
                 continue
-            for g in range(ogroups.shape[0]):
-                if _apart(z0, z1, z2, ri, obound, g, margin):
-                    continue
-                for k in range(ko):
-                    o = ogroups[g, k]
-                    if o < 0:
-                        continue
-                    dx, dy, dz = z0 - ob[o, 0], z1 - ob[o, 1], z2 - ob[o, 2]
-                    if np.sqrt(dx * dx + dy * dy + dz * dz) - ri - ob[o, 3] < margin:
-                        return False
+            if _below_margin(z0, z1, z2, ri, ob, ogroups, obound, margin):
+                return False
     return True
 
 
@@ -579,13 +572,7 @@ def _check_blocked(Q, bchain, links, chunks, sph, obst, ogroups, osuper, osuper_
     out = np.empty(M)
     B = min(B, max(M, 1))  # no larger scratch than the batch needs
     X, Sn, Cs, F = _block_scratch(Q.shape[1], nj, B)
-    R = np.empty((nj, 3, 3))
-    p = np.empty((nj, 3))
-    cent = np.empty((kmax, 3))
-    obound = np.empty((ogroups.shape[0], 4))
-    osbound = np.empty((osuper.shape[0], 4))
-    near = np.empty(osuper.shape[0], np.int64)
-    whole = np.empty((1, 4))
+    R, p, cent, obound, osbound, near, whole = _scan_scratch(nj, kmax, ogroups, osuper)
     if N == 0:
         out[:] = np.inf if want_min else 1.0
         return out
@@ -745,7 +732,7 @@ class ConfigurationChecker:
     grid_cell_m = 0.05
 
     # ------------------------------------------------------------------ inputs
-    def _inputs(self, q, obstacles, check_limits: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _inputs(self, q: ArrayLike, obstacles: ArrayLike, check_limits: bool) -> tuple[np.ndarray, np.ndarray]:
         Q = self.kinematics.check_q(q)
         if check_limits:
             self.robot.limits.check_positions(Q, "q")
@@ -818,7 +805,8 @@ class ConfigurationChecker:
         return out
 
     # ------------------------------------------------------------------ API
-    def clear(self, q, obstacles, margin_m: float = 0.0, *, check_limits: bool = True) -> np.ndarray | bool:
+    def clear(self, q: ArrayLike, obstacles: ArrayLike, margin_m: float = 0.0, *,
+              check_limits: bool = True) -> np.ndarray | bool:
         """Whether each configuration keeps every robot sphere at least ``margin_m`` from every obstacle sphere.
 
         Args:
@@ -835,7 +823,7 @@ class ConfigurationChecker:
         out = self._run(Q, ob, margin, False) > 0.5
         return bool(out[0]) if np.ndim(q) == 1 else out
 
-    def min_clearance(self, q, obstacles, *, check_limits: bool = True) -> np.ndarray | float:
+    def min_clearance(self, q: ArrayLike, obstacles: ArrayLike, *, check_limits: bool = True) -> np.ndarray | float:
         """Least clearance ``|c - o| - r_c - r_o`` over all robot/obstacle sphere pairs, per configuration.
 
         Args:

@@ -21,12 +21,16 @@ whose executed rows follow the plan (within :data:`FOLLOW_TOL_RAD`); anything el
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .refinement.certificate import Certificate
 from .refinement.stopping import braking_proposal
-from .robot.limits import STEPS_PER_PHASE
+from .robot.limits import STEPS_PER_PHASE, JointLimits
+
+if TYPE_CHECKING:
+    from .refinement.scp import Refiner
 
 __all__ = ["Contingency", "FOLLOW_TOL_RAD", "plan_contingency", "contingency_rows"]
 
@@ -64,15 +68,15 @@ class Contingency:
         return bool(np.max(np.abs(joints - self.q[:t + 1])) <= FOLLOW_TOL_RAD)
 
 
-def contingency_rows(hist: np.ndarray, plan_q: np.ndarray, t_from: int, limits, dt: float) -> np.ndarray:
+def contingency_rows(hist: np.ndarray, plan_q: np.ndarray, t_from: int, limits: JointLimits, dt: float) -> np.ndarray:
     """(h + 34, 7) rad: ``hist (h, 7)``, the plan's rows ``0..t_from``, then braking along the plan's
     motion at ``t_from`` and holding (:func:`~hybrid_planner.refinement.stopping.braking_proposal`)."""
     executed = np.vstack([hist, plan_q[:t_from + 1]])
     return braking_proposal(executed, hist.shape[0] + STEPS_PER_PHASE, limits, dt)
 
 
-def plan_contingency(refiner, hist: np.ndarray, plan_q: np.ndarray, t: int, replan_steps: int, target: np.ndarray,
-                     obst_x: np.ndarray, deadline: float | None) -> Contingency | None:
+def plan_contingency(refiner: Refiner, hist: np.ndarray, plan_q: np.ndarray, t: int, replan_steps: int,
+                     target: np.ndarray, obst_x: np.ndarray, deadline: float | None) -> Contingency | None:
     """The contingency of a plan made at step ``t`` (None where the phase ends before the next replan).
 
     Args:

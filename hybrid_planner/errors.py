@@ -7,6 +7,11 @@ caller can both catch it generically and read a useful message.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from os import PathLike
+
 __all__ = [
     "HybridPlannerError",
     "InputError",
@@ -93,7 +98,7 @@ class FileFormatError(InputError):
     ``field`` the argument that named the file (``"checkpoint"``, ``"dataset"``, ``"resume"``, ...).
     """
 
-    def __init__(self, field: str, path, reason: str):
+    def __init__(self, field: str, path: str | PathLike[str], reason: str):
         self.path = str(path)
         self.reason = reason
         super().__init__(field, f"{self.path!r}: {reason}")
@@ -134,7 +139,8 @@ class WorkerDiedError(HybridPlannerError, RuntimeError):
     """
 
     def __init__(self, message: str, *, field: str = "workers", pid: int | None = None,
-                 exitcode: int | None = None, task: str | None = None, lost: tuple = (), path=None):
+                 exitcode: int | None = None, task: str | None = None, lost: tuple = (),
+                 path: str | PathLike[str] | None = None):
         self.field = field
         self.pid = None if pid is None else int(pid)
         self.exitcode = None if exitcode is None else int(exitcode)

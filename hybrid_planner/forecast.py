@@ -41,9 +41,10 @@ Example::
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_choice, check_int_in, check_positive_int, check_range
 from .errors import InputError, OutOfRangeError, ShapeError
@@ -59,7 +60,7 @@ FORECAST_NAMES = ("static", "constant_velocity", "bounded", "library", "committe
 PLANNER_FORECASTS = ("auto",) + FORECAST_NAMES
 
 
-def check_observed(observed, horizon: int) -> np.ndarray:
+def check_observed(observed: ArrayLike, horizon: int) -> np.ndarray:
     """Validate ``observed (t+1, N, 4)`` spheres (finite, radii >= 0) against ``horizon`` steps."""
     arr = as_array("observed", observed)
     if arr.ndim != 3 or arr.shape[-1] != 4 or arr.shape[0] < 1:
@@ -74,9 +75,11 @@ def check_observed(observed, horizon: int) -> np.ndarray:
 class Forecast(Protocol):
     """Anything that predicts the rest of the phase from the observed spheres."""
 
-    name: str
+    @property
+    def name(self) -> str:
+        """The forecast's name (e.g. ``"static"``)."""
 
-    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+    def __call__(self, observed: ArrayLike, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         """``observed (t+1, N, 4)`` -> ``(horizon, N, 4)``; rows 0..t are ``observed``."""
 
     # optional: ``describe() -> str``, what the forecast assumes about the other robot, in words
@@ -95,7 +98,7 @@ class StaticForecast:
     #: How the other arm is taken to move between steps.
     between_steps = "it does not move"
 
-    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+    def __call__(self, observed: ArrayLike, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         obs = check_observed(observed, horizon)
         n = obs.shape[0]
         out = np.empty((horizon,) + obs.shape[1:])
@@ -134,7 +137,7 @@ class ConstantVelocityForecast:
         return (f"every sphere keeps its fitted velocity (for {self.max_extrapolation_s} s), radii "
                 f"+{self.radius_growth_m_per_s * 100:.0f} cm/s and +{self.speed_growth:g} per metre travelled")
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_positive_int("window", self.window)
         if self.window < 2:
             raise OutOfRangeError("window", f"needs at least 2 observations to fit a velocity, got {self.window}")
@@ -146,7 +149,7 @@ class ConstantVelocityForecast:
             check_range("max_extrapolation_s", self.max_extrapolation_s, 0.0)
         check_range("dt", self.dt, 0.0, lo_open=True)
 
-    def velocity(self, observed) -> np.ndarray:
+    def velocity(self, observed: ArrayLike) -> np.ndarray:
         """(N, 3) m/s: least-squares slope of each centre over the last ``window`` observations."""
         obs = check_observed(observed, np.asarray(observed).shape[0])
         k = min(self.window, obs.shape[0])
@@ -160,7 +163,7 @@ class ConstantVelocityForecast:
             v = v * np.minimum(1.0, self.max_speed_m_per_s / np.maximum(speed, 1e-12))
         return v
 
-    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+    def __call__(self, observed: ArrayLike, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         obs = check_observed(observed, horizon)
         n = obs.shape[0]
         out = np.empty((horizon,) + obs.shape[1:])
@@ -210,7 +213,7 @@ class BoundedForecast:
     between_steps = ("straight lines; the radii's growth by the datasheet accelerations also bounds the arcs' "
                      "deviation from them, except the velocity-product terms (not a proof)")
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_range("max_growth_m", self.max_growth_m, 0.0)
         check_range("max_extrapolation_s", self.max_extrapolation_s, 0.0)
         check_range("dt", self.dt, 0.0, lo_open=True)
@@ -220,7 +223,7 @@ class BoundedForecast:
         """(61,) m/s^2: ``A_s`` of the shipped Panda sphere model under the datasheet accelerations."""
         return _panda_acceleration_bound()
 
-    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+    def __call__(self, observed: ArrayLike, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         obs = check_observed(observed, horizon)
         A = self.sphere_acceleration_bound()
         if obs.shape[1] != A.size:
@@ -252,7 +255,7 @@ def _panda_acceleration_bound() -> np.ndarray:
     return _ACC_BOUND
 
 
-_ACC_BOUND = None
+_ACC_BOUND: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,11 +285,11 @@ class CommittedPlanForecast:
         """How the other arm is taken to move between the plan's steps (see :mod:`hybrid_planner.arcs`)."""
         return _between_steps(self.plan, self.arcs)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "plan", _known_spheres("plan", self.plan))
         check_range("tracking_margin_m", self.tracking_margin_m, 0.0)
 
-    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+    def __call__(self, observed: ArrayLike, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         out, n = _continue_known(self.plan, observed, horizon, "the committed plan")
         out[n:, :, 3] += self.tracking_margin_m
         return _with_arcs(out, self.plan, n, self.arcs)
@@ -315,10 +318,10 @@ class OracleForecast:
         """How the other arm is taken to move between the steps (see :mod:`hybrid_planner.arcs`)."""
         return _between_steps(self.truth, self.arcs)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "truth", _known_spheres("truth", self.truth))
 
-    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+    def __call__(self, observed: ArrayLike, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         out, n = _continue_known(self.truth, observed, horizon, "the oracle")
         return _with_arcs(out, self.truth, n, self.arcs)
 
@@ -344,7 +347,7 @@ def _with_arcs(out: np.ndarray, known: np.ndarray, n_observed: int, arcs: bool =
     return out
 
 
-_ARC_CACHE: dict = {}
+_ARC_CACHE: dict[str, tuple[np.ndarray | None, str]] = {}
 
 
 def _arc_growth(known: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -380,7 +383,7 @@ def _arc_growth(known: np.ndarray) -> tuple[np.ndarray | None, str]:
     return result
 
 
-def _known_spheres(name: str, value) -> np.ndarray:
+def _known_spheres(name: str, value: ArrayLike) -> np.ndarray:
     """A read-only copy of ``value (steps, N, 4)`` spheres with radii >= 0 (typed errors name ``name``)."""
     arr = as_array(name, value)
     if arr.ndim != 3 or arr.shape[-1] != 4:
@@ -392,7 +395,7 @@ def _known_spheres(name: str, value) -> np.ndarray:
     return arr
 
 
-def _continue_known(known: np.ndarray, observed, horizon: int, what: str) -> tuple[np.ndarray, int]:
+def _continue_known(known: np.ndarray, observed: ArrayLike, horizon: int, what: str) -> tuple[np.ndarray, int]:
     """The first ``horizon`` rows of a known future with the observed rows in front: ``(out, n_observed)``."""
     obs = check_observed(observed, horizon)
     if horizon > known.shape[0] or obs.shape[1:] != known.shape[1:]:
@@ -402,7 +405,7 @@ def _continue_known(known: np.ndarray, observed, horizon: int, what: str) -> tup
     return out, obs.shape[0]
 
 
-def with_terminal_hold(spheres, steps: int = STEPS_PER_PHASE) -> np.ndarray:
+def with_terminal_hold(spheres: ArrayLike, steps: int = STEPS_PER_PHASE) -> np.ndarray:
     """Obstacles for a phase of ``steps`` rows whose last configuration must also stay clear of the
     ghost *after* the phase, while the arm waits at its target for the next phase to move it.
 
@@ -434,7 +437,7 @@ def with_terminal_hold(spheres, steps: int = STEPS_PER_PHASE) -> np.ndarray:
     return body
 
 
-def make_forecast(name: str | Forecast, *, truth=None, **kwargs) -> Forecast:
+def make_forecast(name: str | Forecast, *, truth: np.ndarray | None = None, **kwargs: Any) -> Forecast:
     """A forecast by name (one of :data:`FORECAST_NAMES`), or ``name`` itself if it is one already.
 
     Args:

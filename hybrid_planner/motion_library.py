@@ -28,9 +28,10 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_int_in, check_positive_int, check_range
 from .arcs import chord_deviation, grow_radii
@@ -112,25 +113,26 @@ class MotionLibrary:
         return sphere_positions(load_panda(), self.sphere_model, self.q[e, r].astype(np.float64), check_limits=False)
 
 
-def _descriptor_model(sm):
+def _descriptor_model(sm: SphereModel) -> tuple[np.ndarray, SphereModel]:
     """The descriptor spheres' indices (D,) and the sphere model made of them alone."""
     from .robot.spheres import SphereModel
 
     links = list(sm.links)
-    d_index = []
+    picked: list[int] = []
     for name in DESCRIPTOR_LINKS:
         members = [i for i, ln in enumerate(links) if ln == name]
         if members:
-            d_index.append(members[len(members) // 2])
-    if not d_index:
+            picked.append(members[len(members) // 2])
+    if not picked:
         raise InputError("sphere_model", f"has no spheres on any of {DESCRIPTOR_LINKS}")
-    d_index = np.array(d_index, dtype=int)
+    d_index = np.array(picked, dtype=int)
     sub = SphereModel(tuple(links[i] for i in d_index), sm.centers_link[d_index], sm.radii[d_index],
                       name=f"{sm.name}-descriptor")
     return d_index, sub
 
 
-def build_library(recorded_q, *, sphere_model=None, episodes=None, pad: int = 17, chunk: int = 4096) -> MotionLibrary:
+def build_library(recorded_q: ArrayLike, *, sphere_model: SphereModel | None = None, episodes: ArrayLike | None = None,
+                  pad: int = 17, chunk: int = 4096) -> MotionLibrary:
     """A :class:`MotionLibrary` from recorded joints.
 
     Only the descriptor spheres are computed (one per link, :data:`DESCRIPTOR_LINKS`), on the
@@ -203,7 +205,8 @@ def _default_library(hold_out_split: str) -> MotionLibrary:
 NAMED_PLACEMENTS = ("mirror_x", "rotate_180")
 
 
-def detect_placement(observed_now, sphere_model=None, *, x_offset: float = 1.0, tolerance_m: float = 1e-3):
+def detect_placement(observed_now: ArrayLike, sphere_model: SphereModel | None = None, *, x_offset: float = 1.0,
+                     tolerance_m: float = 1e-3) -> str | None:
     """Which named placement puts the recordings' base where the robot is seen, or None.
 
     The spheres on :data:`BASE_LINK` never move, so their observed centres identify the placement:
@@ -230,7 +233,7 @@ def detect_placement(observed_now, sphere_model=None, *, x_offset: float = 1.0, 
 
 
 @functools.lru_cache(maxsize=4)
-def _base_centres(sm) -> np.ndarray:
+def _base_centres(sm: SphereModel) -> np.ndarray:
     from .robot import HOME_Q
     from .robot.sphere_kinematics import sphere_positions
 
@@ -274,13 +277,13 @@ class MotionLibraryForecast:
     motion_horizon_s: float = 1.0
     radius_growth_m_per_s: float = 0.1
     radius_growth_max_m: float = 0.06
-    placement: object = "auto"
+    placement: str | np.ndarray = "auto"
     x_offset: float = 1.0
     dt: float = DT
     arcs: bool = False
     name: str = field(default="library", init=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         from .robot.mesh_distance import placement_matrix
 
         if not isinstance(self.library, MotionLibrary):
@@ -296,7 +299,7 @@ class MotionLibraryForecast:
             placement_matrix(self.placement, self.x_offset)  # validates names and matrices
 
     @classmethod
-    def default(cls, *, hold_out_split: str = "eval", **kwargs) -> "MotionLibraryForecast":
+    def default(cls, *, hold_out_split: str = "eval", **kwargs: Any) -> "MotionLibraryForecast":
         """With :func:`default_library` (the shipped ghost recordings, evaluation ghosts held out)."""
         return cls(default_library(hold_out_split), **kwargs)
 
@@ -306,7 +309,7 @@ class MotionLibraryForecast:
                 f"(radii +{self.radius_growth_m_per_s * 100:.0f} cm/s of look-ahead, up to "
                 f"+{self.radius_growth_max_m * 100:.0f} cm)")
 
-    def placement_for(self, observed) -> np.ndarray:
+    def placement_for(self, observed: ArrayLike) -> np.ndarray:
         """(4, 4) placement matrix for an observation ``(t+1, N, 4)`` (detected when ``placement="auto"``)."""
         from .robot.mesh_distance import placement_matrix
 
@@ -319,7 +322,7 @@ class MotionLibraryForecast:
             return placement_matrix(name, self.x_offset)
         return placement_matrix(self.placement, self.x_offset)
 
-    def neighbours(self, observed) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def neighbours(self, observed: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The ``k`` best matches of the last observed steps, from distinct library episodes:
         ``(episode, row, cost)`` arrays, best first.
 
@@ -332,12 +335,12 @@ class MotionLibraryForecast:
         self._check_model(obs)
         return self._neighbours(obs, self.placement_for(obs))
 
-    def _check_model(self, obs):
+    def _check_model(self, obs: np.ndarray) -> None:
         if obs.shape[1] != self.library.sphere_model.n_spheres:
             raise ShapeError("observed", f"the library's sphere model has {self.library.sphere_model.n_spheres} "
                                          f"spheres, the observation {obs.shape[1]}")
 
-    def _neighbours(self, obs, M):
+    def _neighbours(self, obs: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         lib = self.library
         w = min(self.window, obs.shape[0])
         D = lib.descriptor
@@ -369,7 +372,7 @@ class MotionLibraryForecast:
         e = e[np.argsort(best[e], kind="stable")]
         return e, best_row[e] + (w - 1), best[e]
 
-    def __call__(self, observed, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
+    def __call__(self, observed: ArrayLike, horizon: int = STEPS_PER_PHASE) -> np.ndarray:
         from .forecast import check_observed
 
         obs = check_observed(observed, horizon)

@@ -18,16 +18,23 @@ validated once when it is built, and the base of the evaluation's
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_int_in
 from .columns import COLLISION_AVOIDANCE_TABLE, N_SPHERES, TableLayout
 from .errors import InputError, NonFiniteError, OutOfRangeError, ShapeError
 from .robot.limits import DATASHEET_LIMITS, N_JOINTS, STEPS_PER_PHASE, JointLimits
 from .robot.pose import validate_pose
+
+if TYPE_CHECKING:
+    from .robot import RobotModel
+    from .robot.spheres import SphereModel
 
 __all__ = [
     "Observation",
@@ -60,7 +67,8 @@ HISTORY_SHAPE = (STEPS_PER_PHASE, OBS_DIM)
 _SLICES = OBS_LAYOUT.slices
 
 
-def pack_step(joints, ee_pose, target, ghost_spheres, panda_spheres) -> np.ndarray:
+def pack_step(joints: ArrayLike, ee_pose: ArrayLike, target: ArrayLike, ghost_spheres: ArrayLike,
+              panda_spheres: ArrayLike) -> np.ndarray:
     """One observation step (509,) from its named parts.
 
     Args:
@@ -79,7 +87,8 @@ def pack_step(joints, ee_pose, target, ghost_spheres, panda_spheres) -> np.ndarr
     )
 
 
-def _pack(joints, ee_pose, target, ghost, panda) -> np.ndarray:
+def _pack(joints: np.ndarray, ee_pose: np.ndarray, target: np.ndarray, ghost: np.ndarray,
+          panda: np.ndarray) -> np.ndarray:
     lead = np.broadcast_shapes(joints.shape[:-1], ee_pose.shape[:-1], target.shape[:-1], ghost.shape[:-2], panda.shape[:-2])
     out = np.empty(lead + (OBS_DIM,))
     out[..., _SLICES["joints"]] = joints
@@ -90,7 +99,7 @@ def _pack(joints, ee_pose, target, ghost, panda) -> np.ndarray:
     return out
 
 
-def unpack_step(step) -> MappingProxyType:
+def unpack_step(step: ArrayLike) -> MappingProxyType[str, np.ndarray]:
     """Split (..., 509) step vectors into named parts; spheres come back as (..., 61, 4)."""
     arr = as_array("step", step)
     if arr.shape[-1:] != (OBS_DIM,):
@@ -101,8 +110,20 @@ def unpack_step(step) -> MappingProxyType:
     return MappingProxyType(out)
 
 
+@dataclass(frozen=True, eq=False)
+class _SeenSteps:
+    """The arrays every view of a phase's seen steps holds (rows ``0..t``; see the subclasses)."""
+
+    t: int
+    joints: np.ndarray
+    ee_pose: np.ndarray
+    target: np.ndarray
+    ghost_spheres: np.ndarray
+    panda_spheres: np.ndarray
+
+
 @dataclass(frozen=True)
-class HistoryParts:
+class HistoryParts(_SeenSteps):
     """The seen part of a phase, split back from a masked history (:func:`split_history`): the
     table's column groups as arrays, unvalidated beyond the table's form. Not an observation — no
     side information (``ghost_before``, ``other_plan``, ...), no consistency checks; an
@@ -114,15 +135,9 @@ class HistoryParts:
         ghost_spheres, panda_spheres: (t+1, 61, 4) m.
     """
 
-    t: int
-    joints: np.ndarray
-    ee_pose: np.ndarray
-    target: np.ndarray
-    ghost_spheres: np.ndarray
-    panda_spheres: np.ndarray
 
-
-def make_history(t: int, joints, ee_pose, target, ghost_spheres, panda_spheres) -> np.ndarray:
+def make_history(t: int, joints: ArrayLike, ee_pose: ArrayLike, target: ArrayLike, ghost_spheres: ArrayLike,
+                 panda_spheres: ArrayLike) -> np.ndarray:
     """The (34, 509) masked history at step ``t`` of a phase.
 
     Args:
@@ -158,7 +173,7 @@ def history_mask(t: int) -> np.ndarray:
     return mask
 
 
-def split_history(history) -> HistoryParts:
+def split_history(history: ArrayLike) -> HistoryParts:
     """Split a (34, 509) masked history back into its parts; ``t`` is the last seen row.
 
     A seen row always has a unit end-effector quaternion, an unseen row has zeros there,
@@ -213,8 +228,8 @@ def _check_finite_parts(name: str, h: np.ndarray) -> None:
                                f"{describe_column(col)}")
 
 
-def check_joints(name: str, q, *, limits: JointLimits = DATASHEET_LIMITS, shape=(None, N_JOINTS),
-                 what: str = "joints", tol: float = 1e-9) -> np.ndarray:
+def check_joints(name: str, q: ArrayLike, *, limits: JointLimits = DATASHEET_LIMITS,
+                 shape: Sequence[int | None] = (None, N_JOINTS), what: str = "joints", tol: float = 1e-9) -> np.ndarray:
     """Validate joint states: the right shape, finite, within the Panda's position limits.
 
     Errors (:class:`~hybrid_planner.errors.ShapeError`, :class:`~hybrid_planner.errors.NonFiniteError`,
@@ -249,8 +264,10 @@ def check_joints(name: str, q, *, limits: JointLimits = DATASHEET_LIMITS, shape=
     return arr
 
 
-def state_parts(q, target_pose, other_q, *, placement="mirror_x", x_offset: float = 1.0, other_history=None,
-                q_history=None, other_plan_q=None, velocity=None, robot=None, spheres=None) -> dict:
+def state_parts(q: ArrayLike, target_pose: ArrayLike, other_q: ArrayLike, *, placement: str | ArrayLike = "mirror_x",
+                x_offset: float = 1.0, other_history: ArrayLike | None = None, q_history: ArrayLike | None = None,
+                other_plan_q: ArrayLike | None = None, velocity: ArrayLike | None = None,
+                robot: RobotModel | None = None, spheres: SphereModel | None = None) -> dict[str, Any]:
     """The keyword arguments of an :class:`Observation` built from joint states
     (what :meth:`Observation.from_state` uses; see there).
 
@@ -278,7 +295,7 @@ def state_parts(q, target_pose, other_q, *, placement="mirror_x", x_offset: floa
     OQ = check_joints("other_q", OQ, limits=lim, what="the other arm's joints")
     M = placement_matrix(placement, x_offset)
 
-    def other_spheres(joints) -> np.ndarray:
+    def other_spheres(joints: np.ndarray) -> np.ndarray:
         return apply_placement_spheres(sphere_positions(robot, model, joints, check_limits=False), M)
 
     out = dict(t=n - 1, joints=Q, ee_pose=robot.ee_pose(Q), target=target, ghost_spheres=other_spheres(OQ),
@@ -297,7 +314,7 @@ def state_parts(q, target_pose, other_q, *, placement="mirror_x", x_offset: floa
     return out
 
 
-def _joint_rows(name: str, value, allowed: str) -> np.ndarray:
+def _joint_rows(name: str, value: ArrayLike, allowed: str) -> np.ndarray:
     """``value`` as (n, 7) rows (a (7,) vector is one row); a wrong shape raises naming ``allowed``."""
     arr = as_array(name, value, finite=False)
     if arr.ndim not in (1, 2) or arr.shape[-1] != N_JOINTS or arr.shape[0] == 0:
@@ -332,7 +349,7 @@ def _check_consistent(joints: np.ndarray, ee_pose: np.ndarray) -> None:
 
 
 @dataclass(frozen=True, eq=False)
-class Observation:
+class Observation(_SeenSteps):
     """What the planner sees at step ``t`` of a phase — the one observation type (the planner's input,
     ``hybrid_planner.planner.Observation``; the evaluation's
     :class:`~hybrid_planner.evaluation.executor.ExecutorObservation` extends it).
@@ -366,19 +383,13 @@ class Observation:
             ``t`` are replaced by what was seen.
     """
 
-    t: int
-    joints: np.ndarray
-    ee_pose: np.ndarray
-    target: np.ndarray
-    ghost_spheres: np.ndarray
-    panda_spheres: np.ndarray
     ghost_future: np.ndarray | None = None
     velocity: np.ndarray | None = None
     ghost_before: np.ndarray | None = None
     joints_before: np.ndarray | None = None
     other_plan: np.ndarray | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         t = self.t
         check_int_in("t", t, 0, STEPS_PER_PHASE - 1, note=" (a step)", verb="must be")
         n = int(t) + 1
@@ -440,8 +451,11 @@ class Observation:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def from_parts(cls, joints, target, ghost_spheres, *, ee_pose=None, panda_spheres=None, t: int | None = None,
-                   ghost_future=None, velocity=None, other_plan=None, robot=None, spheres=None) -> "Observation":
+    def from_parts(cls, joints: ArrayLike, target: np.ndarray, ghost_spheres: ArrayLike, *,
+                   ee_pose: np.ndarray | None = None, panda_spheres: np.ndarray | None = None, t: int | None = None,
+                   ghost_future: np.ndarray | None = None, velocity: np.ndarray | None = None,
+                   other_plan: np.ndarray | None = None, robot: RobotModel | None = None,
+                   spheres: SphereModel | None = None) -> "Observation":
         """From named parts; end-effector poses and Panda spheres are computed by FK when omitted.
 
         Args:
@@ -472,7 +486,8 @@ class Observation:
         return cls(t, q, ee, target, g, panda_spheres, ghost_future, velocity, other_plan=other_plan)
 
     @classmethod
-    def from_history(cls, history, *, ghost_future=None, velocity=None, other_plan=None) -> "Observation":
+    def from_history(cls, history: ArrayLike, *, ghost_future: np.ndarray | None = None,
+                     velocity: np.ndarray | None = None, other_plan: np.ndarray | None = None) -> "Observation":
         """From a (34, 509) masked history (:func:`hybrid_planner.observation.split_history`).
 
         Its joints are checked against the Panda's position limits here (the error names ``history``),
@@ -483,8 +498,11 @@ class Observation:
                    other_plan=other_plan)
 
     @classmethod
-    def from_state(cls, q, target_pose, other_q, *, placement="mirror_x", x_offset: float = 1.0, other_history=None,
-                   q_history=None, other_plan_q=None, velocity=None, robot=None, spheres=None) -> "Observation":
+    def from_state(cls, q: ArrayLike, target_pose: ArrayLike, other_q: ArrayLike, *,
+                   placement: str | ArrayLike = "mirror_x", x_offset: float = 1.0,
+                   other_history: ArrayLike | None = None, q_history: ArrayLike | None = None,
+                   other_plan_q: ArrayLike | None = None, velocity: ArrayLike | None = None,
+                   robot: RobotModel | None = None, spheres: SphereModel | None = None) -> "Observation":
         """From joint states — what a controller of two robots has — instead of a thesis history.
 
         The other arm is a Panda: its spheres are the shipped sphere model at ``other_q``, placed by
@@ -512,7 +530,7 @@ class Observation:
                                  velocity=velocity, robot=robot, spheres=spheres))
 
     @classmethod
-    def from_rows(cls, rows, *, t: int | None = None, layout: TableLayout = COLLISION_AVOIDANCE_TABLE,
+    def from_rows(cls, rows: ArrayLike, *, t: int | None = None, layout: TableLayout = COLLISION_AVOIDANCE_TABLE,
                   keep_future: bool = False) -> "Observation":
         """From a block of consecutive rows of one phase of a wide table (thesis table 3.2).
 

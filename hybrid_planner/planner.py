@@ -33,10 +33,12 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_cap, check_choice, check_int_in, check_positive_int, check_seconds
 from .columns import N_SPHERES
@@ -57,9 +59,13 @@ from .refinement.budget import StepCosts
 from .refinement.certificate import Certificate, SafetyAssumption
 from .refinement.config import RefineConfig, RefineResult
 from .refinement.scp import Refiner, get_refiner
-from .robot import HOME_Q
+from .robot import HOME_Q, RobotModel
 from .robot.limits import N_JOINTS, STEPS_PER_PHASE
-from .robot.spheres import load_sphere_model
+from .robot.spheres import SphereModel, load_sphere_model
+
+if TYPE_CHECKING:
+    from .reachability import ReachableCheck
+    from .robot.ik import IKConfig
 
 __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError", "plan",
            "Policy", "Proposal", "DEFAULT_POLICY", "POLICY_NAMES", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS",
@@ -115,9 +121,9 @@ class _StageCosts(StepCosts):
 
     PRIORS = {"proposal": 0.005, "library": 0.02}
 
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__()
-        self._seen: set = set()
+        self._seen: set[str] = set()
 
     def note(self, key: str, seconds: float, units: float = 1.0, size: int | None = None) -> None:
         """Record a measurement — except the first of each stage, which carries one-off costs (imports,
@@ -137,7 +143,7 @@ class _Candidate(NamedTuple):
     certificate: Certificate
     status: str
     message: str
-    index: int  # among the call's proposals
+    proposal_index: int  # among the call's proposals
     clipped: bool
 
 
@@ -236,11 +242,11 @@ class LinearInterpolationPolicy:
     space = "joint"
     uses_torch = False
 
-    def __init__(self, ik_config=None, seed: int = 0):
+    def __init__(self, ik_config: IKConfig | None = None, seed: int = 0):
         self.ik_config = ik_config
         self.seed = seed
 
-    def sample(self, history, n: int = 1, generator=None) -> Proposal:
+    def sample(self, history: np.ndarray, n: int = 1, generator: Any = None) -> Proposal:
         """``n`` copies of the proposal for a (34, 509) masked history.
 
         Returns:
@@ -316,10 +322,10 @@ class PlanResult:
     history_rows: int = 0
     forecast: str = ""
     out_of_time: bool = False
-    _reachable_fn: object = field(default=None, repr=False, compare=False)
+    _reachable_fn: Callable[[], ReachableCheck | None] | None = field(default=None, repr=False, compare=False)
 
     @functools.cached_property
-    def reachable(self):
+    def reachable(self) -> ReachableCheck | None:
         """The :class:`~hybrid_planner.reachability.ReachableCheck` of ``q`` (computed once, on first access)."""
         return None if self._reachable_fn is None else self._reachable_fn()
 
@@ -420,7 +426,7 @@ class _TorchThreads:
             self._torch.set_num_threads(self._before)
 
 
-def load_named_policy(name: str):
+def load_named_policy(name: str) -> Policy:
     """The proposal source called ``name`` (one of :data:`POLICY_NAMES`): ``"linear"`` is a
     :class:`LinearInterpolationPolicy`, the others are shipped diffusion checkpoints
     (:func:`hybrid_planner.policies.load_policy`; :class:`PolicyNotAvailableError` says why one is not available)."""
@@ -473,7 +479,7 @@ def _policy_error(policy) -> InputError:
                                 f"{names}, {_POLICY_HINT}")
 
 
-def load_default_policy():
+def load_default_policy() -> Policy:
     """:data:`DEFAULT_POLICY` (see :func:`load_named_policy`)."""
     return load_named_policy(DEFAULT_POLICY)
 
@@ -582,14 +588,17 @@ class Planner:
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
-    def __init__(self, policy=None, refine: bool | RefineConfig = True, forecast: str | Forecast = "auto", *,
-                 n_samples: int = 1, seed: int = 0, target_mode: str = "pose", static_obstacles=None,
+    def __init__(self, policy: Policy | str | None = None, refine: bool | RefineConfig = True,
+                 forecast: str | Forecast = "auto", *,
+                 n_samples: int = 1, seed: int = 0, target_mode: str = "pose",
+                 static_obstacles: ArrayLike | None = None,
                  hold_steps: int = 1, history_steps: int = 3, forecast_kwargs: dict | None = None,
                  deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
                  horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1,
                  blas_threads: int | None = 1, stop_extension_s: float = 0.0, contingency: bool = True,
                  planned_stop_reserve_s: float = PLANNED_STOP_RESERVE_S,
-                 robot=None, spheres=None, select: str = "order", top_k: int | None = None):
+                 robot: RobotModel | None = None, spheres: SphereModel | None = None, select: str = "order",
+                 top_k: int | None = None):
         t_init = time.perf_counter()
         self.policy = _check_policy(load_default_policy() if policy is None
                                     else load_named_policy(policy) if isinstance(policy, str) else policy)
@@ -623,16 +632,17 @@ class Planner:
         self.contingency = contingency
         self.planned_stop_reserve_s = check_seconds("planned_stop_reserve_s", planned_stop_reserve_s, 0.0, 1.0)
         self._contingency: Contingency | None = None  # the stop prepare_next() planned, for the next call
-        self._pending: tuple | None = None  # what prepare_next() plans it from
-        self.static_obstacles = None
+        #: what prepare_next() plans it from: (hist, plan q, t, target, obstacles)
+        self._pending: tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray] | None = None
+        self.static_obstacles: np.ndarray | None = None
         if static_obstacles is not None:
             so = as_array("static_obstacles", static_obstacles, (None, 4))
             if np.any(so[:, 3] < 0):
                 raise OutOfRangeError("static_obstacles", "radii must be >= 0 m")
             self.static_obstacles = so.copy()
         self.refiner: Refiner = get_refiner(cfg, robot, spheres)
-        self._arc = None
-        self._ghost_seed = None  # the other arm's last joint estimate: a seed for the next fit
+        self._arc: np.ndarray | None = None
+        self._ghost_seed: np.ndarray | None = None  # the other arm's last joint estimate: a seed for the next fit
         self._stage_costs = _StageCosts()
         if forecast == "auto":  # build the library now (about 1 s), so that no plan() call pays for it
             self._library_forecast()
@@ -674,7 +684,7 @@ class Planner:
             obs = Observation.from_state(HOME_Q, target, HOME_Q, placement="mirror_x", robot=self.refiner.robot)
             if self.forecast in ("oracle", "committed"):  # the forecasts that need the other arm's future
                 still = np.repeat(obs.ghost_spheres[-1:], STEPS_PER_PHASE + self.hold_steps, axis=0)
-                obs = replace(obs, **{"ghost_future" if self.forecast == "oracle" else "other_plan": still})
+                obs = replace(obs, ghost_future=still) if self.forecast == "oracle" else replace(obs, other_plan=still)
         elif not isinstance(obs, Observation):
             raise InputError("obs", f"expected an Observation or None, got {type(obs).__name__}")
         from .refinement._kernels import warm_kernels
@@ -834,7 +844,7 @@ class Planner:
         self._ghost_seed = q_now
         prev = obs.ghost_spheres[-2] if obs.t >= 1 else (obs.ghost_before[-1] if obs.ghost_before is not None
                                                          and obs.ghost_before.shape[0] else None)
-        q_before = None
+        q_before: np.ndarray | None = None
         if prev is not None:
             q_before, res_b = joints_from_spheres(prev, M, seeds=q_now[None])
             if res_b > JOINT_FIT_TOLERANCE_M:
@@ -889,7 +899,8 @@ class Planner:
     def _plan(self, obs: Observation) -> PlanResult:
         call = self._prepare(obs, time.perf_counter())
         planned = self._applicable_contingency(obs)
-        if planned is not None and call.soft is not None:  # keep time to re-check (and mend) the planned stop
+        if planned is not None and call.soft is not None and call.hard is not None:
+            # keep time to re-check (and mend) the planned stop
             now_min = min(call.soft, time.perf_counter() + MIN_REFINE_S)  # the refinement's minimum still holds
             call.soft = max(min(call.soft, call.hard - self.planned_stop_reserve_s), now_min)
         best, out_of_time = self._search(call)
@@ -909,8 +920,11 @@ class Planner:
     def _prepare(self, obs: Observation, t_start: float) -> "_Call":
         """Everything a call needs before its proposals are refined: budget, history, proposals, obstacles."""
         self._check_panda_spheres(obs)
-        hard = None if self.deadline_s is None else t_start + self.deadline_s
-        soft = None if hard is None else hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)
+        hard: float | None = None
+        soft: float | None = None
+        if self.deadline_s is not None:
+            hard = t_start + self.deadline_s
+            soft = hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)
         timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
                    "total_s": 0.0}
         hist = self._history(obs)
@@ -924,7 +938,7 @@ class Planner:
         # the refinement sees the history rows first (fixed; their obstacle rows are never checked)
         obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
         until = self._until(obs.t)
-        if soft is not None:
+        if soft is not None and hard is not None:  # (both set, or neither)
             soft = min(max(soft, time.perf_counter() + MIN_REFINE_S), hard)
         return _Call(obs, t_start, hard, soft, timings, notes, hist, executed, props, obstacles, obst_x,
                      None if until is None else h + until, self._assumption(f, fname, obs.t), fname)
@@ -990,7 +1004,9 @@ class Planner:
         rr = self.refiner.refine(prop_x, call.obst_x, q_executed=call.executed, target_pose=obs.target, goal_q=goal_q,
                                  deadline=call.soft, collision_horizon=call.until)
         call.timings["refine_s"] += time.perf_counter() - t0
-        return _Candidate(rr.q[call.h:], prop, rr, rr.certificate, rr.status, rr.message, k, clipped)
+        rr_cert = rr.certificate
+        assert rr_cert is not None  # a refinement's result always carries its certificate
+        return _Candidate(rr.q[call.h:], prop, rr, rr_cert, rr.status, rr.message, k, clipped)
 
     def _ik_goal(self, call: "_Call", prop: np.ndarray) -> np.ndarray:
         """``target_mode="ik"``: a collision-aware IK goal seeded at the proposal's end (the closest IK
@@ -1046,7 +1062,8 @@ class Planner:
         qx = np.vstack([call.hist, q]) if call.h else q
         cert = self.refiner.certify(qx, call.obst_x, n_fixed=call.h + call.n_fixed, target_pose=obs.target,
                                     collision_horizon=call.until, deadline=end)
-        rr, how = None, "re-verified"
+        rr: RefineResult | None = None
+        how = "re-verified"
         if not cert.safe and (end is None or time.perf_counter() < end):
             rr, cert = self._stop(call, end, start=qx)  # mended: the same stop refinement, warm-started
             q, how = rr.q[call.h:], "refined"
@@ -1100,6 +1117,7 @@ class Planner:
             return 0.0
         t0 = time.perf_counter()
         hist, q, t, target, obst_x = pending
+        assert self.horizon_steps is not None  # _keep_for_contingency keeps nothing to plan without a horizon
         self._contingency = plan_contingency(self.refiner, hist, q, t, self.horizon_steps, target, obst_x,
                                              None if budget is None else t0 + budget)
         return time.perf_counter() - t0
@@ -1113,13 +1131,14 @@ class Planner:
         call.timings["total_s"] = time.perf_counter() - call.t_start
         message = best.message
         if out_of_time:
-            message += f" (deadline {self.deadline_s * 1e3:g} ms reached)"
+            message += (" (RefineConfig.max_time_s reached)" if self.deadline_s is None
+                        else f" (deadline {self.deadline_s * 1e3:g} ms reached)")
         if call.notes:
             out_of_time = True
             message += "; " + "; ".join(call.notes)
         return PlanResult(np.array(best.q, copy=True), best.status, bool(cert.certified), message, best.proposal,
-                          best.refine_result, cert, call.timings, call.obstacles, best.index, best.clipped, call.h,
-                          call.forecast_name, bool(out_of_time), reach_fn)
+                          best.refine_result, cert, call.timings, call.obstacles, best.proposal_index, best.clipped,
+                          call.h, call.forecast_name, bool(out_of_time), reach_fn)
 
     def _check_panda_spheres(self, obs: Observation) -> None:
         """``obs.panda_spheres`` must be this planner's sphere model at ``obs.joints`` (the policy reads them)."""
@@ -1140,7 +1159,7 @@ class Planner:
         """(h, 7) rows of ``obs.joints_before`` that the refinement prepends (h = 0 when none apply)."""
         jb = obs.joints_before
         h = 0 if jb is None else max(0, min(self.history_steps, 3 - obs.t, jb.shape[0]))
-        return jb[jb.shape[0] - h:] if h else np.zeros((0, N_JOINTS))
+        return jb[jb.shape[0] - h:] if jb is not None and h else np.zeros((0, N_JOINTS))
 
 
 def _pad_rows(arr: np.ndarray, need: int) -> np.ndarray:

@@ -25,13 +25,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
 from .errors import InputError, OptionalDependencyError, OutOfRangeError, ShapeError
 from .policies.config import MODEL_NAMES
 from .robot.limits import N_JOINTS, STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["Policy", "Proposal", "POLICY_NAMES", "LINEAR_POLICY", "as_proposal", "proposal_joints",
            "policy_uses_torch", "make_generator"]
@@ -43,7 +46,7 @@ LINEAR_POLICY = "linear"
 POLICY_NAMES: tuple[str, ...] = (LINEAR_POLICY,) + tuple(MODEL_NAMES)
 
 
-def _check_time(name: str, value) -> float | None:
+def _check_time(name: str, value: object) -> float | None:
     """``value`` as seconds (finite, >= 0), or None (unknown)."""
     if value is None:
         return None
@@ -111,7 +114,7 @@ class Policy(Protocol):
         ...
 
 
-def as_proposal(out) -> Proposal:
+def as_proposal(out: object) -> Proposal:
     """What ``policy.sample`` returned, as a :class:`Proposal`: a Proposal as it is, a plain ndarray
     of joints (n, 34, 7) — or (34, 7), one trajectory — wrapped with unknown timings.
 
@@ -140,7 +143,7 @@ def proposal_joints(proposal: Proposal) -> np.ndarray:
     return props
 
 
-def policy_uses_torch(policy) -> bool:
+def policy_uses_torch(policy: object) -> bool:
     """``policy.uses_torch`` (False where the policy has no such attribute).
 
     Raises:
@@ -152,7 +155,7 @@ def policy_uses_torch(policy) -> bool:
     return bool(value)
 
 
-def make_generator(policy, seed: int):
+def make_generator(policy: object, seed: int) -> np.random.Generator | torch.Generator:
     """The seeded generator ``policy.sample`` expects: a CPU ``torch.Generator`` when
     :func:`policy_uses_torch`, else a ``numpy.random.Generator``.
 

@@ -42,12 +42,20 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_int_in
 from .errors import InputError, OutOfRangeError, ShapeError
 from .robot.limits import N_JOINTS, JointLimits
+
+if TYPE_CHECKING:
+    from .config_check import ConfigurationChecker
+    from .refinement.config import RefineConfig
+    from .robot import RobotModel
+    from .robot.spheres import SphereModel
 
 __all__ = ["ScoreWeights", "ProposalScores", "score_proposals", "step_clearances", "collision_shortfall",
            "limit_excess", "target_miss", "with_executed", "SELECT_MODES"]
@@ -58,6 +66,17 @@ SELECT_MODES = ("order", "score")
 
 _LIMIT_TOL = 1e-6  # relative, as smoothness.check_limits counts a violation
 _POS_TOL = 1e-6  # rad, as certificate.planned_limits
+
+
+class RobotSpheres(Protocol):
+    """What the scoring needs of a geometry: the robot and its sphere model (a
+    :class:`~hybrid_planner.refinement.geometry.SphereGeometry` has both)."""
+
+    @property
+    def robot(self) -> RobotModel: ...
+
+    @property
+    def spheres(self) -> SphereModel: ...
 
 
 @dataclass(frozen=True)
@@ -74,7 +93,7 @@ class ScoreWeights:
     limits: float = 0.01
     target: float = 0.1
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("collision", "limits", "target"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
@@ -121,10 +140,10 @@ class ProposalScores:
 
 
 # ---------------------------------------------------------------------------- the terms
-_CHECKERS: dict = {}
+_CHECKERS: dict[tuple[int, int], tuple[RobotModel, SphereModel, ConfigurationChecker]] = {}
 
 
-def _checker(robot, spheres):
+def _checker(robot: RobotModel, spheres: SphereModel) -> ConfigurationChecker:
     """A cached :class:`~hybrid_planner.config_check.ConfigurationChecker` for ``robot`` and ``spheres``."""
     key = (id(robot), id(spheres))
     hit = _CHECKERS.get(key)
@@ -138,7 +157,7 @@ def _checker(robot, spheres):
     return hit[2]
 
 
-def step_clearances(geometry, q: np.ndarray, obstacles: np.ndarray, steps: np.ndarray) -> np.ndarray:
+def step_clearances(geometry: RobotSpheres, q: np.ndarray, obstacles: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """(n, K) m: least clearance between the robot spheres at ``q[:, steps]`` and the obstacle spheres
     ``obstacles[steps]`` (surface to surface; +inf without obstacles).
 
@@ -199,7 +218,7 @@ def limit_excess(q: np.ndarray, n_fixed: int, limits: JointLimits, dt: float, *,
     return out + np.where(pos_bad, np.maximum(lo, hi), 0.0)
 
 
-def target_miss(robot, q_last: np.ndarray, target_pose: np.ndarray | None, tol_pos_m: float,
+def target_miss(robot: RobotModel, q_last: np.ndarray, target_pose: np.ndarray | None, tol_pos_m: float,
                 tol_ang_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The end effector at ``q_last (n, 7)`` rad against ``target_pose (7,)``.
 
@@ -223,7 +242,7 @@ def target_miss(robot, q_last: np.ndarray, target_pose: np.ndarray | None, tol_p
 
 
 # ---------------------------------------------------------------------------- inputs
-def with_executed(proposals, executed, history_rows: int = 0,
+def with_executed(proposals: ArrayLike, executed: ArrayLike, history_rows: int = 0,
                   limits: JointLimits | None = None) -> tuple[np.ndarray, np.ndarray]:
     """What the planner refines, batched: ``proposals (n, P, 7)`` rad with the ``history_rows`` (h)
     rows before the phase prepended and the executed rows in place.
@@ -249,7 +268,8 @@ def with_executed(proposals, executed, history_rows: int = 0,
     q[:, :ex.shape[0]] = ex
     clipped = np.zeros(n, dtype=bool)
     if limits is not None:
-        clipped = ((q[:, ex.shape[0]:] < limits.q_min) | (q[:, ex.shape[0]:] > limits.q_max)).any(axis=(1, 2))
+        outside = (q[:, ex.shape[0]:] < limits.q_min) | (q[:, ex.shape[0]:] > limits.q_max)
+        clipped = cast(np.ndarray, outside.any(axis=(1, 2)))  # (n,): a 3-d array reduced over two axes
         q = np.clip(q, limits.q_min, limits.q_max)
     return q, clipped
 
@@ -261,8 +281,9 @@ def _check_steps(n_fixed: int, until: int | None, T: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- the score
-def score_proposals(geometry, q, obstacles, *, n_fixed: int, target_pose=None, config=None, until: int | None = None,
-                    weights: ScoreWeights | None = None) -> ProposalScores:
+def score_proposals(geometry: RobotSpheres, q: ArrayLike, obstacles: ArrayLike, *, n_fixed: int,
+                    target_pose: ArrayLike | None = None, config: RefineConfig | None = None,
+                    until: int | None = None, weights: ScoreWeights | None = None) -> ProposalScores:
     """Score ``n`` trajectories against the obstacles (see the module docstring for the terms).
 
     Args:

@@ -32,12 +32,19 @@ position limits; clearance is measured between sphere models (as every certifica
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_positive_int, check_range
 from .errors import ShapeError
 from .robot.limits import DATASHEET_LIMITS, DT, N_JOINTS, JointLimits
+
+if TYPE_CHECKING:
+    from .refinement.geometry import SphereGeometry
+    from .robot import RobotModel
+    from .robot.spheres import SphereModel
 
 __all__ = ["joints_from_spheres", "reachable_covers", "reachable_check", "ReachableCheck", "JOINT_FIT_TOLERANCE_M"]
 
@@ -50,7 +57,8 @@ def _unplace(centres: np.ndarray, M: np.ndarray) -> np.ndarray:
     return (centres - M[:3, 3]) @ M[:3, :3]
 
 
-def joints_from_spheres(spheres, placement: np.ndarray, *, robot=None, sphere_model=None, seeds=None,
+def joints_from_spheres(spheres: ArrayLike, placement: np.ndarray, *, robot: RobotModel | None = None,
+                        sphere_model: SphereModel | None = None, seeds: ArrayLike | None = None,
                         iterations: int = 30) -> tuple[np.ndarray, float]:
     """The joints ``q (7,)`` whose spheres, placed by ``placement``, are the observed ``spheres (N, 4)``.
 
@@ -101,8 +109,9 @@ def joints_from_spheres(spheres, placement: np.ndarray, *, robot=None, sphere_mo
     return best_q, best_res
 
 
-def reachable_covers(q_now, q_before, steps: int, placement: np.ndarray, *, limits: JointLimits = DATASHEET_LIMITS,
-                     dt: float = DT, robot=None, sphere_model=None, arc=None) -> np.ndarray:
+def reachable_covers(q_now: ArrayLike, q_before: ArrayLike | None, steps: int, placement: np.ndarray, *,
+                     limits: JointLimits = DATASHEET_LIMITS, dt: float = DT, robot: RobotModel | None = None,
+                     sphere_model: SphereModel | None = None, arc: ArrayLike | None = None) -> np.ndarray:
     """Static cover spheres of everything the other arm can reach in each of the next ``steps`` intervals.
 
     Args:
@@ -137,7 +146,7 @@ def reachable_covers(q_now, q_before, steps: int, placement: np.ndarray, *, limi
     lo = q0 - v * t1
     hi = q0 + v * t1
     if vh is not None:
-        def g(t, sign):
+        def g(t: np.ndarray, sign: float) -> np.ndarray:
             return q0 + vh * t + sign * 0.5 * a * t * (t + dt)
 
         lo = np.maximum(lo, np.minimum(g(t0, -1.0), g(t1, -1.0)))
@@ -173,8 +182,8 @@ class ReachableCheck:
     time_s: float = 0.0
 
 
-def reachable_check(geometry, q_plan, n_fixed: int, covers, *, spacing_m: float = 0.005,
-                    max_bisections: int = 7) -> tuple[bool, float]:
+def reachable_check(geometry: SphereGeometry, q_plan: ArrayLike, n_fixed: int, covers: ArrayLike, *,
+                    spacing_m: float = 0.005, max_bisections: int = 7) -> tuple[bool, float]:
     """Whether ``q_plan (T, 7)`` from row ``n_fixed - 1`` on clears ``covers (k, N, 4)``: interval ``i``
     (rows ``n_fixed - 2 + i`` -> ``n_fixed - 1 + i``) against cover ``i - 1``, along the whole
     joint-linear path (the proven bound of :meth:`~hybrid_planner.refinement.geometry.SphereGeometry.evaluate`).

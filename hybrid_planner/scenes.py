@@ -17,14 +17,20 @@ Two scenes ship:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from ._validate import as_array, check_choice, check_positive_int, check_range, rng_from
+from ._validate import SeedLike, as_array, check_choice, check_positive_int, check_range, rng_from
 from .errors import InputError, OutOfRangeError, ShapeError
 from .robot.limits import DATASHEET_LIMITS, DT, N_JOINTS, STEPS_PER_PHASE
 from .robot.pose import yaw_down_quat
+
+if TYPE_CHECKING:
+    from .robot import RobotModel
 
 __all__ = [
     "Area",
@@ -99,7 +105,7 @@ class Area:
         """(3,) m, the centre of the rectangle at height ``z``."""
         return np.array([(self.x_min + self.x_max) / 2, (self.y_min + self.y_max) / 2, self.z])
 
-    def contains(self, xy, tol: float = 0.0) -> np.ndarray | bool:
+    def contains(self, xy: ArrayLike, tol: float = 0.0) -> np.ndarray | bool:
         """Whether points ``(..., 2)`` or ``(..., 3)`` m lie in the rectangle (closed; z ignored)."""
         p = as_array("xy", xy)
         if p.ndim < 1 or p.shape[-1] not in (2, 3):
@@ -108,7 +114,7 @@ class Area:
         inside = (x >= self.x_min - tol) & (x <= self.x_max + tol) & (y >= self.y_min - tol) & (y <= self.y_max + tol)
         return bool(inside) if inside.ndim == 0 else inside
 
-    def sample(self, rng, n: int) -> np.ndarray:
+    def sample(self, rng: SeedLike, n: int) -> np.ndarray:
         """(n, 3) positions m, uniform in the rectangle, at height ``z``."""
         n = check_positive_int("n", n)
         g = rng_from(rng)
@@ -133,7 +139,7 @@ class BoxRegion:
         for k, axis in enumerate("xyz"):
             _check_interval(f"lo.{axis}", self.lo[k], f"hi.{axis}", self.hi[k])
 
-    def contains(self, points) -> np.ndarray | bool:
+    def contains(self, points: ArrayLike) -> np.ndarray | bool:
         """Whether points ``(..., 3)`` m lie in the box (closed)."""
         p = as_array("points", points)
         if p.ndim < 1 or p.shape[-1] != 3:
@@ -141,7 +147,7 @@ class BoxRegion:
         inside = np.all((p >= np.array(self.lo)) & (p <= np.array(self.hi)), axis=-1)
         return bool(inside) if inside.ndim == 0 else inside
 
-    def sample(self, rng, n: int) -> np.ndarray:
+    def sample(self, rng: SeedLike, n: int) -> np.ndarray:
         """(n, 3) positions m, uniform in the box."""
         n = check_positive_int("n", n)
         return rng_from(rng).uniform(self.lo, self.hi, size=(n, 3))
@@ -183,7 +189,7 @@ class BoxObstacle:
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
         return np.array(self.center) + signs * np.array(self.half_extents)
 
-    def contains(self, points) -> np.ndarray | bool:
+    def contains(self, points: ArrayLike) -> np.ndarray | bool:
         """Whether points ``(..., 3)`` m lie in the box (closed)."""
         return BoxRegion(tuple(self.lo), tuple(self.hi)).contains(points)
 
@@ -446,7 +452,7 @@ def _yaw_bounds(yaw_range) -> tuple[float, float]:
     return lo, hi
 
 
-def sample_targets(area: Area, rng, n: int, yaw_range=DEFAULT_YAW_RANGE) -> np.ndarray:
+def sample_targets(area: Area, rng: SeedLike, n: int, yaw_range: Sequence[float] = DEFAULT_YAW_RANGE) -> np.ndarray:
     """(n, 7) top-down target poses ``(x, y, z, w, i, j, k)``, uniform in ``area``, uniform yaw.
 
     The gripper's z axis points straight down; the yaw about world z is uniform in ``yaw_range``
@@ -461,12 +467,12 @@ def sample_targets(area: Area, rng, n: int, yaw_range=DEFAULT_YAW_RANGE) -> np.n
     return np.column_stack([xyz, yaw_down_quat(yaw)])
 
 
-def sample_target(area: Area, rng, yaw_range=DEFAULT_YAW_RANGE) -> np.ndarray:
+def sample_target(area: Area, rng: SeedLike, yaw_range: Sequence[float] = DEFAULT_YAW_RANGE) -> np.ndarray:
     """(7,) one top-down target pose in ``area`` (see :func:`sample_targets`)."""
     return sample_targets(area, rng, 1, yaw_range)[0]
 
 
-def home_ee_pose(robot=None, home_q=None) -> np.ndarray:
+def home_ee_pose(robot: RobotModel | None = None, home_q: ArrayLike | None = None) -> np.ndarray:
     """(7,) end-effector pose at the home configuration (default :data:`~hybrid_planner.robot.HOME_Q`).
 
     For the Panda: ``(0.3069, 0, 0.4853)`` m, gripper pointing down, yaw 0.
@@ -477,7 +483,7 @@ def home_ee_pose(robot=None, home_q=None) -> np.ndarray:
     return robot.ee_pose(HOME_Q if home_q is None else home_q)
 
 
-def sample_episode_targets(scene: Scene, rng, robot=None) -> dict[str, np.ndarray]:
+def sample_episode_targets(scene: Scene, rng: SeedLike, robot: RobotModel | None = None) -> dict[str, np.ndarray]:
     """Targets of one episode: ``pick`` and ``place`` (7,) sampled in the scene's areas, and
     ``retract`` (7,), the end-effector pose at ``scene.home_q``. Pick is drawn before place."""
     g = rng_from(rng)
@@ -486,7 +492,7 @@ def sample_episode_targets(scene: Scene, rng, robot=None) -> dict[str, np.ndarra
     return {"pick": pick, "place": place, "retract": home_ee_pose(robot, np.array(scene.home_q))}
 
 
-def sample_static_sphere(scene: Scene, rng) -> np.ndarray:
+def sample_static_sphere(scene: Scene, rng: SeedLike) -> np.ndarray:
     """(4,) ``(x, y, z, r)`` m: the random sphere, centre uniform in ``scene.sphere_region``,
     radius uniform in ``scene.sphere_radius_range``. Scenes without a region raise."""
     if scene.sphere_region is None:
@@ -497,13 +503,13 @@ def sample_static_sphere(scene: Scene, rng) -> np.ndarray:
     return np.array([c[0], c[1], c[2], r])
 
 
-def sample_ghost_offset(scene: Scene, rng) -> int:
+def sample_ghost_offset(scene: Scene, rng: SeedLike) -> int:
     """The ghost's delay in steps, uniform over the integers of ``scene.ghost_offset_range`` (inclusive)."""
     lo, hi = scene.ghost_offset_range
     return int(rng_from(rng).integers(lo, hi + 1))
 
 
-def ghost_step_index(step, offset: int, n_steps_total: int = 3 * STEPS_PER_PHASE):
+def ghost_step_index(step: int | ArrayLike, offset: int, n_steps_total: int = 3 * STEPS_PER_PHASE) -> int | np.ndarray:
     """The ghost's recorded step shown at our global step ``step`` (0-based, over the whole episode).
 
     The ghost is delayed by ``offset`` steps (negative: it started earlier): it shows recorded step
@@ -530,7 +536,7 @@ def ghost_step_index(step, offset: int, n_steps_total: int = 3 * STEPS_PER_PHASE
     return int(idx) if idx.ndim == 0 else idx
 
 
-def place_ghost_spheres(scene: Scene, spheres) -> np.ndarray:
+def place_ghost_spheres(scene: Scene, spheres: ArrayLike) -> np.ndarray:
     """Recorded spheres ``(..., N, 4)`` mapped to where the scene's ghost stands (radii kept).
 
     Uses :func:`hybrid_planner.robot.mesh_distance.apply_placement_spheres` with ``scene.ghost_placement``

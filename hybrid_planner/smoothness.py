@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from ._validate import as_array, check_int_in, check_range
 from .robot.limits import DT, N_JOINTS, PLANNING_LIMITS, JointLimits
@@ -21,7 +22,7 @@ from .robot.limits import DT, N_JOINTS, PLANNING_LIMITS, JointLimits
 __all__ = ["pad_rest", "finite_differences", "difference_matrix", "LimitReport", "check_limits", "min_jerk"]
 
 
-def min_jerk(q0, q1, n: int) -> np.ndarray:
+def min_jerk(q0: ArrayLike, q1: ArrayLike, n: int) -> np.ndarray:
     """(n, 7) minimum-jerk interpolation from ``q0 (7,)`` to ``q1 (7,)`` rad over ``n >= 2`` rows, at
     rest (zero velocity and acceleration) at both ends: ``q0 + (10 τ³ - 15 τ⁴ + 6 τ⁵)(q1 - q0)`` with
     ``τ`` from 0 to 1. The one implementation the package uses (the linear proposal, the
@@ -44,7 +45,8 @@ def pad_rest(q: np.ndarray, rest_start: bool, rest_end: bool, n: int = 2) -> np.
     return np.concatenate(parts, axis=0)
 
 
-def finite_differences(q, dt: float = DT, *, rest_start: bool = False, rest_end: bool = False):
+def finite_differences(q: ArrayLike, dt: float = DT, *, rest_start: bool = False,
+                       rest_end: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(velocity, acceleration, jerk) of ``q: (T, 7) rad`` by forward differences.
 
     Returns arrays of shape (T'-1, 7), (T'-2, 7), (T'-3, 7) in rad/s, rad/s^2, rad/s^3, where
@@ -112,7 +114,7 @@ class LimitReport:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
 
 
-def check_limits(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = False,
+def check_limits(q: ArrayLike, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = False,
                  rest_end: bool = False, tol: float = 1e-6) -> LimitReport:
     """Check ``q: (T, 7) rad`` against position, velocity, acceleration and jerk limits.
 

@@ -1,6 +1,6 @@
-"""The share of annotated public arguments (scripts/annotation_coverage.py) does not fall (issue 16,
-item 6: the goal is >= 90 %; the floor below is what the package had when it was measured, raise
-it as annotations are added)."""
+"""Every public argument and return of the package is annotated (scripts/annotation_coverage.py;
+issue 16, item 6 asked for >= 90 %, and session 9 annotated all of them): a new unannotated public
+argument fails here, listed."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import importlib.util
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-FLOOR = 0.64  # measured 64.8 % (1,057 of 1,630) when the script was added
 
 
 def _script():
@@ -22,5 +21,6 @@ def test_public_arguments_stay_annotated():
     n_ann, n_arg, n_ret, n_fn, missing = _script().coverage()
     assert n_arg > 1000 and n_fn > 500  # it found the package
     assert len(missing) == n_arg - n_ann
-    assert n_ann / n_arg >= FLOOR, f"{n_ann}/{n_arg} public arguments annotated; see --missing"
+    assert not missing, "unannotated public arguments: " + ", ".join(missing[:20])
+    assert n_ret == n_fn, f"{n_fn - n_ret} public functions without a return annotation"
 

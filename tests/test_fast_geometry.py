@@ -5,15 +5,16 @@ distances)."""
 
 import numpy as np
 import pytest
+from _sphere_helpers import NARROWPHASE_KW, assert_same_narrowphase  # tests/_sphere_helpers.py
 
 from hybrid_planner.config_check import ConfigurationChecker
 from hybrid_planner.errors import NonFiniteError, OutOfRangeError, ShapeError
-from hybrid_planner.robot.fast_kinematics import SphereKinematics, compiled_sphere_positions
 from hybrid_planner.refinement import _kernels
 from hybrid_planner.refinement.geometry import SphereGeometry, _bounding, _obstacle_groups
 from hybrid_planner.robot import HOME_Q, load_panda
-from hybrid_planner.robot.spheres import load_sphere_model
+from hybrid_planner.robot.fast_kinematics import SphereKinematics, compiled_sphere_positions
 from hybrid_planner.robot.sphere_kinematics import sphere_positions
+from hybrid_planner.robot.spheres import load_sphere_model
 
 ROBOT, SPHERES = load_panda(), load_sphere_model("panda")
 GEOM = SphereGeometry(ROBOT, SPHERES, "numpy")
@@ -117,15 +118,9 @@ def test_path_evaluation_backends_agree_for_many_obstacles(copies):
     parts = [ghost + np.array([*rng.normal(0, 0.05, 3), 0.0]) for _ in range(max(1, copies))]
     obst = np.concatenate(parts, axis=1)
     obst = with_terminal_hold(obst, 34) if copies else obst[:34, :0]
-    kw = dict(threshold=0.08, resolve_lb=0.0025, spacing=0.015, min_substeps=1, max_bisections=7)
-    a = GEOM.evaluate(q, obst, 1, **kw)
-    b = SphereGeometry(ROBOT, SPHERES, "numba").evaluate(q, obst, 1, **kw)
-    np.testing.assert_array_equal(a.time, b.time)
-    for f in ("pair_sample", "pair_robot", "pair_obstacle"):
-        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
-    np.testing.assert_allclose(b.pair_clearance, a.pair_clearance, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(b.sample_lb, a.sample_lb, rtol=0, atol=1e-12)
-    assert b.min_clearance == pytest.approx(a.min_clearance, abs=1e-12)
+    a = GEOM.evaluate(q, obst, 1, **NARROWPHASE_KW)
+    b = SphereGeometry(ROBOT, SPHERES, "numba").evaluate(q, obst, 1, **NARROWPHASE_KW)
+    assert_same_narrowphase(a, b)
     if copies:
         assert a.pair_sample.size > 0
         assert b.min_clearance == pytest.approx(brute_clearances(b.q, b.obstacles).min(), abs=1e-9)

@@ -6,13 +6,15 @@ axis and a prismatic joint, and the blocked checker against FK + all pairwise di
 against the scalar kernel."""
 
 import math
-import textwrap
 
 import numpy as np
 import pytest
+from _sphere_helpers import write_chain_urdf  # tests/_sphere_helpers.py
 
 from hybrid_planner.config_check import ConfigurationChecker, _grid_build, _grid_build_rows
 from hybrid_planner.errors import OutOfRangeError, UnknownNameError
+from hybrid_planner.refinement import _kernels
+from hybrid_planner.robot import RobotModel, load_panda
 from hybrid_planner.robot.fast_kinematics import (
     BLOCK_SIZE,
     SphereKinematics,
@@ -20,10 +22,8 @@ from hybrid_planner.robot.fast_kinematics import (
     _sincos_into,
     compiled_sphere_positions,
 )
-from hybrid_planner.refinement import _kernels
-from hybrid_planner.robot import RobotModel, load_panda
-from hybrid_planner.robot.spheres import SphereModel, load_sphere_model
 from hybrid_planner.robot.sphere_kinematics import sphere_positions
+from hybrid_planner.robot.spheres import SphereModel, load_sphere_model
 
 pytestmark = pytest.mark.skipif(not _kernels.HAVE_NUMBA,
                                 reason="numba not installed: pip install 'hybrid-planner[fast]'")
@@ -153,23 +153,13 @@ def small_arm(tmp_path_factory):
     """A 3-joint chain (revolute z; revolute about an unaligned axis after a rotated placement;
     prismatic) with hand-placed spheres on every link."""
     d = tmp_path_factory.mktemp("chain")
-    urdf = textwrap.dedent("""\
-        <?xml version="1.0"?>
-        <robot name="chain">
-          <link name="base"><collision><geometry><sphere radius="0.05"/></geometry></collision></link>
-          <link name="arm"><collision><geometry><box size="0.2 0.05 0.05"/></geometry></collision></link>
-          <link name="tip"><collision><geometry><sphere radius="0.03"/></geometry></collision></link>
-          <link name="slider"><collision><geometry><box size="0.04 0.05 0.12"/></geometry></collision></link>
-          <joint name="j1" type="revolute"><parent link="base"/><child link="arm"/><origin xyz="0 0 0.1"/>
-            <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
-          <joint name="j2" type="revolute"><parent link="arm"/><child link="tip"/><origin xyz="0.25 0 0" rpy="0 0.4 0"/>
-            <axis xyz="0 0.6 0.8"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
-          <joint name="j3" type="prismatic"><parent link="tip"/><child link="slider"/><origin xyz="0 0.05 0.1"/>
-            <axis xyz="1 0 0"/><limit lower="-0.1" upper="0.1" effort="1" velocity="1"/></joint>
-        </robot>
+    path = write_chain_urdf(d, "chain", """\
+        <link name="base"><collision><geometry><sphere radius="0.05"/></geometry></collision></link>
+        <link name="arm"><collision><geometry><box size="0.2 0.05 0.05"/></geometry></collision></link>
+        <link name="tip"><collision><geometry><sphere radius="0.03"/></geometry></collision></link>
+        <link name="slider"><collision><geometry><box size="0.04 0.05 0.12"/></geometry></collision></link>
         """)
-    (d / "chain.urdf").write_text(urdf)
-    robot = RobotModel(str(d / "chain.urdf"), str(d), ee_frame="slider")
+    robot = RobotModel(str(path), str(d), ee_frame="slider")
     rng = np.random.default_rng(0)
     links = ("base",) * 2 + ("arm",) * 5 + ("tip",) * 3 + ("slider",) * 4
     spheres = SphereModel(links, rng.uniform(-0.1, 0.1, (len(links), 3)), rng.uniform(0.01, 0.05, len(links)), "chain")

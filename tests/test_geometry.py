@@ -3,6 +3,7 @@ with its exact nearest obstacle sphere, and the per-sample bounds are lower boun
 
 import numpy as np
 import pytest
+from _sphere_helpers import NARROWPHASE_KW, assert_same_narrowphase  # tests/_sphere_helpers.py
 
 from hybrid_planner.errors import OptionalDependencyError, UnknownNameError
 from hybrid_planner.refinement import _kernels
@@ -62,16 +63,10 @@ def test_numba_narrowphase_agrees_with_numpy():
     from hybrid_planner.refinement.crafted import crafted_problem
 
     prob = crafted_problem(1)
-    kw = dict(threshold=0.08, resolve_lb=0.0025, spacing=0.015, min_substeps=1, max_bisections=7)
-    a = GEOMS["numpy"].evaluate(prob.proposal, prob.obstacles, 1, **kw)
-    b = GEOMS["numba"].evaluate(prob.proposal, prob.obstacles, 1, **kw)
+    a = GEOMS["numpy"].evaluate(prob.proposal, prob.obstacles, 1, **NARROWPHASE_KW)
+    b = GEOMS["numba"].evaluate(prob.proposal, prob.obstacles, 1, **NARROWPHASE_KW)
     assert a.pair_sample.size > 50  # the case does exercise the narrowphase
-    np.testing.assert_array_equal(a.time, b.time)
-    for f in ("pair_sample", "pair_robot", "pair_obstacle"):
-        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
-    np.testing.assert_allclose(b.pair_clearance, a.pair_clearance, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(b.sample_lb, a.sample_lb, rtol=0, atol=1e-12)
-    assert b.min_clearance == pytest.approx(a.min_clearance, abs=1e-12)
+    assert_same_narrowphase(a, b)
 
 
 def test_geometry_backend_choices(monkeypatch):

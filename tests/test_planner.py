@@ -237,3 +237,14 @@ def test_handover_history_keeps_the_plan_continuous(prob):
         assert bool(within) is ok
     with pytest.raises(OutOfRangeError, match="history_steps"):
         Planner(deadline_s=None, horizon_steps=None, policy=LinearInterpolationPolicy(), history_steps=4)
+
+
+def test_refinement_time_limit_without_a_deadline_is_reported(prob):
+    # no Planner deadline, only the refinement's own max_time_s runs out: the message says which bound
+    # was reached (this used to raise a TypeError formatting deadline_s=None)
+    planner = Planner(policy=LinearInterpolationPolicy(), deadline_s=None, refine=RefineConfig(max_time_s=1e-6),
+                      forecast="static", reachable_steps=0)
+    res = planner.plan(observation(prob, 0, future=False))
+    assert res.out_of_time
+    assert "RefineConfig.max_time_s reached" in res.message
+    assert "deadline" not in res.message.split("(")[-1]

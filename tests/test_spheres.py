@@ -2,22 +2,22 @@
 references (robot.points_world, PyBullet, finite differences), fitting another URDF, I/O."""
 
 import os
-import textwrap
 
 import numpy as np
 import pytest
+from _sphere_helpers import write_chain_urdf  # tests/_sphere_helpers.py
 
 from hybrid_planner.errors import InputError, NonFiniteError, OutOfRangeError, ShapeError, UnknownNameError
 from hybrid_planner.robot import HOME_Q, PANDA_COLLISION_LINKS, RobotModel, load_panda
+from hybrid_planner.robot.meshes import link_collision_meshes, sample_surface, winding_numbers
+from hybrid_planner.robot.sphere_fit import FitConfig, fit_report, fit_spheres
+from hybrid_planner.robot.sphere_kinematics import sphere_jacobians, sphere_point_jacobians, sphere_positions
 from hybrid_planner.robot.spheres import (
     PANDA_SPHERE_COUNTS,
     SphereModel,
     load_sphere_model,
     outside_distances,
 )
-from hybrid_planner.robot.sphere_fit import FitConfig, fit_report, fit_spheres
-from hybrid_planner.robot.meshes import link_collision_meshes, sample_surface, winding_numbers
-from hybrid_planner.robot.sphere_kinematics import sphere_jacobians, sphere_point_jacobians, sphere_positions
 
 TOL_OUTSIDE = 0.005  # m: every surface point within 5 mm of its link's spheres
 
@@ -197,24 +197,13 @@ def make_small_robot(d) -> RobotModel:
     """A 3-joint arm written into folder ``d``: a box mesh (offset, rotated, scaled), cylinder,
     sphere and box primitives; joints revolute z, revolute about an unaligned axis, prismatic."""
     (d / "box.obj").write_text(_BOX_OBJ + "\n")
-    urdf = textwrap.dedent("""\
-        <?xml version="1.0"?>
-        <robot name="tiny">
-          <link name="base"><collision><origin xyz="0 0 0.05"/><geometry><cylinder radius="0.06" length="0.1"/></geometry></collision></link>
-          <link name="arm"><collision><origin xyz="0.1 0 0.02" rpy="0.3 0.2 0.5"/>
-            <geometry><mesh filename="box.obj" scale="1.5 1.5 1.5"/></geometry></collision></link>
-          <link name="tip"><collision><origin xyz="0 0 0.03"/><geometry><sphere radius="0.03"/></geometry></collision></link>
-          <link name="slider"><collision><geometry><box size="0.04 0.05 0.12"/></geometry></collision></link>
-          <joint name="j1" type="revolute"><parent link="base"/><child link="arm"/><origin xyz="0 0 0.1"/>
-            <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
-          <joint name="j2" type="revolute"><parent link="arm"/><child link="tip"/><origin xyz="0.25 0 0" rpy="0 0.4 0"/>
-            <axis xyz="0 0.6 0.8"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
-          <joint name="j3" type="prismatic"><parent link="tip"/><child link="slider"/><origin xyz="0 0.05 0.1"/>
-            <axis xyz="1 0 0"/><limit lower="-0.1" upper="0.1" effort="1" velocity="1"/></joint>
-        </robot>
+    path = write_chain_urdf(d, "tiny", """\
+        <link name="base"><collision><origin xyz="0 0 0.05"/><geometry><cylinder radius="0.06" length="0.1"/></geometry></collision></link>
+        <link name="arm"><collision><origin xyz="0.1 0 0.02" rpy="0.3 0.2 0.5"/>
+          <geometry><mesh filename="box.obj" scale="1.5 1.5 1.5"/></geometry></collision></link>
+        <link name="tip"><collision><origin xyz="0 0 0.03"/><geometry><sphere radius="0.03"/></geometry></collision></link>
+        <link name="slider"><collision><geometry><box size="0.04 0.05 0.12"/></geometry></collision></link>
         """)
-    path = d / "tiny.urdf"
-    path.write_text(urdf)
     return RobotModel(str(path), str(d), ee_frame="slider")
 
 

@@ -66,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e.add_argument("--episodes", type=positive_int, default=None, help="export only the first N episodes")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .storage import default_dataset_dir

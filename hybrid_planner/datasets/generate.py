@@ -42,7 +42,7 @@ import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -55,6 +55,7 @@ from .storage import (
     FORMAT,
     N_PHASES,
     PHASES,
+    Dataset,
     dataset_path,
     load_dataset,
     save_npz_atomic,
@@ -63,6 +64,8 @@ from .storage import (
 
 if TYPE_CHECKING:
     from ..cluster import RayConfig, RaySession
+    from ..robot.spheres import SphereModel
+    from ..scenes import Scene
 
 __all__ = ["GenerationConfig", "default_config", "run_attempt", "run_chunk", "compute_chunk", "write_chunk",
            "generate", "assemble",
@@ -108,7 +111,7 @@ class GenerationConfig:
     name: str
     n_episodes: int
     seed: int = 0
-    scene: object = None
+    scene: Scene = None  # type: ignore[assignment]  # None: the dataset's shipped scene, set in __post_init__
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     obstacle_mode: str = "time_indexed"
     placement: str | None = None
@@ -178,7 +181,7 @@ class GenerationConfig:
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def default_config(name: str, n_episodes: int | None = None, **kwargs) -> GenerationConfig:
+def default_config(name: str, n_episodes: int | None = None, **kwargs: Any) -> GenerationConfig:
     """The shipped datasets' configuration (thesis sizes by default)."""
     check_choice("name", name, DATASET_NAMES)
     n = FULL_SIZES[name] if n_episodes is None else n_episodes
@@ -204,8 +207,8 @@ class _Context:
         self.home_q = np.array(cfg.scene.home_q)
         self.HOME_Q = np.array(HOME_Q)
         self.static = cfg.scene.static_obstacle_spheres(cfg.bar_sphere_radius)
-        self.ghost = None
-        self.ghost_q = None
+        self.ghost: Dataset | None = None
+        self.ghost_q: np.ndarray | None = None  # (E, 102, 7) rad, the ghost dataset's joints
         if cfg.name == "collision_avoidance":
             # the ghost's recorded spheres and our own use the model the ghost dataset was made with
             self.ghost = load_dataset("ghost", cfg.ghost_dir)
@@ -225,6 +228,7 @@ class _Context:
         if key not in self._ghost_cache:
             if len(self._ghost_cache) > 64:
                 self._ghost_cache.clear()
+            assert self.ghost_q is not None  # only collision-avoidance contexts see a ghost
             rec = sphere_positions(self.robot, self.spheres, self.ghost_q[ghost_episode], check_limits=False)
             self._ghost_cache[key] = place_ghost_spheres(self.cfg.scene, rec)
         rec = self._ghost_cache[key]
@@ -232,7 +236,7 @@ class _Context:
         return rec[ghost_step_index(np.arange(n), offset, rec.shape[0])]
 
 
-def spheres_sha256(model) -> str:
+def spheres_sha256(model: SphereModel) -> str:
     """Hash of a sphere model's links, centres and radii (what changes collision results)."""
     h = hashlib.sha256()
     h.update("|".join(model.links).encode())
@@ -258,7 +262,7 @@ def run_attempt(ctx: _Context, attempt: int) -> dict:
     cfg = ctx.cfg
     scene = cfg.scene
     rng = _rng(cfg, attempt)
-    out = {"attempt": int(attempt), "kept": False, "log": []}
+    out: dict[str, Any] = {"attempt": int(attempt), "kept": False, "log": []}
     static = ctx.static
     if cfg.name == "ghost":
         sphere = sample_static_sphere(scene, rng) if scene.has_random_sphere else None
@@ -267,6 +271,7 @@ def run_attempt(ctx: _Context, attempt: int) -> dict:
             out["static_sphere"] = sphere
         ghost = None
     else:
+        assert ctx.ghost is not None  # a collision-avoidance context holds the ghost dataset
         gep = int(rng.integers(ctx.ghost.episodes))
         off = sample_ghost_offset(scene, rng)
         out["ghost_episode"], out["ghost_offset"] = gep, off
@@ -282,7 +287,7 @@ def run_attempt(ctx: _Context, attempt: int) -> dict:
         for k in range(cfg.max_phase_attempts):
             target = retract_target if ph == 2 else sample_target(area, rng, scene.yaw_range)
             ik_seed = ctx.HOME_Q if ph == 2 else q_start
-            entry = {"phase": ph, "try": k}
+            entry: dict[str, Any] = {"phase": ph, "try": k}
             if cfg.name == "ghost":
                 res = plan_phase(q_start, target, static_obstacles=static if len(static) else None,
                                  config=cfg.expert, ik_seed_q=ik_seed, seed=rng, robot=ctx.robot,
@@ -290,6 +295,7 @@ def run_attempt(ctx: _Context, attempt: int) -> dict:
                 entry["plan"] = _plan_summary(res, None, None)
                 ok = res.success
             else:
+                assert moving is not None  # collision avoidance: the ghost moves through every phase
                 sub = np.random.default_rng(rng.integers(2**63))  # same IK restarts for every mode
                 seed_state = sub.bit_generator.state
                 plans = {}
@@ -535,6 +541,7 @@ class _WorkerPool:
         """Remember this pool's worker processes (spawned by ``submit``), for their exit codes."""
         for p in mp.active_children():
             if p.pid not in self._before:
+                assert p.pid is not None  # an active child has been started
                 self._procs.setdefault(p.pid, p)
 
     def submit(self, chunk: int):
@@ -741,8 +748,8 @@ def _preflight(cfg: GenerationConfig) -> None:
             raise GenerationError("ghost_dir", f"the ghost dataset cannot be used: {exc}") from None
 
 
-def _done_chunks(cfg: GenerationConfig, work_dir) -> dict[int, dict]:
-    out = {}
+def _done_chunks(cfg: GenerationConfig, work_dir: str | os.PathLike) -> dict[int, dict]:
+    out: dict[int, dict] = {}
     d = chunk_dir(work_dir, cfg)
     if not d.is_dir():
         return out
@@ -854,10 +861,10 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
             if cluster is not None:
                 from ..cluster import ray_session
 
-                with ray_session(cluster) as session, _RayChunkPool(cfg, work_dir, session, workers) as pool:
-                    workers = pool.workers
+                with ray_session(cluster) as session, _RayChunkPool(cfg, work_dir, session, workers) as ray_pool:
+                    workers = ray_pool.workers
                     backend = {"backend": "ray", **session.describe()}
-                    drive(pool)
+                    drive(ray_pool)
             elif workers == 1:
                 ctx = _Context(cfg)
                 while kept_prefix(done)[0] < cfg.n_episodes:
@@ -865,6 +872,7 @@ def generate(cfg: GenerationConfig, work_dir: str | os.PathLike, *, workers: int
                     c = next_todo()
                     record(c, run_chunk(cfg, work_dir, c, ctx))
             else:
+                assert workers is not None  # the local backend's count was checked above
                 with _WorkerPool(cfg, work_dir, workers) as pool:
                     drive(pool)
     finally:
@@ -931,7 +939,7 @@ def _append_run_log(work: Path, entry: dict) -> None:
     write_json_atomic(p, runs)
 
 
-def load_chunks(cfg: GenerationConfig, work_dir) -> tuple[dict, list]:
+def load_chunks(cfg: GenerationConfig, work_dir: str | os.PathLike) -> tuple[dict, list]:
     """Concatenate the chunks 0..K (in order) of ``work_dir``: (arrays, per-attempt log)."""
     d = chunk_dir(work_dir, cfg)
     done = _done_chunks(cfg, work_dir)
@@ -957,7 +965,7 @@ def _write_gz_json_atomic(path: Path, obj) -> None:
         gz.write(json.dumps(obj, separators=(",", ":")).encode())
 
 
-def read_attempt_log(name: str, directory=None) -> list:
+def read_attempt_log(name: str, directory: str | os.PathLike | None = None) -> list:
     """The per-attempt generation log shipped beside a dataset (``<name>.log.json.gz``)."""
     import gzip
 
@@ -966,7 +974,7 @@ def read_attempt_log(name: str, directory=None) -> list:
         return json.loads(fh.read().decode())["attempts"]
 
 
-def _chunk_metas(cfg: GenerationConfig, work_dir) -> list[dict]:
+def _chunk_metas(cfg: GenerationConfig, work_dir: str | os.PathLike) -> list[dict]:
     out = []
     for p in sorted(chunk_dir(work_dir, cfg).glob("chunk_*.npz")):
         with np.load(p, allow_pickle=False) as z:
@@ -976,7 +984,8 @@ def _chunk_metas(cfg: GenerationConfig, work_dir) -> list[dict]:
     return out
 
 
-def assemble(cfg: GenerationConfig, work_dir, out_dir=None, *, sphere_model=None) -> Path:
+def assemble(cfg: GenerationConfig, work_dir: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
+             sphere_model: SphereModel | None = None) -> Path:
     """Write the compact dataset file from the first ``n_episodes`` kept episodes of the chunks.
 
     ``sphere_model``: the model the chunks were planned with, stored in the file (default: the ghost
@@ -993,7 +1002,7 @@ def assemble(cfg: GenerationConfig, work_dir, out_dir=None, *, sphere_model=None
     scene = cfg.scene
     arrays["pick_area"] = np.tile(scene.pick_area.as_array(), (cfg.n_episodes, 1))
     arrays["place_area"] = np.tile(scene.place_area.as_array(), (cfg.n_episodes, 1))
-    extra = {}
+    extra: dict[str, Any] = {}
     if cfg.name == "collision_avoidance":
         rng = np.random.default_rng(np.random.SeedSequence([int(cfg.seed), 77]))
         perm = rng.permutation(cfg.n_episodes if cfg.split_from is None else cfg.split_from)

@@ -31,13 +31,20 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, overload
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._atomic import atomic_open
 from .._validate import check_choice, check_int_in
 from ..errors import FileFormatError, InputError, MissingFileError, OutOfRangeError, ShapeError
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from ..robot.spheres import SphereModel
 
 __all__ = ["DATASET_NAMES", "FORMAT", "PHASES", "PhaseData", "Dataset", "load_dataset", "dataset_path",
            "save_npz_atomic", "write_json_atomic", "default_dataset_dir"]
@@ -60,13 +67,14 @@ def dataset_path(name: str, directory: str | os.PathLike | None = None) -> Path:
     return Path(directory or default_dataset_dir()) / f"{name}.npz"
 
 
-def save_npz_atomic(path: str | os.PathLike, **arrays) -> None:
+def save_npz_atomic(path: str | os.PathLike, **arrays: np.ndarray) -> None:
     """``np.savez_compressed`` to a temporary file beside ``path``, then ``os.replace``."""
     with atomic_open(path, "wb") as fh:
-        np.savez_compressed(fh, **arrays)
+        # (numpy's stub lets **kwds fill its allow_pickle: bool; no dataset array has that name)
+        np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
 
 
-def write_json_atomic(path: str | os.PathLike, obj) -> None:
+def write_json_atomic(path: str | os.PathLike, obj: object) -> None:
     """``obj`` as indented JSON (numpy arrays and scalars converted), atomically."""
     with atomic_open(path, "w") as fh:
         json.dump(obj, fh, indent=2, default=_json_default)
@@ -158,6 +166,10 @@ class Dataset:
             return np.arange(self.episodes) if which == "train" else np.zeros(0, dtype=int)
         return np.flatnonzero(self.arrays["split"] == (0 if which == "train" else 1))
 
+    @overload
+    def _check_ep(self, episode: int, phase: None = None) -> tuple[int, None]: ...
+    @overload
+    def _check_ep(self, episode: int, phase: int) -> tuple[int, int]: ...
     def _check_ep(self, episode: int, phase: int | None = None) -> tuple[int, int | None]:
         check_int_in("episode", episode, 0, self.episodes - 1, verb="must be")
         if phase is not None and (isinstance(phase, bool) or not isinstance(phase, (int, np.integer))
@@ -177,7 +189,7 @@ class Dataset:
         return self._ghost_source
 
     @property
-    def sphere_model(self):
+    def sphere_model(self) -> SphereModel:
         """The 61-sphere model the data was generated and checked with (stored in the file's metadata;
         the shipped ``load_sphere_model("panda")`` for files without one)."""
         if "sphere_model" not in self._cache:
@@ -246,23 +258,23 @@ class Dataset:
                                       p.panda_spheres[:t + 1]) for t in range(STEPS_PER_PHASE)])
 
     # ------------------------------------------------------------------ wide tables
-    def wide_table(self, episodes=None) -> np.ndarray:
+    def wide_table(self, episodes: ArrayLike | None = None) -> np.ndarray:
         """The thesis's wide table (rows = 102 per episode; 282 or 522 columns) as float64."""
         from .tables import materialise
 
         return materialise(self, episodes)
 
-    def to_dataframe(self, episodes=None):
+    def to_dataframe(self, episodes: ArrayLike | None = None) -> pd.DataFrame:
         from .tables import to_dataframe
 
         return to_dataframe(self, episodes)
 
-    def to_csv(self, path: str | os.PathLike, episodes=None) -> Path:
+    def to_csv(self, path: str | os.PathLike, episodes: ArrayLike | None = None) -> Path:
         from .tables import export
 
         return export(self, path, "csv", episodes)
 
-    def to_parquet(self, path: str | os.PathLike, episodes=None) -> Path:
+    def to_parquet(self, path: str | os.PathLike, episodes: ArrayLike | None = None) -> Path:
         from .tables import export
 
         return export(self, path, "parquet", episodes)

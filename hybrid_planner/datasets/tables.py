@@ -10,13 +10,21 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import check_choice
-from ..columns import COLLISION_AVOIDANCE_TABLE, GHOST_TABLE, N_SPHERES, SPHERES_DIM
+from ..columns import COLLISION_AVOIDANCE_TABLE, GHOST_TABLE, N_SPHERES, SPHERES_DIM, TableLayout
 from ..errors import OptionalDependencyError, OutOfRangeError
 from ..robot.limits import FINGER_OPENING, STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from ..robot.spheres import SphereModel
+    from .storage import Dataset
 
 __all__ = ["layout_of", "ghost_spheres_for", "static_obstacles_for", "materialise", "column_names",
            "to_dataframe", "export"]
@@ -24,13 +32,13 @@ __all__ = ["layout_of", "ghost_spheres_for", "static_obstacles_for", "materialis
 _T = STEPS_PER_PHASE
 
 
-def layout_of(name: str):
+def layout_of(name: str) -> TableLayout:
     check_choice("name", name, ("ghost", "collision_avoidance"))
     return GHOST_TABLE if name == "ghost" else COLLISION_AVOIDANCE_TABLE
 
 
-def ghost_spheres_for(ghost_ds, ghost_episode: int, offset: int, placement: str, x_offset: float = 1.0,
-                      sphere_model=None) -> np.ndarray:
+def ghost_spheres_for(ghost_ds: Dataset, ghost_episode: int, offset: int, placement: str, x_offset: float = 1.0,
+                      sphere_model: SphereModel | None = None) -> np.ndarray:
     """(102, 61, 4) world spheres of ghost episode ``ghost_episode`` placed by ``placement`` and
     shown at our global steps 0..101 with delay ``offset`` (:func:`~hybrid_planner.scenes.ghost_step_index`)."""
     from ..robot import load_panda
@@ -46,7 +54,7 @@ def ghost_spheres_for(ghost_ds, ghost_episode: int, offset: int, placement: str,
     return placed[ghost_step_index(np.arange(gq.shape[0]), int(offset), gq.shape[0])]
 
 
-def static_obstacles_for(ds, episode: int) -> np.ndarray:
+def static_obstacles_for(ds: Dataset, episode: int) -> np.ndarray:
     """(N, 4) static obstacle spheres of an episode: the scene's boxes (as spheres) + the random sphere."""
     from ..scenes import Scene
 
@@ -58,7 +66,7 @@ def static_obstacles_for(ds, episode: int) -> np.ndarray:
     return np.concatenate(parts, axis=0)
 
 
-def _episodes(ds, episodes) -> np.ndarray:
+def _episodes(ds: Dataset, episodes: ArrayLike | None) -> np.ndarray:
     if episodes is None:
         return np.arange(ds.episodes)
     e = np.atleast_1d(np.asarray(episodes))
@@ -67,7 +75,7 @@ def _episodes(ds, episodes) -> np.ndarray:
     return e.astype(int)
 
 
-def materialise(ds, episodes=None) -> np.ndarray:
+def materialise(ds: Dataset, episodes: ArrayLike | None = None) -> np.ndarray:
     """The wide table: (len(episodes) * 102, 282) for the ghost dataset, (..., 522) for collision avoidance."""
     from ..robot import load_panda
     from ..robot.sphere_kinematics import sphere_positions
@@ -123,7 +131,7 @@ def column_names(name: str) -> list[str]:
     return names
 
 
-def to_dataframe(ds, episodes=None):
+def to_dataframe(ds: Dataset, episodes: ArrayLike | None = None) -> pd.DataFrame:
     """The wide table as a pandas DataFrame (episode, step, phase as integers)."""
     try:
         import pandas as pd
@@ -135,7 +143,7 @@ def to_dataframe(ds, episodes=None):
     return df
 
 
-def export(ds, path: str | os.PathLike, fmt: str, episodes=None) -> Path:
+def export(ds: Dataset, path: str | os.PathLike, fmt: str, episodes: ArrayLike | None = None) -> Path:
     """Write the wide table to CSV or Parquet (atomically: temporary file, then rename)."""
     check_choice("fmt", fmt, ("csv", "parquet"))
     path = Path(path)

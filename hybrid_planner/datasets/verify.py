@@ -8,12 +8,17 @@ stored data: goal errors, limits (datasheet and cuRobo), clearance against the o
 
 from __future__ import annotations
 
+import os
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..robot.limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, STEPS_PER_PHASE
 from .storage import PHASES, Dataset, load_dataset, write_json_atomic
+
+if TYPE_CHECKING:
+    from .generate import GenerationConfig
 
 __all__ = ["generation_stats", "verify_dataset", "verify_all", "format_summary"]
 
@@ -22,14 +27,14 @@ def _frac(num: int, den: int):
     return None if den == 0 else num / den
 
 
-def generation_stats(cfg, logs: list) -> dict:
+def generation_stats(cfg: GenerationConfig, logs: list) -> dict:
     """Statistics of the attempts in ``logs`` (a list of per-attempt dicts from the chunks)."""
     n_att = len(logs)
     kept = sum(1 for e in logs if e["kept"])
     entries = [p for e in logs for p in e["phases"]]
     out = {"attempts": n_att, "episodes_kept": kept, "episode_keep_fraction": _frac(kept, n_att),
            "phase_attempts": len(entries)}
-    drops = {}
+    drops: dict[str, int] = {}
     for e in logs:
         if not e["kept"]:
             k = PHASES[e["dropped_at_phase"]] if e.get("dropped_at_phase") is not None else "unknown"
@@ -194,10 +199,10 @@ def _mesh_check(ds: Dataset, max_episodes: int | None) -> dict:
             "note": "convex hulls of the URDF collision meshes at the recorded steps (no sub-steps)"}
 
 
-def verify_all(directory=None, *, mesh_check: bool = True, max_mesh_episodes: int | None = None,
-               out_json: str | None = None) -> dict:
+def verify_all(directory: str | os.PathLike | None = None, *, mesh_check: bool = True,
+               max_mesh_episodes: int | None = None, out_json: str | None = None) -> dict:
     """Verify both datasets (those present) and write the JSON report."""
-    report = {"datasets": {}, "episodes": {}}
+    report: dict[str, Any] = {"datasets": {}, "episodes": {}}
     for name in ("ghost", "collision_avoidance"):
         try:
             ds = load_dataset(name, directory)

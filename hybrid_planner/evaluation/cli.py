@@ -22,6 +22,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..robot.spheres import SphereModel
+    from .planners import PlannerAdapter, ReferencePlanner
 
 __all__ = ["add_arguments", "run", "format_row"]
 
@@ -70,8 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_backend_arguments(parser, "episode")
 
 
-def build_planner(model: str, refine: bool, forecast: str | None, seed: int, sphere_model, ghost_placement: str,
-                  ghost_x_offset: float, threads: int):
+def build_planner(model: str, refine: bool, forecast: str | None, seed: int, sphere_model: SphereModel | None,
+                  ghost_placement: str, ghost_x_offset: float, threads: int) -> ReferencePlanner | PlannerAdapter:
     """The planner of one configuration, as ``run`` builds it (each Ray worker calls this, through a
     ``functools.partial``, to build its own)."""
     from .planners import make_planner, set_torch_threads

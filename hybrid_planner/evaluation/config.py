@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -182,7 +183,7 @@ class EvalConfig:
             return self.ghost_display
         return "panda" if self.ghost_placement == "rotate_180" else "spheres"
 
-    def with_(self, **changes) -> "EvalConfig":
+    def with_(self, **changes: Any) -> "EvalConfig":
         """A validated copy with ``changes`` (``dataclasses.replace``)."""
         return replace(self, **changes)
 

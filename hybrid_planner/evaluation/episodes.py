@@ -18,13 +18,24 @@ seeds (:data:`FRESH_SETS`) with freshly generated ghost recordings, cached on di
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._validate import as_array, check_choice, check_positive_int, rng_from
 from ..errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    import os
+    from pathlib import Path
+
+    from ..datasets.storage import Dataset
+    from ..robot.model import RobotModel
+    from ..robot.spheres import SphereModel
+    from .config import EvalConfig
 
 __all__ = ["PHASES", "EvalEpisode", "episodes_from_dataset", "synthetic_episodes", "place_ghost",
            "load_eval_episodes", "EPISODE_SETS", "FRESH_SETS", "FreshSet", "SPLIT_RULE", "validation_test_split",
@@ -68,9 +79,9 @@ class EvalEpisode:
     ghost_episode: int = -1
     ghost_offset: int = 0
     source: str = "dataset"
-    sphere_model: object = None
+    sphere_model: SphereModel | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "q_start", as_array("q_start", self.q_start, (N_JOINTS,)).copy())
         object.__setattr__(self, "targets", as_array("targets", self.targets, (3, 7)).copy())
         gq = as_array("ghost_q", self.ghost_q, (3, None, N_JOINTS)).copy()
@@ -88,7 +99,8 @@ class EvalEpisode:
 
 
 def place_ghost(recorded_q: np.ndarray, offset: int, placement: str, x_offset: float = 1.0,
-                robot=None, sphere_model=None) -> tuple[np.ndarray, np.ndarray]:
+                robot: RobotModel | None = None,
+                sphere_model: SphereModel | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The ghost as seen at our global steps 0..N-1 of an episode.
 
     Args:
@@ -114,8 +126,9 @@ def place_ghost(recorded_q: np.ndarray, offset: int, placement: str, x_offset: f
     return shown, apply_placement_spheres(rec, placement, x_offset)[idx]
 
 
-def episodes_from_dataset(dataset=None, *, split: str = "eval", indices=None, limit: int | None = None,
-                          config=None) -> list[EvalEpisode]:
+def episodes_from_dataset(dataset: Dataset | None = None, *, split: str = "eval",
+                          indices: Sequence[int] | np.ndarray | None = None, limit: int | None = None,
+                          config: EvalConfig | None = None) -> list[EvalEpisode]:
     """Evaluation episodes from the collision-avoidance dataset.
 
     Args:
@@ -149,7 +162,7 @@ def episodes_from_dataset(dataset=None, *, split: str = "eval", indices=None, li
     ghost_q_all = ghost.arrays["q"].astype(np.float64).reshape(ghost.episodes, -1, N_JOINTS)
     q_all = dataset.arrays["q"].astype(np.float64)
     T = q_all.shape[2]
-    out = []
+    out: list[EvalEpisode] = []
     for ep in eps:
         ep = int(ep)
         gep, off = int(dataset.arrays["ghost_episode"][ep]), int(dataset.arrays["ghost_offset"][ep])
@@ -164,7 +177,8 @@ def episodes_from_dataset(dataset=None, *, split: str = "eval", indices=None, li
     return out
 
 
-def synthetic_episodes(n: int, seed=0, *, config=None, max_tries: int = 6) -> list[EvalEpisode]:
+def synthetic_episodes(n: int, seed: int | np.random.Generator | None = 0, *, config: EvalConfig | None = None,
+                       max_tries: int = 6) -> list[EvalEpisode]:
     """``n`` episodes built on the fly: a ghost recording planned by the expert in the
     ghost-recording scene's areas (without its static obstacles), a random time offset, and
     the actuated Panda's targets and expert plans (``time_indexed`` against the placed ghost)
@@ -188,20 +202,22 @@ def synthetic_episodes(n: int, seed=0, *, config=None, max_tries: int = 6) -> li
     robot, spheres = load_panda(), load_sphere_model("panda")
     home = np.array(HOME_Q)
     retract = home_ee_pose(robot, home)
-    out = []
+    out: list[EvalEpisode] = []
     attempts = 0
     while len(out) < n:
         attempts += 1
         if attempts > n * max_tries:
             raise InputError("n", f"could only build {len(out)} of {n} synthetic episodes in {attempts - 1} attempts")
         # --- the ghost recording (pick, place, retract of a lone Panda)
-        gq, q0 = [], home.copy()
+        gq: list[np.ndarray] = []
+        q0 = home.copy()
         for ph in range(3):
             area = GHOST_RECORDING_SCENE.pick_area if ph == 0 else GHOST_RECORDING_SCENE.place_area
             tgt = retract if ph == 2 else sample_target(area, rng, GHOST_RECORDING_SCENE.yaw_range)
             r = plan_phase(q0, tgt, seed=rng, ik_seed_q=home if ph == 2 else q0, robot=robot, sphere_model=spheres)
             if not r.success:
                 break
+            assert r.q is not None  # a successful plan has its joints
             gq.append(r.q)
             q0 = r.q[-1]
         if len(gq) < 3:
@@ -211,7 +227,9 @@ def synthetic_episodes(n: int, seed=0, *, config=None, max_tries: int = 6) -> li
                                     robot, spheres)
         shown, placed = shown.reshape(3, _T, N_JOINTS), placed.reshape((3, _T) + placed.shape[1:])
         # --- the actuated Panda's episode, planned by the expert against the moving ghost
-        qs, targets, q0 = [], [], home.copy()
+        qs: list[np.ndarray] = []
+        targets: list[np.ndarray] = []
+        q0 = home.copy()
         for ph in range(3):
             area = COLLISION_AVOIDANCE_SCENE.pick_area if ph == 0 else COLLISION_AVOIDANCE_SCENE.place_area
             for _ in range(max_tries):
@@ -224,6 +242,7 @@ def synthetic_episodes(n: int, seed=0, *, config=None, max_tries: int = 6) -> li
                     break
             if not r.success:
                 break
+            assert r.q is not None  # a successful plan has its joints
             qs.append(r.q)
             targets.append(tgt)
             q0 = r.q[-1]
@@ -238,7 +257,8 @@ def synthetic_episodes(n: int, seed=0, *, config=None, max_tries: int = 6) -> li
     return out
 
 
-def load_eval_episodes(n: int | None = None, *, seed=0, config=None, prefer: str = "dataset") -> tuple[list[EvalEpisode], str]:
+def load_eval_episodes(n: int | None = None, *, seed: int | np.random.Generator | None = 0,
+                       config: EvalConfig | None = None, prefer: str = "dataset") -> tuple[list[EvalEpisode], str]:
     """Episodes for an evaluation run and where they came from.
 
     ``prefer="dataset"`` takes the first ``n`` (default all) evaluation episodes of the shipped
@@ -284,7 +304,7 @@ class FreshSet:
 
 
 #: The fresh sets. Their seeds are used nowhere else (tests use 0..12 and 1234, the CLI's default is 0).
-FRESH_SETS: dict = {
+FRESH_SETS: dict[str, FreshSet] = {
     "fresh": FreshSet(seed=1_300_001, placement="mirror_x"),
     "fresh_rotate180": FreshSet(seed=1_300_002, placement="rotate_180"),
     # fresh *validation* sets: settings may be tuned here (they share nothing with the sets above)
@@ -293,7 +313,7 @@ FRESH_SETS: dict = {
 }
 
 
-def validation_test_split(episode_ids) -> tuple[np.ndarray, np.ndarray]:
+def validation_test_split(episode_ids: Sequence[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Positions of the validation and the test half of the eval split.
 
     The rule: sort the eval episodes by ``sha256(f"{SPLIT_RULE}:{episode_id}")`` (hex digest); the
@@ -319,7 +339,7 @@ def validation_test_split(episode_ids) -> tuple[np.ndarray, np.ndarray]:
     return np.sort(np.array(order[:h], dtype=int)), np.sort(np.array(order[h:], dtype=int))
 
 
-def episode_cache_dir(cache_dir=None):
+def episode_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
     """Where generated episode sets are kept: ``cache_dir``, else ``$HYBRID_PLANNER_CACHE/episode_sets``,
     else ``~/.cache/hybrid_planner/episode_sets``."""
     import os
@@ -374,7 +394,7 @@ def _save_episodes(path, episodes: list, meta: dict) -> None:
 
     from .._atomic import atomic_open
 
-    arrays = {k: np.stack([getattr(ep, k) for ep in episodes]) for k in _EPISODE_ARRAYS}
+    arrays: dict[str, Any] = {k: np.stack([getattr(ep, k) for ep in episodes]) for k in _EPISODE_ARRAYS}
     arrays["episode_id"] = np.array([ep.episode_id for ep in episodes], dtype=np.int64)
     arrays["ghost_offset"] = np.array([ep.ghost_offset for ep in episodes], dtype=np.int64)
     arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
@@ -415,7 +435,8 @@ def _progress_line(name: str, i: int, n: int, t0: float, stream=None) -> None:
     stream.flush()
 
 
-def fresh_episodes(name: str, n: int | None = None, *, config=None, cache_dir=None, use_cache: bool = True,
+def fresh_episodes(name: str, n: int | None = None, *, config: EvalConfig | None = None,
+                   cache_dir: str | os.PathLike | None = None, use_cache: bool = True,
                    progress: bool = False) -> list[EvalEpisode]:
     """The fresh set ``name`` (a key of :data:`FRESH_SETS`): ``n`` (default the set's 50) synthetic
     episodes, episode ``i`` built by :func:`synthetic_episodes` from ``default_rng([seed, i])`` with
@@ -451,7 +472,8 @@ def fresh_episodes(name: str, n: int | None = None, *, config=None, cache_dir=No
         eps = _load_episodes(path, meta)
         if eps is not None:
             return eps
-    out, t0 = [], time.perf_counter()
+    out: list[EvalEpisode] = []
+    t0 = time.perf_counter()
     for i in range(n):
         ep = synthetic_episodes(1, np.random.default_rng([spec.seed, i]), config=cfg)[0]
         out.append(dataclasses.replace(ep, episode_id=i))
@@ -462,7 +484,8 @@ def fresh_episodes(name: str, n: int | None = None, *, config=None, cache_dir=No
     return out
 
 
-def load_episode_set(name: str, n: int | None = None, config=None, *, cache_dir=None, dataset=None,
+def load_episode_set(name: str, n: int | None = None, config: EvalConfig | None = None, *,
+                     cache_dir: str | os.PathLike | None = None, dataset: Dataset | None = None,
                      progress: bool = False) -> tuple[list[EvalEpisode], str]:
     """The episodes of a named set and a description of where they came from.
 

@@ -47,8 +47,9 @@ exceptions propagate.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -58,6 +59,9 @@ from ..observation import Observation
 from ..robot.limits import N_JOINTS
 from .config import EvalConfig
 from .episodes import EvalEpisode
+
+if TYPE_CHECKING:
+    from .sim import PandaSim
 
 __all__ = ["ExecutorObservation", "PlanCall", "PhaseRecord", "EpisodeRecord", "Executor", "PlannerLike", "blend_command"]
 
@@ -183,7 +187,7 @@ class EpisodeRecord:
         return np.stack([p.q_sub for p in self.phases])
 
 
-def blend_command(new: np.ndarray, old: np.ndarray | None, k: int, weights) -> np.ndarray:
+def blend_command(new: np.ndarray, old: np.ndarray | None, k: int, weights: Sequence[float]) -> np.ndarray:
     """The command ``k`` steps (1-based) after a replan: ``w new + (1 - w) old`` for the
     ``k``-th weight, ``new`` once the weights are used up or without an old plan."""
     if old is None or k < 1 or k > len(weights):
@@ -192,10 +196,10 @@ def blend_command(new: np.ndarray, old: np.ndarray | None, k: int, weights) -> n
     return w * np.asarray(new, dtype=float) + (1.0 - w) * np.asarray(old, dtype=float)
 
 
-def _timings_ms(timings) -> dict:
+def _timings_ms(timings: Any) -> dict[str, float]:
     """A planner's timings as a flat dict of milliseconds. Keys ending in ``_s`` are seconds
     (renamed ``*_ms``), keys ending in ``_ms`` are kept; other numeric keys are taken as seconds."""
-    out = {}
+    out: dict[str, float] = {}
     if timings is None:
         return out
     if not isinstance(timings, dict):
@@ -220,7 +224,7 @@ class Executor:
         sim: an existing :class:`PandaSim` (default: one is created and owned).
     """
 
-    def __init__(self, config: EvalConfig | None = None, sim=None):
+    def __init__(self, config: EvalConfig | None = None, sim: PandaSim | None = None):
         from ..robot import load_panda
         from ..robot.spheres import load_sphere_model
         from .sim import PandaSim
@@ -244,8 +248,10 @@ class Executor:
         self.close()
 
     # ------------------------------------------------------------------ one episode
-    def run_episode(self, planner: PlannerLike, episode: EvalEpisode, progress=None) -> EpisodeRecord:
-        """Execute the three phases of ``episode`` with ``planner`` in the loop."""
+    def run_episode(self, planner: PlannerLike, episode: EvalEpisode,
+                    progress: Callable[[int], object] | None = None) -> EpisodeRecord:
+        """Execute the three phases of ``episode`` with ``planner`` in the loop (``progress``: called
+        with the phase index after each phase)."""
         from ..robot.sphere_kinematics import sphere_positions
 
         if not isinstance(episode, EvalEpisode):
@@ -258,7 +264,7 @@ class Executor:
         sim = self.sim
         q_now = sim.reset(episode.q_start)
         sm = episode.sphere_model or self.spheres
-        phases = []
+        phases: list[PhaseRecord] = []
         for ph in range(3):
             if hasattr(planner, "begin_phase"):
                 planner.begin_phase(episode, ph)
@@ -290,7 +296,7 @@ class Executor:
             ee[0] = self.robot.ee_pose(q[0], check_limits=False)
             panda[0] = sphere_positions(self.robot, sm, q[0], check_limits=False)
             plans: list[PlanCall] = []
-            old = None
+            old: np.ndarray | None = None
             t = 0
             while t < T - 1:
                 seen, snapped = self._snap(q[:t + 1])
@@ -308,7 +314,8 @@ class Executor:
                 n_exec = min(cfg.replan_every, T - 1 - t)
                 for k in range(1, n_exec + 1):
                     s = t + k
-                    cmd = blend_command(call.q[s], old[s] if blend else None, k, cfg.blend_weights)
+                    cmd = blend_command(call.q[s], old[s] if blend and old is not None else None, k,
+                                        cfg.blend_weights)
                     sim.set_ghost(ghost[s], episode.ghost_q[ph, s])
                     q_cmd[s] = cmd
                     q[s] = sim.step(cmd)

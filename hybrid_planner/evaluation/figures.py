@@ -18,12 +18,20 @@ and writes one PNG, returning its path:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError, OptionalDependencyError
 from ..robot.limits import DATASHEET_LIMITS, PLANNING_LIMITS
+
+if TYPE_CHECKING:
+    import os
+
+    from .run import RunResult
 
 __all__ = ["accuracy_maps", "smoothness_profiles", "joint_smoothness", "collision_heatmap", "log_distance",
            "plt_module"]
@@ -32,7 +40,7 @@ PHASES = ("pick", "place", "retract")
 _KINDS = (("vel", "velocity", "rad/s"), ("acc", "acceleration", "rad/s²"), ("jerk", "jerk", "rad/s³"))
 
 
-def plt_module():
+def plt_module() -> ModuleType:
     """matplotlib.pyplot on the Agg backend (raises OptionalDependencyError naming the extra)."""
     try:
         import matplotlib
@@ -44,7 +52,7 @@ def plt_module():
     return plt
 
 
-def _runs(runs):
+def _runs(runs: Sequence[RunResult | str | os.PathLike]) -> list[RunResult]:
     from .run import RunResult, load_run
 
     out = []
@@ -78,7 +86,8 @@ def _yaw(quat_wijk: np.ndarray) -> np.ndarray:
 
 
 # ============================================================================ fig 4.5
-def accuracy_maps(runs, path, *, train_targets=None, vmax_cm: float | None = None) -> Path:
+def accuracy_maps(runs: Sequence[RunResult | str | os.PathLike], path: str | os.PathLike, *,
+                  train_targets: np.ndarray | None = None, vmax_cm: float | None = None) -> Path:
     """Final position error over the pick (left) and place (right) areas, one row per run.
 
     Args:
@@ -229,8 +238,8 @@ def _smoothness_figure(runs, *, phase: int, band: str, title: str | None, log: b
     return fig
 
 
-def smoothness_profiles(runs, path, *, phase: int = 0, band: str = "range", title: str | None = None,
-                        log: bool = True) -> Path:
+def smoothness_profiles(runs: Sequence[RunResult | str | os.PathLike], path: str | os.PathLike, *, phase: int = 0,
+                        band: str = "range", title: str | None = None, log: bool = True) -> Path:
     """Per-step max over the joints of |v| (rad/s), |a| (rad/s²), |jerk| (rad/s³) of the executed
     joints in ``phase``: one line (mean over episodes) and shaded band per run, replans dotted,
     cuRobo's / the datasheet's limits dashed red; legends outside the axes, right.
@@ -291,7 +300,8 @@ def _joint_figure(run, *, joint: int, phase: int):
     return fig
 
 
-def joint_smoothness(run, path, *, joint: int = 3, phase: int = 0) -> Path:
+def joint_smoothness(run: RunResult | str | os.PathLike, path: str | os.PathLike, *, joint: int = 3,
+                     phase: int = 0) -> Path:
     """Signed velocity (rad/s), acceleration (rad/s²) and jerk (rad/s³) of joint ``joint`` (0-based;
     3 = joint 4) in ``phase`` (0 pick, 1 place, 2 retract): mean over episodes, full range shaded,
     datasheet (red) and cuRobo (orange) limits; legends outside the axes, right."""
@@ -342,7 +352,7 @@ def _collision_figure(runs):
     return fig, cbar
 
 
-def collision_heatmap(runs, path) -> Path:
+def collision_heatmap(runs: Sequence[RunResult | str | os.PathLike], path: str | os.PathLike) -> Path:
     """Colliding phases per configuration (rows) and phase (columns), sphere model and exact meshes
     side by side: one colour per count (integers 0..max), "–" where the meshes were not checked."""
     fig, _ = _collision_figure(runs)
@@ -350,7 +360,7 @@ def collision_heatmap(runs, path) -> Path:
 
 
 # ============================================================================ A.1-A.4
-def log_distance(runs, path, *, band: bool = True) -> Path:
+def log_distance(runs: Sequence[RunResult | str | os.PathLike], path: str | os.PathLike, *, band: bool = True) -> Path:
     """log10 of the end effector's distance (m) and angle (rad) to the current phase's target over
     the episode (3 x 34 steps); one row per run, mean line and range over episodes."""
     from ..robot.pose import pose_error

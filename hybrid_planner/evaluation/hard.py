@@ -42,15 +42,20 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .._validate import check_choice, check_int_in
 from ..errors import FileFormatError, MissingFileError
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    from ..observation import Observation
 
 __all__ = ["HardProblem", "HARD_FAMILIES", "HARD_SPLITS", "BAR_RADIUS_M", "CHECK_SAMPLES", "VIA_X", "VIA_Z",
            "HARD_DATA_PATH", "bar_spheres", "generate_problem", "generate_split", "load_hard_problems",
@@ -108,7 +113,7 @@ class HardProblem:
     straight_clearance_m: float
     classes: tuple[str, ...]
 
-    def observation(self):
+    def observation(self) -> Observation:
         """The :class:`~hybrid_planner.observation.Observation` at t = 0: our joints, the target, the
         parked ghost, and its committed plan (it stays where it is: 34 + 1 rows of ``ghost_q``)."""
         from ..observation import Observation
@@ -387,7 +392,7 @@ def generate_split(split: str, progress: bool = False) -> list[HardProblem]:
     return out
 
 
-def load_hard_problems(split: str = "test", path=None) -> list[HardProblem]:
+def load_hard_problems(split: str = "test", path: str | os.PathLike | None = None) -> list[HardProblem]:
     """The shipped problems of ``split`` (``"validation"``, ``"test"`` or ``"all"``) from
     :data:`HARD_DATA_PATH` (or ``path``).
 
@@ -412,7 +417,7 @@ def load_hard_problems(split: str = "test", path=None) -> list[HardProblem]:
     return [pr for pr in probs if split == "all" or pr.split == split]
 
 
-def write_hard_problems(path=None, progress: bool = True) -> Path:
+def write_hard_problems(path: str | os.PathLike | None = None, progress: bool = True) -> Path:
     """Regenerate every split and write the file (:data:`HARD_DATA_PATH` by default)."""
     from .._atomic import atomic_open
 

@@ -38,7 +38,9 @@ Every function takes plain arrays, so each can be checked on hand-made trajector
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -46,6 +48,13 @@ from .._validate import as_array
 from ..errors import InputError, ShapeError
 from ..robot.limits import DATASHEET_LIMITS, DT, N_JOINTS, PLANNING_LIMITS, JointLimits
 from ..smoothness import check_limits, finite_differences
+
+if TYPE_CHECKING:
+    from ..robot.mesh_distance import MeshDistanceChecker
+    from ..robot.model import RobotModel
+    from ..robot.spheres import SphereModel
+    from .config import EvalConfig
+    from .executor import EpisodeRecord
 
 __all__ = [
     "final_pose_errors", "target_distance_profile", "step_profiles", "max_abs_profiles", "count_violations",
@@ -66,7 +75,8 @@ PHASE_KEYS = ("pick", "place", "retract")
 
 
 # ============================================================================ accuracy
-def final_pose_errors(q_final, targets, robot=None) -> tuple[np.ndarray, np.ndarray]:
+def final_pose_errors(q_final: np.ndarray, targets: np.ndarray,
+                      robot: RobotModel | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Position (m) and angle (rad) errors of the end effector against targets.
 
     Args:
@@ -85,7 +95,8 @@ def final_pose_errors(q_final, targets, robot=None) -> tuple[np.ndarray, np.ndar
     return pose_error(robot.ee_pose(q, check_limits=False), tg)
 
 
-def target_distance_profile(q, target, robot=None) -> tuple[np.ndarray, np.ndarray]:
+def target_distance_profile(q: np.ndarray, target: np.ndarray,
+                            robot: RobotModel | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Distance (m) and angle (rad) of the end effector to ``target (7,)`` at every step of ``q (T, 7)``
     (the log-distance plots, thesis A.1–A.4)."""
     from ..robot import load_panda
@@ -98,19 +109,19 @@ def target_distance_profile(q, target, robot=None) -> tuple[np.ndarray, np.ndarr
 
 
 # ============================================================================ smoothness
-def step_profiles(q, dt: float = DT) -> dict[str, np.ndarray]:
+def step_profiles(q: np.ndarray, dt: float = DT) -> dict[str, np.ndarray]:
     """Per-step, per-joint velocity (T-1, 7), acceleration (T-2, 7), jerk (T-3, 7) of ``q (T, 7)``
     by forward differences at ``dt``, without rest padding (the thesis's per-phase plots)."""
     v, a, j = finite_differences(q, dt)
     return {"vel": v, "acc": a, "jerk": j}
 
 
-def max_abs_profiles(q, dt: float = DT) -> dict[str, np.ndarray]:
+def max_abs_profiles(q: np.ndarray, dt: float = DT) -> dict[str, np.ndarray]:
     """Per-step maximum over the joints of |velocity|, |acceleration|, |jerk| (thesis fig. 4.6)."""
     return {k: np.abs(x).max(axis=1) for k, x in step_profiles(q, dt).items()}
 
 
-def join_phases(q_phases) -> np.ndarray:
+def join_phases(q_phases: np.ndarray) -> np.ndarray:
     """(P T, 7): the phases ``(P, T, 7)`` one after the other in time.
 
     A later phase's row 0 is one step after the previous phase's last row: the arm holds its last
@@ -120,7 +131,7 @@ def join_phases(q_phases) -> np.ndarray:
     return Q.reshape(-1, N_JOINTS).copy()
 
 
-def violation_entries(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = True,
+def violation_entries(q: np.ndarray, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = True,
                       rest_end: bool = True, tol: float = 1e-6) -> list[tuple[str, int, int, int, float]]:
     """Every (step, joint) entry of ``q (T, 7)`` over the velocity, acceleration or jerk limits:
     ``(kind, first_row, last_row, joint, value)`` where rows ``first_row..last_row`` (of ``q``, clipped
@@ -128,7 +139,7 @@ def violation_entries(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, 
     Q = as_array("q", q, (None, N_JOINTS))
     diffs = finite_differences(Q, dt, rest_start=rest_start, rest_end=rest_end)
     pad = 2 if rest_start else 0
-    out = []
+    out: list[tuple[str, int, int, int, float]] = []
     for order, (kind, D, lim) in enumerate(zip(("vel", "acc", "jerk"), diffs, (limits.v_max, limits.a_max, limits.j_max)),
                                            start=1):
         for i, j in np.argwhere(np.abs(D) > lim * (1 + tol)):
@@ -137,8 +148,8 @@ def violation_entries(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, 
     return out
 
 
-def count_violations(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = True,
-                     rest_end: bool = True, tol: float = 1e-6, boundaries=()) -> dict:
+def count_violations(q: np.ndarray, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *, rest_start: bool = True,
+                     rest_end: bool = True, tol: float = 1e-6, boundaries: Sequence[int] = ()) -> dict:
     """Limit violations of ``q (T, 7)``: (step, joint) entries over the velocity, acceleration,
     jerk limits (``vel``, ``acc``, ``jerk``), positions outside the limits (``position``), and
     the largest ratio to each limit (``max_ratio_*``, <= 1 within).
@@ -149,9 +160,10 @@ def count_violations(q, limits: JointLimits = PLANNING_LIMITS, dt: float = DT, *
     Q = as_array("q", q, (None, N_JOINTS))
     rep = check_limits(Q, limits, dt, rest_start=rest_start, rest_end=rest_end, tol=tol)
     out_pos = int(np.sum((Q < limits.q_min - tol) | (Q > limits.q_max + tol)))
-    out = {"vel": rep.violations_v, "acc": rep.violations_a, "jerk": rep.violations_j, "position": out_pos,
-           "max_ratio_vel": float(rep.ratio_v.max()), "max_ratio_acc": float(rep.ratio_a.max()),
-           "max_ratio_jerk": float(rep.ratio_j.max())}
+    out: dict[str, Any] = {
+        "vel": rep.violations_v, "acc": rep.violations_a, "jerk": rep.violations_j, "position": out_pos,
+        "max_ratio_vel": float(rep.ratio_v.max()), "max_ratio_acc": float(rep.ratio_a.max()),
+        "max_ratio_jerk": float(rep.ratio_j.max())}
     if len(boundaries):
         ent = violation_entries(Q, limits, dt, rest_start=rest_start, rest_end=rest_end, tol=tol)
         for kind in ("vel", "acc", "jerk"):
@@ -179,7 +191,7 @@ class PhaseCollision:
     colliding_steps: int
 
 
-def sphere_phase_collision(panda_spheres, ghost_spheres, margin: float = 0.0) -> PhaseCollision:
+def sphere_phase_collision(panda_spheres: np.ndarray, ghost_spheres: np.ndarray, margin: float = 0.0) -> PhaseCollision:
     """Sphere-model check of one phase: ``panda_spheres (T, N, 4)`` against ``ghost_spheres (T, M, 4)``
     (or a static ``(M, 4)``), via :func:`hybrid_planner.robot.collision.phase_collides`."""
     from ..robot.collision import min_clearance, phase_collides
@@ -190,7 +202,8 @@ def sphere_phase_collision(panda_spheres, ghost_spheres, margin: float = 0.0) ->
     return PhaseCollision(bool(collides), -1 if first is None else int(first), d, int(np.sum(d < margin)))
 
 
-def mesh_phase_collision(checker, q, ghost_q, margin: float = 0.0) -> PhaseCollision:
+def mesh_phase_collision(checker: MeshDistanceChecker, q: np.ndarray, ghost_q: np.ndarray,
+                         margin: float = 0.0) -> PhaseCollision:
     """Exact-mesh check of one phase: the arm at ``q (T, 7)`` against the placed ghost Panda at its
     recorded joints ``ghost_q (T, 7)`` (``checker``: a :class:`~hybrid_planner.robot.mesh_distance.MeshDistanceChecker`
     built with the episode's placement). Contact (distance <= 0) always collides."""
@@ -228,7 +241,7 @@ class SubstepCollision(PhaseCollision):
     exact_checks: int = 0
 
 
-def ghost_substeps(ghost_q, ghost_q_start, substeps: int) -> np.ndarray:
+def ghost_substeps(ghost_q: np.ndarray, ghost_q_start: np.ndarray, substeps: int) -> np.ndarray:
     """The ghost at every substep, linear in joint space between its recorded rows.
 
     Args:
@@ -277,7 +290,7 @@ def _substep_result(d: np.ndarray, valid: np.ndarray, margin: float, exact: int,
                             int(hit.sum()), int(valid.sum()), int(exact))
 
 
-def sphere_substep_collision(panda_spheres, ghost_spheres, margin: float = 0.0, *,
+def sphere_substep_collision(panda_spheres: np.ndarray, ghost_spheres: np.ndarray, margin: float = 0.0, *,
                              start_step: bool = True) -> SubstepCollision:
     """Sphere-model check of one phase at every substep.
 
@@ -328,10 +341,10 @@ class LinkReach:
         radius: (L, 7) m, ``R[L, j]`` (0 where joint ``j`` does not move link ``L``).
     """
 
-    names: tuple
+    names: tuple[str, ...]
     radius: np.ndarray
 
-    def displacement(self, dq) -> np.ndarray:
+    def displacement(self, dq: np.ndarray) -> np.ndarray:
         """``(...,)`` m: the largest displacement of any link point for joint changes ``dq (..., 7)`` rad."""
         D = np.abs(np.asarray(dq, dtype=float))
         if D.shape[-1:] != (N_JOINTS,):
@@ -352,7 +365,7 @@ def _joint_axis(joint_model) -> np.ndarray:
     raise InputError("robot", f"link_reach needs revolute joints with one axis, got {short}")
 
 
-def link_reach(robot=None, links=None) -> LinkReach:
+def link_reach(robot: RobotModel | None = None, links: Sequence[str] | None = None) -> LinkReach:
     """The :class:`LinkReach` of ``robot``'s collision meshes (default: the Panda, every link with
     collision geometry, in :func:`hybrid_planner.robot.meshes.link_collision_meshes` order)."""
     from ..robot import load_panda
@@ -373,7 +386,7 @@ def link_reach(robot=None, links=None) -> LinkReach:
         V = np.asarray(meshes[name].vertices, dtype=float) @ frame.placement.rotation.T + frame.placement.translation
         r_k = float(np.max(np.linalg.norm(V, axis=1)))  # from joint k's origin, joint k's frame
         # the chain from the link's joint down to the base: k, parent(k), ...
-        chain = []
+        chain: list[int] = []
         j = k
         while j > 0:
             chain.append(j)
@@ -395,7 +408,8 @@ def link_reach(robot=None, links=None) -> LinkReach:
     return LinkReach(names, R)
 
 
-def mesh_distance_lower_bound(d_known, qa_known, qb_known, qa, qb, reach_a: LinkReach, reach_b: LinkReach,
+def mesh_distance_lower_bound(d_known: np.ndarray, qa_known: np.ndarray, qb_known: np.ndarray, qa: np.ndarray,
+                              qb: np.ndarray, reach_a: LinkReach, reach_b: LinkReach,
                               tol: float = DISTANCE_TOL_M) -> np.ndarray:
     """A proven lower bound on the least mesh distance at configurations where it was not computed.
 
@@ -420,9 +434,11 @@ def mesh_distance_lower_bound(d_known, qa_known, qb_known, qa, qb, reach_a: Link
     return (dk[None] - move).max(axis=1) - tol
 
 
-def mesh_substep_collision(checker, q_sub, ghost_sub, q_start, ghost_start, margin: float = 0.0, *,
-                           d_rows=None, d_start: float | None = None, start_step: bool = True,
-                           reach: tuple | None = None, exhaustive: bool = False) -> SubstepCollision:
+def mesh_substep_collision(checker: MeshDistanceChecker, q_sub: np.ndarray, ghost_sub: np.ndarray,
+                           q_start: np.ndarray, ghost_start: np.ndarray, margin: float = 0.0, *,
+                           d_rows: np.ndarray | None = None, d_start: float | None = None, start_step: bool = True,
+                           reach: tuple[LinkReach, LinkReach] | None = None,
+                           exhaustive: bool = False) -> SubstepCollision:
     """Exact-mesh check of one phase at every substep, coal run only where the bound does not clear.
 
     For each row's step the distances at its two ends are known (the per-step check); a substep
@@ -464,10 +480,13 @@ def mesh_substep_collision(checker, q_sub, ghost_sub, q_start, ghost_start, marg
     # each step's start: the previous row (row 0: the given start)
     qa_prev = np.concatenate([qa0[None], QS[:-1, -1]])
     qb_prev = np.concatenate([qb0[None], GS[:-1, -1]])
-    if start_step and d_start is None:
-        d_start = float(checker.phase_min_distances(qa0[None], qb0[None])[0])
-        exact += 1
-    d_prev = np.concatenate([[float(d_start) if start_step else np.nan], d[:-1, -1]])
+    d0 = np.nan  # the distance at row 0's step's start (none without a step)
+    if start_step:
+        if d_start is None:
+            d_start = float(checker.phase_min_distances(qa0[None], qb0[None])[0])
+            exact += 1
+        d0 = float(d_start)
+    d_prev = np.concatenate([[d0], d[:-1, -1]])
     # first pass, vectorised: bounds from the two ends of every step
     mv = lambda qa, qb, ka, kb: ra.displacement(qa - ka) + rb.displacement(qb - kb)  # noqa: E731
     lb_end = d[:, -1:] - mv(QS, GS, QS[:, -1:], GS[:, -1:])
@@ -479,7 +498,9 @@ def mesh_substep_collision(checker, q_sub, ghost_sub, q_start, ghost_start, marg
     for r in np.flatnonzero(open_.any(axis=1)):
         ka, kb, kd = [QS[r, -1]], [GS[r, -1]], [d[r, -1]]
         if not np.isnan(d_prev[r]):
-            ka.append(qa_prev[r]), kb.append(qb_prev[r]), kd.append(d_prev[r])
+            ka.append(qa_prev[r])
+            kb.append(qb_prev[r])
+            kd.append(d_prev[r])
         todo = np.flatnonzero(valid[r] & np.isnan(d[r]))
         while todo.size:
             b = mesh_distance_lower_bound(np.array(kd), np.array(ka), np.array(kb), QS[r, todo], GS[r, todo], ra, rb)
@@ -491,7 +512,9 @@ def mesh_substep_collision(checker, q_sub, ghost_sub, q_start, ghost_start, marg
             k = int(todo[i])
             d[r, k] = float(checker.phase_min_distances(QS[r, k][None], GS[r, k][None])[0])
             exact += 1
-            ka.append(QS[r, k]), kb.append(GS[r, k]), kd.append(d[r, k])
+            ka.append(QS[r, k])
+            kb.append(GS[r, k])
+            kd.append(d[r, k])
             todo = np.delete(todo, i)
     return _substep_result(d, valid, margin, exact, contact=True)
 
@@ -521,8 +544,8 @@ class EpisodeMetrics:
     episode_id: int
     pos_err_m: np.ndarray
     ang_err_rad: np.ndarray
-    sphere: list
-    mesh: list | None
+    sphere: list[PhaseCollision]
+    mesh: list[PhaseCollision] | None
     violations: dict
     plan_ms: list = field(default_factory=list)
     certified: list = field(default_factory=list)
@@ -530,8 +553,8 @@ class EpisodeMetrics:
     statuses: list = field(default_factory=list)
     errors: list = field(default_factory=list)
     snaps: int = 0
-    sphere_sub: list | None = None
-    mesh_sub: list | None = None
+    sphere_sub: list[SubstepCollision] | None = None
+    mesh_sub: list[SubstepCollision] | None = None
     substep_seconds: dict = field(default_factory=dict)
 
     @property
@@ -570,11 +593,11 @@ class EpisodeMetrics:
         return None if self.mesh_sub is None else self.mesh_substep_collisions == 0
 
     def to_dict(self) -> dict:
-        def pc(c):
+        def pc(c: PhaseCollision) -> dict:
             return {"collides": c.collides, "first_step": c.first_step, "colliding_steps": c.colliding_steps,
                     "min_distance_m": float(np.nanmin(c.min_distance))}
 
-        def sc(c):
+        def sc(c: SubstepCollision) -> dict:
             return {**pc(c), "first_time_steps": None if np.isnan(c.first_time) else float(c.first_time),
                     "colliding_substeps": c.colliding_substeps, "points": c.points, "exact_checks": c.exact_checks}
 
@@ -598,8 +621,9 @@ class EpisodeMetrics:
         }
 
 
-def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_checker=None,
-                    reach: tuple | None = None) -> EpisodeMetrics:
+def episode_metrics(record: EpisodeRecord, *, config: EvalConfig | None = None, robot: RobotModel | None = None,
+                    sphere_model: SphereModel | None = None, mesh_checker: MeshDistanceChecker | None = None,
+                    reach: tuple[LinkReach, LinkReach] | None = None) -> EpisodeMetrics:
     """All metrics of an executed :class:`~hybrid_planner.evaluation.executor.EpisodeRecord`,
     from its measured joints. ``mesh_checker`` (built for the episode's placement) enables the
     exact-mesh check. Spheres: ``sphere_model``, else the episode's, else the shipped model.
@@ -620,13 +644,15 @@ def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_
     if Q.shape[0] != 3:
         raise ShapeError("record", f"expected 3 phases, got {Q.shape[0]}")
     pos, ang = final_pose_errors(Q[:, -1], ep.targets, robot)
-    sph, mesh = [], [] if mesh_checker is not None else None
+    sph: list[PhaseCollision] = []
+    mesh: list[PhaseCollision] = []  # stays empty without a checker (the metrics then say None)
     for ph in range(3):
         own = sphere_positions(robot, sphere_model, Q[ph], check_limits=False)
         sph.append(sphere_phase_collision(own, ep.ghost_spheres[ph], cfg.collision_margin))
         if mesh_checker is not None:
             mesh.append(mesh_phase_collision(mesh_checker, Q[ph], ep.ghost_q[ph], cfg.collision_margin))
-    sph_sub = mesh_sub = None
+    sph_sub: list[SubstepCollision] | None = None
+    mesh_sub: list[SubstepCollision] | None = None
     seconds: dict = {}
     QS = getattr(record, "q_sub", None) if cfg.substep_check else None
     if QS is not None:
@@ -663,8 +689,8 @@ def episode_metrics(record, *, config=None, robot=None, sphere_model=None, mesh_
     bounds = (T, 2 * T)
     viol = {k: count_violations(joined, lim, cfg.dt, boundaries=bounds) for k, lim in LIMIT_SETS.items()}
     calls = [c for p in record.phases for c in p.plans]
-    return EpisodeMetrics(ep.episode_id, pos, ang, sph, mesh, viol, [c.wall_ms for c in calls],
-                          [c.certified for c in calls], [dict(c.timings_ms) for c in calls], [c.status for c in calls],
+    return EpisodeMetrics(ep.episode_id, pos, ang, sph, mesh if mesh_checker is not None else None, viol,
+                          [c.wall_ms for c in calls], [c.certified for c in calls], [dict(c.timings_ms) for c in calls], [c.status for c in calls],
                           [c.error for c in calls if c.error], int(sum(c.snapped for c in calls)),
                           sph_sub, mesh_sub, seconds)
 
@@ -707,8 +733,8 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
     pos = np.stack([m.pos_err_m for m in metrics])
     ang = np.stack([m.ang_err_rad for m in metrics])
     sph = np.array([[c.collides for c in m.sphere] for m in metrics])
-    has_mesh = all(m.mesh is not None for m in metrics)
-    mesh = np.array([[c.collides for c in m.mesh] for m in metrics]) if has_mesh else None
+    meshes = [m.mesh for m in metrics if m.mesh is not None]
+    mesh = np.array([[c.collides for c in ms] for ms in meshes]) if len(meshes) == E else None
     plan = np.array([v for m in metrics for v in m.plan_ms]) if any(m.plan_ms for m in metrics) else np.zeros(0)
     certs = [c for m in metrics for c in m.certified if c is not None]
     parts: dict = {}
@@ -738,10 +764,12 @@ def summarize(metrics: list[EpisodeMetrics]) -> dict:
     both_sub = None if sph_sub is None or mesh_sub is None else sph_sub | mesh_sub
     fallback = [sum(st == FALLBACK_STOP_STATUS for st in m.statuses) for m in metrics]
     sub_checks = None
-    if sph_sub is not None:
+    if sph_sub is not None:  # every episode has sphere_sub (and mesh_sub, unless mesh_sub is None)
+        sphere_subs = [m.sphere_sub for m in metrics if m.sphere_sub is not None]
+        mesh_subs = [m.mesh_sub for m in metrics if m.mesh_sub is not None]
         sub_checks = {
-            "points": int(sum(c.points for m in metrics for c in m.sphere_sub)),
-            "mesh_exact": None if mesh_sub is None else int(sum(c.exact_checks for m in metrics for c in m.mesh_sub)),
+            "points": int(sum(c.points for cs in sphere_subs for c in cs)),
+            "mesh_exact": None if mesh_sub is None else int(sum(c.exact_checks for cs in mesh_subs for c in cs)),
             "spheres_s": float(sum(m.substep_seconds.get("spheres", 0.0) for m in metrics)),
             "meshes_s": None if mesh_sub is None else float(sum(m.substep_seconds.get("meshes", 0.0) for m in metrics)),
         }

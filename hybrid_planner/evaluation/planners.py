@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -20,6 +21,14 @@ from ..errors import InputError
 from ..forecast import PLANNER_FORECASTS
 from ..policies import MODEL_NAMES
 from ..policy_api import POLICY_NAMES
+
+if TYPE_CHECKING:
+    from ..planner import Planner, PlanResult
+    from ..policy_api import Policy
+    from ..refinement.config import RefineConfig
+    from ..robot.spheres import SphereModel
+    from .episodes import EvalEpisode
+    from .executor import ExecutorObservation
 
 __all__ = ["SimplePlan", "ReferencePlanner", "PlannerAdapter", "Unavailable", "make_planner", "config_name",
            "MODELS", "MODEL_CHOICES", "FORECASTS", "set_torch_threads"]
@@ -52,7 +61,8 @@ def config_name(model: str, refine: bool, forecast: str | None, *, blend: bool =
 
     name = model if not refine else f"{model}+refine({forecast})"
     if refine and deadline_s != "default" and deadline_s != DEFAULT_DEADLINE_S:
-        name += "+nodeadline" if deadline_s is None else f"+deadline{round(deadline_s * 1e3)}ms"
+        # a number here (a string other than "default" fails in the product, as it always did)
+        name += "+nodeadline" if deadline_s is None else f"+deadline{round(cast(float, deadline_s) * 1e3)}ms"
     if refine and horizon_steps != "default" and horizon_steps != DEFAULT_HORIZON_STEPS:
         name += "+fullhorizon" if horizon_steps is None else f"+horizon{horizon_steps}"
     if not blend:
@@ -82,15 +92,15 @@ class ReferencePlanner:
     refine = False
     forecast = None
 
-    def __init__(self):
-        self._q = None
+    def __init__(self) -> None:
+        self._q: np.ndarray | None = None
 
-    def begin_phase(self, episode, phase: int) -> None:
+    def begin_phase(self, episode: EvalEpisode, phase: int) -> None:
         if episode.reference_q is None:
             raise InputError("episode", f"episode {episode.episode_id} has no reference (expert) trajectory")
         self._q = np.asarray(episode.reference_q[phase], dtype=float)
 
-    def plan(self, observation) -> SimplePlan:
+    def plan(self, observation: ExecutorObservation) -> SimplePlan:
         t0 = time.perf_counter()
         if self._q is None:
             raise InputError("planner", "begin_phase() was not called")
@@ -111,7 +121,7 @@ class PlannerAdapter:
         InputError: ``planner`` lacks ``plan`` or ``reset``.
     """
 
-    def __init__(self, planner, name: str, refine: bool, forecast: str | None):
+    def __init__(self, planner: Planner, name: str, refine: bool, forecast: str | None):
         for method in ("plan", "reset"):
             if not callable(getattr(planner, method, None)):
                 raise InputError("planner", f"{type(planner).__name__} has no {method}(); expected a "
@@ -119,11 +129,11 @@ class PlannerAdapter:
         self.planner = planner
         self.name, self.refine, self.forecast = name, bool(refine), forecast
 
-    def begin_phase(self, episode, phase: int) -> None:
+    def begin_phase(self, episode: EvalEpisode, phase: int) -> None:
         """The executor's phase start: :meth:`Planner.reset <hybrid_planner.planner.Planner.reset>`."""
         self.planner.reset()
 
-    def plan(self, observation):
+    def plan(self, observation: ExecutorObservation) -> PlanResult:
         """The planner's ``PlanResult`` for ``observation`` (an ``ExecutorObservation``, passed as it is)."""
         return self.planner.plan(observation)
 
@@ -145,9 +155,10 @@ def set_torch_threads(n: int | None) -> None:
     torch.set_num_threads(int(n))
 
 
-def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed=0, refine_config=None,
-                 sphere_model=None, ghost_placement: str = "mirror_x", ghost_x_offset: float = 1.0,
-                 planner_kwargs: dict | None = None):
+def make_planner(model: str, *, refine: bool = False, forecast: str | None = None, seed: int = 0,
+                 refine_config: RefineConfig | None = None, sphere_model: SphereModel | None = None,
+                 ghost_placement: str = "mirror_x", ghost_x_offset: float = 1.0,
+                 planner_kwargs: dict | None = None) -> ReferencePlanner | PlannerAdapter:
     """The planner of one configuration.
 
     Args:
@@ -170,8 +181,8 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
     from .._validate import check_choice
 
     check_choice("model", model, MODEL_CHOICES)
-    if refine:
-        check_choice("forecast", forecast, FORECASTS)
+    if refine:  # a None forecast is refused there too, with the same message
+        check_choice("forecast", cast(str, forecast), FORECASTS)
     if model == "expert":
         if refine:
             raise Unavailable("the expert reference plays recorded trajectories; it is not refined")
@@ -179,6 +190,7 @@ def make_planner(model: str, *, refine: bool = False, forecast: str | None = Non
     from ..planner import LinearInterpolationPolicy, Planner
     from ..policies import load_policy
 
+    policy: Policy
     if model == "linear":
         policy = LinearInterpolationPolicy()
     else:

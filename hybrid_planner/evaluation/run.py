@@ -12,9 +12,10 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +27,10 @@ from .metrics import EpisodeMetrics, episode_metrics, link_reach, summarize, upg
 
 if TYPE_CHECKING:
     from ..cluster import RayConfig
+    from ..robot.mesh_distance import MeshDistanceChecker
+    from ..robot.model import RobotModel
+    from .executor import EpisodeRecord, Executor, PlannerLike
+    from .metrics import LinkReach
 
 __all__ = ["RUN_FORMAT", "RunResult", "run_config", "save_run", "load_run", "run_arrays", "safe_name", "metric_tools",
            "episodes_fingerprint", "planner_fingerprint", "code_fingerprint"]
@@ -69,7 +74,7 @@ def safe_name(name: str) -> str:
     return keep.strip("_") or "run"
 
 
-def episodes_fingerprint(episodes) -> str:
+def episodes_fingerprint(episodes: Sequence[EvalEpisode]) -> str:
     """Short hash of what the episodes ask for (start, targets, ghost motion, reference)."""
     import hashlib
 
@@ -110,7 +115,7 @@ def code_fingerprint() -> str:
     return h.hexdigest()[:12]
 
 
-def planner_fingerprint(planner) -> str:
+def planner_fingerprint(planner: object) -> str:
     """Short hash identifying a planner's behaviour: its ``fingerprint`` attribute or method if it has
     one, else its type, its config and its policy's checkpoint metadata (when found)."""
     import hashlib
@@ -135,7 +140,7 @@ def planner_fingerprint(planner) -> str:
     return hashlib.sha256("|".join(parts).encode()).hexdigest()[:12]
 
 
-def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> dict:
+def run_arrays(records: Sequence[EpisodeRecord], metrics: list[EpisodeMetrics], config: EvalConfig) -> dict:
     """The npz arrays of a run from its episode records and metrics."""
     E, T = len(records), config.steps_per_phase
     K = len(config.plan_steps)
@@ -160,7 +165,8 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
                 blended[e, ph, k] = call.blended
     eps = [r.episode for r in records]
     ref = np.stack([ep.reference_q if ep.reference_q is not None else np.full((3, T, N_JOINTS), np.nan) for ep in eps])
-    mesh_ok = all(m.mesh is not None for m in metrics)
+    meshes = [m.mesh for m in metrics if m.mesh is not None]
+    mesh_ok = len(meshes) == len(metrics)
     from ..robot import load_panda
 
     robot = load_panda()
@@ -191,23 +197,23 @@ def run_arrays(records, metrics: list[EpisodeMetrics], config: EvalConfig) -> di
         "sphere_collides": np.array([[c.collides for c in m.sphere] for m in metrics]),
         "sphere_first_step": np.array([[c.first_step for c in m.sphere] for m in metrics], dtype=np.int64),
         "sphere_min_dist": np.stack([np.stack([c.min_distance for c in m.sphere]) for m in metrics]),
-        "mesh_collides": (np.array([[c.collides for c in m.mesh] for m in metrics]) if mesh_ok
+        "mesh_collides": (np.array([[c.collides for c in ms] for ms in meshes]) if mesh_ok
                           else np.zeros((E, 3), dtype=bool)),
-        "mesh_first_step": (np.array([[c.first_step for c in m.mesh] for m in metrics], dtype=np.int64) if mesh_ok
+        "mesh_first_step": (np.array([[c.first_step for c in ms] for ms in meshes], dtype=np.int64) if mesh_ok
                             else np.full((E, 3), -1, dtype=np.int64)),
-        "mesh_min_dist": (np.stack([np.stack([c.min_distance for c in m.mesh]) for m in metrics]) if mesh_ok
+        "mesh_min_dist": (np.stack([np.stack([c.min_distance for c in ms]) for ms in meshes]) if mesh_ok
                           else np.full((E, 3, T), np.nan)),
         **_substep_arrays(records, metrics),
     }
 
 
-def _substep_arrays(records, metrics: list[EpisodeMetrics]) -> dict:
+def _substep_arrays(records: Sequence[EpisodeRecord], metrics: list[EpisodeMetrics]) -> dict:
     """The substep arrays of a run (absent where no episode was checked at its substeps): ``q_sub``
     and, per check (``sphere_sub_*``, ``mesh_sub_*``), ``collides``, ``first_step``, ``first_time``,
     ``min_dist`` and ``exact_checks``."""
     out = {}
-    qs = [getattr(r, "q_sub", None) for r in records]
-    if all(q is not None for q in qs):
+    qs = [q for r in records if (q := getattr(r, "q_sub", None)) is not None]
+    if len(qs) == len(records):
         out["q_sub"] = np.stack(qs).astype(np.float32)
     for key, attr in (("sphere_sub", "sphere_sub"), ("mesh_sub", "mesh_sub")):
         if not all(getattr(m, attr) is not None for m in metrics):
@@ -251,7 +257,7 @@ def _meta(result: RunResult, npz_name: str) -> dict:
     }
 
 
-def save_run(result: RunResult, out_dir) -> tuple[Path, Path]:
+def save_run(result: RunResult, out_dir: str | os.PathLike) -> tuple[Path, Path]:
     """Write ``<out_dir>/<safe name>.json`` and ``.npz`` atomically; returns the two paths."""
     from ..datasets.storage import save_npz_atomic, write_json_atomic
 
@@ -270,7 +276,7 @@ _RUN_KEYS = {"format": str, "name": str, "model": str, "refine": bool, "config":
 _RUN_ARRAYS = ("episode_ids", "q", "targets")
 
 
-def load_run(path, *, arrays: bool = True) -> RunResult:
+def load_run(path: str | os.PathLike, *, arrays: bool = True) -> RunResult:
     """Load a run file (the ``.json``, or its stem / the ``.npz`` beside it).
 
     Raises:
@@ -354,7 +360,8 @@ def _progress(name: str, i: int, n: int, t0: float, stream=None) -> None:
     stream.flush()
 
 
-def metric_tools(cfg: EvalConfig, robot) -> tuple:
+def metric_tools(cfg: EvalConfig,
+                 robot: RobotModel) -> tuple[MeshDistanceChecker | None, tuple[LinkReach, LinkReach] | None]:
     """(exact-mesh checker or None, link reaches for the substep check or None) of ``cfg``."""
     from ..robot.mesh_distance import MeshDistanceChecker
 
@@ -448,10 +455,11 @@ def _run_on_ray(cluster: RayConfig, planner_factory, episodes: list[EvalEpisode]
     return records, [m for _, _, m in outs], where
 
 
-def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConfig | None = None, *,
+def run_config(name: str, planner: PlannerLike, episodes: list[EvalEpisode], config: EvalConfig | None = None, *,
                model: str | None = None, refine: bool | None = None, forecast: str | None = None,
-               out_dir=None, resume: bool = True, progress: bool = True, source: str = "",
-               executor=None, cluster: RayConfig | None = None, planner_factory=None) -> RunResult:
+               out_dir: str | os.PathLike | None = None, resume: bool = True, progress: bool = True,
+               source: str = "", executor: Executor | None = None, cluster: RayConfig | None = None,
+               planner_factory: Callable[[], PlannerLike] | None = None) -> RunResult:
     """Execute ``episodes`` with ``planner`` in PyBullet, compute the metrics, write the run file.
 
     Args:
@@ -476,8 +484,9 @@ def run_config(name: str, planner, episodes: list[EvalEpisode], config: EvalConf
     refine = bool(refine if refine is not None else getattr(planner, "refine", False))
     forecast = forecast if forecast is not None else getattr(planner, "forecast", None)
     ids = [int(ep.episode_id) for ep in episodes]
-    keys = {"episodes_fingerprint": episodes_fingerprint(episodes), "planner_fingerprint": planner_fingerprint(planner),
-            "sphere_model_sha256": _sphere_sha(episodes), "code_fingerprint": code_fingerprint()}
+    keys: dict[str, Any] = {"episodes_fingerprint": episodes_fingerprint(episodes),
+                            "planner_fingerprint": planner_fingerprint(planner),
+                            "sphere_model_sha256": _sphere_sha(episodes), "code_fingerprint": code_fingerprint()}
     if out_dir is not None and resume:
         js = Path(out_dir) / f"{safe_name(name)}.json"
         if js.is_file():

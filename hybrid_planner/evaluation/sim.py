@@ -30,6 +30,7 @@ turned by 180° about z, its joints set kinematically each step.
 from __future__ import annotations
 
 import time
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -44,8 +45,33 @@ ARM_JOINT_NAMES = tuple(f"panda_joint{k}" for k in range(1, 8))
 FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
 _GHOST_RGBA = (0.55, 0.55, 0.6, 0.45)
 
+_Client = TypeVar("_Client", bound="_PyBulletClient")
 
-class PandaSim:
+
+class _PyBulletClient:
+    """Owns one PyBullet physics client (``client``, its id, reached through the module ``_p``):
+    :meth:`close` disconnects it (idempotent); a context manager that closes it on exit.
+    The base of :class:`PandaSim` and :class:`~hybrid_planner.two_arm.sim.TwoPandaSim`."""
+
+    _p: Any
+    client: int | None
+
+    def close(self) -> None:
+        if self.client is not None and self.client >= 0:
+            try:
+                self._p.disconnect(physicsClientId=self.client)
+            except Exception:  # already gone (e.g. GUI closed)
+                pass
+        self.client = None
+
+    def __enter__(self: _Client) -> _Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class PandaSim(_PyBulletClient):
     """One PyBullet client holding the actuated Panda and the ghost.
 
     Args:
@@ -96,29 +122,15 @@ class PandaSim:
             self._load_ghost_panda()
         self.physics_steps = 0
 
-    # ------------------------------------------------------------------ lifecycle
-    def close(self) -> None:
-        if self.client is not None and self.client >= 0:
-            try:
-                self._p.disconnect(physicsClientId=self.client)
-            except Exception:  # already gone (e.g. GUI closed)
-                pass
-        self.client = None
-
-    def __enter__(self) -> "PandaSim":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
+    # ------------------------------------------------------------------ lifecycle (close(), with: the base class)
+    def __del__(self) -> None:
         try:
             self.close()
         except Exception:
             pass
 
     # ------------------------------------------------------------------ the actuated Panda
-    def reset(self, q) -> np.ndarray:
+    def reset(self, q: np.ndarray) -> np.ndarray:
         """Put the arm at ``q (7,)`` rad at rest (fingers open) and hold it there. Returns ``q``."""
         q = as_array("q", q, (N_JOINTS,))
         p, cid = self._p, self.client
@@ -141,7 +153,7 @@ class PandaSim:
                                     targetPositions=[FINGER_OPENING] * 2,
                                     forces=[self.config.finger_force] * 2, physicsClientId=cid)
 
-    def step(self, q_target) -> np.ndarray:
+    def step(self, q_target: np.ndarray) -> np.ndarray:
         """Command ``q_target (7,)`` rad and run one trajectory step (``substeps`` physics steps).
 
         Returns the measured joint positions (7,) rad afterwards. The arm's measured joints after
@@ -223,7 +235,7 @@ class PandaSim:
                                                         physicsClientId=cid))
         self._ghost_radii = np.array(radii, dtype=float)
 
-    def set_ghost(self, spheres=None, recorded_q=None) -> None:
+    def set_ghost(self, spheres: np.ndarray | None = None, recorded_q: np.ndarray | None = None) -> None:
         """Show the ghost at one step.
 
         Args:

@@ -39,17 +39,22 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
-from .._validate import as_array, check_choice, check_positive_int, check_range, rng_from
+from .._validate import SeedLike, as_array, check_choice, check_positive_int, check_range, rng_from
 from ..errors import OutOfRangeError
 from ..robot.limits import DT, N_JOINTS, PLANNING_LIMITS, STEPS_PER_PHASE, JointLimits
 from ..robot.pose import pose_error, validate_pose
 from ..smoothness import LimitReport, check_limits, difference_matrix
 from ..solvers.base import QPSOLVERS_NAMES, resolve_qpsolvers_solver, tolerance_options
+
+if TYPE_CHECKING:
+    from ..robot.model import RobotModel
+    from ..robot.spheres import SphereModel
 
 __all__ = [
     "OBSTACLE_MODES",
@@ -237,8 +242,8 @@ class ExpertResult:
 
 
 # ============================================================================ obstacles
-def obstacle_schedule(n_steps: int, static_obstacles=None, moving_obstacles=None,
-                      mode: str = "time_indexed") -> np.ndarray:
+def obstacle_schedule(n_steps: int, static_obstacles: ArrayLike | None = None,
+                      moving_obstacles: ArrayLike | None = None, mode: str = "time_indexed") -> np.ndarray:
     """The obstacle spheres the optimiser sees at each step: (n_steps, N, 4) m.
 
     Args:
@@ -291,7 +296,8 @@ def _surface_distances(robot_spheres: np.ndarray, obstacles: np.ndarray) -> np.n
     return np.linalg.norm(diff, axis=-1) - robot_spheres[:, :, None, 3] - obstacles[:, None, :, 3]
 
 
-def min_clearance_profile(q, obstacles, *, substeps: int = 4, robot=None, sphere_model=None) -> np.ndarray:
+def min_clearance_profile(q: ArrayLike, obstacles: ArrayLike, *, substeps: int = 4, robot: RobotModel | None = None,
+                          sphere_model: SphereModel | None = None) -> np.ndarray:
     """Smallest robot-to-obstacle surface distance at each sample of ``q: (T, 7)``.
 
     ``obstacles: (T, N, 4)`` are interpolated with the joints (``substeps`` samples per interval).
@@ -493,15 +499,17 @@ class _Collision:
         return rows, rhs
 
 
-def _default_models(robot, sphere_model):
+def _default_models(robot: RobotModel | None, sphere_model: SphereModel | None) -> tuple[RobotModel, SphereModel]:
     from ..robot import load_panda
     from ..robot.spheres import load_sphere_model
 
     return robot or load_panda(), sphere_model or load_sphere_model("panda")
 
 
-def plan_joint_goal(q_start, q_goal, obstacles=None, *, config: ExpertConfig | None = None, robot=None,
-                    sphere_model=None, target_pose=None, obstacle_mode: str = "time_indexed") -> ExpertResult:
+def plan_joint_goal(q_start: ArrayLike, q_goal: ArrayLike, obstacles: ArrayLike | None = None, *,
+                    config: ExpertConfig | None = None, robot: RobotModel | None = None,
+                    sphere_model: SphereModel | None = None, target_pose: ArrayLike | None = None,
+                    obstacle_mode: str = "time_indexed") -> ExpertResult:
     """The trajectory part of :func:`plan_phase` for a given joint goal.
 
     Args:
@@ -624,9 +632,10 @@ def plan_joint_goal(q_start, q_goal, obstacles=None, *, config: ExpertConfig | N
     return finish(X, status, message, iters, nrows)
 
 
-def plan_phase(q_start, target_pose, *, static_obstacles=None, moving_obstacles=None,
-               obstacle_mode: str = "time_indexed", config: ExpertConfig | None = None, ik_seed_q=None,
-               seed=None, robot=None, sphere_model=None) -> ExpertResult:
+def plan_phase(q_start: ArrayLike, target_pose: ArrayLike, *, static_obstacles: ArrayLike | None = None,
+               moving_obstacles: ArrayLike | None = None, obstacle_mode: str = "time_indexed",
+               config: ExpertConfig | None = None, ik_seed_q: ArrayLike | None = None, seed: SeedLike = None, robot: RobotModel | None = None,
+               sphere_model: SphereModel | None = None) -> ExpertResult:
     """Plan one phase: collision-aware IK for ``target_pose``, then the smooth trajectory.
 
     Args:

@@ -22,13 +22,16 @@ Heavy dependencies (torch, diffusers) are imported only when a model is built or
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ..errors import InputError, UnknownNameError
 from .config import MODEL_NAMES, SIZES, PolicyConfig, preset
 
 if TYPE_CHECKING:
+    import torch
+
     from .policy import DiffusionPolicy
 
 __all__ = ["MODEL_NAMES", "SIZES", "PolicyConfig", "preset", "load_policy", "checkpoint_dir", "shipped_models",
@@ -58,7 +61,8 @@ def shipped_models() -> tuple[str, ...]:
                  if (checkpoint_dir(n) / "model.safetensors").is_file() and (checkpoint_dir(n) / "config.json").is_file())
 
 
-def load_policy(name: str, device="cpu", *, path=None, **kwargs) -> "DiffusionPolicy":
+def load_policy(name: str, device: str | torch.device = "cpu", *, path: str | os.PathLike | None = None,
+                **kwargs: Any) -> DiffusionPolicy:
     """A trained policy by name (``"joint-transformer"``, ...) from the shipped checkpoints, or from ``path``.
 
     Raises:
@@ -79,7 +83,7 @@ def load_policy(name: str, device="cpu", *, path=None, **kwargs) -> "DiffusionPo
     return policy
 
 
-def __getattr__(attr):  # lazy: importing the package does not import torch
+def __getattr__(attr: str) -> Any:  # lazy: importing the package does not import torch
     if attr in ("DiffusionPolicy", "Proposals"):
         from . import policy
 

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+from types import ModuleType
+from typing import TYPE_CHECKING
+
 from ..errors import DeviceUnavailableError, OptionalDependencyError, UnknownNameError
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["require_torch", "require_diffusers", "resolve_device", "DEVICE_TYPES"]
 
@@ -10,7 +16,7 @@ __all__ = ["require_torch", "require_diffusers", "resolve_device", "DEVICE_TYPES
 DEVICE_TYPES = ("cpu", "cuda", "mps")
 
 
-def require_torch():
+def require_torch() -> ModuleType:
     """The ``torch`` module, or :class:`OptionalDependencyError` naming the ``torch`` extra."""
     try:
         import torch
@@ -19,7 +25,7 @@ def require_torch():
     return torch
 
 
-def require_diffusers():
+def require_diffusers() -> ModuleType:
     """The ``diffusers`` module (its schedulers), or :class:`OptionalDependencyError`."""
     try:
         import diffusers
@@ -28,7 +34,7 @@ def require_diffusers():
     return diffusers
 
 
-def resolve_device(device, field: str = "device"):
+def resolve_device(device: str | torch.device, field: str = "device") -> torch.device:
     """``device`` (a name such as ``"cpu"``, ``"cuda"``, ``"cuda:1"``, or a ``torch.device``) as a
     ``torch.device`` this machine has.
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 __all__ = ["model_card", "main"]
@@ -75,7 +76,7 @@ def model_card(meta: dict, metrics: dict | None = None, speed: dict | None = Non
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="write a model card for a model folder")
     ap.add_argument("model_dir")
     ap.add_argument("--metrics", default=None, help="policy-eval JSON (a list or one entry)")

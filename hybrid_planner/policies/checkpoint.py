@@ -18,12 +18,20 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import FileFormatError, MissingFileError
 from ._deps import require_torch
 from .config import PolicyConfig
 from .normalizer import MinMaxNormalizer
+
+if TYPE_CHECKING:
+    import torch
+
+    from .diffusion import DiffusionModel
+    from .ema import EMA
 
 __all__ = ["FORMAT", "TRAIN_FORMAT", "save_model", "load_model", "read_model_meta", "save_train_state",
            "load_train_state", "atomic_write_bytes", "atomic_write_json", "n_parameters"]
@@ -33,7 +41,7 @@ TRAIN_FORMAT = "hybrid_planner.policy-train/1"
 WEIGHTS, CONFIG = "model.safetensors", "config.json"
 
 
-def atomic_write_bytes(path, data: bytes) -> None:
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
     from .._atomic import atomic_open
 
@@ -41,11 +49,11 @@ def atomic_write_bytes(path, data: bytes) -> None:
         f.write(data)
 
 
-def atomic_write_json(path, obj) -> None:
+def atomic_write_json(path: str | os.PathLike, obj: object) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=False) + "\n").encode())
 
 
-def n_parameters(module) -> int:
+def n_parameters(module: torch.nn.Module) -> int:
     return int(sum(p.numel() for p in module.parameters()))
 
 
@@ -55,7 +63,7 @@ def _tensors_bytes(tensors: dict, metadata: dict | None = None) -> bytes:
     return save({k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}, metadata=metadata)
 
 
-def save_model(directory, model, training: dict | None = None) -> Path:
+def save_model(directory: str | os.PathLike, model: DiffusionModel, training: dict | None = None) -> Path:
     """Export a :class:`~hybrid_planner.policies.diffusion.DiffusionModel` (its current weights:
     pass the EMA copy) as ``model.safetensors`` + ``config.json`` into ``directory``."""
     directory = Path(directory)
@@ -100,7 +108,7 @@ def _require(meta: dict, keys, field: str, path: Path) -> None:
         raise FileFormatError(field, path, f"lacks the key(s) {', '.join(map(repr, missing))}")
 
 
-def read_model_meta(directory) -> dict:
+def read_model_meta(directory: str | os.PathLike) -> dict:
     """The decoded ``config.json`` of a model folder, checked for format and required keys.
 
     Raises :class:`~hybrid_planner.errors.FileFormatError` naming the file (``MissingFileError``
@@ -122,7 +130,8 @@ def read_model_meta(directory) -> dict:
     return meta
 
 
-def load_model(directory, device="cpu", *, verify: bool = True):
+def load_model(directory: str | os.PathLike, device: str | torch.device = "cpu", *,
+               verify: bool = True) -> tuple[DiffusionModel, dict]:
     """(DiffusionModel in eval mode on ``device``, meta dict) from a model folder.
 
     The weights' sha256 is always recorded (:func:`save_model`) and checked here unless
@@ -189,7 +198,10 @@ TRAIN_STATE_KEYS = ("config", "normalizer", "optim_param_groups", "lr_scheduler"
                     "train_time_s", "history")
 
 
-def save_train_state(path, *, model, ema, optimizer, lr_scheduler, generator, state: dict) -> None:
+def save_train_state(path: str | os.PathLike, *, model: DiffusionModel, ema: EMA[DiffusionModel],
+                     optimizer: torch.optim.Optimizer,
+                     lr_scheduler: torch.optim.lr_scheduler.LRScheduler, generator: torch.Generator,
+                     state: dict) -> None:
     """Write the full resume state of a run to one safetensors file, atomically (with the sha256 of
     its tensors in the metadata, checked by :func:`load_train_state`)."""
     torch = require_torch()
@@ -214,7 +226,7 @@ def save_train_state(path, *, model, ema, optimizer, lr_scheduler, generator, st
     atomic_write_bytes(path, _tensors_bytes(tensors, {"state": json.dumps(meta)}))
 
 
-def load_train_state(path) -> tuple[dict, dict]:
+def load_train_state(path: str | os.PathLike) -> tuple[dict, dict]:
     """(tensors, state dict) of a resume file written by :func:`save_train_state`.
 
     Raises :class:`~hybrid_planner.errors.FileFormatError` naming the file when it is truncated,

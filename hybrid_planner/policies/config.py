@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 from .._validate import check_choice, check_positive_int, check_range
 from ..errors import OutOfRangeError, UnknownNameError
@@ -81,18 +82,24 @@ def _check_dims(name: str, value) -> tuple:
     return tuple(int(v) for v in value)
 
 
+_C = TypeVar("_C", bound="_Config")
+
+
 class _Config:
     """Shared JSON round trip of the nested frozen dataclasses."""
 
+    if TYPE_CHECKING:  # every subclass is a dataclass
+        __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
+
     def to_dict(self) -> dict:
-        out = {}
+        out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
             out[f.name] = v.to_dict() if isinstance(v, _Config) else (list(v) if isinstance(v, tuple) else v)
         return out
 
     @classmethod
-    def from_dict(cls, data: dict):
+    def from_dict(cls: type[_C], data: dict) -> _C:
         if not isinstance(data, dict):
             raise OutOfRangeError(cls.__name__, f"expected a mapping, got {type(data).__name__}")
         known = {f.name: f for f in fields(cls)}
@@ -109,7 +116,7 @@ class _Config:
             kwargs[k] = v
         return cls(**kwargs)
 
-    def replace(self, **changes):
+    def replace(self: _C, **changes: Any) -> _C:
         """A copy with ``changes`` applied (validated again)."""
         return dataclasses.replace(self, **changes)
 
@@ -370,7 +377,7 @@ class PolicyConfig(_Config):
         return f"{self.space}-{self.arch}"
 
 
-_NESTED = {
+_NESTED: dict[tuple[str, str], type[_Config]] = {
     ("PolicyConfig", "encoder"): EncoderConfig,
     ("PolicyConfig", "unet"): UNetConfig,
     ("PolicyConfig", "transformer"): TransformerConfig,
@@ -386,7 +393,7 @@ def parse_model_name(name: str) -> tuple[str, str]:
     return space, arch
 
 
-def preset(name: str, size: str = "cpu-small", **train_overrides) -> PolicyConfig:
+def preset(name: str, size: str = "cpu-small", **train_overrides: Any) -> PolicyConfig:
     """The config of model ``name`` (one of :data:`MODEL_NAMES`) at ``size`` (one of :data:`SIZES`).
 
     ``train_overrides`` replace fields of its :class:`TrainConfig` (e.g. ``epochs=50``).

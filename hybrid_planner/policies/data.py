@@ -14,14 +14,22 @@ and spheres, and a moving sphere cloud as the ghost: for tests and smoke runs).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
 
-from .._validate import as_array, check_positive_int, rng_from
+from .._validate import SeedLike, as_array, check_positive_int, rng_from
 from ..errors import InputError, ShapeError
 from ..observation import OBS_DIM, OBS_LAYOUT, _pack, make_history
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    import torch
+
+    from ..datasets.storage import Dataset
 
 __all__ = ["PhaseSet", "synthetic_phases", "PhaseBatcher"]
 
@@ -56,7 +64,7 @@ class PhaseSet:
     def __len__(self) -> int:
         return int(self.q.shape[0])
 
-    def rows(self, dtype=np.float32) -> np.ndarray:
+    def rows(self, dtype: DTypeLike = np.float32) -> np.ndarray:
         """(P, 34, 509) full (unmasked) observation rows."""
         tgt = np.broadcast_to(self.target[:, None, :], self.q.shape[:2] + (7,))
         return _pack(self.q, self.ee_pose, tgt, self.ghost_spheres, self.panda_spheres).astype(dtype)
@@ -76,14 +84,14 @@ class PhaseSet:
         return make_history(int(t), self.q[i, :n], self.ee_pose[i, :n], self.target[i], self.ghost_spheres[i, :n],
                             self.panda_spheres[i, :n])
 
-    def subset(self, idx) -> "PhaseSet":
+    def subset(self, idx: ArrayLike) -> PhaseSet:
         idx = np.asarray(idx, dtype=int)
         return PhaseSet(*(getattr(self, f)[idx] for f in ("q", "ee_pose", "target", "ghost_spheres", "panda_spheres",
                                                              "episode", "phase")))
 
     @classmethod
-    def from_dataset(cls, dataset, split: str = "train", *, max_episodes: int | None = None,
-                     progress: bool = False) -> "PhaseSet":
+    def from_dataset(cls, dataset: Dataset, split: str = "train", *, max_episodes: int | None = None,
+                     progress: bool = False) -> PhaseSet:
         """Every phase of the ``split`` episodes of a collision-avoidance ``Dataset``."""
         episodes = np.asarray(dataset.split(split))
         if max_episodes is not None:
@@ -94,7 +102,8 @@ class PhaseSet:
         if progress:
             from tqdm.auto import tqdm
             it = tqdm(episodes, desc=f"loading {split}", unit="episode", leave=False)
-        parts = {k: [] for k in ("q", "ee_pose", "target", "ghost_spheres", "panda_spheres", "episode", "phase")}
+        parts: dict[str, list] = {k: [] for k in ("q", "ee_pose", "target", "ghost_spheres", "panda_spheres",
+                                                  "episode", "phase")}
         for ep in it:
             for ph in range(3):
                 p = dataset.phase(int(ep), ph)
@@ -107,7 +116,7 @@ class PhaseSet:
         return cls(**{k: np.asarray(v) if k in ("episode", "phase") else np.stack(v) for k, v in parts.items()})
 
 
-def synthetic_phases(n_phases: int = 16, seed=0) -> PhaseSet:
+def synthetic_phases(n_phases: int = 16, seed: SeedLike = 0) -> PhaseSet:
     """Synthetic phases for tests: min-jerk joint motions between random configurations near home.
 
     Each phase moves from ``q_a`` to ``q_b`` along ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5``; poses and
@@ -126,7 +135,7 @@ def synthetic_phases(n_phases: int = 16, seed=0) -> PhaseSet:
     robot = load_panda()
     spheres = load_sphere_model("panda")
     lo, hi = robot.limits.q_min + 0.3, robot.limits.q_max - 0.3
-    def motion():
+    def motion() -> np.ndarray:
         qa = np.clip(HOME_Q + rng.uniform(-0.5, 0.5, N_JOINTS), lo, hi)
         qb = np.clip(qa + rng.uniform(-0.8, 0.8, N_JOINTS), lo, hi)
         return min_jerk(qa, qb, STEPS_PER_PHASE)
@@ -137,7 +146,11 @@ def synthetic_phases(n_phases: int = 16, seed=0) -> PhaseSet:
         ee = robot.ee_pose(q)
         ee[:, 3:] = canonical_quat(ee[:, 3:])
         g = apply_placement_spheres(sphere_positions(robot, spheres, motion()), "rotate_180")
-        Q.append(q), EE.append(ee), T.append(ee[-1].copy()), G.append(g), S.append(sphere_positions(robot, spheres, q))
+        Q.append(q)
+        EE.append(ee)
+        T.append(ee[-1].copy())
+        G.append(g)
+        S.append(sphere_positions(robot, spheres, q))
     return PhaseSet(np.stack(Q), np.stack(EE), np.stack(T), np.stack(G), np.stack(S),
                     np.full(n, -1), np.zeros(n, dtype=int))
 
@@ -155,7 +168,7 @@ class PhaseBatcher:
     target columns).
     """
 
-    def __init__(self, rows_n, actions_n, batch_size: int):
+    def __init__(self, rows_n: torch.Tensor, actions_n: torch.Tensor, batch_size: int):
         import torch
 
         self.rows_n, self.actions_n = rows_n, actions_n
@@ -173,15 +186,16 @@ class PhaseBatcher:
     def __len__(self) -> int:
         return -(-self.n_samples // self.batch_size)
 
-    def batch(self, p, t):
-        """The batch of phases ``p`` (B,) at steps ``t`` (B,) (long tensors on the rows' device)."""
+    def batch(self, p: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The batch of phases ``p`` (B,) at steps ``t`` (B,) (long tensors on the rows' device):
+        masked normalised histories (B, 34, 509), ``t`` and normalised actions (B, 34, 7)."""
         import torch
 
         rows = self.rows_n[p]
         keep = (self.steps[None, :, None] <= t[:, None, None]) | self.target_cols
         return torch.where(keep, rows, torch.zeros((), dtype=rows.dtype, device=rows.device)), t, self.actions_n[p]
 
-    def epoch(self, generator):
+    def epoch(self, generator: torch.Generator) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         """Iterate one epoch; the permutation comes from ``generator`` (a CPU torch.Generator)."""
         import torch
 

@@ -13,6 +13,8 @@ history goes in and a raw 34 x 7 action comes out.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from ..observation import OBS_DIM, OBS_LAYOUT
@@ -21,8 +23,14 @@ from ._deps import require_diffusers, require_torch
 from .config import DiffusionConfig, PolicyConfig
 from .normalizer import MinMaxNormalizer
 
-torch = require_torch()
-nn = torch.nn
+if TYPE_CHECKING:
+    import torch
+    from diffusers.schedulers.scheduling_ddim import DDIMScheduler
+    from diffusers.schedulers.scheduling_ddpm import DDPMScheduler
+    from torch import nn
+else:
+    torch = require_torch()
+    nn = torch.nn
 
 __all__ = ["make_schedulers", "DiffusionModel", "masked_columns", "infer_step"]
 
@@ -30,7 +38,7 @@ _TARGET = OBS_LAYOUT["target"]
 _EE_QUAT = slice(OBS_LAYOUT["ee_pose"].start + 3, OBS_LAYOUT["ee_pose"].stop)
 
 
-def make_schedulers(cfg: DiffusionConfig):
+def make_schedulers(cfg: DiffusionConfig) -> tuple[DDPMScheduler, DDIMScheduler]:
     """(DDPMScheduler for training, DDIMScheduler with ``num_inference_steps`` set) of a config."""
     diffusers = require_diffusers()
     kw = dict(num_train_timesteps=cfg.num_train_timesteps, beta_schedule=cfg.beta_schedule,
@@ -48,7 +56,7 @@ def masked_columns() -> np.ndarray:
     return m
 
 
-def infer_step(history: "torch.Tensor") -> "torch.Tensor":
+def infer_step(history: torch.Tensor) -> torch.Tensor:
     """(B,) long: the current step t of raw masked histories (B, 34, 509) — the last row whose
     end-effector quaternion is a unit quaternion (unseen rows hold zeros there)."""
     seen = torch.linalg.vector_norm(history[..., _EE_QUAT], dim=-1) > 0.5
@@ -68,6 +76,13 @@ class DiffusionModel(nn.Module):
     weights; the normalisers travel in the checkpoint's JSON.
     """
 
+    # non-persistent buffers: the normalisers (float64 for the history, float32 for the actions)
+    obs_mid: torch.Tensor
+    obs_half: torch.Tensor
+    act_mid: torch.Tensor
+    act_half: torch.Tensor
+    target_cols: torch.Tensor  # (509,) bool, masked_columns()
+
     def __init__(self, config: PolicyConfig, obs_normalizer: MinMaxNormalizer, action_normalizer: MinMaxNormalizer):
         super().__init__()
         from .networks import build_network
@@ -80,12 +95,11 @@ class DiffusionModel(nn.Module):
         self.obs_normalizer = obs_normalizer
         self.action_normalizer = action_normalizer
         self.net = build_network(config)
-        f32 = dict(dtype=torch.float32)
         # float64: histories are normalised in double precision and then cast (near-constant dimensions)
         self.register_buffer("obs_mid", torch.tensor(obs_normalizer.mid, dtype=torch.float64), persistent=False)
         self.register_buffer("obs_half", torch.tensor(obs_normalizer.half, dtype=torch.float64), persistent=False)
-        self.register_buffer("act_mid", torch.tensor(action_normalizer.mid, **f32), persistent=False)
-        self.register_buffer("act_half", torch.tensor(action_normalizer.half, **f32), persistent=False)
+        self.register_buffer("act_mid", torch.tensor(action_normalizer.mid, dtype=torch.float32), persistent=False)
+        self.register_buffer("act_half", torch.tensor(action_normalizer.half, dtype=torch.float32), persistent=False)
         self.register_buffer("target_cols", torch.tensor(masked_columns()), persistent=False)
         self.ddpm, self.ddim = make_schedulers(config.diffusion)
 
@@ -112,7 +126,8 @@ class DiffusionModel(nn.Module):
         noise = torch.randn(action_n.shape, generator=generator, device=generator.device if generator else dev).to(dev)
         k = torch.randint(0, self.config.diffusion.num_train_timesteps, (B,), generator=generator,
                           device=generator.device if generator else dev).to(dev)
-        noisy = self.ddpm.add_noise(action_n, noise, k)
+        # (diffusers annotates the timesteps as IntTensor; any integer tensor is what it indexes with)
+        noisy = self.ddpm.add_noise(action_n, noise, k)  # type: ignore[arg-type]
         pred = self.net(noisy, k, self.net.encode(obs_n, t_idx))
         err = (pred - noise) ** 2
         return err.mean() if reduction == "mean" else err.mean(dim=(1, 2))
@@ -153,7 +168,9 @@ class DiffusionModel(nn.Module):
                 x = sched.step(eps, k, x, eta=self.config.diffusion.eta, generator=generator).prev_sample
         return x.view(B, n, STEPS_PER_PHASE, N_JOINTS)
 
-    def _scheduler(self, kind: str, steps: int | None):
+    def _scheduler(self, kind: str, steps: int | None) -> Any:
+        """The DDIM scheduler (for ``steps`` steps, cached) or a fresh DDPM one (Any: their ``step`` returns
+        an output or a tuple, and only the caller knows which scheduler it asked for)."""
         if kind == "ddim":
             if steps is None or steps == len(self.ddim.timesteps):
                 return self.ddim

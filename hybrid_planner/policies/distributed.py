@@ -21,13 +21,20 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
 from ._deps import require_torch
 
-torch = require_torch()
+if TYPE_CHECKING:
+    import torch
+    from torch.nn.parallel import DistributedDataParallel
+
+    from .diffusion import DiffusionModel
+else:
+    torch = require_torch()
 
 __all__ = ["DistContext", "under_torchrun", "check_launch", "init_process_group", "destroy_process_group",
            "current_context", "per_rank_batch", "epoch_indices", "noise_generator", "sum_across", "broadcast_flag",
@@ -72,7 +79,7 @@ def check_launch(distributed: bool, option: str = "--distributed") -> None:
                                  f"--distributed: each would train alone into the same folder; pass --distributed")
 
 
-def init_process_group(device: str):
+def init_process_group(device: str) -> tuple[DistContext, torch.device]:
     """Join torchrun's process group: gloo for ``cpu``, NCCL for ``cuda`` (this process's GPU:
     ``cuda:LOCAL_RANK``). Returns ``(DistContext, torch.device)``."""
     import torch.distributed as dist
@@ -122,12 +129,15 @@ def per_rank_batch(global_batch: int, world_size: int) -> int:
     return global_batch // world_size
 
 
-def epoch_indices(n_samples: int, ctx: DistContext, seed: int, epoch: int, device=None):
+def epoch_indices(n_samples: int, ctx: DistContext, seed: int, epoch: int,
+                  device: torch.device | str | None = None) -> torch.Tensor:
     """This rank's sample indices of epoch ``epoch`` (DistributedSampler, shuffled with ``seed``)."""
     from torch.utils.data import DistributedSampler
 
-    sampler = DistributedSampler(range(n_samples), num_replicas=ctx.world_size, rank=ctx.rank, shuffle=True,
-                                 seed=int(seed), drop_last=False)
+    # the sampler only takes len() of its dataset: the range of sample indices stands in for it
+    sampler: DistributedSampler[int] = DistributedSampler(
+        range(n_samples), num_replicas=ctx.world_size, rank=ctx.rank,  # type: ignore[arg-type]  # see above
+        shuffle=True, seed=int(seed), drop_last=False)
     sampler.set_epoch(int(epoch))
     return torch.as_tensor(list(sampler), dtype=torch.long, device=device)
 
@@ -138,7 +148,7 @@ def steps_per_epoch(n_samples: int, ctx: DistContext, batch: int) -> int:
     return -(-per_rank // batch)
 
 
-def noise_generator(seed: int, epoch: int, rank: int):
+def noise_generator(seed: int, epoch: int, rank: int) -> torch.Generator:
     """The CPU generator of the noise and diffusion steps of ``rank`` in epoch ``epoch``."""
     state = np.random.SeedSequence([int(seed), 1, int(epoch), int(rank)]).generate_state(1, np.uint64)[0]
     return torch.Generator().manual_seed(int(state) >> 1)
@@ -176,15 +186,16 @@ class LossModule(torch.nn.Module):
     """The diffusion loss as a module's ``forward(obs, t, act, generator)`` (what DDP wraps, so that
     its hooks see the whole network's parameters)."""
 
-    def __init__(self, model):
+    def __init__(self, model: DiffusionModel):
         super().__init__()
         self.model = model
 
-    def forward(self, obs, t, act, generator):
+    def forward(self, obs: torch.Tensor, t: torch.Tensor, act: torch.Tensor,
+                generator: torch.Generator | None) -> torch.Tensor:
         return self.model.loss(obs, t, act, generator)
 
 
-def wrap(model, device):
+def wrap(model: DiffusionModel, device: torch.device) -> DistributedDataParallel:
     """``model``'s loss wrapped in DistributedDataParallel (one device per process)."""
     from torch.nn.parallel import DistributedDataParallel
 

@@ -29,11 +29,14 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from ._deps import require_diffusers, require_torch
 
-torch = require_torch()
+if TYPE_CHECKING:
+    import torch
+else:
+    torch = require_torch()
 
 __all__ = ["EMA", "STATE_KEYS"]
 
@@ -42,8 +45,10 @@ STATE_KEYS = ("decay", "min_decay", "optimization_step", "update_after_step", "u
 #: The keys resume files written before the switch to EMAModel hold (``step`` updates so far).
 _OLD_KEYS = {"step": "optimization_step", "max_decay": "decay"}
 
+_M = TypeVar("_M", bound="torch.nn.Module")
 
-class EMA:
+
+class EMA(Generic[_M]):
     """EMA of a module's parameters (buffers are copied), kept in a frozen copy of the module.
 
     Args:
@@ -55,11 +60,11 @@ class EMA:
         model: the averaged copy (``eval()`` mode, no gradients); what is evaluated and saved.
     """
 
-    def __init__(self, model: torch.nn.Module, max_decay: float = 0.999, power: float = 0.75, inv_gamma: float = 1.0):
+    def __init__(self, model: _M, max_decay: float = 0.999, power: float = 0.75, inv_gamma: float = 1.0):
         require_diffusers()
         from diffusers.training_utils import EMAModel  # ~2.5 s on first import (it loads diffusers' models)
 
-        self.model = copy.deepcopy(model).eval()
+        self.model: _M = copy.deepcopy(model).eval()
         self.model.requires_grad_(False)
         self._ema = EMAModel(self.model.parameters(), decay=float(max_decay), min_decay=0.0, update_after_step=0,
                              use_ema_warmup=True, inv_gamma=float(inv_gamma), power=float(power), foreach=True)

@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=output_file, default=None, help="write the metrics (a list, one entry per model) here")
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from ._deps import require_torch
     from .metrics import format_metrics, offline_metrics
 

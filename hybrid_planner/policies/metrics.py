@@ -22,11 +22,17 @@ returns a JSON-ready dict, :func:`format_metrics` a printable table.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._validate import check_positive_int
 from ..robot.limits import DATASHEET_LIMITS, PLANNING_LIMITS
+
+if TYPE_CHECKING:
+    from .data import PhaseSet
+    from .policy import DiffusionPolicy
 
 __all__ = ["offline_metrics", "format_metrics", "PHASE_NAMES"]
 
@@ -42,8 +48,8 @@ def _summary(values: np.ndarray) -> dict:
             "max": float(v.max()), "n": int(v.size)}
 
 
-def offline_metrics(policy, phases, *, steps=(0, 8, 16, 24, 32), n: int = 4, seed: int = 0,
-                    max_phases: int | None = None, progress: bool = False) -> dict:
+def offline_metrics(policy: DiffusionPolicy, phases: PhaseSet, *, steps: Sequence[int] = (0, 8, 16, 24, 32),
+                    n: int = 4, seed: int = 0, max_phases: int | None = None, progress: bool = False) -> dict:
     """Open-loop metrics of ``policy`` on a :class:`~hybrid_planner.policies.data.PhaseSet` (see module docstring).
 
     Args:
@@ -83,7 +89,7 @@ def offline_metrics(policy, phases, *, steps=(0, 8, 16, 24, 32), n: int = 4, see
             for k in range(n):
                 qk = q[k]
                 finite = bool(np.all(np.isfinite(qk)))
-                row = {"phase": int(phases.phase[i]), "i": i, "t": int(t), "finite": finite}
+                row: dict[str, Any] = {"phase": int(phases.phase[i]), "i": i, "t": int(t), "finite": finite}
                 if props.space == "cartesian":
                     pp, pa = pose_error(props.poses[k, -1], phases.target[i])
                     row["pred_pos_cm"], row["pred_ang_deg"] = 100 * float(pp), float(np.degrees(pa))

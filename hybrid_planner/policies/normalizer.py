@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array
 from ..errors import ShapeError
@@ -47,7 +48,7 @@ class MinMaxNormalizer:
             object.__setattr__(self, name, a)
 
     @classmethod
-    def fit(cls, data, name: str = "data") -> "MinMaxNormalizer":
+    def fit(cls, data: ArrayLike, name: str = "data") -> MinMaxNormalizer:
         """Fit on ``data (..., D)`` (every leading index is a sample)."""
         arr = as_array(name, data)
         if arr.ndim < 1 or arr.size == 0:
@@ -68,11 +69,11 @@ class MinMaxNormalizer:
         h = (self.max - self.min) / 2.0
         return np.where(h < RANGE_EPS / 2.0, 1.0, h)
 
-    def normalize(self, x) -> np.ndarray:
+    def normalize(self, x: ArrayLike) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         return (x - self.mid) / self.half
 
-    def unnormalize(self, y) -> np.ndarray:
+    def unnormalize(self, y: ArrayLike) -> np.ndarray:
         y = np.asarray(y, dtype=np.float64)
         return y * self.half + self.mid
 
@@ -80,5 +81,5 @@ class MinMaxNormalizer:
         return {"min": self.min.tolist(), "max": self.max.tolist()}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "MinMaxNormalizer":
+    def from_dict(cls, data: dict) -> MinMaxNormalizer:
         return cls(np.asarray(data["min"], dtype=np.float64), np.asarray(data["max"], dtype=np.float64))

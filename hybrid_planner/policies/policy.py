@@ -15,11 +15,14 @@ real state on the same IK branch.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array, check_cap, check_int_in, check_positive_int
 from ..errors import OutOfRangeError, ShapeError
@@ -30,7 +33,14 @@ from ._deps import require_torch
 from .actions import decode_actions
 from .config import MAX_SAMPLES
 
-torch = require_torch()
+if TYPE_CHECKING:
+    import torch
+
+    from ..robot.ik import IKTrajectoryResult
+    from .config import PolicyConfig
+    from .diffusion import DiffusionModel
+else:
+    torch = require_torch()
 
 __all__ = ["Proposals", "DiffusionPolicy", "validate_histories", "canonical_poses", "MAX_SAMPLES", "MAX_SEED"]
 
@@ -71,7 +81,7 @@ class Proposals(Proposal):
         return int(self.joints.shape[-3])
 
 
-def validate_histories(history) -> tuple[np.ndarray, bool]:
+def validate_histories(history: ArrayLike) -> tuple[np.ndarray, bool]:
     """(B, 34, 509) float64 histories and whether the input was a single (34, 509) one.
 
     Raises :class:`ShapeError` for other shapes or an empty row 0, :class:`NonFiniteError` for NaN/inf.
@@ -117,7 +127,8 @@ class DiffusionPolicy:
     #: :class:`~hybrid_planner.policy_api.Policy`: :meth:`sample` draws its noise from a ``torch.Generator``.
     uses_torch = True
 
-    def __init__(self, model, meta: dict | None = None, device="cpu", ik_kwargs: dict | None = None):
+    def __init__(self, model: DiffusionModel, meta: dict | None = None, device: str | torch.device = "cpu",
+                 ik_kwargs: dict | None = None):
         from ._deps import resolve_device
 
         self.device = resolve_device(device)
@@ -127,7 +138,7 @@ class DiffusionPolicy:
 
     # ------------------------------------------------------------------ facts
     @property
-    def config(self):
+    def config(self) -> PolicyConfig:
         return self.model.config
 
     @property
@@ -149,26 +160,26 @@ class DiffusionPolicy:
 
     # ------------------------------------------------------------------ I/O
     @classmethod
-    def load(cls, directory, device="cpu", **kwargs) -> "DiffusionPolicy":
+    def load(cls, directory: str | os.PathLike, device: str | torch.device = "cpu", **kwargs: Any) -> DiffusionPolicy:
         """Load a model folder (``model.safetensors`` + ``config.json``)."""
         from .checkpoint import load_model
 
         model, meta = load_model(directory, device)
         return cls(model, meta, device, **kwargs)
 
-    def save(self, directory, training: dict | None = None) -> Path:
+    def save(self, directory: str | os.PathLike, training: dict | None = None) -> Path:
         from .checkpoint import save_model
 
         return save_model(directory, self.model, training if training is not None else self.meta.get("training"))
 
     # ------------------------------------------------------------------ sampling
     @staticmethod
-    def make_generator(seed: int) -> "torch.Generator":
+    def make_generator(seed: int) -> torch.Generator:
         """The CPU ``torch.Generator`` that :meth:`sample` expects, seeded (an integer in [0, :data:`MAX_SEED`])."""
         check_int_in("seed", seed, 0, MAX_SEED)
         return torch.Generator().manual_seed(int(seed))
 
-    def sample_actions(self, history, n: int = 1, generator: "torch.Generator | None" = None,
+    def sample_actions(self, history: ArrayLike, n: int = 1, generator: torch.Generator | None = None,
                        num_inference_steps: int | None = None) -> np.ndarray:
         """Raw actions (n, 34, 7) — or (B, n, 34, 7) — straight from the model (Cartesian: canonical poses).
 
@@ -179,7 +190,8 @@ class DiffusionPolicy:
         out = self._sample(batch, n, generator, num_inference_steps)
         return out[0] if single else out
 
-    def _sample(self, batch: np.ndarray, n: int, generator, num_inference_steps):
+    def _sample(self, batch: np.ndarray, n: int, generator: torch.Generator | None,
+                num_inference_steps: int | None) -> np.ndarray:
         check_positive_int("n", n)
         check_cap("n", n * batch.shape[0], "MAX_SAMPLES", MAX_SAMPLES, "trajectories (histories x n)")
         if num_inference_steps is not None:
@@ -191,10 +203,10 @@ class DiffusionPolicy:
         with torch.inference_mode():
             h = torch.from_numpy(batch).to(self.device)  # float64: normalised in double, then cast
             act = self.model.sample(h, n=n, generator=generator, num_inference_steps=num_inference_steps)
-            act = act.to("cpu", torch.float64).numpy()
-        return decode_actions(act, self.space, self.config.rotation)
+            coords = act.to("cpu", torch.float64).numpy()
+        return decode_actions(coords, self.space, self.config.rotation)
 
-    def sample(self, history, n: int = 1, generator: "torch.Generator | None" = None, *,
+    def sample(self, history: ArrayLike, n: int = 1, generator: torch.Generator | None = None, *,
                num_inference_steps: int | None = None, ik: bool = True) -> Proposals:
         """``n`` proposals per history: joints and poses (see :class:`Proposals`).
 
@@ -246,7 +258,7 @@ class DiffusionPolicy:
                          t=int(t_idx[0]) if single else t_idx, ik_success=sq(ok), ik_pos_error_m=sq(perr),
                          sample_time_s=t1 - t0, ik_time_s=t2 - t1)
 
-    def _ik(self, poses: np.ndarray, q0: np.ndarray, seed: int):
+    def _ik(self, poses: np.ndarray, q0: np.ndarray, seed: int) -> IKTrajectoryResult:
         from ..robot.ik import IKConfig, solve_ik_trajectory
 
         kwargs = dict(self.ik_kwargs)

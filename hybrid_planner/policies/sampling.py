@@ -33,11 +33,21 @@ cost is in docs/policies.md → Faster sampling).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
 
 from ._deps import require_torch
 
-torch = require_torch()
-F = torch.nn.functional
+if TYPE_CHECKING:
+    import torch
+    import torch.nn.functional as F
+    from diffusers.schedulers.scheduling_ddim import DDIMScheduler
+    from torch import nn
+
+    from .diffusion import DiffusionModel
+    from .networks import TransformerDenoiser
+else:
+    torch = require_torch()
+    F = torch.nn.functional
 
 __all__ = ["DDIMCoefficients", "ddim_coefficients", "ddim_step", "TimeCache", "fast_sample", "supports_fast",
            "fast_supported_net"]
@@ -57,7 +67,7 @@ class DDIMCoefficients:
     direction: float
 
 
-def ddim_coefficients(scheduler) -> tuple[DDIMCoefficients, ...]:
+def ddim_coefficients(scheduler: DDIMScheduler) -> tuple[DDIMCoefficients, ...]:
     """The coefficients of every step of a diffusers ``DDIMScheduler`` whose timesteps are set (eta = 0).
 
     Computed from the scheduler's float32 ``alphas_cumprod`` with diffusers' own expressions, so
@@ -65,7 +75,7 @@ def ddim_coefficients(scheduler) -> tuple[DDIMCoefficients, ...]:
     """
     ac = scheduler.alphas_cumprod
     final = scheduler.final_alpha_cumprod
-    ratio = scheduler.config.num_train_timesteps // scheduler.num_inference_steps
+    ratio = scheduler.config["num_train_timesteps"] // scheduler.num_inference_steps
     out = []
     for k in scheduler.timesteps.tolist():
         k = int(k)
@@ -79,7 +89,7 @@ def ddim_coefficients(scheduler) -> tuple[DDIMCoefficients, ...]:
     return tuple(out)
 
 
-def ddim_step(x: "torch.Tensor", eps: "torch.Tensor", c: DDIMCoefficients, clip: float | None = 1.0) -> "torch.Tensor":
+def ddim_step(x: torch.Tensor, eps: torch.Tensor, c: DDIMCoefficients, clip: float | None = 1.0) -> torch.Tensor:
     """One eta = 0 DDIM step (epsilon prediction, the clean-sample estimate clipped to ``[-clip, clip]``)."""
     x0 = torch.sub(x, eps, alpha=c.sqrt_beta).div_(c.sqrt_alpha)
     if clip is not None:
@@ -87,7 +97,7 @@ def ddim_step(x: "torch.Tensor", eps: "torch.Tensor", c: DDIMCoefficients, clip:
     return torch.add(x0.mul_(c.sqrt_alpha_prev), eps, alpha=c.direction)
 
 
-def supports_fast(model, scheduler: str) -> bool:
+def supports_fast(model: DiffusionModel, scheduler: str) -> bool:
     """Whether :func:`fast_sample` reproduces the reference loop for this model and scheduler."""
     d = model.config.diffusion
     return scheduler == "ddim" and d.eta == 0.0 and d.prediction_type == "epsilon" and not model.net.training \
@@ -114,7 +124,7 @@ class TimeCache:
     version counters); computed under ``torch.inference_mode``.
     """
 
-    def __init__(self, net, coeffs: tuple[DDIMCoefficients, ...], device):
+    def __init__(self, net: nn.Module, coeffs: tuple[DDIMCoefficients, ...], device: torch.device):
         self.coeffs = coeffs
         self.key = _weights_key(net, coeffs)
         ks = torch.tensor([c.timestep for c in coeffs], dtype=torch.long, device=device)
@@ -297,7 +307,8 @@ def _unet_sample(net, cond, x, B: int, n: int, tc: TimeCache, clip):
 
 
 # ---------------------------------------------------------------------------- entry point
-def fast_sample(model, cond, x, B: int, n: int, scheduler) -> "torch.Tensor":
+def fast_sample(model: DiffusionModel, cond: torch.Tensor | tuple[torch.Tensor, ...], x: torch.Tensor, B: int, n: int,
+                scheduler: DDIMScheduler) -> torch.Tensor:
     """Reverse diffusion of ``x`` (B * n, 34, 7) with the DDIM ``scheduler`` (timesteps set), ``cond``
     = ``model.net.encode(...)`` of the B histories (not repeated). Returns (B * n, 34, 7)."""
     coeffs = scheduler.__dict__.get("_hp_ddim_coefficients")
@@ -313,8 +324,9 @@ def fast_sample(model, cond, x, B: int, n: int, scheduler) -> "torch.Tensor":
     return _unet_sample(model.net, cond, x, B, n, tc, clip)
 
 
-def fast_supported_net(net) -> bool:
+def fast_supported_net(net: nn.Module) -> bool:
     """Networks :func:`fast_sample` handles (the transformer with the MLP memory encoder, the U-Net)."""
     name = net.__class__.__name__
-    return name == "ConditionalUnet1D" or (name == "TransformerDenoiser" and net.n_cond_layers == 0)
+    return name == "ConditionalUnet1D" or (name == "TransformerDenoiser"
+                                           and cast("TransformerDenoiser", net).n_cond_layers == 0)
 

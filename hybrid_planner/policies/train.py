@@ -25,9 +25,12 @@ DistributedSampler with the seed splits each epoch, rank 0 writes the same files
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -39,7 +42,13 @@ from .config import PolicyConfig
 from .data import PhaseBatcher, PhaseSet
 from .normalizer import MinMaxNormalizer
 
-torch = require_torch()
+if TYPE_CHECKING:
+    import torch
+
+    from .diffusion import DiffusionModel
+    from .distributed import DistContext
+else:
+    torch = require_torch()
 
 __all__ = ["TrainResult", "fit_normalizers", "train", "evaluate_rollouts", "eval_steps", "RESUME_FILE"]
 
@@ -89,7 +98,7 @@ def eval_steps(n: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, 32, n) / 8.0).astype(int) * 8) if n > 1 else np.array([0])
 
 
-def _device(device) -> "torch.device":
+def _device(device: str | torch.device) -> torch.device:
     from ._deps import resolve_device
 
     return resolve_device(device)
@@ -106,8 +115,8 @@ def _tensors(phases: PhaseSet, model, device):
 
 # ---------------------------------------------------------------------------- evaluation
 @torch.no_grad()
-def evaluate_rollouts(model, phases: PhaseSet, *, steps=(0,), n_phases: int = 0, seed: int = 0,
-                      rows_n=None, batch_size: int = 256) -> dict:
+def evaluate_rollouts(model: DiffusionModel, phases: PhaseSet, *, steps: Iterable[int] = (0,), n_phases: int = 0,
+                      seed: int = 0, rows_n: torch.Tensor | None = None, batch_size: int = 256) -> dict:
     """Full reverse diffusion (DDIM, the config's steps) for eval phases at observation steps ``steps``.
 
     Open loop on ground-truth histories. Per step t (and overall): the final end-effector position
@@ -132,7 +141,7 @@ def evaluate_rollouts(model, phases: PhaseSet, *, steps=(0,), n_phases: int = 0,
     batcher = PhaseBatcher(rows_n, rows_n[:, :, :7], batch_size)
     robot = load_panda()
     gen = torch.Generator().manual_seed(seed)
-    out = {"steps": {}, "n_phases": int(len(idx))}
+    out: dict[str, Any] = {"steps": {}, "n_phases": int(len(idx))}
     allp, alla, allj = [], [], []
     for t in steps:
         preds = []
@@ -159,7 +168,9 @@ def evaluate_rollouts(model, phases: PhaseSet, *, steps=(0,), n_phases: int = 0,
             smooth = {"mean_abs_jerk": float(jerk.mean()), "max_abs_jerk": float(jerk.max()), "unit": "m/s^3 (end effector)"}
             traj_unit = "cm"
         pos, ang = pose_error(final, target)
-        allp.append(pos), alla.append(ang), allj.append(traj_err)
+        allp.append(pos)
+        alla.append(ang)
+        allj.append(traj_err)
         out["steps"][str(int(t))] = {
             "final_pos_cm_mean": float(100 * pos.mean()), "final_pos_cm_median": float(100 * np.median(pos)),
             "final_ang_deg_mean": float(np.degrees(ang.mean())), "final_ang_deg_median": float(np.degrees(np.median(ang))),
@@ -203,9 +214,15 @@ def _plot(history: dict, out_dir: Path) -> None:
     ev = [(e["epoch"], e["eval_loss"]) for e in history["epochs"] if e.get("eval_loss") is not None]
     if ev:
         ax.semilogy(*zip(*ev), label="eval")
-    ax.set_xlabel("epoch"), ax.set_ylabel("noise MSE"), ax.set_title(history["name"]), ax.legend(), ax.grid(alpha=0.3)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("noise MSE")
+    ax.set_title(history["name"])
+    ax.legend()
+    ax.grid(alpha=0.3)
     buf = io.BytesIO()
-    fig.tight_layout(), fig.savefig(buf, format="png", dpi=110), plt.close(fig)
+    fig.tight_layout()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
     atomic_write_bytes(out_dir / "loss.png", buf.getvalue())
     if history["evals"]:
         fig, axes = plt.subplots(1, 3, figsize=(11, 3.2))
@@ -218,10 +235,13 @@ def _plot(history: dict, out_dir: Path) -> None:
         axes[2].plot(e, steps0, marker="o")
         axes[2].set_ylabel("mean |jerk| at t = 0")
         for a in axes:
-            a.set_xlabel("epoch"), a.grid(alpha=0.3)
+            a.set_xlabel("epoch")
+            a.grid(alpha=0.3)
         fig.suptitle(f"{history['name']}: reverse diffusion on the eval split")
         buf = io.BytesIO()
-        fig.tight_layout(), fig.savefig(buf, format="png", dpi=110), plt.close(fig)
+        fig.tight_layout()
+        fig.savefig(buf, format="png", dpi=110)
+        plt.close(fig)
         atomic_write_bytes(out_dir / "eval.png", buf.getvalue())
 
 
@@ -272,7 +292,8 @@ def _check_resume_world(state: dict, path: Path, world_size: int) -> None:
                                    "--distributed), or use another --out / --no-resume")
 
 
-def _rank_batches(batcher: PhaseBatcher, dctx, seed: int, epoch: int, batch: int):
+def _rank_batches(batcher: PhaseBatcher, dctx: DistContext, seed: int, epoch: int,
+                  batch: int) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """This rank's batches of ``epoch`` (:func:`~hybrid_planner.policies.distributed.epoch_indices`)."""
     from . import distributed as dd
 
@@ -282,8 +303,9 @@ def _rank_batches(batcher: PhaseBatcher, dctx, seed: int, epoch: int, batch: int
         yield batcher.batch(j // STEPS_PER_PHASE, j % STEPS_PER_PHASE)
 
 
-def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, out_dir, *, device="cpu",
-          resume: bool = True, progress: bool = True, log=print, stop_after_epochs: int | None = None,
+def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, out_dir: str | os.PathLike, *,
+          device: str | torch.device = "cpu", resume: bool = True, progress: bool = True,
+          log: Callable[[str], object] = print, stop_after_epochs: int | None = None,
           distributed: bool = False) -> TrainResult:
     """Train (or resume training) one policy; see the module docstring for what is written.
 
@@ -361,7 +383,7 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
         flat = g.choice(len(eval_set) * STEPS_PER_PHASE, n_ev, replace=False)
         ev = (ev_rows, ev_act, torch.as_tensor(flat // STEPS_PER_PHASE, device=dev), torch.as_tensor(flat % STEPS_PER_PHASE, device=dev))
 
-    history = {"name": config.name, "epochs": [], "evals": [], "steps_per_epoch": steps_per_epoch,
+    history: dict[str, Any] = {"name": config.name, "epochs": [], "evals": [], "steps_per_epoch": steps_per_epoch,
                "n_parameters": n_parameters(model.net), "train_phases": len(train_set),
                "eval_phases": len(eval_set) if eval_set is not None else 0, "device": str(dev),
                "threads": torch.get_num_threads()}
@@ -418,7 +440,8 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
         for epoch in range(epoch0 + 1, tc.epochs + 1):
             t_ep = time.perf_counter()
             model.train()
-            tot, cnt = 0.0, 0
+            tot = 0.0
+            cnt: float = 0  # samples (an int; the float sum over the processes when distributed)
             if dctx is None:
                 batches, noise = batcher.epoch(gen), gen
             else:
@@ -447,6 +470,7 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
             do_eval = ev is not None and (dctx is None or dctx.is_main) and (
                 (tc.eval_every and epoch % tc.eval_every == 0) or epoch == tc.epochs)
             if do_eval:
+                assert ev is not None and eval_set is not None  # do_eval needs the eval split
                 t_e = time.perf_counter()
                 r = evaluate_rollouts(ema.model, eval_set, steps=eval_steps(tc.eval_steps), n_phases=tc.eval_phases,
                                       seed=tc.seed + 4, rows_n=ev[0], batch_size=tc.batch_size)
@@ -484,7 +508,8 @@ def train(config: PolicyConfig, train_set: PhaseSet, eval_set: PhaseSet | None, 
                        last_eval=history["evals"][-1] if history["evals"] else None, n_parameters=n_parameters(model.net))
 
 
-def estimate_epoch_time(config: PolicyConfig, train_set: PhaseSet, *, device="cpu", steps: int = 6) -> dict:
+def estimate_epoch_time(config: PolicyConfig, train_set: PhaseSet, *, device: str | torch.device = "cpu",
+                        steps: int = 6) -> dict:
     """Time ``steps`` full training steps (batch, forward, backward, AdamW, EMA) after one warm-up step
     and extrapolate to an epoch and to the configured run. Nothing is written."""
     from .diffusion import DiffusionModel

@@ -17,8 +17,13 @@ The model folder to ship is ``<out>`` itself (``model.safetensors`` + ``config.j
 from __future__ import annotations
 
 import argparse
+import os
+from typing import TYPE_CHECKING
 
 from .config import MODEL_NAMES, SIZES
+
+if TYPE_CHECKING:
+    from .data import PhaseSet
 
 __all__ = ["add_arguments", "run", "load_phase_sets"]
 
@@ -54,7 +59,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "--batch-size is then the global batch, split evenly over the N processes")
 
 
-def load_phase_sets(dataset_dir=None, max_episodes=None, synthetic: int = 0, progress: bool = True):
+def load_phase_sets(dataset_dir: str | os.PathLike | None = None, max_episodes: int | None = None, synthetic: int = 0,
+                    progress: bool = True) -> tuple[PhaseSet, PhaseSet]:
     """(train, eval) :class:`~hybrid_planner.policies.data.PhaseSet` of the collision-avoidance dataset."""
     from .data import PhaseSet, synthetic_phases
 
@@ -77,7 +83,7 @@ def _config(args):
     return preset(args.model, args.size, **over)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     import json
     import os
 

@@ -22,12 +22,17 @@ code next to this file.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any, TypeVar
+
 import numpy as np
 
 from ..errors import OptionalDependencyError
 
 __all__ = ["HAVE_NUMBA", "require_numba", "near_scan", "near_groups", "least_clearance"]
 
+_numba: ModuleType | None
 try:  # pragma: no cover - depends on the environment
     import numba as _numba
 except ImportError:  # pragma: no cover
@@ -37,20 +42,61 @@ except ImportError:  # pragma: no cover
 HAVE_NUMBA = _numba is not None
 
 
-def require_numba():
+def require_numba() -> ModuleType:
     """The ``numba`` module, or :class:`~hybrid_planner.errors.OptionalDependencyError` naming the extra."""
     if _numba is None:
         raise OptionalDependencyError("numba", "fast")
     return _numba
 
 
-def _inline(fn):
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+#: what a narrowphase kernel returns: per-sample lower bounds (n,) m and the pairs below the
+#: threshold, ``(sample, robot, obstacle) (P,)`` int64 and ``clearance (P,)`` m
+_NearResult = tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _inline(fn: _F) -> _F:
     """``numba.njit(inline="always")`` when numba is installed, else ``fn`` itself.
 
     numba inlines such a helper into the compiled caller at its IR level, before LLVM sees it: the
     kernel that calls it is compiled as one loop nest, exactly as if the helper's lines stood in it.
     """
     return fn if _numba is None else _numba.njit(inline="always")(fn)
+
+
+@_inline
+def _clearance_to(cx, cy, cz, cr, spheres, m, j):
+    """The clearance (m) of the sphere ``(cx, cy, cz, cr)`` to sphere ``j`` of ``spheres (n, N, 4)`` at
+    sample ``m``: ``sqrt(dx*dx + dy*dy + dz*dz) - cr - r_j``, in this order (the numpy forms' bits)."""
+    dx = cx - spheres[m, j, 0]
+    dy = cy - spheres[m, j, 1]
+    dz = cz - spheres[m, j, 2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz) - cr - spheres[m, j, 3]
+
+
+@_inline
+def _pair_buffers(n, S):
+    """The outputs of a kernel over ``n`` samples of ``S`` robot spheres: the per-sample lower bounds
+    ``lb (n,)`` (+inf) and room for one pair per (sample, robot sphere), ``sample, robot, obstacle``
+    (int64) and ``clearance``, filled by :func:`_keep_pair`."""
+    lb = np.full(n, np.inf)
+    ps = np.empty(n * S, np.int64)
+    pr = np.empty(n * S, np.int64)
+    po = np.empty(n * S, np.int64)
+    pd = np.empty(n * S)
+    return lb, ps, pr, po, pd
+
+
+@_inline
+def _keep_pair(ps, pr, po, pd, cnt, m, i, j, d):
+    """Write the pair (sample ``m``, robot sphere ``i``, obstacle sphere ``j``, clearance ``d``) at
+    position ``cnt`` of the pair arrays; returns the next position."""
+    ps[cnt] = m
+    pr[cnt] = i
+    po[cnt] = j
+    pd[cnt] = d
+    return cnt + 1
 
 
 @_inline
@@ -62,10 +108,7 @@ def _group_bound_clearances(rbound, obound, m, g, gdist):
     gmin = np.inf
     hmin = 0
     for h in range(obound.shape[1]):
-        dx = bx - obound[m, h, 0]
-        dy = by - obound[m, h, 1]
-        dz = bz - obound[m, h, 2]
-        d = np.sqrt(dx * dx + dy * dy + dz * dz) - br - obound[m, h, 3] - 1e-9
+        d = _clearance_to(bx, by, bz, br, obound, m, h) - 1e-9
         gdist[h] = d
         if d < gmin:
             gmin = d
@@ -93,10 +136,7 @@ def _nearest_obstacle(rob, m, i, obst, ogroups, gdist, hmin):
             j = ogroups[h, b]
             if j < 0:
                 continue
-            dx = cx - obst[m, j, 0]
-            dy = cy - obst[m, j, 1]
-            dz = cz - obst[m, j, 2]
-            d = np.sqrt(dx * dx + dy * dy + dz * dz) - cr - obst[m, j, 3]
+            d = _clearance_to(cx, cy, cz, cr, obst, m, j)
             if d < best or (d == best and j < bj):
                 best = d
                 bj = j
@@ -109,11 +149,7 @@ def _near_scan_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
     n, S = rob.shape[0], rob.shape[1]
     Gr, Go = rbound.shape[1], obound.shape[1]
     k = groups.shape[1]
-    lb = np.full(n, np.inf)
-    ps = np.empty(n * S, np.int64)
-    pr = np.empty(n * S, np.int64)
-    po = np.empty(n * S, np.int64)
-    pd = np.empty(n * S)
+    lb, ps, pr, po, pd = _pair_buffers(n, S)
     gdist = np.empty(Go)
     cnt = 0
     for m in range(n):
@@ -131,23 +167,17 @@ def _near_scan_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
                 if best < lb[m]:
                     lb[m] = best
                 if best < threshold:
-                    ps[cnt] = m
-                    pr[cnt] = i
-                    po[cnt] = bj
-                    pd[cnt] = best
-                    cnt += 1
+                    cnt = _keep_pair(ps, pr, po, pd, cnt, m, i, bj, best)
     return lb, ps[:cnt], pr[:cnt], po[:cnt], pd[:cnt]
 
 
 def _near_groups_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
+    """Loop form of :func:`near_groups` (arguments and results as there, the pairs as five arrays);
+    compiled by :func:`_compiled`, its helpers inlined."""
     n, S = rob.shape[0], rob.shape[1]
     Gr, Go = rbound.shape[1], obound.shape[1]
     k, ko = groups.shape[1], ogroups.shape[1]
-    lb = np.full(n, np.inf)
-    ps = np.empty(n * S, np.int64)
-    pr = np.empty(n * S, np.int64)
-    po = np.empty(n * S, np.int64)
-    pd = np.empty(n * S)
+    lb, ps, pr, po, pd = _pair_buffers(n, S)
     close = np.empty(Go, np.int64)
     cnt = 0
     for m in range(n):
@@ -156,10 +186,7 @@ def _near_groups_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
             bx, by, bz, br = rbound[m, g, 0], rbound[m, g, 1], rbound[m, g, 2], rbound[m, g, 3]
             nc = 0
             for h in range(Go):  # culled triples count with their bound; close ones are listed in order
-                dx = bx - obound[m, h, 0]
-                dy = by - obound[m, h, 1]
-                dz = bz - obound[m, h, 2]
-                d = np.sqrt(dx * dx + dy * dy + dz * dz) - br - obound[m, h, 3] - 1e-9
+                d = _clearance_to(bx, by, bz, br, obound, m, h) - 1e-9
                 if d < threshold:
                     close[nc] = h
                     nc += 1
@@ -180,21 +207,14 @@ def _near_groups_loops(rob, rbound, groups, obst, obound, ogroups, threshold):
                         j = ogroups[h, b]
                         if j < 0:
                             continue
-                        dx = cx - obst[m, j, 0]
-                        dy = cy - obst[m, j, 1]
-                        dz = cz - obst[m, j, 2]
-                        d = np.sqrt(dx * dx + dy * dy + dz * dz) - cr - obst[m, j, 3]
+                        d = _clearance_to(cx, cy, cz, cr, obst, m, j)
                         if d < best:
                             best = d
                             bj = j
                 if best < lbm:
                     lbm = best
                 if best < threshold:
-                    ps[cnt] = m
-                    pr[cnt] = i
-                    po[cnt] = bj
-                    pd[cnt] = best
-                    cnt += 1
+                    cnt = _keep_pair(ps, pr, po, pd, cnt, m, i, bj, best)
         lb[m] = lbm
     return lb, ps[:cnt], pr[:cnt], po[:cnt], pd[:cnt]
 
@@ -214,10 +234,10 @@ def _least_clearance_loops(a, b):
     return best
 
 
-_COMPILED: dict = {}
+_COMPILED: dict[str, Callable[..., Any]] = {}
 
 
-def _compiled(name: str):
+def _compiled(name: str) -> Callable[..., Any]:
     fn = _COMPILED.get(name)
     if fn is None:
         loops = {"scan": _near_scan_loops, "groups": _near_groups_loops, "least": _least_clearance_loops}[name]
@@ -225,7 +245,8 @@ def _compiled(name: str):
     return fn
 
 
-def _call(name, rob, rbound, groups, obst, obound, ogroups, threshold):
+def _call(name: str, rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: np.ndarray,
+          obound: np.ndarray, ogroups: np.ndarray, threshold: float) -> _NearResult:
     c = np.ascontiguousarray
     lb, ps, pr, po, pd = _compiled(name)(
         c(rob, dtype=np.float64), c(rbound, dtype=np.float64), c(groups, dtype=np.int64),
@@ -249,7 +270,7 @@ def warm_kernels() -> None:
 
 
 def near_scan(rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: np.ndarray, obound: np.ndarray,
-              ogroups: np.ndarray, threshold: float):
+              ogroups: np.ndarray, threshold: float) -> _NearResult:
     """Per-sample lower bounds (n,) and the nearest pairs below ``threshold`` (``SphereGeometry._near_scan``).
 
     Args:
@@ -268,7 +289,7 @@ def near_scan(rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: np.
 
 
 def near_groups(rob: np.ndarray, rbound: np.ndarray, groups: np.ndarray, obst: np.ndarray, obound: np.ndarray,
-                ogroups: np.ndarray, threshold: float):
+                ogroups: np.ndarray, threshold: float) -> _NearResult:
     """Per-sample lower bounds (n,) and the nearest pairs below ``threshold`` (``SphereGeometry._near_groups``).
 
     Arguments as :func:`near_scan`. A (sample, robot group, obstacle group) triple whose bound is

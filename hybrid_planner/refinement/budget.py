@@ -16,6 +16,9 @@ MIN_SOLVE_S = 1e-3
 #: what certifying and ranking a candidate costs after its path evaluation (s), reserved under a budget
 POST_SOLVE_S = 5e-4
 
+#: an estimate's key: a step's name, or (name, size class) for its estimate at one obstacle count
+_Key = str | tuple[str, int]
+
 
 def size_class(n: int) -> int:
     """The size class of an obstacle count ``n``: its power of two (``int.bit_length``)."""
@@ -54,12 +57,12 @@ class StepCosts:
     #: too slow to fit any budget would otherwise stop it from ever running — and being measured — again
     STALE_READS = 3
 
-    def __init__(self):
-        self.samples: dict[str, list[float]] = {}
-        self.rate: dict[str, float] = {}
-        self.unmeasured_reads: dict = {}
+    def __init__(self) -> None:
+        self.samples: dict[_Key, list[float]] = {}
+        self.rate: dict[_Key, float] = {}
+        self.unmeasured_reads: dict[_Key, int] = {}
 
-    def _add(self, k, r: float) -> None:
+    def _add(self, k: _Key, r: float) -> None:
         w = self.samples.setdefault(k, [])
         w.append(r)
         del w[:-self.WINDOW]
@@ -70,13 +73,14 @@ class StepCosts:
     def note(self, key: str, seconds: float, units: float = 1.0, size: int | None = None) -> None:
         """Record that step ``key`` took ``seconds`` for ``units`` of work (obstacle count ``size``)."""
         r = float(seconds) / max(float(units), 1.0)
-        for k in (key,) if size is None else (key, (key, size_class(size))):
+        keys: tuple[_Key, ...] = (key,) if size is None else (key, (key, size_class(size)))
+        for k in keys:
             self._add(k, r)
 
     def __call__(self, key: str, units: float = 1.0, size: int | None = None) -> float:
         """The estimated seconds of step ``key`` for ``units`` of work. Counts as a read (see ``STALE_READS``)."""
         k = None if size is None else (key, size_class(size))
-        use = k if k is not None and len(self.samples.get(k, ())) >= 3 else key
+        use: _Key = k if k is not None and len(self.samples.get(k, ())) >= 3 else key
         if use in self.rate:
             n = self.unmeasured_reads.get(use, 0) + 1
             self.unmeasured_reads[use] = n

@@ -18,14 +18,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
+from ..robot.limits import JointLimits
 from ..robot.pose import quat_to_matrix
 from ..smoothness import LimitReport, check_limits
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry
+
+if TYPE_CHECKING:
+    from ..robot import RobotModel
 
 __all__ = ["Certificate", "SafetyAssumption", "certify_trajectory", "planned_limits", "target_clearance_bound"]
 
@@ -118,7 +123,7 @@ class Certificate:
         executor may run when no certified plan exists."""
         return bool(self.collision_free and self.within_limits)
 
-    def rank(self) -> tuple:
+    def rank(self) -> tuple[bool, bool, float]:
         """Sort key, smaller is better: certified, then safe, then the violation score."""
         return (not self.certified, not self.safe, self.violation)
 
@@ -154,7 +159,7 @@ def _interval_violation(ev: PathEvaluation, cfg: RefineConfig) -> float:
     return total
 
 
-def _target_error(robot, q_last: np.ndarray, target_pose: np.ndarray) -> tuple[float, float]:
+def _target_error(robot: RobotModel, q_last: np.ndarray, target_pose: np.ndarray) -> tuple[float, float]:
     """Position (m) and angle (rad) error of the end effector at ``q_last`` against ``target_pose``,
     from the frame transform (the angle as ``|log3(R* R^T)|``; no quaternion round trip)."""
     T = robot.frame_transforms(q_last, check_limits=False)
@@ -163,7 +168,7 @@ def _target_error(robot, q_last: np.ndarray, target_pose: np.ndarray) -> tuple[f
     return pe, ae
 
 
-def planned_limits(q: np.ndarray, n_fixed: int, limits, cfg: RefineConfig) -> LimitReport:
+def planned_limits(q: np.ndarray, n_fixed: int, limits: JointLimits, cfg: RefineConfig) -> LimitReport:
     """:func:`~hybrid_planner.smoothness.check_limits` on the differences that involve a planned step.
 
     A k-th difference starting at row i involves rows i..i+k; it involves a planned step (row >=
@@ -172,7 +177,8 @@ def planned_limits(q: np.ndarray, n_fixed: int, limits, cfg: RefineConfig) -> Li
     phase start, and at its end), and the three reports are combined. Differences among executed steps
     only are history, not part of the plan.
     """
-    reports, cache = {}, {}
+    reports: dict[int, LimitReport] = {}
+    cache: dict[tuple[int, bool], LimitReport] = {}
     for k in (1, 2, 3):
         start = n_fixed - k  # first (padded) row index of a difference that reaches a planned step
         pad = bool(start < 0 and cfg.rest_start)  # the padding's own all-zero differences are harmless
@@ -238,7 +244,7 @@ def _limits_verdict(rep: LimitReport, q: np.ndarray, n_fixed: int, cfg: RefineCo
     return _Verdict((f"breaks {rep.limits_name} limits: " + "; ".join(parts),), tuple(terms))
 
 
-def _target_verdict(robot, q_last: np.ndarray, target_pose: np.ndarray | None,
+def _target_verdict(robot: RobotModel, q_last: np.ndarray, target_pose: np.ndarray | None,
                     cfg: RefineConfig) -> tuple[bool | None, float, float, _Verdict]:
     """Whether ``q_last (7,)`` reaches ``target_pose (7,)`` within the tolerances (None without a target),
     its position (m) and angle (rad) errors (NaN without), and the miss beyond the tolerances

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -12,6 +13,9 @@ from ..errors import OutOfRangeError
 from ..robot.limits import DATASHEET_LIMITS, DT, PLANNING_LIMITS, JointLimits
 from ..smoothness import LimitReport
 from ..solvers.base import SOLVER_CHOICES
+
+if TYPE_CHECKING:
+    from .certificate import Certificate
 
 __all__ = ["RefineConfig", "RefineResult", "REFINE_STATUSES", "TARGET_MODES", "ROW_GROUPINGS"]
 
@@ -33,7 +37,7 @@ ROW_GROUPINGS = ("link", "sphere")
 TARGET_MODES = ("pose", "joint", "none")
 
 
-def _bool(name, v):
+def _bool(name: str, v: object) -> None:
     if not isinstance(v, (bool, np.bool_)):
         raise OutOfRangeError(name, f"expected a bool, got {v!r}")
 
@@ -168,7 +172,7 @@ class RefineConfig:
     step_tol_rad: float = 1e-5
     geometry_backend: str = "auto"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_range("w_proposal", self.w_proposal, 0.0, lo_open=True)
         for f in ("w_acceleration", "w_jerk"):
             check_range(f, getattr(self, f), 0.0)
@@ -239,7 +243,7 @@ class RefineConfig:
         """Clearance the certificate proves along the whole path between samples: margin - spacing / 2, >= 0."""
         return max(0.0, self.margin_m - 0.5 * self.spacing_m)
 
-    def replace(self, **changes) -> "RefineConfig":
+    def replace(self, **changes: Any) -> RefineConfig:
         """A copy with some fields changed (validated)."""
         from dataclasses import replace
 
@@ -317,13 +321,13 @@ class RefineResult:
     solver: str
     qp_statuses: tuple[str, ...] = ()
     log: tuple[dict, ...] = field(default_factory=tuple)
-    certificate: object = field(default=None, repr=False)
+    certificate: Certificate | None = field(default=None, repr=False)
     target_blocked: bool | None = None
     target_ik_clear: bool | None = None
     out_of_time: bool = False
     goal_reached: bool | None = None
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """JSON-ready scalars (no arrays)."""
         return {
             "status": self.status, "message": self.message, "certified": self.certified,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 
@@ -99,10 +100,11 @@ def _pairwise_mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Clearances (..., Na, Nb) between spheres ``a (..., Na, 4)`` and ``b (..., Nb, 4)`` (coordinate-wise: fast)."""
-    d2 = None
-    for k in range(3):
+    d = a[..., :, None, 0] - b[..., None, :, 0]
+    d2 = d * d
+    for k in (1, 2):
         d = a[..., :, None, k] - b[..., None, :, k]
-        d2 = d * d if d2 is None else d2 + d * d
+        d2 = d2 + d * d
     return np.sqrt(d2) - a[..., :, None, 3] - b[..., None, :, 3]
 
 
@@ -216,7 +218,7 @@ class _Samples:
         cut: the deadline stopped the sampling during a bisection round.
     """
 
-    chunks: list
+    chunks: list[_Chunk]
     order: np.ndarray
     ts: np.ndarray
     lbs: np.ndarray
@@ -253,7 +255,7 @@ def _split_times(ts: np.ndarray, lbs: np.ndarray, dt: np.ndarray, length: np.nda
     return ts[idx][seg] + frac * dt[idx][seg]
 
 
-def _samples_in_order(chunks: list, order: np.ndarray) -> tuple:
+def _samples_in_order(chunks: list[_Chunk], order: np.ndarray) -> tuple:
     """The chunks' samples and pairs concatenated in time order ``order (M,)``.
 
     Returns:
@@ -313,7 +315,7 @@ class SphereGeometry:
         backend: one of :data:`GEOMETRY_BACKENDS` (the narrowphase; results agree to rounding).
     """
 
-    def __init__(self, robot: RobotModel, spheres: SphereModel, backend: str = "auto"):
+    def __init__(self, robot: RobotModel, spheres: SphereModel, backend: str = "auto") -> None:
         spheres.check_robot(robot)
         check_choice("backend", backend, GEOMETRY_BACKENDS)
         if backend == "numba":
@@ -521,6 +523,16 @@ class SphereGeometry:
         pairs = (m[r0], rmem[r0, i_idx], oidx[first[q_idx, i_idx], i_idx], dbest[q_idx, i_idx])
         return lb, pairs
 
+    @overload
+    def evaluate(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int, *, threshold: float, resolve_lb: float,
+                 spacing: float, min_substeps: int = ..., max_bisections: int = ...,
+                 stop_below: float = ..., deadline: None = ...) -> PathEvaluation: ...
+
+    @overload
+    def evaluate(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int, *, threshold: float, resolve_lb: float,
+                 spacing: float, min_substeps: int = ..., max_bisections: int = ...,
+                 stop_below: float = ..., deadline: float | None = ...) -> PathEvaluation | None: ...
+
     def evaluate(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int, *, threshold: float, resolve_lb: float,
                  spacing: float, min_substeps: int = 1, max_bisections: int = 5,
                  stop_below: float = -np.inf, deadline: float | None = None) -> PathEvaluation | None:
@@ -586,7 +598,7 @@ class SphereGeometry:
         if deadline is None:
             return [(t_new, self._eval(q, obstacles, obs_bounds, t_new, threshold, s0, reduced))], False
         size = max(1, int(self.CHUNK_UNITS // (obstacles.shape[1] + self.n_spheres)))
-        chunks = []
+        chunks: list[_Chunk] = []
         for a in range(0, t_new.size, size):
             if time.perf_counter() >= deadline:
                 return chunks, True
@@ -608,7 +620,8 @@ class SphereGeometry:
         """
         t_new = s0 + np.arange((q.shape[0] - 1 - s0) * min_substeps + 1) / min_substeps
         min_dt = 1.0 / (min_substeps * 2 ** max_bisections)
-        chunks, t_all, lb_all = [], np.zeros(0), np.zeros(0)
+        chunks: list[_Chunk] = []
+        t_all, lb_all = np.zeros(0), np.zeros(0)
         first_round = True
         while True:
             new, cut = self._measure(q, obstacles, bounds, t_new, threshold, s0, deadline)

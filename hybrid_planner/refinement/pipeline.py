@@ -22,6 +22,7 @@ from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .budget import MIN_SOLVE_S
 from .certificate import Certificate, certify_trajectory, planned_limits
@@ -37,7 +38,8 @@ if TYPE_CHECKING:
 __all__ = ["refine_problem", "run_fallbacks", "finish"]
 
 
-def refine_problem(refiner: Refiner, proposal, obstacles, q_executed, target_pose, goal_q, t_start: float,
+def refine_problem(refiner: Refiner, proposal: ArrayLike, obstacles: ArrayLike, q_executed: ArrayLike | None,
+                   target_pose: ArrayLike | None, goal_q: ArrayLike | None, t_start: float,
                    t_end: float = np.inf, horizon: int | None = None) -> RefineResult:
     """Refine one problem within ``t_end`` (``time.perf_counter()`` s; inf: no budget); see :func:`refine`.
     ``t_start`` is when the call's budget began (a nested re-plan shares its caller's)."""

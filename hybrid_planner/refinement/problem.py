@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array, check_cap
 from ..errors import OutOfRangeError, ShapeError
@@ -38,7 +39,7 @@ MAX_OBSTACLE_SPHERES = 2048
 
 
 # ---------------------------------------------------------------------------- input validation
-def check_obstacles(obstacles, T: int) -> np.ndarray:
+def check_obstacles(obstacles: ArrayLike, T: int) -> np.ndarray:
     """``obstacles`` as a contiguous (T, N, 4) float array (an (N, 4) one broadcast over the T steps)."""
     arr = as_array("obstacles", obstacles, ndim_options=(2, 3))
     if arr.shape[-1] != 4:
@@ -53,7 +54,7 @@ def check_obstacles(obstacles, T: int) -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=float)
 
 
-def _check_executed(robot: RobotModel, q_executed, prop: np.ndarray) -> np.ndarray:
+def _check_executed(robot: RobotModel, q_executed: ArrayLike | None, prop: np.ndarray) -> np.ndarray:
     """The executed steps as (n, 7) rad, 1 <= n <= T - 1 (default: the proposal's first row)."""
     T = prop.shape[0]
     if q_executed is None:
@@ -67,8 +68,10 @@ def _check_executed(robot: RobotModel, q_executed, prop: np.ndarray) -> np.ndarr
     return qe
 
 
-def check_problem(robot: RobotModel, proposal, obstacles, q_executed, target_pose, goal_q, *, name="proposal",
-                  check_position_limits=True):
+def check_problem(robot: RobotModel, proposal: ArrayLike, obstacles: ArrayLike, q_executed: ArrayLike | None,
+                  target_pose: ArrayLike | None, goal_q: ArrayLike | None, *, name: str = "proposal",
+                  check_position_limits: bool = True
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Validated ``(proposal (T, 7), q_executed (n, 7), obstacles (T, N, 4), target_pose (7,) | None,
     goal_q (7,) | None)``; raises :class:`~hybrid_planner.errors.InputError` subclasses."""
     prop = as_array(name, proposal, (None, N_JOINTS))
@@ -87,7 +90,7 @@ def check_problem(robot: RobotModel, proposal, obstacles, q_executed, target_pos
     return prop, qe, obs, tp, gq
 
 
-def check_deadline(deadline) -> None:
+def check_deadline(deadline: float) -> None:
     """Raise :class:`OutOfRangeError` unless ``deadline`` is a finite ``time.perf_counter()`` value (s)."""
     ok = not isinstance(deadline, bool) and isinstance(deadline, (int, float, np.integer, np.floating))
     try:
@@ -98,7 +101,7 @@ def check_deadline(deadline) -> None:
         raise OutOfRangeError("deadline", f"expected a finite time.perf_counter() value in seconds, got {deadline!r}")
 
 
-def check_horizon(horizon, n_fixed: int, T: int) -> int | None:
+def check_horizon(horizon: int | None, n_fixed: int, T: int) -> int | None:
     """The last step whose collisions are checked (None: the last one, ``T - 1``)."""
     if horizon is None:
         return None
@@ -108,13 +111,14 @@ def check_horizon(horizon, n_fixed: int, T: int) -> int | None:
     return None if horizon >= T - 1 else int(horizon)
 
 
-def target_mode(target_pose, goal_q) -> str:
+def target_mode(target_pose: ArrayLike | None, goal_q: ArrayLike | None) -> str:
     """How the target enters the QP: ``"joint"`` (a joint goal), ``"pose"``, or ``"none"``."""
     return "joint" if goal_q is not None else ("pose" if target_pose is not None else "none")
 
 
-def unchecked_certificate(geometry: SphereGeometry, q, obstacles, n_fixed, target_pose, cfg: RefineConfig,
-                          goal_q) -> Certificate:
+def unchecked_certificate(geometry: SphereGeometry, q: np.ndarray, obstacles: np.ndarray, n_fixed: int,
+                          target_pose: np.ndarray | None, cfg: RefineConfig,
+                          goal_q: np.ndarray | None) -> Certificate:
     """The certificate of ``q`` when the budget ran out before its path could be evaluated: limits,
     target and joint goal are checked as always; the collision is *not* checked, so it is neither
     collision-free nor certified (and ranks below every checked trajectory)."""
@@ -189,7 +193,7 @@ class Problem:
         return time.perf_counter() < self.t_end
 
 
-def _target_bound(refiner: Refiner, tp_cert, obstacles: np.ndarray, end_checked: bool, t_end: float) -> float | None:
+def _target_bound(refiner: Refiner, tp_cert: np.ndarray | None, obstacles: np.ndarray, end_checked: bool, t_end: float) -> float | None:
     """The occupied-target bound at the last step, when there is a target, the last step is checked and
     (under a budget) it likely fits; else None."""
     n_obs = obstacles.shape[1]
@@ -204,7 +208,8 @@ def _target_bound(refiner: Refiner, tp_cert, obstacles: np.ndarray, end_checked:
     return bound
 
 
-def _goal_conflict(robot: RobotModel, cfg: RefineConfig, tp, gq) -> str | None:
+def _goal_conflict(robot: RobotModel, cfg: RefineConfig, tp: np.ndarray | None,
+                   gq: np.ndarray | None) -> str | None:
     """The message tail when both goals are given and the pose of ``gq`` misses ``tp``; else None."""
     if tp is None or gq is None:
         return None
@@ -217,8 +222,9 @@ def _goal_conflict(robot: RobotModel, cfg: RefineConfig, tp, gq) -> str | None:
             f"plan pursues goal_q")
 
 
-def make_problem(refiner: Refiner, proposal, obstacles, q_executed, target_pose, goal_q, t_start: float,
-                 t_end: float, horizon: int | None) -> Problem:
+def make_problem(refiner: Refiner, proposal: ArrayLike, obstacles: ArrayLike, q_executed: ArrayLike | None,
+                 target_pose: ArrayLike | None, goal_q: ArrayLike | None, t_start: float, t_end: float,
+                 horizon: int | None) -> Problem:
     """Validate the arguments of a refinement and compute what is known before any QP (see :class:`Problem`).
 
     Raises:

@@ -25,6 +25,7 @@ Cost ``w_proposal |x - x_prop|² + w_acceleration |Δ²q|² + w_jerk |Δ³q|² +
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -35,6 +36,9 @@ from ..smoothness import difference_matrix
 from ..solvers.base import INF, QPData
 from .config import RefineConfig
 from .geometry import PathEvaluation, SphereGeometry
+
+if TYPE_CHECKING:
+    from ..robot import RobotModel
 
 __all__ = ["QPStructure", "Linearization", "RefinementQP", "linearize", "candidate_key", "target_residual"]
 
@@ -65,7 +69,7 @@ class Linearization:
     target_jacobian: np.ndarray | None = None
 
 
-def target_residual(robot, q_last: np.ndarray, target_pose: np.ndarray, *,
+def target_residual(robot: RobotModel, q_last: np.ndarray, target_pose: np.ndarray, *,
                     jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Terminal pose residual r (6,) = [p* - p; log3(R* R^T)] and G (6, 7) with r(q + dq) ≈ r - G dq
     (G is None with ``jacobian=False``)."""
@@ -88,7 +92,8 @@ def candidate_key(geom: SphereGeometry, cfg: RefineConfig, interval: np.ndarray,
     return interval.astype(np.int64) * geom.n_spheres + unit
 
 
-def _pick(geom: SphereGeometry, cfg: RefineConfig, n_fixed: int, ev: PathEvaluation, source: int):
+def _pick(geom: SphereGeometry, cfg: RefineConfig, n_fixed: int, ev: PathEvaluation,
+          source: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Active pairs of ``ev`` reduced to the worst per candidate key: (interval, time, robot, obstacle, d, key)."""
     act = ev.pair_clearance < cfg.activation_distance_m
     act &= ev.time[ev.pair_sample] > n_fixed - 1 + 1e-12  # the current state cannot move
@@ -151,6 +156,7 @@ def linearize(geom: SphereGeometry, ev: PathEvaluation, n_fixed: int, K: int, cf
         clearance = np.zeros(0)
     r = G = None
     if mode == "pose":
+        assert target_pose is not None  # pose mode: there is a target pose
         r, G = target_residual(geom.robot, q[-1], target_pose)
     return Linearization(k, slot, alpha, tm, pr, po, clearance, normal, grad, r, G)
 
@@ -158,14 +164,14 @@ def linearize(geom: SphereGeometry, ev: PathEvaluation, n_fixed: int, K: int, cf
 class _Pattern:
     """The constraint matrix's entries (COO), collected block by block, and its row count."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.rows: list[np.ndarray] = []
         self.cols: list[np.ndarray] = []
         self.vals: list[np.ndarray] = []
         self.n_entries = 0
         self.n_rows = 0
 
-    def add(self, r, c, v) -> np.ndarray:
+    def add(self, r: np.ndarray, c: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Append the entries ``(r, c) = v`` (equal-length 1-D arrays); returns their positions (int64)
         in the entry list (what ``QPStructure.values`` writes the per-iterate coefficients to)."""
         self.rows.append(np.asarray(r, dtype=np.int64))
@@ -185,7 +191,7 @@ class _Pattern:
 class QPStructure:
     """Sparsity pattern and constant parts of the QP for one shape ``(T, n_fixed, K, mode)``."""
 
-    def __init__(self, T: int, n_fixed: int, K: int, mode: str, cfg: RefineConfig):
+    def __init__(self, T: int, n_fixed: int, K: int, mode: str, cfg: RefineConfig) -> None:
         self.T, self.n_fixed, self.K, self.mode, self.cfg = T, n_fixed, K, mode, cfg
         nj = N_JOINTS
         nf = T - n_fixed
@@ -288,7 +294,7 @@ class QPStructure:
         self._indices, self._indptr = indices, indptr
 
     # ------------------------------------------------------------------ per call
-    def call_constants(self, x_prop: np.ndarray, q_fixed: np.ndarray) -> dict:
+    def call_constants(self, x_prop: np.ndarray, q_fixed: np.ndarray) -> dict[str, Any]:
         """Cost vector and difference-row bounds for one call (proposal and fixed prefix)."""
         xc = q_fixed.ravel()
         qx = -2.0 * self.cfg.w_proposal * x_prop[self.n_fixed:].ravel()
@@ -300,7 +306,8 @@ class QPStructure:
             dyn[name] = (rows, -bound - c, bound - c)
         return {"q": np.concatenate([qx, self.q_slack]), "dyn": dyn, "xc": xc}
 
-    def values(self, consts: dict, xk: np.ndarray, trust: float, lin: Linearization, goal_q: np.ndarray | None) -> tuple:
+    def values(self, consts: dict[str, Any], xk: np.ndarray, trust: float, lin: Linearization,
+               goal_q: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Ax, l, u) at iterate ``xk (T, 7)`` with trust-box half-width ``trust`` (rad; inf = none)."""
         cfg, nj, nf, K = self.cfg, N_JOINTS, self.nf, self.K
         vals = self._vals0.copy()
@@ -348,7 +355,9 @@ class QPStructure:
         """The constraint matrix with values ``Ax`` (CSC order), explicit zeros kept."""
         return sp.csc_matrix((Ax, self._indices.copy(), self._indptr.copy()), shape=(self.m, self.n))
 
-    def qp(self, consts: dict, Ax, l, u) -> QPData:
+    def qp(self, consts: dict[str, Any], Ax: np.ndarray, l: np.ndarray, u: np.ndarray) -> QPData:
+        """The :class:`~hybrid_planner.solvers.QPData` of the call constants ``consts`` and the values
+        ``(Ax, l, u)`` of :meth:`values` (every array a copy)."""
         return QPData(self.P.copy(), consts["q"].copy(), self.A(Ax), l.copy(), u.copy(), self.bound_rows.copy(),
                       self.bound_vars.copy())
 
@@ -357,6 +366,7 @@ class QPStructure:
         return np.vstack([q_fixed, z[: self.nx].reshape(self.nf, N_JOINTS)])
 
     def warm_x(self, xk: np.ndarray) -> np.ndarray:
+        """The solver's warm start at iterate ``xk (T, 7)``: its planned steps, zero slacks."""
         return np.concatenate([xk[self.n_fixed:].ravel(), np.zeros(self.ns + self.nt)])
 
     def cost(self, q: np.ndarray, x_prop: np.ndarray) -> float:
@@ -368,7 +378,8 @@ class QPStructure:
         j = self.D_full[3] @ x
         return float(cfg.w_proposal * np.sum(d * d) + cfg.w_acceleration * a @ a + cfg.w_jerk * j @ j)
 
-    def linear_feasible(self, consts: dict, q: np.ndarray, goal_q: np.ndarray | None, tol: float = 0.0) -> bool:
+    def linear_feasible(self, consts: dict[str, Any], q: np.ndarray, goal_q: np.ndarray | None,
+                        tol: float = 0.0) -> bool:
         """Whether ``q`` satisfies the exactly linear rows (positions, differences, joint goal)."""
         cfg = self.cfg
         xf = q[self.n_fixed:]
@@ -416,10 +427,11 @@ class RefinementQP:
     trust_region_rad: float
     linearization: Linearization
     q_fixed: np.ndarray
-    structure: QPStructure = field(repr=False, default=None)
+    structure: QPStructure | None = field(repr=False, default=None)
 
     def trajectory(self, z: np.ndarray) -> np.ndarray:
         """(T, 7) trajectory of a solution vector ``z``."""
+        assert self.structure is not None  # set by build_refinement_qp, its one maker
         return self.structure.trajectory(np.asarray(z, dtype=float), self.q_fixed)
 
     def collision_row(self, interval: int, slot: int) -> int:

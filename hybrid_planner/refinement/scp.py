@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array, check_int_in
 from ..errors import OutOfRangeError, ShapeError
@@ -28,7 +30,7 @@ from ..robot import RobotModel, load_panda
 from ..robot.limits import N_JOINTS
 from ..robot.pose import validate_pose
 from ..robot.spheres import SphereModel, load_sphere_model
-from ..solvers.base import make_backend
+from ..solvers.base import QPBackend, QPData, make_backend
 from .budget import StepCosts, eval_units
 from .certificate import Certificate, certify_trajectory
 from .config import RefineConfig, RefineResult
@@ -48,7 +50,7 @@ from .qp import QPStructure, RefinementQP, linearize
 __all__ = ["Refiner", "refine", "certify", "build_refinement_qp", "get_refiner", "MAX_OBSTACLE_SPHERES"]
 
 
-def _config_key(cfg: RefineConfig) -> tuple:
+def _config_key(cfg: RefineConfig) -> tuple[tuple[str, Any], ...]:
     out = []
     for k, v in cfg.__dict__.items():
         if hasattr(v, "to_dict"):
@@ -58,7 +60,7 @@ def _config_key(cfg: RefineConfig) -> tuple:
     return tuple(out)
 
 
-_GEOMETRIES: OrderedDict = OrderedDict()
+_GEOMETRIES: OrderedDict[tuple[int, int, str], SphereGeometry] = OrderedDict()
 
 
 def _geometry(robot: RobotModel, spheres: SphereModel, backend: str) -> SphereGeometry:
@@ -91,7 +93,7 @@ class Refiner:
     """
 
     def __init__(self, config: RefineConfig | None = None, robot: RobotModel | None = None,
-                 spheres: SphereModel | None = None):
+                 spheres: SphereModel | None = None) -> None:
         cfg = RefineConfig() if config is None else config
         if not isinstance(cfg, RefineConfig):
             raise OutOfRangeError("config", f"expected a RefineConfig, got {type(cfg).__name__}")
@@ -99,15 +101,15 @@ class Refiner:
         self.robot = load_panda() if robot is None else robot
         self.spheres = load_sphere_model("panda") if spheres is None else spheres
         self.geometry = _geometry(self.robot, self.spheres, cfg.geometry_backend)
-        self._workspaces: OrderedDict = OrderedDict()
+        self._workspaces: OrderedDict[tuple[int, int, str], dict[str, Any]] = OrderedDict()
         #: running cost estimates of the budgeted steps (see :class:`~hybrid_planner.refinement.budget.StepCosts`)
         self.costs = StepCosts()
 
     # ------------------------------------------------------------------ services of the pipeline
-    def _mode(self, target_pose, goal_q) -> str:
+    def _mode(self, target_pose: np.ndarray | None, goal_q: np.ndarray | None) -> str:
         return target_mode(target_pose, goal_q)
 
-    def _workspace(self, T: int, n_fixed: int, mode: str):
+    def _workspace(self, T: int, n_fixed: int, mode: str) -> dict[str, Any]:
         """The workspace ``{"structure": QPStructure, "backend": None | backend}`` of a problem shape
         (built on first use, at most 64 kept)."""
         key = (T, n_fixed, mode)
@@ -124,20 +126,20 @@ class Refiner:
             self._workspaces.move_to_end(key)
         return ws
 
-    def _backend(self, ws, qp_data):
+    def _backend(self, ws: dict[str, Any], qp_data: QPData) -> tuple[QPBackend, bool]:
         """The workspace's solver backend, set up with ``qp_data`` on first use. Returns (backend, fresh)."""
         cfg = self.config
         if ws["backend"] is None:
             t0 = time.perf_counter()
-            ws["backend"] = make_backend(cfg.solver, tolerance=cfg.tolerance, max_iter=cfg.solver_max_iter,
-                                         polish=cfg.polish, reset_rho=cfg.reset_rho)
-            ws["backend"].setup(qp_data)
+            backend = ws["backend"] = make_backend(cfg.solver, tolerance=cfg.tolerance, max_iter=cfg.solver_max_iter,
+                                                   polish=cfg.polish, reset_rho=cfg.reset_rho)
+            backend.setup(qp_data)
             self.costs.note("setup", time.perf_counter() - t0, ws["structure"].T)
-            return ws["backend"], True
+            return backend, True
         return ws["backend"], False
 
-    def _evaluate(self, q, obstacles, n_fixed, until=None, *, full: bool = False,
-                  t_end: float = np.inf) -> PathEvaluation | None:
+    def _evaluate(self, q: np.ndarray, obstacles: np.ndarray, n_fixed: int, until: int | None = None, *,
+                  full: bool = False, t_end: float = np.inf) -> PathEvaluation | None:
         """The path evaluation of ``q`` from step ``n_fixed - 1`` to step ``until`` (None: the last);
         ``full``: without stopping at the first sample below the margin (for reports). With a finite
         ``t_end`` (``time.perf_counter()`` s) it is not started when its first round of samples would
@@ -171,8 +173,9 @@ class Refiner:
         return time.perf_counter() + need <= t_end
 
     # ------------------------------------------------------------------ public
-    def certify(self, q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None,
-                collision_horizon: int | None = None, deadline: float | None = None) -> Certificate:
+    def certify(self, q: ArrayLike, obstacles: ArrayLike, *, n_fixed: int = 1, target_pose: ArrayLike | None = None,
+                goal_q: ArrayLike | None = None, collision_horizon: int | None = None,
+                deadline: float | None = None) -> Certificate:
         """The certificate of any finite trajectory ``q (T, 7)`` (see :func:`certify`)."""
         arr = as_array("q", q, (None, N_JOINTS))
         if arr.shape[0] < 2:
@@ -194,8 +197,9 @@ class Refiner:
         cert, _ = certify_trajectory(self.geometry, arr, obs, int(n_fixed), tp, self.config, ev, goal_q=gq)
         return cert
 
-    def build_qp(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, iterate=None,
-                 trust_region_rad: float | None = None) -> RefinementQP:
+    def build_qp(self, proposal: ArrayLike, obstacles: ArrayLike, *, q_executed: ArrayLike | None = None,
+                 target_pose: ArrayLike | None = None, goal_q: ArrayLike | None = None,
+                 iterate: ArrayLike | None = None, trust_region_rad: float | None = None) -> RefinementQP:
         """The QP of one SCP iteration linearised at ``iterate`` (default: the proposal), for inspection."""
         prop, qe, obs, tp, gq = check_problem(self.robot, proposal, obstacles, q_executed, target_pose, goal_q)
         T, n_fixed = prop.shape[0], qe.shape[0]
@@ -207,13 +211,15 @@ class Refiner:
         st = QPStructure(T, n_fixed, self.config.pairs_per_interval, mode, self.config)
         consts = st.call_constants(prop, qe)
         ev = self._evaluate(x, obs, n_fixed)
+        assert ev is not None  # no budget: every step is measured
         lin = linearize(self.geometry, ev, n_fixed, st.K, self.config, x, tp, mode, obs)
         trust = self.config.trust_region_rad if trust_region_rad is None else float(trust_region_rad)
         Ax, l, u = st.values(consts, x, trust, lin, gq)
         return RefinementQP(st.qp(consts, Ax, l, u), dict(st.var), dict(st.rows), n_fixed, st.K, mode, x, trust, lin,
                             qe.copy(), st)
 
-    def refine(self, proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None,
+    def refine(self, proposal: ArrayLike, obstacles: ArrayLike, *, q_executed: ArrayLike | None = None,
+               target_pose: ArrayLike | None = None, goal_q: ArrayLike | None = None,
                deadline: float | None = None, collision_horizon: int | None = None,
                _t_start: float | None = None) -> RefineResult:
         """Refine ``proposal (T, 7)`` against ``obstacles (T, N, 4)`` (see :func:`refine`)."""
@@ -225,7 +231,8 @@ class Refiner:
             t_end = min(t_end, t_start + self.config.max_time_s)
         return self._refine(proposal, obstacles, q_executed, target_pose, goal_q, t_start, t_end, collision_horizon)
 
-    def _refine(self, proposal, obstacles, q_executed, target_pose, goal_q, t_start: float,
+    def _refine(self, proposal: ArrayLike, obstacles: ArrayLike, q_executed: ArrayLike | None,
+                target_pose: ArrayLike | None, goal_q: ArrayLike | None, t_start: float,
                 t_end: float = np.inf, horizon: int | None = None) -> RefineResult:
         """:meth:`refine` with the call's start time and end of budget (a nested re-plan shares its
         caller's budget): the pipeline of :mod:`hybrid_planner.refinement.pipeline`."""
@@ -233,7 +240,7 @@ class Refiner:
 
 
 # ---------------------------------------------------------------------------- module functions
-_REFINERS: OrderedDict = OrderedDict()
+_REFINERS: OrderedDict[tuple[tuple[tuple[str, Any], ...], int, int], Refiner] = OrderedDict()
 
 
 def get_refiner(config: RefineConfig | None = None, robot: RobotModel | None = None,
@@ -256,7 +263,8 @@ def get_refiner(config: RefineConfig | None = None, robot: RobotModel | None = N
     return r
 
 
-def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, config: RefineConfig | None = None,
+def refine(proposal: ArrayLike, obstacles: ArrayLike, *, q_executed: ArrayLike | None = None,
+           target_pose: ArrayLike | None = None, goal_q: ArrayLike | None = None, config: RefineConfig | None = None,
            robot: RobotModel | None = None, spheres: SphereModel | None = None,
            deadline: float | None = None, collision_horizon: int | None = None) -> RefineResult:
     """Make a proposal collision-free and executable by SCP, and say truthfully whether it is.
@@ -307,7 +315,8 @@ def refine(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=Non
                                                       collision_horizon=collision_horizon, _t_start=t_start)
 
 
-def certify(q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None, config: RefineConfig | None = None,
+def certify(q: ArrayLike, obstacles: ArrayLike, *, n_fixed: int = 1, target_pose: ArrayLike | None = None,
+            goal_q: ArrayLike | None = None, config: RefineConfig | None = None,
             robot: RobotModel | None = None, spheres: SphereModel | None = None,
             collision_horizon: int | None = None, deadline: float | None = None) -> Certificate:
     """Independent certificate of a trajectory ``q (T, 7)`` (any finite joints; nothing raises for violations).
@@ -327,9 +336,11 @@ def certify(q, obstacles, *, n_fixed: int = 1, target_pose=None, goal_q=None, co
                                                        deadline=deadline)
 
 
-def build_refinement_qp(proposal, obstacles, *, q_executed=None, target_pose=None, goal_q=None, iterate=None,
-                        trust_region_rad: float | None = None, config: RefineConfig | None = None,
-                        robot: RobotModel | None = None, spheres: SphereModel | None = None) -> RefinementQP:
+def build_refinement_qp(proposal: ArrayLike, obstacles: ArrayLike, *, q_executed: ArrayLike | None = None,
+                        target_pose: ArrayLike | None = None, goal_q: ArrayLike | None = None,
+                        iterate: ArrayLike | None = None, trust_region_rad: float | None = None,
+                        config: RefineConfig | None = None, robot: RobotModel | None = None,
+                        spheres: SphereModel | None = None) -> RefinementQP:
     """The QP that :func:`refine` solves at one iterate (default: the proposal), for inspection.
 
     Same arguments as :func:`refine`, plus ``iterate (T, 7)`` (the linearisation point) and

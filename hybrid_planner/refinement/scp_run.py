@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..solvers.base import QPBackend
 from .budget import MIN_SOLVE_S, POST_SOLVE_S, eval_units
 from .certificate import Certificate, certify_trajectory
 from .geometry import PathEvaluation
@@ -60,6 +61,7 @@ def merit(refiner: Refiner, st: QPStructure, q: np.ndarray, reference: np.ndarra
     viol = _collision_violation(refiner, st.n_fixed, ev)
     value = st.cost(q, reference) + cfg.w_collision_slack * viol
     if mode == "pose":
+        assert target_pose is not None  # pose mode: there is a target pose
         r, _ = target_residual(refiner.robot, q[-1], target_pose, jacobian=False)
         value += scale * cfg.w_target_slack * float(np.abs(r).sum())
     return value
@@ -205,7 +207,7 @@ def _iterate(refiner: Refiner, ctx: ScpContext, state: ScpState, it: int) -> boo
     return _advance(refiner, state, trial, entry)
 
 
-def _linearise(refiner: Refiner, ctx: ScpContext, state: ScpState, box: float):
+def _linearise(refiner: Refiner, ctx: ScpContext, state: ScpState, box: float) -> tuple[Linearization, QPBackend]:
     """The QP at the iterate with trust box ``box`` (rad; inf: none), loaded into the workspace's
     backend (set up on its first use). Returns (linearisation, backend)."""
     p, st, cfg = ctx.problem, ctx.structure, refiner.config

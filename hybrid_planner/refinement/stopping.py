@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array, check_positive_int, check_range
 from ..errors import ShapeError
@@ -23,7 +24,7 @@ from ..robot.limits import DT, N_JOINTS, JointLimits
 __all__ = ["braking_proposal"]
 
 
-def braking_proposal(q_executed, steps: int, limits: JointLimits, dt: float = DT) -> np.ndarray:
+def braking_proposal(q_executed: ArrayLike, steps: int, limits: JointLimits, dt: float = DT) -> np.ndarray:
     """A (steps, 7) rad trajectory: the executed rows, then a smooth stop, then a hold.
 
     Args:

@@ -152,6 +152,7 @@ class TerminalIkBend:
         p = ctx.problem
         now = time.perf_counter()
         ik_end = p.t_end if not np.isfinite(p.t_end) else now + (p.t_end - now) / 3.0
+        assert p.target_pose is not None  # applies(): a pose target
         goal, complete = terminal_goal(refiner, p.x0[-1], p.target_pose, p.obstacles[-1], ik_end)
         progress.goal, progress.ik_clear = goal, ik_verdict(goal, complete)
         if goal is None:
@@ -277,6 +278,7 @@ class IkGoalReplan(Fallback):
     def attempt(self, refiner: Refiner, ctx: ScpContext, progress: Progress) -> tuple[Candidate, ...]:
         p = ctx.problem
         if progress.ik_clear is None:  # not searched at the start (or cut short there)
+            assert p.target_pose is not None  # applies(): a pose target
             goal, complete = terminal_goal(refiner, progress.best.q[-1], p.target_pose, p.obstacles[-1], p.t_end)
             progress.goal, progress.ik_clear = goal, ik_verdict(goal, complete)
         goal = progress.goal
@@ -289,6 +291,7 @@ class IkGoalReplan(Fallback):
                 break
             sub = refiner._refine(x_try, p.obstacles, p.q_executed, p.target_pose, goal, p.t_start, p.t_end, p.until)
             progress.trace.absorb(_trace_of(sub), self.name)
+            assert sub.certificate is not None  # a refinement's result always carries its certificate
             cert = without_goal(sub.certificate)  # the IK goal is this call's own, not the caller's
             out.append(Candidate(sub.q, cert, np.inf))
             if cert.certified:

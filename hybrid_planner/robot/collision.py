@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array, check_range
 from ..errors import OutOfRangeError, ShapeError
@@ -29,7 +30,7 @@ __all__ = [
 ]
 
 
-def check_spheres(name: str, spheres, *, min_ndim: int = 2, max_ndim: int | None = None) -> np.ndarray:
+def check_spheres(name: str, spheres: ArrayLike, *, min_ndim: int = 2, max_ndim: int | None = None) -> np.ndarray:
     """Validate a sphere array ``(..., N, 4)``: finite, N >= 1, radii >= 0. Returns a float array."""
     arr = as_array(name, spheres)
     if arr.ndim < min_ndim or (max_ndim is not None and arr.ndim > max_ndim) or arr.shape[-1] != 4:
@@ -65,7 +66,7 @@ def _signed(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return out
 
 
-def signed_distances(a, b) -> np.ndarray:
+def signed_distances(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """Signed distances ``(..., Na, Nb)`` m between every sphere of ``a (..., Na, 4)`` and ``b (..., Nb, 4)``.
 
     ``||c_a - c_b|| - r_a - r_b``; negative values are penetration depths.
@@ -93,7 +94,7 @@ class ClosestPair:
     point_b: np.ndarray
 
 
-def closest_pair(a, b) -> ClosestPair:
+def closest_pair(a: ArrayLike, b: ArrayLike) -> ClosestPair:
     """The pair of spheres with the least signed distance, for ``a (..., Na, 4)`` and ``b (..., Nb, 4)``."""
     A, B = _pair(a, b)
     lead = np.broadcast_shapes(A.shape[:-2], B.shape[:-2])
@@ -116,14 +117,14 @@ def closest_pair(a, b) -> ClosestPair:
     return ClosestPair(dist, ia, ib, pa, pb)
 
 
-def min_clearance(a, b) -> float | np.ndarray:
+def min_clearance(a: ArrayLike, b: ArrayLike) -> float | np.ndarray:
     """Least signed distance (m) between the sets: a float, or (...,) for batched input."""
     A, B = _pair(a, b)
     d = _signed(A, B).min(axis=(-2, -1))
     return float(d) if np.ndim(d) == 0 else d
 
 
-def spheres_collide(a, b, margin: float = 0.0) -> bool | np.ndarray:
+def spheres_collide(a: ArrayLike, b: ArrayLike, margin: float = 0.0) -> bool | np.ndarray:
     """True where any sphere pair is closer than ``margin`` (m): signed distance < margin.
 
     ``margin`` > 0 demands clearance; ``margin`` < 0 tolerates that much penetration.
@@ -134,7 +135,7 @@ def spheres_collide(a, b, margin: float = 0.0) -> bool | np.ndarray:
     return bool(d < m) if np.ndim(d) == 0 else np.asarray(d) < m
 
 
-def phase_collides(traj_a, traj_b, margin: float = 0.0) -> tuple[bool, int | None]:
+def phase_collides(traj_a: ArrayLike, traj_b: ArrayLike, margin: float = 0.0) -> tuple[bool, int | None]:
     """Whether two sphere trajectories collide at any step, and the first such step.
 
     Args:

@@ -33,6 +33,7 @@ Without numba (or for a model whose joints are not all 1-DoF revolute/prismatic)
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array, check_choice, check_positive_int
 from ..errors import InputError, ShapeError
@@ -416,14 +417,14 @@ class SphereKinematics:
         """``(parent, rows, coefs, nterms, kind, axis, iq, zaxis)``: the blocked kernels' chain arguments."""
         return self.parent, self.rows, self.coefs, self.nterms, self.kind, self.axis, self.iq, self.zaxis
 
-    def check_q(self, q, name: str = "q") -> np.ndarray:
+    def check_q(self, q: ArrayLike, name: str = "q") -> np.ndarray:
         """``q (M, nq)`` (or (nq,)) as a C-contiguous float64 (M, nq) array; finite, no limit check."""
         arr = as_array(name, q, ndim_options=(1, 2))
         if arr.shape[-1] != self.nq:
             raise ShapeError(name, f"expected (M, {self.nq}) or ({self.nq},) joint positions (rad), got {arr.shape}")
         return np.ascontiguousarray(np.atleast_2d(arr), dtype=np.float64)
 
-    def positions(self, q) -> np.ndarray:
+    def positions(self, q: ArrayLike) -> np.ndarray:
         """(M, S, 4) world spheres ``(x, y, z, r)`` (m) of ``q (M, nq)`` rad (or (S, 4) for (nq,)); no limit check."""
         Q = self.check_q(q)
         if not self.compiled:
@@ -451,7 +452,7 @@ def _kinematics(robot, spheres) -> SphereKinematics:
     return kin
 
 
-def compiled_sphere_positions(robot: RobotModel | None, sphere_model: SphereModel | None, q) -> np.ndarray:
+def compiled_sphere_positions(robot: RobotModel | None, sphere_model: SphereModel | None, q: ArrayLike) -> np.ndarray:
     """World spheres of many configurations, compiled.
 
     Args:

@@ -33,14 +33,20 @@ import threading
 import time
 import weakref
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv as _dposv  # Cholesky solve of a 6x6 SPD system
 
-from .._validate import as_array, check_int_in, check_positive_int, check_range, rng_from
+from .._validate import SeedLike, as_array, check_int_in, check_positive_int, check_range, rng_from
 from ..errors import OutOfRangeError, ShapeError
 from .pose import transform_from_pose, validate_pose
+
+if TYPE_CHECKING:
+    from .model import RobotModel
+    from .spheres import SphereModel
 
 __all__ = [
     "IKConfig",
@@ -180,7 +186,7 @@ class IKTrajectoryResult:
 
 
 # ---------------------------------------------------------------------------- helpers
-def reach_radius(robot) -> float:
+def reach_radius(robot: RobotModel) -> float:
     """Upper bound (m) on the distance from joint 1's origin to the end effector.
 
     The sum of the lengths of the joint placements after joint 1 and of the end-effector
@@ -517,9 +523,10 @@ def _failure_message(p: _Problem, iterations: int, restarts: int) -> tuple[str, 
 
 
 # ---------------------------------------------------------------------------- public API
-def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = None, seed=0,
-             obstacle_spheres=None, sphere_model=None, ee_frame: str | None = None,
-             q_preferred=None, deadline: float | None = None) -> IKResult:
+def solve_ik(target_pose: ArrayLike, *, seed_q: ArrayLike | None = None, robot: RobotModel | None = None,
+             config: IKConfig | None = None, seed: SeedLike = 0, obstacle_spheres: ArrayLike | None = None,
+             sphere_model: SphereModel | None = None, ee_frame: str | None = None, q_preferred: ArrayLike | None = None,
+             deadline: float | None = None) -> IKResult:
     """Joint configuration that puts the end effector at ``target_pose``.
 
     Args:
@@ -549,7 +556,8 @@ def solve_ik(target_pose, *, seed_q=None, robot=None, config: IKConfig | None = 
     return _result(p, _search(p, deadline), t0)
 
 
-def solve_ik_batch(target_poses, *, seed_q=None, seed=0, **kwargs) -> list[IKResult]:
+def solve_ik_batch(target_poses: ArrayLike, *, seed_q: ArrayLike | None = None, seed: SeedLike = 0,
+                   **kwargs: Any) -> list[IKResult]:
     """:func:`solve_ik` for each of ``target_poses: (N, 7)``, all from the same ``seed_q``.
 
     The restarts of all targets draw from one Generator made from ``seed`` (deterministic).
@@ -560,7 +568,7 @@ def solve_ik_batch(target_poses, *, seed_q=None, seed=0, **kwargs) -> list[IKRes
     return [solve_ik(t, seed_q=seed_q, seed=rng, **kwargs) for t in targets]
 
 
-def solve_ik_trajectory(poses, q0, *, seed=0, **kwargs) -> IKTrajectoryResult:
+def solve_ik_trajectory(poses: ArrayLike, q0: ArrayLike, *, seed: SeedLike = 0, **kwargs: Any) -> IKTrajectoryResult:
     """IK along a pose path, each step warm-started from the previous solution.
 
     Args:

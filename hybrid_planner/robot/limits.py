@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array
 from ..errors import OutOfRangeError
@@ -80,7 +81,7 @@ class JointLimits:
         return JointLimits(self.q_min, self.q_max, self.v_max * factor, self.a_max * factor,
                            self.j_max * factor, name or f"{self.name}x{factor:g}")
 
-    def check_positions(self, q, name: str = "q", tol: float = 1e-9) -> np.ndarray:
+    def check_positions(self, q: ArrayLike, name: str = "q", tol: float = 1e-9) -> np.ndarray:
         """Raise :class:`OutOfRangeError` if any joint of ``q`` (..., 7) is outside the limits."""
         q = as_array(name, q)
         if q.shape[-1:] != (N_JOINTS,):

@@ -23,9 +23,11 @@ but an obstacle entirely inside a link is not detected.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array, check_choice, check_range
 from ..errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
@@ -51,7 +53,7 @@ _S = np.diag([-1.0, 1.0, 1.0])  # the reflection used to build mirrored meshes
 
 
 # ============================================================================ placement
-def placement_matrix(placement, x_offset: float = 1.0) -> np.ndarray:
+def placement_matrix(placement: str | ArrayLike, x_offset: float = 1.0) -> np.ndarray:
     """The (4, 4) affine map ``[A b; 0 1]`` of world points for ``placement``.
 
     Args:
@@ -77,7 +79,7 @@ def placement_matrix(placement, x_offset: float = 1.0) -> np.ndarray:
     return M.copy()
 
 
-def apply_placement(points, placement, x_offset: float = 1.0) -> np.ndarray:
+def apply_placement(points: ArrayLike, placement: str | ArrayLike, x_offset: float = 1.0) -> np.ndarray:
     """Map world points ``(..., 3)`` m of the recorded second robot to where it stands.
 
     ``apply_placement(p, "mirror_x")`` is ``(1 - x, y, z)``; ``"rotate_180"`` is ``(1 - x, -y, z)``.
@@ -89,7 +91,7 @@ def apply_placement(points, placement, x_offset: float = 1.0) -> np.ndarray:
     return P @ M[:3, :3].T + M[:3, 3]
 
 
-def apply_placement_spheres(spheres, placement, x_offset: float = 1.0) -> np.ndarray:
+def apply_placement_spheres(spheres: ArrayLike, placement: str | ArrayLike, x_offset: float = 1.0) -> np.ndarray:
     """Map sphere arrays ``(..., N, 4)`` (x, y, z, r): centres by :func:`apply_placement`, radii kept."""
     S = as_array("spheres", spheres)
     if S.ndim < 2 or S.shape[-1] != 4:
@@ -179,8 +181,9 @@ class MeshDistanceChecker:
         check_limits: reject joint values outside the position limits.
     """
 
-    def __init__(self, robot: RobotModel, second: RobotModel | None = None, *, placement="mirror_x",
-                 x_offset: float = 1.0, geometry: str = "convex", links_a=None, links_b=None,
+    def __init__(self, robot: RobotModel, second: RobotModel | None = None, *,
+                 placement: str | ArrayLike | None = "mirror_x", x_offset: float = 1.0, geometry: str = "convex",
+                 links_a: Sequence[str] | None = None, links_b: Sequence[str] | None = None,
                  check_limits: bool = True):
         import coal
 
@@ -208,7 +211,7 @@ class MeshDistanceChecker:
         """True when the placement is a reflection (the ghost's link shapes are mirrored copies)."""
         return bool(self.second is not None and self._reflect)
 
-    def ghost_link_transforms(self, q_b) -> np.ndarray:
+    def ghost_link_transforms(self, q_b: ArrayLike) -> np.ndarray:
         """Proper rigid world transforms (T, L, 4, 4) of the second robot's link shapes.
 
         ``q_b``: (7,) or (T, 7) rad, its recorded joints. The shapes are the link meshes,
@@ -261,7 +264,7 @@ class MeshDistanceChecker:
                 best = (float(d), i, j, np.array(res.getNearestPoint1()), np.array(res.getNearestPoint2()))
         return best, checked
 
-    def distance_to_robot(self, q_a, q_b) -> MeshDistanceResult:
+    def distance_to_robot(self, q_a: ArrayLike, q_b: ArrayLike) -> MeshDistanceResult:
         """Least link-link distance between the actuated robot at ``q_a (7,)`` rad and the placed
         second robot at ``q_b (7,)`` rad (its recorded joints, before placement)."""
         t0 = time.perf_counter()
@@ -281,7 +284,7 @@ class MeshDistanceChecker:
         return MeshDistanceResult(d, self.links_a.names[i], self.links_b.names[j], pa, pb, bool(d <= 0.0), n,
                                   time.perf_counter() - t0)
 
-    def phase_results(self, q_a, q_b) -> list[MeshDistanceResult]:
+    def phase_results(self, q_a: ArrayLike, q_b: ArrayLike) -> list[MeshDistanceResult]:
         """:meth:`distance_to_robot` for every step of trajectories ``q_a, q_b: (T, 7)`` rad."""
         qa = self.robot.check_q(q_a, "q_a", check_limits=self.check_limits)
         if self.second is None:
@@ -296,11 +299,11 @@ class MeshDistanceChecker:
             out.append(self._robot_step(TA[t], TB[t], time.perf_counter()))
         return out
 
-    def phase_min_distances(self, q_a, q_b) -> np.ndarray:
+    def phase_min_distances(self, q_a: ArrayLike, q_b: ArrayLike) -> np.ndarray:
         """Least link-link distance (T,) m per step of trajectories ``q_a, q_b: (T, 7)`` rad."""
         return np.array([r.distance for r in self.phase_results(q_a, q_b)])
 
-    def phase_collides(self, q_a, q_b, margin: float = 0.0) -> tuple[bool, int | None]:
+    def phase_collides(self, q_a: ArrayLike, q_b: ArrayLike, margin: float = 0.0) -> tuple[bool, int | None]:
         """(any step with distance < ``margin`` (or contact at 0), first such step or None)."""
         m = check_range("margin", margin)
         d = self.phase_min_distances(q_a, q_b)
@@ -314,7 +317,7 @@ class MeshDistanceChecker:
             raise ShapeError("q_a", f"expected one configuration ({self.robot.nq},)")
         return self._poses_a(qa)[0]
 
-    def distance_to_spheres(self, q_a, spheres) -> MeshDistanceResult:
+    def distance_to_spheres(self, q_a: ArrayLike, spheres: ArrayLike) -> MeshDistanceResult:
         """Least distance between the robot at ``q_a (7,)`` rad and sphere obstacles ``(N, 4)``
         (x, y, z, r) m in the world frame; ``link_b`` is ``"sphere[i]"``."""
         t0 = time.perf_counter()
@@ -333,7 +336,8 @@ class MeshDistanceChecker:
         return MeshDistanceResult(d, self.links_a.names[i], f"sphere[{j}]", pa, pb, bool(d <= 0.0), n,
                                   time.perf_counter() - t0)
 
-    def distance_to_box(self, q_a, center, half_extents, rotation=None) -> MeshDistanceResult:
+    def distance_to_box(self, q_a: ArrayLike, center: ArrayLike, half_extents: ArrayLike,
+                        rotation: ArrayLike | None = None) -> MeshDistanceResult:
         """Least distance between the robot at ``q_a (7,)`` rad and a box (e.g. the static bar).
 
         Args:

@@ -9,12 +9,16 @@
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
-from .._validate import check_positive_int, rng_from
+from .._validate import SeedLike, check_positive_int, rng_from
 from ..errors import InputError
 from .model import RobotModel
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = ["link_collision_meshes", "sample_surface", "winding_numbers", "outside_mesh"]
 
@@ -48,7 +52,7 @@ def _geometry_mesh(geom_obj):
     raise InputError("collision_model", f"geometry {geom_obj.name!r} of type {type(g).__name__} is not supported")
 
 
-def link_collision_meshes(robot: RobotModel) -> dict:
+def link_collision_meshes(robot: RobotModel) -> dict[str, trimesh.Trimesh]:
     """Collision meshes of ``robot`` expressed in their link frames.
 
     Each ``GeometryObject`` is attached to a frame (``parentFrame``) with a placement relative
@@ -71,13 +75,13 @@ def link_collision_meshes(robot: RobotModel) -> dict:
         m.apply_transform(M.homogeneous)
         name = model.frames[go.parentFrame].name if frame is not None else model.names[go.parentJoint]
         parts.setdefault(name, []).append(m)
-    out = {}
-    for name, ms in parts.items():
-        out[name] = ms[0] if len(ms) == 1 else trimesh.util.concatenate(ms)
+    out: dict[str, trimesh.Trimesh] = {}
+    for name, ms in parts.items():  # (trimesh types concatenate() as any Geometry: of meshes it is a mesh)
+        out[name] = ms[0] if len(ms) == 1 else cast("trimesh.Trimesh", trimesh.util.concatenate(ms))
     return out
 
 
-def sample_surface(mesh, n: int, seed=0) -> np.ndarray:
+def sample_surface(mesh: trimesh.Trimesh, n: int, seed: SeedLike = 0) -> np.ndarray:
     """``n`` points (n, 3) uniformly on the surface of a trimesh (area-weighted, seeded)."""
     n = check_positive_int("n", n)
     rng = rng_from(seed)
@@ -91,7 +95,7 @@ def sample_surface(mesh, n: int, seed=0) -> np.ndarray:
     return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
-def winding_numbers(mesh, points: np.ndarray, chunk: int = 2000) -> np.ndarray:
+def winding_numbers(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 2000) -> np.ndarray:
     """Generalised winding numbers (P,) of ``points (P, 3)`` w.r.t. a triangle mesh (same frame).
 
     About 1 inside a closed, outward-oriented mesh and 0 outside (robust to small holes;
@@ -111,7 +115,7 @@ def winding_numbers(mesh, points: np.ndarray, chunk: int = 2000) -> np.ndarray:
     return out
 
 
-def outside_mesh(mesh, points: np.ndarray) -> np.ndarray:
+def outside_mesh(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Bool (P,): points (P, 3) outside a link mesh (face half-spaces when the mesh is convex,
     else generalised winding number < 1/2)."""
     if mesh.is_watertight and mesh.is_convex:

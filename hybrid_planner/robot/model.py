@@ -15,6 +15,7 @@ import os
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from .._validate import as_array
 from ..errors import ShapeError, UnknownNameError
@@ -103,7 +104,7 @@ class RobotModel:
             raise UnknownNameError("frame", f"unknown frame {name!r}; valid frames: {', '.join(self.frame_names)}")
         return self.model.getFrameId(name)
 
-    def check_q(self, q, name: str = "q", *, check_limits: bool = True) -> np.ndarray:
+    def check_q(self, q: ArrayLike, name: str = "q", *, check_limits: bool = True) -> np.ndarray:
         """Validate ``q`` of shape (7,) or (T, 7): finite, and within position limits."""
         arr = as_array(name, q, ndim_options=(1, 2))
         if arr.shape[-1] != self.nq:
@@ -113,7 +114,8 @@ class RobotModel:
         return arr
 
     # ------------------------------------------------------------------ kinematics
-    def frame_transforms(self, q, frames: str | list[str] | tuple[str, ...] | None = None, *, check_limits: bool = True) -> np.ndarray:
+    def frame_transforms(self, q: ArrayLike, frames: str | list[str] | tuple[str, ...] | None = None, *,
+                         check_limits: bool = True) -> np.ndarray:
         """World transforms ``T_world_frame`` of frames.
 
         Args:
@@ -143,17 +145,19 @@ class RobotModel:
             out = out[:, 0]
         return out[0] if arr.ndim == 1 else out
 
-    def ee_pose(self, q, frame: str | None = None, *, check_limits: bool = True) -> np.ndarray:
+    def ee_pose(self, q: ArrayLike, frame: str | None = None, *, check_limits: bool = True) -> np.ndarray:
         """End-effector pose (x, y, z, w, i, j, k), w >= 0, of shape (7,) or (T, 7)."""
         return pose_from_transform(self.frame_transforms(q, frame, check_limits=check_limits))
 
-    def points_world(self, q, link: str, points_link, *, check_limits: bool = True) -> np.ndarray:
+    def points_world(self, q: ArrayLike, link: str, points_link: ArrayLike, *,
+                     check_limits: bool = True) -> np.ndarray:
         """World positions (..., P, 3) m of points ``points_link: (P, 3)`` m fixed in ``link``."""
         P = as_array("points_link", points_link, (None, 3))
         T = self.frame_transforms(q, link, check_limits=check_limits)
         return np.einsum("...ij,pj->...pi", T[..., :3, :3], P) + T[..., None, :3, 3]
 
-    def point_jacobians(self, q, link: str, points_link, *, check_limits: bool = True) -> np.ndarray:
+    def point_jacobians(self, q: ArrayLike, link: str, points_link: ArrayLike, *,
+                        check_limits: bool = True) -> np.ndarray:
         """Jacobians d p_world / d q of points fixed in ``link``.
 
         Args:
@@ -181,7 +185,7 @@ class RobotModel:
             out[t] = Jv[None] - np.cross(r[:, None, :], Jw.T[None, :, :]).transpose(0, 2, 1)
         return out[0] if arr.ndim == 1 else out
 
-    def frame_jacobian(self, q, frame: str | None = None, *, check_limits: bool = True) -> np.ndarray:
+    def frame_jacobian(self, q: ArrayLike, frame: str | None = None, *, check_limits: bool = True) -> np.ndarray:
         """Frame Jacobian (6, 7) — or (T, 6, 7) — in LOCAL_WORLD_ALIGNED (linear rows first)."""
         arr = self.check_q(q, check_limits=check_limits)
         fid = self.ee_frame_id if frame is None else self.frame_id(frame)

@@ -6,6 +6,7 @@ All functions are vectorised over leading dimensions.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validate import as_array
 from ..errors import QuaternionError
@@ -115,7 +116,7 @@ def pose_error(pose_a: np.ndarray, pose_b: np.ndarray) -> tuple[np.ndarray, np.n
     return np.linalg.norm(pa[..., :3] - pb[..., :3], axis=-1), quat_angle(pa[..., 3:7], pb[..., 3:7])
 
 
-def validate_pose(name: str, pose, *, batch: bool = False) -> np.ndarray:
+def validate_pose(name: str, pose: ArrayLike, *, batch: bool = False) -> np.ndarray:
     """Check a pose (7,) — or (N, 7) with ``batch`` — is finite with a unit quaternion.
 
     Returns a copy with the quaternion mapped to w >= 0. Unnormalised quaternions raise

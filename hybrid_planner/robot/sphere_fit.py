@@ -23,7 +23,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pinocchio as pin
 
-from .._validate import check_positive_int, check_range, rng_from
+from .._validate import SeedLike, check_positive_int, check_range, rng_from
 from ..errors import InputError, OutOfRangeError, UnknownNameError
 from .meshes import link_collision_meshes, outside_mesh, sample_surface
 from .model import RobotModel
@@ -258,9 +258,9 @@ _METHOD = {
 }
 
 
-def fit_spheres(robot: RobotModel, counts: Mapping[str, int], *, seed=0, surface_samples: int = 4000,
-                restarts: int = 3, objective: str = "outside_volume", config: FitConfig | None = None,
-                name: str = "fitted", report: bool = True) -> SphereModel:
+def fit_spheres(robot: RobotModel, counts: Mapping[str, int], *, seed: SeedLike = 0,
+                surface_samples: int = 4000, restarts: int = 3, objective: str = "outside_volume",
+                config: FitConfig | None = None, name: str = "fitted", report: bool = True) -> SphereModel:
     """Fit spheres to each link's collision mesh of ``robot``.
 
     For each link (meshes in link frames, normalised to unit size): the mesh vertices plus
@@ -328,7 +328,8 @@ def _union_volume(centers: np.ndarray, radii: np.ndarray, n: int, rng: np.random
     return box * inside / n
 
 
-def fit_report(robot: RobotModel, spheres: SphereModel, *, config: FitConfig | None = None, seed=1) -> dict:
+def fit_report(robot: RobotModel, spheres: SphereModel, *, config: FitConfig | None = None,
+               seed: SeedLike = 1) -> dict:
     """Coverage and tightness of ``spheres`` on ``robot``'s collision meshes, per link.
 
     For each link with spheres: the largest distance (m) of a mesh vertex and of a dense

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from ..errors import InputError, OutOfRangeError, ShapeError, UnknownNameError
 from .model import RobotModel
@@ -166,7 +167,7 @@ def _frames(robot, plan, Q, backend):
     return _joint_frames_numpy(plan, Q)
 
 
-def sphere_positions(robot: RobotModel, spheres: SphereModel, q, *, check_limits: bool = True,
+def sphere_positions(robot: RobotModel, spheres: SphereModel, q: ArrayLike, *, check_limits: bool = True,
                      backend: str = "auto") -> np.ndarray:
     """World spheres ``(x, y, z, r)`` for configurations ``q``.
 
@@ -208,7 +209,7 @@ def _joint_axes(plan: _Plan, R: np.ndarray, p: np.ndarray, nv: int) -> tuple[np.
     return axes, origins, revolute
 
 
-def sphere_jacobians(robot: RobotModel, spheres: SphereModel, q, *, check_limits: bool = True,
+def sphere_jacobians(robot: RobotModel, spheres: SphereModel, q: ArrayLike, *, check_limits: bool = True,
                      backend: str = "auto") -> np.ndarray:
     """World Jacobians ``d c_world / d q`` of the sphere centres.
 
@@ -254,8 +255,8 @@ def sphere_jacobians(robot: RobotModel, spheres: SphereModel, q, *, check_limits
 
 
 
-def sphere_point_jacobians(robot: RobotModel, spheres: SphereModel, q, sample, sphere, *,
-                           check_limits: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def sphere_point_jacobians(robot: RobotModel, spheres: SphereModel, q: ArrayLike, sample: ArrayLike,
+                           sphere: ArrayLike, *, check_limits: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Centres and Jacobians of chosen (configuration, sphere) pairs only.
 
     The same values as ``sphere_positions(...)[sample, sphere, :3]`` and

@@ -38,13 +38,23 @@ moves while the other holds: its hold is its committed plan; the runner admits o
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._validate import check_choice, check_int_in, check_range, check_seconds
 from ..errors import InputError
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    from ..observation import Observation
+    from ..planner import Planner, PlanResult
+    from ..policy_api import Proposal
+    from ..refinement.certificate import Certificate
+    from ..robot.model import RobotModel
+    from ..robot.spheres import SphereModel
 
 __all__ = ["MODES", "TwoArmConfig", "ArmTimeline", "PhaseRequest", "ArmPlan", "PairResult", "TwoArmPlanner",
            "priority_order", "plan_pair", "ContinuationPolicy"]
@@ -102,7 +112,7 @@ class TwoArmConfig:
     deadlock_rule: bool = True
     limit_snap_rad: float = 1e-4
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_choice("mode", self.mode, MODES)
         check_range("limit_snap_rad", self.limit_snap_rad, 0.0, 1e-3)
         if self.deadline_s is not None:
@@ -125,7 +135,7 @@ class TwoArmConfig:
             check_int_in("horizon_steps", self.horizon_steps, 1, STEPS_PER_PHASE - 1, " or None (the whole phase)")
 
 
-def _seed_arc_growth(spheres: np.ndarray, joints: np.ndarray, robot, sphere_model) -> None:
+def _seed_arc_growth(spheres: np.ndarray, joints: np.ndarray, robot: RobotModel, sphere_model: SphereModel) -> None:
     """Give the committed forecast the other arm's joints, which the coordinator knows, instead of
     letting it recover them from the spheres row by row (about 5 ms a row: most of a plan call).
 
@@ -164,13 +174,13 @@ class ContinuationPolicy:
     space = "joint"
     uses_torch = False
 
-    def __init__(self):
+    def __init__(self) -> None:
         from ..planner import LinearInterpolationPolicy
 
         self.linear = LinearInterpolationPolicy()
         self.continuation: np.ndarray | None = None  # (34, 7) rad, set by the coordinator before a call
 
-    def sample(self, history, n: int = 1, generator=None):
+    def sample(self, history: np.ndarray, n: int = 1, generator: Any = None) -> Proposal:
         from ..policy_api import Proposal
 
         lin = self.linear.sample(history, 1, generator)
@@ -180,12 +190,13 @@ class ContinuationPolicy:
         return Proposal(q, sample_time_s=lin.sample_time_s, ik_time_s=lin.ik_time_s, extras=lin.extras)
 
 
-def priority_order(completed) -> tuple[int, int]:
+def priority_order(completed: Sequence[int]) -> tuple[int, int]:
     """The two arms, higher priority first: fewer completed tasks first, ties to arm 0."""
     c = tuple(int(v) for v in completed)
     if len(c) != 2:
         raise InputError("completed", f"expected two counts (arm 0, arm 1), got {completed!r}")
-    return tuple(sorted((0, 1), key=lambda a: (c[a], a)))
+    first, second = sorted((0, 1), key=lambda a: (c[a], a))
+    return first, second
 
 
 class ArmTimeline:
@@ -195,7 +206,7 @@ class ArmTimeline:
         start_q: (7,) rad, the measured joints at step 0.
     """
 
-    def __init__(self, start_q):
+    def __init__(self, start_q: np.ndarray):
         q = np.asarray(start_q, dtype=float).reshape(N_JOINTS)
         self.measured = [q.copy()]
         self.velocity = [np.zeros(N_JOINTS)]
@@ -206,7 +217,7 @@ class ArmTimeline:
     def now(self) -> int:
         return len(self.measured) - 1
 
-    def record(self, q, qd) -> None:
+    def record(self, q: np.ndarray, qd: np.ndarray) -> None:
         """The measured joints and velocities after the next step."""
         self.measured.append(np.asarray(q, float).copy())
         self.velocity.append(np.asarray(qd, float).copy())
@@ -226,7 +237,7 @@ class ArmTimeline:
         return np.array([self.measured[max(g, 0)] if g <= self.now else self.committed(g)
                          for g in range(g0, g0 + n)])
 
-    def commit(self, g_from: int, q_rows) -> None:
+    def commit(self, g_from: int, q_rows: np.ndarray) -> None:
         """Commit to ``q_rows (n, 7)`` for steps ``g_from ..`` (replacing what came after)."""
         self.plan_start = int(g_from)
         self.plan = np.asarray(q_rows, float).reshape(-1, N_JOINTS).copy()
@@ -270,8 +281,8 @@ class ArmPlan:
     arm: int
     step: int
     t: int
-    result: object
-    certificate: object
+    result: PlanResult
+    certificate: Certificate | None
     wall_ms: float
     out_of_turn: bool = False
     blended: bool = False
@@ -298,8 +309,8 @@ class PairResult:
     """A replan round: the plans made (in order), the priority, whether the conflict rule acted, its wall time."""
 
     step: int
-    priority: tuple
-    plans: list = field(default_factory=list)
+    priority: tuple[int, int]
+    plans: list[ArmPlan] = field(default_factory=list)
     conflict: bool = False
     wall_ms: float = 0.0
 
@@ -319,8 +330,8 @@ class TwoArmPlanner:
             library's robot model and sphere model).
     """
 
-    def __init__(self, config: TwoArmConfig | None = None, *, base_distance_m: float = 1.0, start_q=None,
-                 planners=None):
+    def __init__(self, config: TwoArmConfig | None = None, *, base_distance_m: float = 1.0,
+                 start_q: np.ndarray | None = None, planners: Sequence[Planner] | None = None):
         from ..planner import Planner
         from ..robot import HOME_Q, load_panda
         from ..robot.spheres import load_sphere_model
@@ -335,6 +346,7 @@ class TwoArmPlanner:
         self.spheres = load_sphere_model("panda")
         if planners is None:
             cfg = self.config
+            kw: dict[str, Any]
             if cfg.mode == "independent":
                 kw = {"forecast": "auto"}
             else:
@@ -358,7 +370,7 @@ class TwoArmPlanner:
         return {f"arm{a}": p.warmup()["total_s"] for a, p in enumerate(self.planners)}
 
     # ------------------------------------------------------------------ timelines
-    def record(self, q, qd) -> None:
+    def record(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Both arms measured after a step: ``q``, ``qd`` (2, 7)."""
         for a in range(2):
             self.timelines[a].record(q[a], qd[a])
@@ -384,7 +396,7 @@ class TwoArmPlanner:
         out[hi] = np.broadcast_to(lim.q_max, out.shape)[hi]
         return out
 
-    def observation(self, arm: int, req: PhaseRequest, *, committed: bool | None = None):
+    def observation(self, arm: int, req: PhaseRequest, *, committed: bool | None = None) -> Observation:
         """The :class:`~hybrid_planner.observation.Observation` of ``arm`` now (its phase from ``req``);
         with the other arm's committed plan as ``other_plan`` unless ``committed`` is False."""
         from ..observation import Observation
@@ -400,6 +412,7 @@ class TwoArmPlanner:
                                      placement="rotate_180", x_offset=self.base_distance_m, other_plan_q=plan,
                                      velocity=tl.velocity[g], robot=self.robot, spheres=self.spheres, **hist)
         if plan is not None:
+            assert obs.other_plan is not None  # from_state places other_plan_q
             _seed_arc_growth(obs.other_plan, plan, self.robot, self.spheres)
         return obs
 
@@ -429,7 +442,7 @@ class TwoArmPlanner:
         out.previous = previous
         return out
 
-    def _publish(self, arm: int, req: PhaseRequest, res) -> bool:
+    def _publish(self, arm: int, req: PhaseRequest, res: PlanResult) -> bool:
         """Commit ``arm`` to ``res.q``'s rows after now (the first two blended with the previous
         commitment when the plan is not within the limits from the measured state, as the executor
         does); returns whether it blended."""
@@ -446,7 +459,7 @@ class TwoArmPlanner:
         tl.commit(g + 1, rows)
         return blended
 
-    def certify_rows(self, arm: int, req: PhaseRequest, rows: np.ndarray):
+    def certify_rows(self, arm: int, req: PhaseRequest, rows: np.ndarray) -> Certificate:
         """The certificate of ``arm`` executing ``rows`` (its commands after now, to the phase's end)
         against the other arm's committed plan now, as its planner would certify it (history rows,
         terminal hold, receding horizon, the committed forecast's arcs), with the planner's assumption."""
@@ -504,7 +517,7 @@ class TwoArmPlanner:
                 tl.commit(tl.now + 1, rows)
                 plan.certificate, plan.fallback = cert, name
                 return
-    def _recertify_latest(self, out: PairResult, requests: dict) -> None:
+    def _recertify_latest(self, out: PairResult, requests: Mapping[int, PhaseRequest]) -> None:
         """Every arm's latest plan of the round certified against the other's commitment now (solver-free,
         no deadline: the certificate each result keeps)."""
         if not self.uses_committed:
@@ -513,6 +526,7 @@ class TwoArmPlanner:
             changed = False
             for a in sorted({p.arm for p in out.plans}):
                 p = out.latest(a)
+                assert p is not None  # a is the arm of one of the plans
                 self.recertify(p, requests[a])
                 before = p.fallback
                 self._fallback(p, requests[a])
@@ -520,7 +534,7 @@ class TwoArmPlanner:
             if not changed:
                 break
 
-    def plan_pair(self, requests: dict) -> PairResult:
+    def plan_pair(self, requests: Mapping[int, PhaseRequest]) -> PairResult:
         """One replan round.
 
         Args:
@@ -553,15 +567,17 @@ class TwoArmPlanner:
                 self._recertify_latest(out, requests)
         for a in {p.arm for p in out.plans}:
             p = out.latest(a)
+            assert p is not None  # a is the arm of one of the plans
             self.stuck[a] = 0 if p.certified else self.stuck[a] + 1
         out.wall_ms = (time.perf_counter() - t0) * 1e3
         return out
 
-    def set_completed(self, completed) -> None:
+    def set_completed(self, completed: Sequence[int]) -> None:
         """The tasks each arm has completed (the priority rule reads them)."""
         self._completed = tuple(int(v) for v in completed)
 
-    def retreat_needed(self, active, idle_at_home, phase_failed=(False, False)) -> int | None:
+    def retreat_needed(self, active: Sequence[bool], idle_at_home: Sequence[bool],
+                       phase_failed: Sequence[bool] = (False, False)) -> int | None:
         """The arm that must yield by detour (retreat home), or None.
 
         Args:
@@ -585,8 +601,9 @@ class TwoArmPlanner:
         return None
 
 
-def plan_pair(targets, *, start_q=None, completed=(0, 0), base_distance_m: float = 1.0,
-              config: TwoArmConfig | None = None, planner: TwoArmPlanner | None = None) -> PairResult:
+def plan_pair(targets: np.ndarray, *, start_q: np.ndarray | None = None, completed: Sequence[int] = (0, 0),
+              base_distance_m: float = 1.0, config: TwoArmConfig | None = None,
+              planner: TwoArmPlanner | None = None) -> PairResult:
     """Plan both arms once, from rest at ``start_q`` (2, 7) (default both at HOME_Q), towards
     ``targets`` (2, 7) — poses in each arm's own base frame — under the priority of ``completed``
     (tasks each arm has completed). A one-round :meth:`TwoArmPlanner.plan_pair`; pass ``planner`` to

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable, Sequence
 
 from .._validate import check_int_in
 from ..errors import InputError
@@ -80,8 +81,9 @@ def check_targets(summary: dict) -> dict:
     return out
 
 
-def run_experiment(episodes: int = 10, *, modes=MODES, seed: int = 0, workers: int = 1, mesh: bool = True,
-                   config_kwargs: dict | None = None, progress=None) -> dict:
+def run_experiment(episodes: int = 10, *, modes: Sequence[str] = MODES, seed: int = 0, workers: int = 1,
+                   mesh: bool = True, config_kwargs: dict | None = None,
+                   progress: Callable[[int, int], object] | None = None) -> dict:
     """Run ``episodes`` seeded two-arm episodes in every mode of ``modes``.
 
     Args:

@@ -18,10 +18,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..robot.limits import DT, N_JOINTS
+
+if TYPE_CHECKING:
+    from ..evaluation.metrics import LinkReach
+    from ..robot.mesh_distance import MeshDistanceChecker
+    from ..robot.model import RobotModel
+    from .runner import TwoArmRecord
 
 __all__ = ["TwoArmMetrics", "episode_metrics", "summarize", "SCENE_EXCLUDED_LINKS"]
 
@@ -87,8 +94,9 @@ def _nanmin(x) -> float:
     return float(np.nanmin(x)) if x.size and np.any(~np.isnan(x)) else float("nan")
 
 
-def episode_metrics(record, *, mesh: bool = True, substeps: bool = True, margin: float = 0.0, robot=None,
-                    checker=None, reach=None) -> TwoArmMetrics:
+def episode_metrics(record: TwoArmRecord, *, mesh: bool = True, substeps: bool = True, margin: float = 0.0,
+                    robot: RobotModel | None = None, checker: MeshDistanceChecker | None = None,
+                    reach: tuple[LinkReach, LinkReach] | None = None) -> TwoArmMetrics:
     """The :class:`TwoArmMetrics` of a :class:`~hybrid_planner.two_arm.runner.TwoArmRecord`.
 
     Args:
@@ -124,7 +132,7 @@ def episode_metrics(record, *, mesh: bool = True, substeps: bool = True, margin:
 
     s0, s1 = spheres(0, Q[:, 0]), spheres(1, Q[:, 1])
     sph = sphere_phase_collision(s0, s1, margin)
-    out = dict(sphere_collides=sph.collides, sphere_min_m=_nanmin(sph.min_distance))
+    out: dict[str, Any] = dict(sphere_collides=sph.collides, sphere_min_m=_nanmin(sph.min_distance))
     if substeps:
         a = spheres(0, QS[:, 0]).reshape(G1, S, -1, 4)
         b = spheres(1, QS[:, 1]).reshape(G1, S, -1, 4)
@@ -186,7 +194,7 @@ def _pct(x, q) -> float:
     return float(np.percentile(x, q)) if x.size else float("nan")
 
 
-def summarize(metrics: list) -> dict:
+def summarize(metrics: list[TwoArmMetrics | dict]) -> dict:
     """One table row from the episodes' :class:`TwoArmMetrics` (or their ``to_dict()``) of one mode."""
     ms = [m.to_dict() if isinstance(m, TwoArmMetrics) else m for m in metrics]
     n = len(ms)

@@ -18,7 +18,9 @@ what each arm was doing (:data:`ACTIVITIES`).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +28,10 @@ from ..errors import InputError
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 from .coordinator import PhaseRequest, TwoArmConfig, TwoArmPlanner
 from .tasks import TwoArmTasks, validate_tasks
+
+if TYPE_CHECKING:
+    from ..evaluation.config import EvalConfig
+    from .metrics import TwoArmMetrics
 
 __all__ = ["run_episode", "TwoArmRecord", "PhaseLog", "ACTIVITIES"]
 
@@ -92,7 +98,7 @@ class TwoArmRecord:
     def steps(self) -> int:
         return self.q.shape[0] - 1
 
-    def metrics(self, **kwargs):
+    def metrics(self, **kwargs: Any) -> TwoArmMetrics:
         """:func:`hybrid_planner.two_arm.metrics.episode_metrics` of this record."""
         from .metrics import episode_metrics
 
@@ -138,8 +144,9 @@ def _plan_dict(p) -> dict:
             "out_of_turn": p.out_of_turn, "blended": p.blended, "out_of_time": bool(p.result.out_of_time)}
 
 
-def run_episode(tasks: TwoArmTasks, config: TwoArmConfig | None = None, *, eval_config=None,
-                planner: TwoArmPlanner | None = None, validate: bool = True, progress=None) -> TwoArmRecord:
+def run_episode(tasks: TwoArmTasks, config: TwoArmConfig | None = None, *, eval_config: EvalConfig | None = None,
+                planner: TwoArmPlanner | None = None, validate: bool = True,
+                progress: Callable[[int], object] | None = None) -> TwoArmRecord:
     """Run one two-arm episode in PyBullet.
 
     Args:
@@ -168,11 +175,13 @@ def run_episode(tasks: TwoArmTasks, config: TwoArmConfig | None = None, *, eval_
     cfg = coord.config
     ecfg = EvalConfig() if eval_config is None else eval_config
     robot = coord.robot
+    start_q = tasks.start_q
+    assert start_q is not None  # TwoArmTasks fills it in
     t_wall = time.perf_counter()
-    arms = [_Arm(a, tasks, robot.ee_pose(tasks.start_q[a])) for a in range(2)]
+    arms = [_Arm(a, tasks, robot.ee_pose(start_q[a])) for a in range(2)]
     T = STEPS_PER_PHASE
     with TwoPandaSim(ecfg, tasks.base_distance_m) as sim:
-        q_now = sim.reset(tasks.start_q)
+        q_now = sim.reset(start_q)
         Q, QD, CMD, SUB, ACT = [q_now], [np.zeros((2, N_JOINTS))], [q_now.copy()], \
             [np.repeat(q_now[:, None], ecfg.substeps, axis=1)], []
         coord.timelines[0].measured[0] = q_now[0].copy()
@@ -212,7 +221,8 @@ def run_episode(tasks: TwoArmTasks, config: TwoArmConfig | None = None, *, eval_
                 arm, other = arms[r], arms[1 - r]
                 if arm.phase is not None:  # interrupted: this attempt does not count
                     arm.phase.end, arm.phase.outcome = g, "interrupted"
-                arm.wait_for = (other.idx, other.phase.task if other.in_task else other.next_task())
+                arm.wait_for = (other.idx, other.phase.task if other.in_task and other.phase is not None
+                                else other.next_task())
                 arm.retreats += 1
                 arm.phase = PhaseLog(r, "retreat", -1, g)
                 arm.target = arm.home_pose
@@ -234,8 +244,12 @@ def run_episode(tasks: TwoArmTasks, config: TwoArmConfig | None = None, *, eval_
                 capped = True
                 break
             # ---- plan
-            reqs = {a.idx: PhaseRequest(a.phase.start, a.target, due=(g - a.phase.start) % cfg.replan_every == 0)
-                    for a in arms if a.phase is not None}
+            reqs: dict[int, PhaseRequest] = {}
+            for a in arms:
+                if a.phase is not None:
+                    assert a.target is not None  # set with the phase
+                    reqs[a.idx] = PhaseRequest(a.phase.start, a.target,
+                                               due=(g - a.phase.start) % cfg.replan_every == 0)
             for a in arms:
                 if a.phase is None and not a.ended_now:
                     coord.hold(a.idx)
@@ -259,7 +273,11 @@ def run_episode(tasks: TwoArmTasks, config: TwoArmConfig | None = None, *, eval_
             q_now = sim.step(cmd)
             qd = sim.joint_velocities()
             coord.record(q_now, qd)
-            Q.append(q_now), QD.append(qd), CMD.append(cmd), SUB.append(sim.last_substeps.copy())
+            assert sim.last_substeps is not None  # set by the step
+            Q.append(q_now)
+            QD.append(qd)
+            CMD.append(cmd)
+            SUB.append(sim.last_substeps.copy())
             g += 1
             if progress is not None:
                 progress(g)

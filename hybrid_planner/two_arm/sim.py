@@ -12,16 +12,22 @@ changes the motion that is scored.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .._validate import as_array
 from ..errors import InputError
+from ..evaluation.sim import _PyBulletClient
 from ..robot.limits import FINGER_OPENING, N_JOINTS
+
+if TYPE_CHECKING:
+    from ..evaluation.config import EvalConfig
 
 __all__ = ["TwoPandaSim"]
 
 
-class TwoPandaSim:
+class TwoPandaSim(_PyBulletClient):
     """Two actuated Pandas (``rotate_180``, ``base_distance_m`` apart), stepped together.
 
     Args:
@@ -29,7 +35,7 @@ class TwoPandaSim:
         base_distance_m: m, where arm 1's base stands on the x axis.
     """
 
-    def __init__(self, config=None, base_distance_m: float = 1.0):
+    def __init__(self, config: EvalConfig | None = None, base_distance_m: float = 1.0):
         import pybullet as p
 
         from ..evaluation.config import EvalConfig
@@ -69,22 +75,8 @@ class TwoPandaSim:
                 p.setCollisionFilterPair(self.robots[0], self.robots[1], a, b, 0, physicsClientId=cid)
         self._kp = [self.config.resolved_position_gain] * N_JOINTS
         self._kd = [self.config.velocity_gain] * N_JOINTS
-        self._last_cmd = [None, None]
+        self._last_cmd: list[np.ndarray | None] = [None, None]
         self.last_substeps: np.ndarray | None = None  # (2, substeps, 7) rad
-
-    def close(self) -> None:
-        if self.client is not None and self.client >= 0:
-            try:
-                self._p.disconnect(physicsClientId=self.client)
-            except Exception:  # already gone
-                pass
-        self.client = None
-
-    def __enter__(self) -> "TwoPandaSim":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def _command(self, arm: int, q: np.ndarray) -> None:
         p, cid, rid = self._p, self.client, self.robots[arm]
@@ -96,7 +88,7 @@ class TwoPandaSim:
         p.setJointMotorControlArray(rid, self.finger_joints[arm], p.POSITION_CONTROL, targetPositions=[FINGER_OPENING] * 2,
                                     forces=[self.config.finger_force] * 2, physicsClientId=cid)
 
-    def reset(self, q) -> np.ndarray:
+    def reset(self, q: np.ndarray) -> np.ndarray:
         """Both arms at ``q (2, 7)`` rad, at rest, held there. Returns the measured (2, 7)."""
         Q = as_array("q", q, (2, N_JOINTS))
         p, cid = self._p, self.client
@@ -110,7 +102,7 @@ class TwoPandaSim:
         self.last_substeps = None
         return self.joint_positions()
 
-    def step(self, q_target) -> np.ndarray:
+    def step(self, q_target: np.ndarray) -> np.ndarray:
         """Command ``q_target (2, 7)`` rad (each arm in its own joints) and run one trajectory step.
 
         Returns the measured (2, 7) rad afterwards; :attr:`last_substeps` holds (2, substeps, 7)."""

@@ -24,12 +24,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .._validate import as_array, check_range, rng_from
 from ..errors import InputError, OutOfRangeError, ShapeError
 from ..robot.limits import N_JOINTS
+
+if TYPE_CHECKING:
+    from ..robot.model import RobotModel
+    from ..scenes import Scene
 
 __all__ = ["ArmTask", "TwoArmTasks", "sample_two_arm_tasks", "validate_tasks", "task_order", "BasesTooCloseError",
            "TargetOutOfReachError", "TaskOrderError", "MIN_START_CLEARANCE_M", "PANDA_REACH_M", "SHOULDER",
@@ -142,7 +147,7 @@ def placement_of(base_distance_m: float) -> np.ndarray:
     return placement_matrix("rotate_180", base_distance_m)
 
 
-def to_world(arm: int, points, base_distance_m: float = 1.0) -> np.ndarray:
+def to_world(arm: int, points: np.ndarray, base_distance_m: float = 1.0) -> np.ndarray:
     """Points ``(..., 3)`` m in ``arm``'s base frame mapped to the world (arm 0: unchanged)."""
     from ..robot.mesh_distance import apply_placement
 
@@ -150,7 +155,8 @@ def to_world(arm: int, points, base_distance_m: float = 1.0) -> np.ndarray:
     return P.copy() if arm == 0 else apply_placement(P, "rotate_180", base_distance_m)
 
 
-def sample_two_arm_tasks(rng, *, scene=None, base_distance_m: float = 1.0, episode_id: int = 0) -> TwoArmTasks:
+def sample_two_arm_tasks(rng: int | np.random.Generator, *, scene: Scene | None = None, base_distance_m: float = 1.0,
+                         episode_id: int = 0) -> TwoArmTasks:
     """Pick, place and retract for both arms, each in its own frame from ``scene``'s areas
     (default :data:`~hybrid_planner.scenes.COLLISION_AVOIDANCE_SCENE`): arm 0's targets are drawn
     first, then arm 1's, from the one generator ``rng`` (a seed or a ``numpy.random.Generator``)."""
@@ -172,7 +178,7 @@ def task_order(tasks: TwoArmTasks) -> list[tuple[int, int]]:
     """A deterministic order of all ``(arm, index)`` tasks that respects each arm's sequence and every
     ``after`` (Kahn's algorithm; ties: the lower index, then arm 0). Raises :class:`TaskOrderError`."""
     nodes = [(a, k) for a in range(2) for k in range(len(tasks.tasks[a]))]
-    deps: dict = {n: set() for n in nodes}
+    deps: dict[tuple[int, int], set[tuple[int, int]]] = {n: set() for n in nodes}
     for a, k in nodes:
         if k:
             deps[(a, k)].add((a, k - 1))
@@ -184,7 +190,8 @@ def task_order(tasks: TwoArmTasks) -> list[tuple[int, int]]:
             if d == (a, k):
                 raise TaskOrderError(f"tasks[{a}][{k}].after[{j}]", "a task cannot wait for itself")
             deps[(a, k)].add(d)
-    order, done = [], set()
+    order: list[tuple[int, int]] = []
+    done: set[tuple[int, int]] = set()
     while len(order) < len(nodes):
         ready = sorted((n for n in nodes if n not in done and deps[n] <= done), key=lambda n: (n[1], n[0]))
         if not ready:
@@ -196,7 +203,8 @@ def task_order(tasks: TwoArmTasks) -> list[tuple[int, int]]:
     return order
 
 
-def validate_tasks(tasks: TwoArmTasks, *, robot=None, check_ik: bool = True) -> list[tuple[int, int]]:
+def validate_tasks(tasks: TwoArmTasks, *, robot: RobotModel | None = None,
+                   check_ik: bool = True) -> list[tuple[int, int]]:
     """Check a two-arm episode before it runs; returns :func:`task_order`.
 
     Raises:
@@ -216,13 +224,15 @@ def validate_tasks(tasks: TwoArmTasks, *, robot=None, check_ik: bool = True) -> 
     if not isinstance(tasks, TwoArmTasks):
         raise InputError("tasks", f"expected a TwoArmTasks, got {type(tasks).__name__}")
     robot = load_panda() if robot is None else robot
+    start_q = tasks.start_q
+    assert start_q is not None  # TwoArmTasks fills it in
     d = tasks.base_distance_m
     if d < 2 * BASE_RADIUS_M:
         raise BasesTooCloseError("base_distance_m", f"{d:.3f} m: the two bases overlap (need >= "
                                                     f"{2 * BASE_RADIUS_M:.2f} m, and clear start configurations)")
     model = load_sphere_model("panda")
-    s0 = sphere_positions(robot, model, tasks.start_q[0], check_limits=False)
-    s1 = apply_placement_spheres(sphere_positions(robot, model, tasks.start_q[1], check_limits=False), "rotate_180", d)
+    s0 = sphere_positions(robot, model, start_q[0], check_limits=False)
+    s1 = apply_placement_spheres(sphere_positions(robot, model, start_q[1], check_limits=False), "rotate_180", d)
     clear = float(min_clearance(s0, s1))
     if clear < MIN_START_CLEARANCE_M:
         raise BasesTooCloseError("base_distance_m", f"{d:.3f} m: the arms at start_q are {clear * 100:.1f} cm apart "
@@ -239,7 +249,7 @@ def validate_tasks(tasks: TwoArmTasks, *, robot=None, check_ik: bool = True) -> 
             if t.target[2] < 0.0:
                 raise TargetOutOfReachError(name, f"z = {t.target[2]:.3f} m is below the table (allowed z >= 0)")
             if check_ik:
-                ik = solve_ik(t.target, seed_q=tasks.start_q[a], robot=robot, seed=0)
+                ik = solve_ik(t.target, seed_q=start_q[a], robot=robot, seed=0)
                 if not ik.success:
                     raise TargetOutOfReachError(name, f"no IK solution ({ik.status}: {ik.message}; position error "
                                                       f"{ik.pos_error_m * 100:.1f} cm, angle "

@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,6 +36,9 @@ from ..robot.limits import DT, N_JOINTS, STEPS_PER_PHASE
 from ..robot.pose import validate_pose
 from ..smoothness import min_jerk
 from .colors import PATH_KINDS
+
+if TYPE_CHECKING:
+    from ..robot.model import RobotModel
 
 __all__ = [
     "PathSegment",
@@ -112,7 +116,7 @@ def _robot():
     return load_panda()
 
 
-def ee_points(q, robot=None) -> np.ndarray:
+def ee_points(q: np.ndarray, robot: RobotModel | None = None) -> np.ndarray:
     """End-effector positions (T, 3) m of joint trajectory ``q: (T, 7)`` rad (``panda_grasptarget``).
 
     Joints are not checked against the position limits: the viewer shows what it is given.
@@ -123,7 +127,8 @@ def ee_points(q, robot=None) -> np.ndarray:
     return T[..., :3, 3].reshape(-1, 3)
 
 
-def plan_segments(plans: Sequence[tuple[int, np.ndarray]], robot=None, *, label: str = "plan") -> list[PathSegment]:
+def plan_segments(plans: Sequence[tuple[int, np.ndarray]], robot: RobotModel | None = None, *,
+                  label: str = "plan") -> list[PathSegment]:
     """Path segments of replans: ``plans`` is a list of ``(start_step, q (N, 7) rad)``.
 
     Each segment is shown from its start step until the next plan starts.

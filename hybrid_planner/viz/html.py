@@ -18,11 +18,16 @@ import json
 import os
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from .._atomic import atomic_open
 from ..errors import OptionalDependencyError
 from .colors import BACKGROUND
 from .scene import Scene, SceneOptions, build_scene
+
+if TYPE_CHECKING:
+    from ..robot.model import RobotModel
+    from .episode import EpisodeView
 
 __all__ = ["meshcat_js", "pack_command", "page_html", "write_html", "HtmlReport"]
 
@@ -256,7 +261,8 @@ class HtmlReport:
     scene: Scene
 
 
-def write_html(view_or_scene, path: str | os.PathLike, options: SceneOptions | None = None, *, robot=None) -> HtmlReport:
+def write_html(view_or_scene: EpisodeView | Scene, path: str | os.PathLike, options: SceneOptions | None = None, *,
+               robot: RobotModel | None = None) -> HtmlReport:
     """Write a self-contained animated page of an episode (or an already built scene), atomically.
 
     Args:

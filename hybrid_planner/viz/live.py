@@ -19,10 +19,15 @@ import select
 import subprocess
 import sys
 import time
+from typing import TYPE_CHECKING, Any
 
 from .._validate import check_range
 from ..errors import HybridPlannerError, InputError, OptionalDependencyError
 from .scene import Scene, SceneOptions, build_scene
+
+if TYPE_CHECKING:
+    from ..robot.model import RobotModel
+    from .episode import EpisodeView
 
 __all__ = ["LiveViewer", "PortInUseError", "ViewerError", "serve", "HOST"]
 
@@ -78,9 +83,10 @@ class LiveViewer:
         env = dict(os.environ)
         here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env["PYTHONPATH"] = here + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
-                                      env=env, start_new_session=True)
-        self._socket = None
+        self._proc: subprocess.Popen[bytes] | None = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, env=env,
+            start_new_session=True)
+        self._socket: Any = None
         try:
             info = self._read_hello(start_timeout)
             if "error" in info:
@@ -99,7 +105,9 @@ class LiveViewer:
             raise
 
     def _read_hello(self, timeout: float) -> dict:
-        out = self._proc.stdout
+        proc = self._proc
+        assert proc is not None and proc.stdout is not None  # started with stdout=PIPE, not closed yet
+        out = proc.stdout
         deadline = time.monotonic() + timeout
         buf = b""
         while not buf.endswith(b"\n"):
@@ -110,7 +118,7 @@ class LiveViewer:
             if ready:
                 chunk = os.read(out.fileno(), 4096)
                 if not chunk:
-                    code = self._proc.poll()
+                    code = proc.poll()
                     raise ViewerError(f"the Meshcat server exited before it started (exit code {code})")
                 buf += chunk
         out.close()
@@ -145,7 +153,8 @@ class LiveViewer:
         if reply != b"ok":
             raise ViewerError(f"the Meshcat server refused a {cmd['type']} command: {reply[:200]!r}")
 
-    def show(self, view_or_scene, options: SceneOptions | None = None, *, robot=None) -> Scene:
+    def show(self, view_or_scene: EpisodeView | Scene, options: SceneOptions | None = None, *,
+             robot: RobotModel | None = None) -> Scene:
         """Clear the viewer's episode and show ``view_or_scene`` (an EpisodeView or a built Scene)."""
         scene = view_or_scene if isinstance(view_or_scene, Scene) else build_scene(view_or_scene, options, robot=robot)
         self.send({"type": "delete", "path": "/meshcat"})
@@ -195,8 +204,9 @@ class LiveViewer:
         return f"LiveViewer(url={getattr(self, 'url', None)!r}, running={self.running})"
 
 
-def serve(view_or_scene, *, port: int | None = None, zmq_port: int | None = None, options: SceneOptions | None = None,
-          open_browser: bool = False, robot=None) -> LiveViewer:
+def serve(view_or_scene: EpisodeView | Scene, *, port: int | None = None, zmq_port: int | None = None,
+          options: SceneOptions | None = None, open_browser: bool = False,
+          robot: RobotModel | None = None) -> LiveViewer:
     """Start a Meshcat server on 127.0.0.1, show the episode, return the running viewer.
 
     Args:

@@ -16,6 +16,7 @@ import functools
 import os
 import warnings
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import pinocchio as pin
@@ -79,7 +80,7 @@ def _load_parts(path: str, single_color: int | None) -> list[tuple[np.ndarray, n
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        scene = trimesh.load(path, force="scene", process=False)
+        scene = cast(trimesh.Scene, trimesh.load(path, force="scene", process=False))  # force="scene": a Scene
     parts = []
     for node in scene.graph.nodes_geometry:
         T, name = scene.graph[node]

@@ -32,12 +32,22 @@ Needs the ``viz`` extra (``pip install 'hybrid-planner[viz]'``); without it
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError, OptionalDependencyError, ShapeError
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 from .episode import EpisodeView, PathSegment, ee_points
+
+if TYPE_CHECKING:
+    from ..observation import Observation
+    from ..planner import PlanResult
+    from ..robot.model import RobotModel
+    from ..robot.spheres import SphereModel
+    from .html import HtmlReport
+    from .live import LiveViewer
+    from .scene import Scene, SceneOptions
 
 __all__ = ["plan_view", "plan_scene", "show_plan"]
 
@@ -83,7 +93,8 @@ def _yes(b) -> str:
     return "yes" if b else "no"
 
 
-def plan_view(obs, result, *, robot=None, sphere_model=None) -> EpisodeView:
+def plan_view(obs: Observation, result: PlanResult, *, robot: RobotModel | None = None,
+              sphere_model: SphereModel | None = None) -> EpisodeView:
     """The :class:`EpisodeView` of a ``plan()`` call, the arrays :func:`plan_scene` draws.
 
     Its ``min_clearance`` is to the other arm's drawn spheres; the scene's per-step clearance (and the
@@ -160,7 +171,8 @@ def plan_view(obs, result, *, robot=None, sphere_model=None) -> EpisodeView:
         clearance_window=None if a is None else (min(t, last), last))
 
 
-def plan_scene(obs, result, options=None, *, robot=None, sphere_model=None):
+def plan_scene(obs: Observation, result: PlanResult, options: SceneOptions | None = None, *,
+               robot: RobotModel | None = None, sphere_model: SphereModel | None = None) -> Scene:
     """The :class:`~hybrid_planner.viz.Scene` of a ``plan()`` call (what :func:`show_plan` writes or
     serves): :func:`plan_view`, built, with each step's least clearance taken against every sphere the
     plan was made against (``result.obstacles``, as the certificate does)."""
@@ -174,8 +186,9 @@ def plan_scene(obs, result, options=None, *, robot=None, sphere_model=None):
     return scene
 
 
-def show_plan(obs, result, *, html: str | os.PathLike | None = None, port: int | None = None,
-              zmq_port: int | None = None, open_browser: bool = False, options=None, robot=None, sphere_model=None):
+def show_plan(obs: Observation, result: PlanResult, *, html: str | os.PathLike | None = None, port: int | None = None,
+              zmq_port: int | None = None, open_browser: bool = False, options: SceneOptions | None = None,
+              robot: RobotModel | None = None, sphere_model: SphereModel | None = None) -> HtmlReport | LiveViewer:
     """Show a ``plan()`` call: live in Meshcat, or as a standalone page with ``html="page.html"``.
 
     Args:

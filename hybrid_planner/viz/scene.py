@@ -30,6 +30,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -39,6 +40,9 @@ from ..robot.pose import matrix_to_quat, transform_from_pose
 from .colors import COLORS, OPACITY, PATH_KINDS, hex_color
 from .episode import EpisodeView
 from .meshes import MESH_KINDS, robot_meshes
+
+if TYPE_CHECKING:
+    from ..robot.model import RobotModel
 
 __all__ = ["SceneOptions", "Scene", "build_scene", "GHOST_MODES", "SPHERE_MODES", "ROOT"]
 
@@ -270,7 +274,7 @@ def _tube(points: np.ndarray, radius: float, sides: int = 8) -> tuple[np.ndarray
     return V, np.asarray(faces, dtype=np.int64)
 
 
-def _bool_track(name: str, flags: Sequence[bool]) -> dict:
+def _bool_track(name: str, flags: Sequence[bool] | np.ndarray) -> dict:
     """A discrete visibility track with keys only where ``flags`` change."""
     flags = [bool(f) for f in flags]
     times, values = [0.0], [flags[0]]
@@ -336,7 +340,7 @@ def _resolve_modes(view: EpisodeView, opts: SceneOptions) -> tuple[str, str]:
     return ghost, spheres
 
 
-def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot=None) -> Scene:
+def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot: RobotModel | None = None) -> Scene:
     """The Meshcat commands showing ``view``.
 
     Args:
@@ -396,10 +400,12 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
     if ghost_mode == "meshes":
         from ..robot.mesh_distance import placement_matrix
 
+        ghost_q = view.ghost_q
+        assert ghost_q is not None  # _resolve_modes draws meshes only with the ghost's joints
         B = placement_matrix(view.ghost_placement)
         gmeshes = robot_meshes(robot, "collision")
         glinks = list(dict.fromkeys(m.link for m in gmeshes))
-        G = np.einsum("ij,tljk->tlik", B, robot.frame_transforms(view.ghost_q, glinks, check_limits=False))
+        G = np.einsum("ij,tljk->tlik", B, robot.frame_transforms(ghost_q, glinks, check_limits=False))
         mat = lambda: _material(ids, COLORS["ghost_mesh"], opacity=OPACITY["ghost_mesh"])  # noqa: E731
         for li, link in enumerate(glinks):
             path = f"{ROOT}/ghost/panda/{link}"
@@ -424,11 +430,13 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
 
     if sphere_mode in ("ghost", "both"):
         f = view.ghost_forecast_from
-        sphere_set(f"{ROOT}/ghost/spheres", view.ghost_spheres, COLORS["ghost_spheres"], OPACITY["ghost_spheres"])
+        ghost_spheres = view.ghost_spheres
+        assert ghost_spheres is not None  # _resolve_modes refuses these modes without them
+        sphere_set(f"{ROOT}/ghost/spheres", ghost_spheres, COLORS["ghost_spheres"], OPACITY["ghost_spheres"])
         if f is None or f >= T:
             legend.append((f"ghost spheres ({view.ghost_placement})", hex_color(COLORS["ghost_spheres"])))
         else:  # seen until step f - 1, a forecast from step f on: two sets, each shown at its steps
-            sphere_set(f"{ROOT}/ghost/forecast", view.ghost_spheres, COLORS["ghost_forecast"], OPACITY["ghost_forecast"])
+            sphere_set(f"{ROOT}/ghost/forecast", ghost_spheres, COLORS["ghost_forecast"], OPACITY["ghost_forecast"])
             if T > 1:
                 shown_while(f"{ROOT}/ghost/spheres", [t < f for t in range(T)])
                 shown_while(f"{ROOT}/ghost/forecast", [t >= f for t in range(T)])
@@ -450,12 +458,12 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
         path = f"{ROOT}/boxes/{name}"
         cmds.append(_set_object(path, _object(ids, _box(ids, size), _material(ids, COLORS["bar"]))))
         cmds.append(_set_transform(path, _translation(c)))
-    for name, a in view.areas.items():
+    for name, area in view.areas.items():
         color = COLORS.get(f"area_{name}", COLORS["area"])
         path = f"{ROOT}/areas/{name}"
-        size = [a[1] - a[0], a[3] - a[2], 0.002]
+        size = [area[1] - area[0], area[3] - area[2], 0.002]
         cmds.append(_set_object(path, _object(ids, _box(ids, size), _material(ids, color, opacity=OPACITY["area"]))))
-        cmds.append(_set_transform(path, _translation([(a[0] + a[1]) / 2, (a[2] + a[3]) / 2, 0.001])))
+        cmds.append(_set_transform(path, _translation([(area[0] + area[1]) / 2, (area[2] + area[3]) / 2, 0.001])))
         legend.append((f"{name} area", hex_color(color)))
 
     # --- end-effector paths
@@ -478,25 +486,27 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
         legend.append((kind.replace("_", " "), hex_color(color)))
 
     # --- targets
-    if opts.targets and view.targets is not None:
+    targets, target_steps = view.targets, view.target_steps
+    if opts.targets and targets is not None:
+        assert target_steps is not None  # EpisodeView sets them with the targets
         L, w = 0.1, 0.006
-        for p, pose in enumerate(view.targets):
+        for p, pose in enumerate(targets):
             path = f"{ROOT}/targets/{p}"
             for axis, cname in enumerate(("target_x", "target_y", "target_z")):
                 size = [w, w, w]
                 size[axis] = L
-                off = np.zeros(3)
-                off[axis] = L / 2
+                shift = np.zeros(3)
+                shift[axis] = L / 2
                 cmds.append(_set_object(f"{path}/{'xyz'[axis]}", _object(ids, _box(ids, size), _material(ids, COLORS[cname]),
-                                                                      matrix=_translation(off))))
+                                                                      matrix=_translation(shift))))
             cmds.append(_set_transform(path, transform_from_pose(pose)))
         active = np.full(T, -1)
-        for p, s in enumerate(view.target_steps):
+        for p, s in enumerate(target_steps):
             active[min(int(s), T):] = p
         path = f"{ROOT}/targets/active"
         cmds.append(_set_object(path, _object(ids, _sphere(ids, 0.03), _material(ids, COLORS["active_target"],
                                                                                 opacity=OPACITY["active_target"]))))
-        pos = np.array([view.targets[max(a, 0), :3] for a in active])
+        pos = np.array([targets[max(a, 0), :3] for a in active])
         cmds.append(_set_transform(path, _translation(pos[0])))
         cmds.append(_set_property(path, "visible", bool(active[0] >= 0)))
         clip(path, [_vec_track("position", pos, discrete=True), _bool_track("visible", active >= 0)])
@@ -506,8 +516,11 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
     coll = view.collisions
     n_coll = sum(len(c) for c in coll)
     if opts.collisions and n_coll:
-        others = {"ghost": view.ghost_spheres, "obstacle": None if view.obstacles is None else
-                  np.broadcast_to(view.obstacles, (T,) + view.obstacles.shape)}
+        others: dict[str, np.ndarray] = {}  # what a collision's ``other`` names (T, N, 4)
+        if view.ghost_spheres is not None:
+            others["ghost"] = view.ghost_spheres
+        if view.obstacles is not None:
+            others["obstacle"] = np.broadcast_to(view.obstacles, (T,) + view.obstacles.shape)
         R = view.robot_sphere_trajectory
         red = lambda: _material(ids, COLORS["collision"], opacity=OPACITY["collision"])  # noqa: E731
 
@@ -526,15 +539,16 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
             for c in cs:
                 hit_robot.setdefault(c.robot_sphere, np.zeros(T, bool))[t] = True
                 hit_other.setdefault((c.other, c.other_sphere), np.zeros(T, bool))[t] = True
-        for i, flags in sorted(hit_robot.items()):
-            highlight(f"{ROOT}/collisions/robot/s{i}", R[:, i], flags)
-        for (other, j), flags in sorted(hit_other.items()):
-            highlight(f"{ROOT}/collisions/{other}/s{j}", others[other][:, j], flags)
+        for i, hits in sorted(hit_robot.items()):
+            highlight(f"{ROOT}/collisions/robot/s{i}", R[:, i], hits)
+        for (other, j), hits in sorted(hit_other.items()):
+            highlight(f"{ROOT}/collisions/{other}/s{j}", others[other][:, j], hits)
         # bars joining the centres of each step's deepest pairs
         n_links = min(opts.max_links, max(len(c) for c in coll))
         for k in range(n_links):
             path = f"{ROOT}/collisions/links/{k}"
-            pos, quat, scale, flags = np.zeros((T, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)), np.ones((T, 3)), np.zeros(T, bool)
+            pos, quat, scale = np.zeros((T, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)), np.ones((T, 3))
+            visible = np.zeros(T, bool)
             for t, cs in enumerate(coll):
                 if k < len(cs):
                     c = cs[k]
@@ -544,13 +558,13 @@ def build_scene(view: EpisodeView, options: SceneOptions | None = None, *, robot
                     if length > 1e-6:
                         Rm = _rotation_y_to(d / length)
                         quat[t] = matrix_to_quat(Rm)[[1, 2, 3, 0]]
-                    pos[t], scale[t, 1], flags[t] = (a + b) / 2, max(length, 1e-4), True
+                    pos[t], scale[t, 1], visible[t] = (a + b) / 2, max(length, 1e-4), True
             geom = {"uuid": ids("geom"), "type": "CylinderGeometry", "radiusTop": 0.005, "radiusBottom": 0.005,
                     "height": 1.0, "radialSegments": 8}
             cmds.append(_set_object(path, _object(ids, geom, red())))
-            cmds.append(_set_property(path, "visible", bool(flags[0])))
+            cmds.append(_set_property(path, "visible", bool(visible[0])))
             clip(path, [_vec_track("position", pos), _vec_track("quaternion", quat, "quaternion"),
-                        _vec_track("scale", scale), _bool_track("visible", flags)])
+                        _vec_track("scale", scale), _bool_track("visible", visible)])
         legend.append(("colliding sphere pairs", hex_color(COLORS["collision"])))
 
     # --- the animation (last, once every animated node exists)

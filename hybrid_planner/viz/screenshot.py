@@ -98,7 +98,7 @@ def _compact_png(path: str, colors: int = 256) -> None:
     small.save(path, optimize=True)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Regenerate the screenshots of docs/viz.md: the demo episode (mirrored ghost; rotated ghost as a
     Panda), a dataset episode and a run file when given, and the live viewer."""
     import numpy as np

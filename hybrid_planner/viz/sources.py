@@ -14,6 +14,7 @@ or 0, 1, 2) to show one phase only.
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,10 @@ from ..errors import InputError, OutOfRangeError, UnknownNameError
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 from .episode import EpisodeView, PathSegment, ee_points
 
+if TYPE_CHECKING:
+    from ..datasets.storage import Dataset
+    from ..evaluation.run import RunResult
+
 __all__ = ["from_dataset", "from_run", "PHASE_CHOICES", "phase_index"]
 
 _PHASES = ("pick", "place", "retract")
@@ -29,7 +34,7 @@ _PHASES = ("pick", "place", "retract")
 PHASE_CHOICES: tuple[str, ...] = ("all",) + _PHASES
 
 
-def phase_index(phase) -> int | None:
+def phase_index(phase: str | int | None) -> int | None:
     """``None`` / ``"all"`` -> None; ``"pick"``/``"place"``/``"retract"`` or 0/1/2 -> 0/1/2."""
     if phase is None or phase == "all":
         return None
@@ -60,8 +65,9 @@ def _targets(targets: np.ndarray, ph: int | None, T: int) -> tuple[np.ndarray, n
 
 
 # ============================================================================ datasets
-def from_dataset(name: str = "collision_avoidance", episode: int = 0, *, phase=None, directory=None, path=None,
-                 dataset=None) -> EpisodeView:
+def from_dataset(name: str = "collision_avoidance", episode: int = 0, *, phase: str | int | None = None,
+                 directory: str | os.PathLike | None = None, path: str | os.PathLike | None = None,
+                 dataset: Dataset | None = None) -> EpisodeView:
     """A dataset episode as an :class:`EpisodeView`.
 
     Args:
@@ -119,7 +125,8 @@ def _finite_rows(a: np.ndarray) -> bool:
     return a.size > 0 and bool(np.all(np.isfinite(a)))
 
 
-def from_run(path: str | os.PathLike, episode: int | None = None, *, phase=None, run=None) -> EpisodeView:
+def from_run(path: str | os.PathLike, episode: int | None = None, *, phase: str | int | None = None,
+             run: RunResult | None = None) -> EpisodeView:
     """An episode of an evaluation run file as an :class:`EpisodeView`.
 
     Args:

@@ -16,9 +16,17 @@ Needs Meshcat (extra ``viz``) to write the page; :func:`two_arm_view` alone need
 
 from __future__ import annotations
 
+import os
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..errors import InputError
+
+if TYPE_CHECKING:
+    from ..two_arm.runner import TwoArmRecord
+    from .episode import EpisodeView
+    from .html import HtmlReport
 
 __all__ = ["two_arm_view", "write_two_arm_html"]
 
@@ -35,7 +43,7 @@ def _world_pose(arm: int, pose: np.ndarray, d: float) -> np.ndarray:
     return np.r_[d - pose[0], -pose[1], pose[2], q]
 
 
-def two_arm_view(record, *, title: str | None = None):
+def two_arm_view(record: TwoArmRecord, *, title: str | None = None) -> EpisodeView:
     """The :class:`~hybrid_planner.viz.episode.EpisodeView` of a
     :class:`~hybrid_planner.two_arm.runner.TwoArmRecord` (base distance 1 m, the viewer's placement)."""
     from ..robot.mesh_distance import apply_placement
@@ -53,9 +61,11 @@ def two_arm_view(record, *, title: str | None = None):
     q0, q1 = record.q[:, 0], record.q[:, 1]
     ghost = sphere_positions(robot, load_sphere_model("panda"), q1, check_limits=False)
     ghost[..., :3] = apply_placement(ghost[..., :3], "rotate_180", d)
+    start_q = record.tasks.start_q
+    assert start_q is not None  # TwoArmTasks fills it in
     tg, steps = [], []
     for p in sorted(record.phases, key=lambda p: p.start):
-        t = record.tasks.tasks[p.arm][p.task].target if p.kind == "task" else robot.ee_pose(record.tasks.start_q[p.arm])
+        t = record.tasks.tasks[p.arm][p.task].target if p.kind == "task" else robot.ee_pose(start_q[p.arm])
         tg.append(_world_pose(p.arm, t, d))
         steps.append(p.start)
     act = record.activity
@@ -75,7 +85,7 @@ def two_arm_view(record, *, title: str | None = None):
         step_notes=notes)
 
 
-def write_two_arm_html(record, path, *, title: str | None = None):
+def write_two_arm_html(record: TwoArmRecord, path: str | os.PathLike, *, title: str | None = None) -> HtmlReport:
     """Write the self-contained animated page of a two-arm episode (:func:`~hybrid_planner.viz.write_html`)."""
     from .html import write_html
 

@@ -10,15 +10,22 @@ Both share one interface:
     ``cond`` from :meth:`encode` (repeat it with :func:`repeat_cond` for n proposals).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 from .common import ObservationEncoder, SinusoidalPosEmb, repeat_cond
 from .transformer import TransformerDenoiser
 from .unet import ConditionalUnet1D
+
+if TYPE_CHECKING:
+    from ..config import PolicyConfig
 
 __all__ = ["ObservationEncoder", "SinusoidalPosEmb", "repeat_cond", "TransformerDenoiser", "ConditionalUnet1D",
            "build_network"]
 
 
-def build_network(config):
+def build_network(config: PolicyConfig) -> ConditionalUnet1D | TransformerDenoiser:
     """The noise-prediction network of a :class:`~hybrid_planner.policies.config.PolicyConfig`."""
     if config.arch == "unet":
         return ConditionalUnet1D(config.unet, config.encoder)

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, overload
 
 import torch
 from torch import nn
 
 from ...observation import OBS_DIM
 from ...robot.limits import STEPS_PER_PHASE
+
+if TYPE_CHECKING:
+    from ..config import EncoderConfig
 
 __all__ = ["SinusoidalPosEmb", "ObservationEncoder", "repeat_cond", "seen_rows", "activation"]
 
@@ -20,6 +24,8 @@ def activation(name: str) -> nn.Module:
 
 class SinusoidalPosEmb(nn.Module):
     """Sinusoidal embedding (B,) -> (B, dim) of a (diffusion) time step (Ho et al.; Chi et al.)."""
+
+    freqs: torch.Tensor  # (dim // 2,) non-persistent buffer
 
     def __init__(self, dim: int):
         super().__init__()
@@ -48,7 +54,7 @@ class ObservationEncoder(nn.Module):
         rows (B, 34, row_dim), current (B, row_dim), step (B, step_embed_dim).
     """
 
-    def __init__(self, cfg):
+    def __init__(self, cfg: EncoderConfig):
         super().__init__()
         self.row_mlp = nn.Sequential(
             nn.Linear(OBS_DIM + 1, cfg.row_hidden), activation(cfg.activation), nn.Linear(cfg.row_hidden, cfg.row_dim),
@@ -56,14 +62,18 @@ class ObservationEncoder(nn.Module):
         self.step_emb = nn.Embedding(STEPS_PER_PHASE, cfg.step_embed_dim)
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, obs: torch.Tensor, t_idx: torch.Tensor):
+    def forward(self, obs: torch.Tensor, t_idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         seen = seen_rows(t_idx, obs.shape[1]).to(obs.dtype)
         rows = self.drop(self.row_mlp(torch.cat([obs, seen[..., None]], dim=-1)))
         current = rows[torch.arange(rows.shape[0], device=rows.device), t_idx]
         return rows, current, self.step_emb(t_idx)
 
 
-def repeat_cond(cond, n: int):
+@overload
+def repeat_cond(cond: torch.Tensor, n: int) -> torch.Tensor: ...
+@overload
+def repeat_cond(cond: tuple[torch.Tensor, ...], n: int) -> tuple[torch.Tensor, ...]: ...
+def repeat_cond(cond: torch.Tensor | tuple[torch.Tensor, ...], n: int) -> torch.Tensor | tuple[torch.Tensor, ...]:
     """Repeat every sample of a ``cond`` (tensor or tuple of tensors) ``n`` times along dim 0."""
     if n == 1:
         return cond

@@ -17,6 +17,9 @@ and only the time token is encoded at every denoising step.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, cast
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -24,6 +27,9 @@ from torch import nn
 from ...observation import OBS_DIM
 from ...robot.limits import N_JOINTS, STEPS_PER_PHASE
 from .common import ObservationEncoder, SinusoidalPosEmb, activation
+
+if TYPE_CHECKING:
+    from ..config import EncoderConfig, TransformerConfig
 
 __all__ = ["TransformerDenoiser", "DecoderBlock"]
 
@@ -79,10 +85,13 @@ class TransformerDenoiser(nn.Module):
         enc: :class:`~hybrid_planner.policies.config.EncoderConfig`.
     """
 
-    def __init__(self, cfg, enc, action_dim: int = N_JOINTS, horizon: int = STEPS_PER_PHASE):
+    def __init__(self, cfg: TransformerConfig, enc: EncoderConfig, action_dim: int = N_JOINTS,
+                 horizon: int = STEPS_PER_PHASE):
         super().__init__()
         d = cfg.n_emb
         self.kind = enc.kind
+        self.obs_encoder: ObservationEncoder | None
+        self.current_emb: nn.Linear | None
         if enc.kind == "rows":
             self.obs_encoder = ObservationEncoder(enc)
             self.obs_emb = nn.Linear(enc.row_dim, d)
@@ -99,6 +108,7 @@ class TransformerDenoiser(nn.Module):
         self.cond_pos_emb = nn.Parameter(torch.zeros(1, 1 + n_obs_tokens, d))
         self.drop = nn.Dropout(cfg.p_drop_emb)
         self.n_cond_layers = cfg.n_cond_layers
+        self.memory_encoder: nn.TransformerEncoder | nn.Sequential
         if cfg.n_cond_layers > 0:
             layer = nn.TransformerEncoderLayer(d, cfg.n_head, cfg.ff_mult * d, cfg.p_drop_attn, activation="gelu",
                                                batch_first=True, norm_first=True)
@@ -111,7 +121,7 @@ class TransformerDenoiser(nn.Module):
         self.head = nn.Linear(d, action_dim)
         self._init_weights()
 
-    def _init_weights(self):
+    def _init_weights(self) -> None:
         for m in self.modules():
             if isinstance(m, nn.Linear):
                 nn.init.normal_(m.weight, mean=0.0, std=0.02)
@@ -126,7 +136,7 @@ class TransformerDenoiser(nn.Module):
         nn.init.normal_(self.pos_emb, mean=0.0, std=0.02)
         nn.init.normal_(self.cond_pos_emb, mean=0.0, std=0.02)
 
-    def encode(self, obs: torch.Tensor, t_idx: torch.Tensor):
+    def encode(self, obs: torch.Tensor, t_idx: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, ...]:
         """(B, 34, 509) normalised masked history, (B,) step -> the observation condition.
 
         With the MLP memory encoder (``n_cond_layers == 0``) this is, per block, the cached
@@ -136,25 +146,34 @@ class TransformerDenoiser(nn.Module):
             tokens = self.obs_emb(obs)
         else:
             rows, current, step = self.obs_encoder(obs, t_idx)
+            assert self.current_emb is not None  # made with the rows encoder
             tokens = torch.cat([self.obs_emb(rows), self.current_emb(torch.cat([current, step], dim=-1))[:, None]], dim=1)
         if self.n_cond_layers > 0:
             return tokens
         memory = self.memory_encoder(self.drop(tokens + self.cond_pos_emb[:, 1:]))
-        return tuple(t for blk in self.blocks for t in blk.memory_kv(memory))
+        return tuple(t for blk in _decoder_blocks(self.blocks) for t in blk.memory_kv(memory))
 
-    def forward(self, sample: torch.Tensor, timestep: torch.Tensor, cond) -> torch.Tensor:
+    def forward(self, sample: torch.Tensor, timestep: torch.Tensor,
+                cond: torch.Tensor | tuple[torch.Tensor, ...]) -> torch.Tensor:
         """(B, 34, 7) noisy sample, (B,) diffusion step, :meth:`encode`'s condition -> (B, 34, 7) noise."""
+        blocks = _decoder_blocks(self.blocks)
         time_tok = self.time_emb(timestep)[:, None] + self.cond_pos_emb[:, :1]
         if self.n_cond_layers == 0:
             time_tok = self.memory_encoder(self.drop(time_tok))
-            kvs = []
-            for i, blk in enumerate(self.blocks):
+            kvs: list[tuple[torch.Tensor, torch.Tensor]] = []
+            for i, blk in enumerate(blocks):
                 k_t, v_t = blk.memory_kv(time_tok)
                 kvs.append((torch.cat([k_t, cond[2 * i]], dim=2), torch.cat([v_t, cond[2 * i + 1]], dim=2)))
         else:
-            memory = self.memory_encoder(self.drop(torch.cat([time_tok, cond + self.cond_pos_emb[:, 1:]], dim=1)))
-            kvs = [blk.memory_kv(memory) for blk in self.blocks]
+            tokens = cast(torch.Tensor, cond)  # with transformer-encoder layers, encode returns the tokens
+            memory = self.memory_encoder(self.drop(torch.cat([time_tok, tokens + self.cond_pos_emb[:, 1:]], dim=1)))
+            kvs = [blk.memory_kv(memory) for blk in blocks]
         x = self.drop(self.input_emb(sample) + self.pos_emb)
-        for blk, kv in zip(self.blocks, kvs):
+        for blk, kv in zip(blocks, kvs):
             x = blk(x, kv)
         return self.head(self.ln_f(x))
+
+
+def _decoder_blocks(blocks: nn.ModuleList) -> Sequence[DecoderBlock]:
+    """``blocks`` as what they are (``nn.ModuleList`` iterates as plain modules for the type checker)."""
+    return cast("Sequence[DecoderBlock]", blocks)

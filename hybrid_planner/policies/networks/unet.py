@@ -14,6 +14,9 @@ The sequence is padded by repeating its last step to a multiple of ``2 ** (level
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, cast
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -21,6 +24,9 @@ from torch import nn
 from ...observation import OBS_DIM
 from ...robot.limits import N_JOINTS, STEPS_PER_PHASE
 from .common import ObservationEncoder, SinusoidalPosEmb, activation
+
+if TYPE_CHECKING:
+    from ..config import EncoderConfig, UNetConfig
 
 __all__ = ["ConditionalUnet1D"]
 
@@ -33,7 +39,7 @@ class Conv1dBlock(nn.Module):
         self.block = nn.Sequential(nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2), nn.GroupNorm(n_groups, c_out),
                                    activation(act))
 
-    def forward(self, x):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.block(x)
 
 
@@ -48,7 +54,7 @@ class ConditionalResidualBlock1D(nn.Module):
         self.cond_encoder = nn.Sequential(activation(act), nn.Linear(cond_dim, 2 * c_out if film_scale else c_out))
         self.residual_conv = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
-    def forward(self, x, cond):
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         out = self.blocks[0](x)
         embed = self.cond_encoder(cond)
         if self.film_scale:
@@ -68,13 +74,15 @@ class ConditionalUnet1D(nn.Module):
         enc: :class:`~hybrid_planner.policies.config.EncoderConfig`.
     """
 
-    def __init__(self, cfg, enc, action_dim: int = N_JOINTS, horizon: int = STEPS_PER_PHASE):
+    def __init__(self, cfg: UNetConfig, enc: EncoderConfig, action_dim: int = N_JOINTS,
+                 horizon: int = STEPS_PER_PHASE):
         super().__init__()
         self.horizon = horizon
         self.levels = len(cfg.down_dims)
         mult = 2 ** (self.levels - 1)
         self.pad = (-horizon) % mult
         self.kind = enc.kind
+        self.obs_encoder: ObservationEncoder | None
         if enc.kind == "rows":
             self.obs_encoder = ObservationEncoder(enc)
             self.obs_mlp = nn.Sequential(
@@ -127,16 +135,21 @@ class ConditionalUnet1D(nn.Module):
             x = F.pad(x, (0, self.pad), mode="replicate")
         z = torch.cat([self.step_encoder(timestep), cond], dim=-1)
         skips = []
-        for res1, res2, down in self.down:
+        for res1, res2, down in _levels(self.down):
             x = res2(res1(x, z), z)
             skips.append(x)
             x = down(x)
         for res in self.mid:
             x = res(x, z)
-        for res1, res2, up in self.up:
+        for res1, res2, up in _levels(self.up):
             x = torch.cat([x, skips.pop()], dim=1)
             x = up(res2(res1(x, z), z))
         x = self.final(x)
         if self.pad:
             x = x[..., : self.horizon]
         return x.transpose(1, 2)
+
+
+def _levels(levels: nn.ModuleList) -> Iterable[nn.ModuleList]:
+    """The U-Net's levels (each ``[res1, res2, resample]``) as what they are, for the type checker."""
+    return cast("Iterable[nn.ModuleList]", levels)
