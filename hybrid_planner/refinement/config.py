@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar, overload
 
 import numpy as np
 
@@ -250,6 +250,27 @@ class RefineConfig:
         return replace(self, **changes)
 
 
+_T = TypeVar("_T")
+
+
+class _FromCertificate(Generic[_T]):
+    """An attribute of :class:`RefineResult` that is its certificate's attribute of the same name."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    @overload
+    def __get__(self, obj: None, objtype: type | None = None) -> _FromCertificate[_T]: ...
+
+    @overload
+    def __get__(self, obj: RefineResult, objtype: type | None = None) -> _T: ...
+
+    def __get__(self, obj: RefineResult | None, objtype: type | None = None) -> _T | _FromCertificate[_T]:
+        if obj is None:
+            return self
+        return getattr(obj.certificate, self.name)
+
+
 @dataclass(frozen=True)
 class RefineResult:
     """Outcome of :func:`~hybrid_planner.refine.refine`.
@@ -283,7 +304,8 @@ class RefineResult:
         solver: the backend used.
         qp_statuses: the normalised status of each QP solve.
         log: one dict per SCP iteration (trust region, merit, predicted/actual decrease, accepted).
-        certificate: the full :class:`~hybrid_planner.refine.Certificate` of ``q``.
+        certificate: the full :class:`~hybrid_planner.refine.Certificate` of ``q``; the flags, clearances,
+            errors and limit reports above are read from it (attributes, not stored twice).
         target_blocked: True when the obstacles at the last step provably occupy the target, so that
             no plan reaching it can be certified
             (:func:`~hybrid_planner.refinement.certificate.target_clearance_bound` below ``margin_m``);
@@ -301,31 +323,33 @@ class RefineResult:
     q: np.ndarray
     status: str
     message: str
-    certified: bool
-    collision_free: bool
-    within_limits: bool
-    within_outer_limits: bool
-    target_reached: bool | None
-    min_clearance_m: float
-    min_clearance_time: float
-    path_clearance_lb_m: float
-    target_pos_err_m: float
-    target_ang_err_rad: float
+    certificate: Certificate
     iterations: int
     time_s: float
     solve_times_s: tuple[float, ...]
-    limit_report: LimitReport
-    outer_limit_report: LimitReport
     proposal_certified: bool
     n_fixed: int
     solver: str
     qp_statuses: tuple[str, ...] = ()
     log: tuple[dict, ...] = field(default_factory=tuple)
-    certificate: Certificate | None = field(default=None, repr=False)
     target_blocked: bool | None = None
     target_ik_clear: bool | None = None
     out_of_time: bool = False
-    goal_reached: bool | None = None
+
+    # the certificate's verdict, read from it (one source of truth: these are not stored twice)
+    certified = _FromCertificate[bool]()
+    collision_free = _FromCertificate[bool]()
+    within_limits = _FromCertificate[bool]()
+    within_outer_limits = _FromCertificate[bool]()
+    target_reached = _FromCertificate["bool | None"]()
+    goal_reached = _FromCertificate["bool | None"]()
+    min_clearance_m = _FromCertificate[float]()
+    min_clearance_time = _FromCertificate[float]()
+    path_clearance_lb_m = _FromCertificate[float]()
+    target_pos_err_m = _FromCertificate[float]()
+    target_ang_err_rad = _FromCertificate[float]()
+    limit_report = _FromCertificate[LimitReport]()
+    outer_limit_report = _FromCertificate[LimitReport]()
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready scalars (no arrays)."""

@@ -201,14 +201,8 @@ def make_result(refiner: Refiner, problem: Problem, best: Candidate, status: str
     """The :class:`RefineResult` of ``best`` (its flags from its certificate; ``time_s`` from the call's start)."""
     cert = best.certificate
     return RefineResult(
-        q=np.array(best.q, copy=True), status=status, message=message, certified=cert.certified,
-        collision_free=cert.collision_free, within_limits=cert.within_limits,
-        within_outer_limits=cert.within_outer_limits, target_reached=cert.target_reached,
-        min_clearance_m=cert.min_clearance_m, min_clearance_time=cert.min_clearance_time,
-        path_clearance_lb_m=cert.path_clearance_lb_m, target_pos_err_m=cert.target_pos_err_m,
-        target_ang_err_rad=cert.target_ang_err_rad, iterations=trace.n_iter,
+        q=np.array(best.q, copy=True), status=status, message=message, certificate=cert, iterations=trace.n_iter,
         time_s=time.perf_counter() - problem.t_start, solve_times_s=tuple(trace.solve_times),
-        limit_report=cert.limit_report, outer_limit_report=cert.outer_limit_report,
         proposal_certified=bool(proposal_certified), n_fixed=problem.n_fixed, solver=refiner.config.solver,
-        qp_statuses=tuple(trace.statuses), log=tuple(trace.log), certificate=cert, target_blocked=problem.blocked,
-        target_ik_clear=target_ik_clear, out_of_time=bool(out_of_time), goal_reached=cert.goal_reached)
+        qp_statuses=tuple(trace.statuses), log=tuple(trace.log), target_blocked=problem.blocked,
+        target_ik_clear=target_ik_clear, out_of_time=bool(out_of_time))

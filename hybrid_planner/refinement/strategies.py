@@ -291,7 +291,6 @@ class IkGoalReplan(Fallback):
                 break
             sub = refiner._refine(x_try, p.obstacles, p.q_executed, p.target_pose, goal, p.t_start, p.t_end, p.until)
             progress.trace.absorb(_trace_of(sub), self.name)
-            assert sub.certificate is not None  # a refinement's result always carries its certificate
             cert = without_goal(sub.certificate)  # the IK goal is this call's own, not the caller's
             out.append(Candidate(sub.q, cert, np.inf))
             if cert.certified:
