@@ -18,6 +18,10 @@ with the test half or the fresh test sets), 450 episodes in all::
 Session 8 (the stop planned one call ahead; docs/refinement.md → Session 8)::
 
     python benchmarks/tune_default.py --grid session8 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
+
+Session 9 (the mend's extension past the deadline; docs/refinement.md → Session 9; about 30 min)::
+
+    python benchmarks/tune_default.py --grid session9 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
 """
 
 from __future__ import annotations
@@ -70,7 +74,18 @@ def session8_grid() -> dict:
             "planned-stop-reserve-12ms": {**base, "kwargs": {"planned_stop_reserve_s": 0.012}}}
 
 
-GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid}
+def session9_grid() -> dict:
+    """The mend's extension past the deadline (session 9) against session 8's default and the larger
+    reserves that were measured beside it."""
+    base = {"model": "linear", "forecast": "auto", "kwargs": {}}
+    return {"default": base,
+            "session8-default": {**base, "kwargs": {"mend_extension_s": 0.0}},
+            "planned-stop-reserve-40ms": {**base, "kwargs": {"mend_extension_s": 0.0, "planned_stop_reserve_s": 0.04}},
+            "both-reserves-40ms": {**base, "kwargs": {"mend_extension_s": 0.0, "planned_stop_reserve_s": 0.04,
+                                                      "stop_reserve_s": 0.04}}}
+
+
+GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid}
 VALIDATION_SETS = ("validation", "fresh_validation", "fresh_validation_rotate180")
 
 

@@ -109,6 +109,11 @@ DEFAULT_AHEAD_S = 0.25
 #: back from the search to re-check that stop and mend it when the forecast moved (s; tuned on the
 #: validation sets, docs/refinement.md).
 PLANNED_STOP_RESERVE_S = 0.025
+#: How far past the deadline (s) refining the planned stop clear may run, on the rare call where the search
+#: found nothing safe and the call's forecast moved into the stop planned for it (its one way left to a
+#: verified stop). Tuned on the validation sets (docs/refinement.md → Session 9): colliding episodes of the
+#: fresh rotate_180 / fresh validation sets 4 / 1 -> 1 / 1 of 200, plan ms p99 unchanged, max 93 -> 134 ms.
+MEND_EXTENSION_S = 0.04
 
 
 class _StageCosts(StepCosts):
@@ -583,8 +588,16 @@ class Planner:
             the one planned for it. False: every stop is searched for by the call that needs it.
         planned_stop_reserve_s: on a call with such a planned stop, this much of the deadline (s, 0..1)
             is kept back from the search to re-check the stop and, when this call's forecast has moved
-            into it, to refine it (default :data:`PLANNED_STOP_RESERVE_S`; at least ``STOP_RESERVE_S``
+            into it, to refine it (default :data:`PLANNED_STOP_RESERVE_S`; at least the stop reserve
             is always kept).
+        mend_extension_s: seconds (0..1) past the deadline that refining the planned stop clear may take,
+            on the rare call where the search found nothing safe *and* this call's forecast moved into the
+            stop :meth:`prepare_next` planned (the call's one way left to a verified stop; default
+            :data:`MEND_EXTENSION_S`, so such a call may take up to ``deadline_s + mend_extension_s``). At
+            least ``stop_extension_s``.
+        stop_reserve_s: on every call, this much of the deadline (s, 0..1, at most half the deadline)
+            is kept back from the search for a stop when nothing safe was found (default None:
+            :data:`STOP_RESERVE_S`, at most a quarter of the deadline).
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
@@ -596,7 +609,8 @@ class Planner:
                  deadline_s: float | None = DEFAULT_DEADLINE_S, reachable_steps: int = 1,
                  horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1,
                  blas_threads: int | None = 1, stop_extension_s: float = 0.0, contingency: bool = True,
-                 planned_stop_reserve_s: float = PLANNED_STOP_RESERVE_S,
+                 planned_stop_reserve_s: float = PLANNED_STOP_RESERVE_S, stop_reserve_s: float | None = None,
+                 mend_extension_s: float = MEND_EXTENSION_S,
                  robot: RobotModel | None = None, spheres: SphereModel | None = None, select: str = "order",
                  top_k: int | None = None):
         t_init = time.perf_counter()
@@ -631,6 +645,9 @@ class Planner:
             raise InputError("contingency", f"expected True or False, got {contingency!r}")
         self.contingency = contingency
         self.planned_stop_reserve_s = check_seconds("planned_stop_reserve_s", planned_stop_reserve_s, 0.0, 1.0)
+        self.mend_extension_s = check_seconds("mend_extension_s", mend_extension_s, 0.0, 1.0)
+        self.stop_reserve_s = None if stop_reserve_s is None else check_seconds(
+            "stop_reserve_s", stop_reserve_s, 0.0, 1.0, note=" or None (the default)")
         self._contingency: Contingency | None = None  # the stop prepare_next() planned, for the next call
         #: what prepare_next() plans it from: (hist, plan q, t, target, obstacles)
         self._pending: tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray] | None = None
@@ -882,6 +899,8 @@ class Planner:
 
             cfg = self.refiner.config
             start = braking_proposal(call.executed, call.h + STEPS_PER_PHASE, cfg.limits, cfg.dt)
+        lim = self.refiner.robot.limits  # measured rows may be a hair past a joint stop (the simulator's): the
+        start = np.clip(start, lim.q_min, lim.q_max)  # search clips its proposals the same way (_candidate)
         rr = self.refiner.refine(start, call.obst_x, q_executed=call.executed, deadline=deadline,
                                  collision_horizon=call.until)
         cert = self.refiner.certify(rr.q, call.obst_x, n_fixed=call.executed.shape[0], target_pose=call.obs.target,
@@ -924,7 +943,9 @@ class Planner:
         soft: float | None = None
         if self.deadline_s is not None:
             hard = t_start + self.deadline_s
-            soft = hard - min(STOP_RESERVE_S, 0.25 * self.deadline_s)
+            reserve = (min(STOP_RESERVE_S, 0.25 * self.deadline_s) if self.stop_reserve_s is None
+                       else min(self.stop_reserve_s, 0.5 * self.deadline_s))
+            soft = hard - reserve
         timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
                    "total_s": 0.0}
         hist = self._history(obs)
@@ -1064,8 +1085,10 @@ class Planner:
                                     collision_horizon=call.until, deadline=end)
         rr: RefineResult | None = None
         how = "re-verified"
-        if not cert.safe and (end is None or time.perf_counter() < end):
-            rr, cert = self._stop(call, end, start=qx)  # mended: the same stop refinement, warm-started
+        mend_end = None if call.hard is None else call.hard + max(self.stop_extension_s, self.mend_extension_s)
+        if not cert.safe and (mend_end is None or time.perf_counter() < mend_end):
+            # mended: the same stop refinement, warm-started (it may run mend_extension_s past the deadline)
+            rr, cert = self._stop(call, mend_end, start=qx)
             q, how = rr.q[call.h:], "refined"
         call.timings["stop_s"] += time.perf_counter() - t0
         if not cert.safe:

@@ -207,3 +207,20 @@ def test_a_planned_stop_the_new_forecast_moved_into_is_mended_from_it_first():
         assert d.min() >= RefineConfig().margin_m - 1e-6
     else:
         assert not res.safe
+
+
+def test_the_stop_reserve_is_checked_and_a_stop_from_rows_a_hair_past_a_limit_is_refined():
+    with pytest.raises(OutOfRangeError, match="stop_reserve_s"):
+        Planner(forecast="static", stop_reserve_s=-0.01)
+    with pytest.raises(OutOfRangeError, match="mend_extension_s"):
+        Planner(forecast="static", mend_extension_s=2.0)
+    planner = Planner(policy=FixedPolicy(turning()), forecast="static", deadline_s=None, reachable_steps=0)
+    q = turning()
+    obs = obs_at(q, 5, obstacle_on_the_way(q, 30))
+    import time
+
+    call = planner._prepare(obs, time.perf_counter())
+    start = np.vstack([call.hist, np.repeat(q[5:6], 34, axis=0)])
+    start[:, 3] = PLANNING_LIMITS.q_min[3] - 1e-6  # a measured row just past the joint stop, as the simulator gives
+    rr, cert = planner._stop(call, None, start=start)  # no OutOfRangeError: clipped like the search's proposals
+    assert np.all(rr.q[call.h + call.n_fixed:] >= PLANNING_LIMITS.q_min - 1e-12)

@@ -28,6 +28,8 @@ if TYPE_CHECKING:
     from diffusers.schedulers.scheduling_ddim import DDIMScheduler
     from diffusers.schedulers.scheduling_ddpm import DDPMScheduler
     from torch import nn
+
+    from .sampling import Known
 else:
     torch = require_torch()
     nn = torch.nn
@@ -136,7 +138,8 @@ class DiffusionModel(nn.Module):
     @torch.no_grad()
     def sample_normalized(self, obs_n: torch.Tensor, t_idx: torch.Tensor, n: int = 1,
                           generator: torch.Generator | None = None, num_inference_steps: int | None = None,
-                          scheduler: str = "ddim", fast: bool = True) -> torch.Tensor:
+                          scheduler: str = "ddim", fast: bool = True,
+                          known_n: torch.Tensor | None = None) -> torch.Tensor:
         """(B, n, 34, 7) actions in [-1, 1] by reverse diffusion from seeded Gaussian noise.
 
         The initial noise is drawn from ``generator`` on its device (CPU by default), so the result
@@ -145,6 +148,10 @@ class DiffusionModel(nn.Module):
         ``fast`` (default): the exact fast sampler of :mod:`~hybrid_planner.policies.sampling` where it
         applies (DDIM, eta = 0, eval mode) — the same samples to float32 round-off as ``fast=False``,
         the reference loop of ``net(x, k, cond)`` calls and diffusers' ``DDIMScheduler.step``.
+
+        ``known_n``: (B, 34, 7) normalised actions whose rows ``0..t_idx`` are known (the executed
+        steps); the sample is drawn given them (inpainting, :class:`~hybrid_planner.policies.sampling.Known`;
+        DDIM with eta = 0 only).
         """
         from . import sampling
 
@@ -154,19 +161,41 @@ class DiffusionModel(nn.Module):
         gdev = generator.device if generator is not None else torch.device("cpu")
         x = torch.randn((B * n, STEPS_PER_PHASE, N_JOINTS), generator=generator, device=gdev).to(dev)
         sched = self._scheduler(scheduler, num_inference_steps)
+        known = None if known_n is None else self._known(known_n, t_idx, n, scheduler)
         if fast and sampling.supports_fast(self, scheduler):
-            return sampling.fast_sample(self, cond, x, B, n, sched).view(B, n, STEPS_PER_PHASE, N_JOINTS)
+            return sampling.fast_sample(self, cond, x, B, n, sched, known).view(B, n, STEPS_PER_PHASE, N_JOINTS)
         if n > 1:
             from .networks import repeat_cond
             cond = repeat_cond(cond, n)
-        for k in sched.timesteps:
+        coeffs = () if known is None else sampling.ddim_coefficients(sched)
+        for i, k in enumerate(sched.timesteps):
             kk = torch.full((B * n,), int(k), device=dev, dtype=torch.long)
             eps = self.net(x, kk, cond)
             if scheduler == "ddpm":
                 x = sched.step(eps, k, x, generator=generator).prev_sample
             else:
-                x = sched.step(eps, k, x, eta=self.config.diffusion.eta, generator=generator).prev_sample
+                out = sched.step(eps, k, x, eta=self.config.diffusion.eta, generator=generator)
+                x = out.prev_sample
+                if known is not None:  # the update the known rows' clean estimate gives (eta = 0)
+                    fix = (known.x0 - out.pred_original_sample) * coeffs[i].sqrt_alpha_prev
+                    x = torch.where(known.mask, x + fix, x)
         return x.view(B, n, STEPS_PER_PHASE, N_JOINTS)
+
+    def _known(self, known_n: torch.Tensor, t_idx: torch.Tensor, n: int, scheduler: str) -> Known:
+        """The :class:`~hybrid_planner.policies.sampling.Known` rows ``0..t_idx`` of ``known_n`` (B, 34, 7), per sample."""
+        from ..errors import OutOfRangeError, ShapeError
+        from . import sampling
+
+        if scheduler != "ddim" or self.config.diffusion.eta != 0.0:
+            raise OutOfRangeError("inpaint", "inpainting needs the DDIM scheduler with eta = 0")
+        B = t_idx.shape[0]
+        if tuple(known_n.shape) != (B, STEPS_PER_PHASE, N_JOINTS):
+            raise ShapeError("known_n", f"expected ({B}, {STEPS_PER_PHASE}, {N_JOINTS}), got {tuple(known_n.shape)}")
+        rows = torch.arange(STEPS_PER_PHASE, device=known_n.device)[None, :, None] <= t_idx[:, None, None]
+        x0 = known_n.to(torch.float32)
+        if n > 1:
+            x0, rows = x0.repeat_interleave(n, dim=0), rows.repeat_interleave(n, dim=0)
+        return sampling.Known(x0, rows)
 
     def _scheduler(self, kind: str, steps: int | None) -> Any:
         """The DDIM scheduler (for ``steps`` steps, cached) or a fresh DDPM one (Any: their ``step`` returns
@@ -189,10 +218,14 @@ class DiffusionModel(nn.Module):
     @torch.no_grad()
     def sample(self, history: torch.Tensor, n: int = 1, generator: torch.Generator | None = None,
                num_inference_steps: int | None = None, t_idx: torch.Tensor | None = None,
-               fast: bool = True) -> torch.Tensor:
-        """Raw histories (B, 34, 509) -> raw actions (B, n, 34, 7) (normalisation both ways included)."""
+               fast: bool = True, known: torch.Tensor | None = None) -> torch.Tensor:
+        """Raw histories (B, 34, 509) -> raw actions (B, n, 34, 7) (normalisation both ways included).
+
+        ``known``: (B, 34, 7) raw network actions (joints, or encoded poses) whose rows ``0..t`` are
+        the executed steps, to sample given them (see :meth:`sample_normalized`)."""
         if t_idx is None:
             t_idx = infer_step(history)
         obs_n = self.normalize_history(history, t_idx)
+        known_n = None if known is None else self.normalize_action(known.to(self.act_mid.dtype))
         return self.unnormalize_action(self.sample_normalized(obs_n, t_idx, n, generator, num_inference_steps,
-                                                              fast=fast))
+                                                              fast=fast, known_n=known_n))

@@ -30,7 +30,7 @@ from ..observation import HISTORY_SHAPE, OBS_LAYOUT
 from ..policy_api import Proposal
 from ..robot.limits import N_JOINTS, STEPS_PER_PHASE
 from ._deps import require_torch
-from .actions import decode_actions
+from .actions import decode_actions, encode_actions
 from .config import MAX_SAMPLES
 
 if TYPE_CHECKING:
@@ -49,6 +49,7 @@ MAX_SEED = 2**63 - 1
 
 _EE_Q = slice(OBS_LAYOUT["ee_pose"].start + 3, OBS_LAYOUT["ee_pose"].stop)
 _JOINTS = OBS_LAYOUT["joints"]
+_EE_POSE = OBS_LAYOUT["ee_pose"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -122,15 +123,23 @@ class DiffusionPolicy:
         device: where the network runs (``"cpu"``, ``"cuda"``).
         ik_kwargs: passed to :func:`hybrid_planner.robot.ik.solve_ik_trajectory` for Cartesian models
             (e.g. ``config=IKConfig(max_restarts=0)``).
+        inpaint: sample *given* the executed steps ``0..t`` of the history (their joints, or their
+            end-effector poses for a Cartesian model): at every denoising step the model's estimate of
+            those rows is replaced by what was executed (:class:`~hybrid_planner.policies.sampling.Known`),
+            so the proposal starts where the arm is. False: the rows are sampled like the rest (and a
+            planner replaces them afterwards).
     """
 
     #: :class:`~hybrid_planner.policy_api.Policy`: :meth:`sample` draws its noise from a ``torch.Generator``.
     uses_torch = True
 
     def __init__(self, model: DiffusionModel, meta: dict | None = None, device: str | torch.device = "cpu",
-                 ik_kwargs: dict | None = None):
+                 ik_kwargs: dict | None = None, inpaint: bool = False):
         from ._deps import resolve_device
 
+        if not isinstance(inpaint, bool):
+            raise OutOfRangeError("inpaint", f"expected True or False, got {inpaint!r}")
+        self.inpaint = inpaint
         self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
         self.meta = dict(meta or {})
@@ -202,7 +211,11 @@ class DiffusionPolicy:
             raise OutOfRangeError("generator", f"expected a torch.Generator or None, got {type(generator).__name__}")
         with torch.inference_mode():
             h = torch.from_numpy(batch).to(self.device)  # float64: normalised in double, then cast
-            act = self.model.sample(h, n=n, generator=generator, num_inference_steps=num_inference_steps)
+            known = None
+            if self.inpaint:
+                past = batch[:, :, _JOINTS] if self.space == "joint" else canonical_poses(batch[:, :, _EE_POSE])
+                known = torch.from_numpy(encode_actions(past, self.space, self.config.rotation)).to(self.device)
+            act = self.model.sample(h, n=n, generator=generator, num_inference_steps=num_inference_steps, known=known)
             coords = act.to("cpu", torch.float64).numpy()
         return decode_actions(coords, self.space, self.config.rotation)
 

@@ -49,7 +49,7 @@ else:
     torch = require_torch()
     F = torch.nn.functional
 
-__all__ = ["DDIMCoefficients", "ddim_coefficients", "ddim_step", "TimeCache", "fast_sample", "supports_fast",
+__all__ = ["DDIMCoefficients", "Known", "ddim_coefficients", "ddim_step", "TimeCache", "fast_sample", "supports_fast",
            "fast_supported_net"]
 
 
@@ -89,11 +89,17 @@ def ddim_coefficients(scheduler: DDIMScheduler) -> tuple[DDIMCoefficients, ...]:
     return tuple(out)
 
 
-def ddim_step(x: torch.Tensor, eps: torch.Tensor, c: DDIMCoefficients, clip: float | None = 1.0) -> torch.Tensor:
-    """One eta = 0 DDIM step (epsilon prediction, the clean-sample estimate clipped to ``[-clip, clip]``)."""
+def ddim_step(x: torch.Tensor, eps: torch.Tensor, c: DDIMCoefficients, clip: float | None = 1.0,
+              known: Known | None = None) -> torch.Tensor:
+    """One eta = 0 DDIM step (epsilon prediction, the clean-sample estimate clipped to ``[-clip, clip]``).
+
+    With ``known``, the clean-sample estimate of the known rows is replaced by their known values
+    before the step (inpainting; see :class:`Known`)."""
     x0 = torch.sub(x, eps, alpha=c.sqrt_beta).div_(c.sqrt_alpha)
     if clip is not None:
         x0.clamp_(-clip, clip)
+    if known is not None:
+        x0 = torch.where(known.mask, known.x0, x0)
     return torch.add(x0.mul_(c.sqrt_alpha_prev), eps, alpha=c.direction)
 
 
@@ -114,6 +120,24 @@ def _fn(act):
         approx = act.approximate
         return lambda v: F.gelu(v, approximate=approx)
     return act
+
+
+@dataclass(frozen=True)
+class Known:
+    """Rows of the sample that are known (the executed steps ``0..t``): inpainting for DDIM.
+
+    At every step the network's clean-sample estimate of these rows is replaced by their values
+    before the update, so the sample is drawn *given* them (the replacement method of Diffuser,
+    Janner et al. 2022, in DDIM form: for eta = 0 the update is then exactly the one that estimate
+    gives), and the last step returns them unchanged up to round-off.
+
+    Attributes:
+        x0: (B * n, 34, 7) normalised known actions (anything where ``mask`` is False).
+        mask: (B * n, 34, 1) bool, True on the known rows.
+    """
+
+    x0: "torch.Tensor"
+    mask: "torch.Tensor"
 
 
 # ---------------------------------------------------------------------------- caches
@@ -159,7 +183,7 @@ def _transformer_time(net, ks):
     return [blk.memory_kv(tok) for blk in net.blocks]                   # per block: (S, H, 1, dh) x 2
 
 
-def _transformer_sample(net, cond, x, B: int, n: int, tc: TimeCache, clip):
+def _transformer_sample(net, cond, x, B: int, n: int, tc: TimeCache, clip, known: Known | None = None):
     """The reverse diffusion of the transformer from noise ``x`` (B * n, 34, 7); ``cond`` per history (B)."""
     blocks = net.blocks
     H = blocks[0].n_head
@@ -203,7 +227,7 @@ def _transformer_sample(net, cond, x, B: int, n: int, tc: TimeCache, clip):
             h = torch.addmm(h, y, blk.ff[3].weight.t()).add_(blk.ff[3].bias)
         y = F.layer_norm(h, (d,), lnf.weight, lnf.bias, lnf.eps)
         eps = F.linear(y, net.head.weight, net.head.bias).view(BN, T, -1)
-        x = ddim_step(x, eps, c, clip)
+        x = ddim_step(x, eps, c, clip, known)
     return x
 
 
@@ -259,7 +283,7 @@ def _conv_block(cb, x):
     return _fn(act)(F.group_norm(_conv1d(conv, x), gn.num_groups, gn.weight, gn.bias, gn.eps))
 
 
-def _unet_sample(net, cond, x, B: int, n: int, tc: TimeCache, clip):
+def _unet_sample(net, cond, x, B: int, n: int, tc: TimeCache, clip, known: Known | None = None):
     blocks = _res_blocks(net)
     film_obs = _unet_film(net, cond)                                     # per block (B, F)
     film_time = tc.data                                                  # per block (S, F)
@@ -302,15 +326,16 @@ def _unet_sample(net, cond, x, B: int, n: int, tc: TimeCache, clip):
         h = net.final(h)
         if net.pad:
             h = h[..., : net.horizon]
-        x = ddim_step(x, h.transpose(1, 2), c, clip)
+        x = ddim_step(x, h.transpose(1, 2), c, clip, known)
     return x
 
 
 # ---------------------------------------------------------------------------- entry point
 def fast_sample(model: DiffusionModel, cond: torch.Tensor | tuple[torch.Tensor, ...], x: torch.Tensor, B: int, n: int,
-                scheduler: DDIMScheduler) -> torch.Tensor:
+                scheduler: DDIMScheduler, known: Known | None = None) -> torch.Tensor:
     """Reverse diffusion of ``x`` (B * n, 34, 7) with the DDIM ``scheduler`` (timesteps set), ``cond``
-    = ``model.net.encode(...)`` of the B histories (not repeated). Returns (B * n, 34, 7)."""
+    = ``model.net.encode(...)`` of the B histories (not repeated), given the ``known`` rows if any.
+    Returns (B * n, 34, 7)."""
     coeffs = scheduler.__dict__.get("_hp_ddim_coefficients")
     if coeffs is None or coeffs[0] is not scheduler.timesteps:
         coeffs = (scheduler.timesteps, ddim_coefficients(scheduler))
@@ -320,8 +345,8 @@ def fast_sample(model: DiffusionModel, cond: torch.Tensor | tuple[torch.Tensor, 
     cfg = model.config.diffusion
     clip = cfg.clip_sample_range if cfg.clip_sample else None
     if model.net.__class__.__name__ == "TransformerDenoiser":
-        return _transformer_sample(model.net, cond, x, B, n, tc, clip)
-    return _unet_sample(model.net, cond, x, B, n, tc, clip)
+        return _transformer_sample(model.net, cond, x, B, n, tc, clip, known)
+    return _unet_sample(model.net, cond, x, B, n, tc, clip, known)
 
 
 def fast_supported_net(net: nn.Module) -> bool:
