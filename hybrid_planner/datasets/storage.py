@@ -27,6 +27,7 @@ Writes are atomic (a temporary file in the same folder, then ``os.replace``).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -184,9 +185,25 @@ class Dataset:
         if self.name != "collision_avoidance":
             raise InputError("dataset", "only the collision-avoidance dataset has a ghost")
         if self._ghost_source is None:
-            directory = self.path.parent if self.path is not None else None
-            self._ghost_source = load_dataset("ghost", directory)
+            self._ghost_source = self._find_ghost_source()
         return self._ghost_source
+
+    def _find_ghost_source(self) -> "Dataset":
+        """The ghost dataset beside this file; where there is none, the shipped one — if it is the one
+        this file was generated against (``meta["ghost_dataset_sha256"]``, the hash of its joint
+        recordings), else a :class:`MissingFileError` saying so."""
+        directory = self.path.parent if self.path is not None else None
+        if directory is None or dataset_path("ghost", directory).is_file():
+            return load_dataset("ghost", directory)
+        shipped = load_dataset("ghost")
+        want = self.meta.get("ghost_dataset_sha256")
+        if want is not None and hashlib.sha256(shipped.arrays["q"].tobytes()).hexdigest() == want:
+            return shipped
+        raise MissingFileError("path", dataset_path("ghost", directory),
+                               "no ghost dataset beside the collision-avoidance file, and the shipped one "
+                               + ("is not the one it was generated against" if want is not None
+                                  else "cannot be checked against it (the file records no ghost_dataset_sha256)")
+                               + "; put the ghost.npz it was generated with beside it")
 
     @property
     def sphere_model(self) -> SphereModel:
