@@ -33,6 +33,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from diagnose_policy import Checker, _summary  # noqa: E402  (the open-loop sphere check)
 
+from hybrid_planner._cli_args import positive_int  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -93,9 +95,10 @@ def closed_loop(model: str, inpaint: bool, out_dir: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--models", nargs="*", default=["joint-unet", "joint-transformer"])
+    ap.add_argument("--models", nargs="+", default=["joint-unet", "joint-transformer"],
+                    choices=["joint-unet", "joint-transformer"], help="joint models (the open-loop check reads joints)")
     ap.add_argument("--parts", nargs="*", default=["open-loop", "closed-loop"], choices=["open-loop", "closed-loop"])
-    ap.add_argument("--n", type=int, default=2, help="open-loop samples per observation")
+    ap.add_argument("--n", type=positive_int, default=2, help="open-loop samples per observation")
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "inpaint.json"))
     ap.add_argument("--runs", default="runs/bench_inpaint", help="closed-loop run files")
     args = ap.parse_args(argv)

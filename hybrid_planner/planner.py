@@ -590,9 +590,9 @@ class Planner:
             is kept back from the search to re-check the stop and, when this call's forecast has moved
             into it, to refine it (default :data:`PLANNED_STOP_RESERVE_S`; at least the stop reserve
             is always kept).
-        mend_extension_s: seconds (0..1) past the deadline that refining the planned stop clear may take,
-            on the rare call where the search found nothing safe *and* this call's forecast moved into the
-            stop :meth:`prepare_next` planned (the call's one way left to a verified stop; default
+        mend_extension_s: seconds (0..1) past the deadline that re-checking the stop :meth:`prepare_next`
+            planned and refining it clear may take, on the rare call where the search found nothing safe
+            (the refinement runs only where this call's forecast moved into that stop) (the call's one way left to a verified stop; default
             :data:`MEND_EXTENSION_S`, so such a call may take up to ``deadline_s + mend_extension_s``). At
             least ``stop_extension_s``.
         stop_reserve_s: on every call, this much of the deadline (s, 0..1, at most half the deadline)
@@ -1076,7 +1076,8 @@ class Planner:
         if planned is None:
             return best
         obs = call.obs
-        end = None if call.hard is None else call.hard + self.stop_extension_s
+        # the re-check and the mend may run mend_extension_s past the deadline (at least stop_extension_s)
+        end = None if call.hard is None else call.hard + max(self.stop_extension_s, self.mend_extension_s)
         t0 = time.perf_counter()
         q = planned.q.copy()
         q[:call.n_fixed] = obs.joints
@@ -1085,10 +1086,8 @@ class Planner:
                                     collision_horizon=call.until, deadline=end)
         rr: RefineResult | None = None
         how = "re-verified"
-        mend_end = None if call.hard is None else call.hard + max(self.stop_extension_s, self.mend_extension_s)
-        if not cert.safe and (mend_end is None or time.perf_counter() < mend_end):
-            # mended: the same stop refinement, warm-started (it may run mend_extension_s past the deadline)
-            rr, cert = self._stop(call, mend_end, start=qx)
+        if not cert.safe and (end is None or time.perf_counter() < end):
+            rr, cert = self._stop(call, end, start=qx)  # mended: the same stop refinement, warm-started
             q, how = rr.q[call.h:], "refined"
         call.timings["stop_s"] += time.perf_counter() - t0
         if not cert.safe:

@@ -57,6 +57,7 @@ from .storage import (
     PHASES,
     Dataset,
     dataset_path,
+    ghost_fingerprint,
     load_dataset,
     save_npz_atomic,
     write_json_atomic,
@@ -1010,7 +1011,7 @@ def assemble(cfg: GenerationConfig, work_dir: str | os.PathLike, out_dir: str | 
         split[perm[: cfg.n_eval]] = 1
         arrays["split"] = split
         ghost = load_dataset("ghost", cfg.ghost_dir)
-        extra["ghost_dataset_sha256"] = hashlib.sha256(ghost.arrays["q"].tobytes()).hexdigest()
+        extra["ghost_dataset_sha256"] = ghost_fingerprint(ghost)
     from .verify import generation_stats
 
     stats = generation_stats(cfg, logs)

@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from ..robot.spheres import SphereModel
 
 __all__ = ["DATASET_NAMES", "FORMAT", "PHASES", "PhaseData", "Dataset", "load_dataset", "dataset_path",
-           "save_npz_atomic", "write_json_atomic", "default_dataset_dir"]
+           "save_npz_atomic", "write_json_atomic", "default_dataset_dir", "ghost_fingerprint"]
 
 FORMAT = "hybrid_planner.datasets/1"
 #: The two datasets (thesis tables 3.1 and 3.2).
@@ -197,7 +197,7 @@ class Dataset:
             return load_dataset("ghost", directory)
         shipped = load_dataset("ghost")
         want = self.meta.get("ghost_dataset_sha256")
-        if want is not None and hashlib.sha256(shipped.arrays["q"].tobytes()).hexdigest() == want:
+        if want is not None and ghost_fingerprint(shipped) == want:
             return shipped
         raise MissingFileError("path", dataset_path("ghost", directory),
                                "no ghost dataset beside the collision-avoidance file, and the shipped one "
@@ -358,6 +358,12 @@ def _check_arrays(name: str, arrays: dict, p: Path, field: str) -> None:
             raise FileFormatError(field, p, f"array {k!r} has shape {a.shape}, expected {want} with E = {E}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise FileFormatError(field, p, f"array {k!r} contains NaN or inf")
+
+
+def ghost_fingerprint(ghost: Dataset) -> str:
+    """The sha256 of a ghost dataset's joint recordings: what a collision-avoidance file records as its
+    ``ghost_dataset_sha256`` (the ghost it was generated against)."""
+    return hashlib.sha256(ghost.arrays["q"].tobytes()).hexdigest()
 
 
 def load_dataset(name: str, directory: str | os.PathLike | None = None, *, path: str | os.PathLike | None = None) -> Dataset:
