@@ -1,9 +1,10 @@
 """Inference speed of the diffusion policies: DDIM sampling at batch 1 and best-of-16 in one call.
 
 For each model, each batch size ``n`` (proposals from one history in ONE call; default 1 and 16),
-each number of DDIM steps (default 10) and each sampler (``fast``: the default exact sampler of
-``hybrid_planner.policies.sampling``; ``reference``: the loop of network calls and diffusers'
-``DDIMScheduler.step``, ``--reference``), the median and p99 wall time of
+each number of DDIM steps (default 10) and each sampler (``fast/torch``: the default exact sampler of
+``hybrid_planner.policies.sampling``; ``fast/onnx``: the same sampler exported as one graph and run by
+ONNX Runtime, ``DiffusionPolicy(runtime="onnx")``; ``reference/torch``: the loop of network calls and
+diffusers' ``DDIMScheduler.step``, ``--reference``), the median and p99 wall time of
 ``policy.sample_actions(history, n, generator)`` — history validation, float64 normalisation,
 the observation encoding, the denoising steps, denormalisation (and quaternion canonicalisation for
 Cartesian models); no IK. Shipped checkpoints are used when present, else freshly initialised
@@ -17,6 +18,7 @@ inflated by waiting for a core; rerun quiet for the numbers to report.
 
     python benchmarks/bench_policy.py --threads 1                                  # the issue-14 table
     python benchmarks/bench_policy.py --threads 1 --models joint-transformer --steps 10 5 3 --reference
+    python benchmarks/bench_policy.py --threads 1 --runtime torch onnx --models joint-transformer joint-unet
     python benchmarks/bench_policy.py --threads 1 --repeats 200 --json benchmarks/results/policy_speed.json
     python benchmarks/bench_policy.py --write-golden       # golden outputs of the shipped default (tests/data)
 """
@@ -78,6 +80,8 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, nargs="*", default=[1, 16], help="proposals per call (one history)")
     ap.add_argument("--steps", type=int, nargs="*", default=[10], help="DDIM steps (10: the shipped default)")
     ap.add_argument("--reference", action="store_true", help="also time the reference loop (fast=False)")
+    ap.add_argument("--runtime", nargs="*", default=["torch", "onnx"], choices=["torch", "onnx"],
+                    help="what runs the fast sampler (onnx: DiffusionPolicy(runtime='onnx'), the same samples)")
     ap.add_argument("--json", default="benchmarks/results/policy_speed.json")
     ap.add_argument("--write-golden", action="store_true")
     args = ap.parse_args(argv)
@@ -99,36 +103,45 @@ def main(argv=None) -> int:
     rows = []
     print(f"torch {torch.__version__}, {args.threads} threads, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}; "
           f"calibration {cal0:.1f} ms (quiet: 16-21); torch matmul baseline {1e3 * base:.2f} ms")
-    print(f"{'model':<22}{'sampler':<10}{'steps':>6}{'n':>4}{'median ms':>11}{'p99 ms':>9}{'cpu ms':>8}"
+    print(f"{'model':<22}{'sampler':<15}{'steps':>6}{'n':>4}{'median ms':>11}{'p99 ms':>9}{'cpu ms':>8}"
           f"{'ms/sample':>10}{'calib ms':>9}{'load':>6}")
-    samplers = [True, False] if args.reference else [True]
+    samplers = [("fast", r) for r in args.runtime] + ([("reference", "torch")] if args.reference else [])
     for name in args.models or MODEL_NAMES:
         pol, source = _policy(name, torch)
+        policies = {"torch": pol}
+        if "onnx" in args.runtime:
+            from hybrid_planner.policies.policy import DiffusionPolicy
+
+            policies["onnx"] = DiffusionPolicy(pol.model, pol.meta, runtime="onnx")
         for steps in args.steps:
             for n in args.n:
-                for fast in samplers:
+                for sampler, runtime in samplers:
                     gen = torch.Generator().manual_seed(0)
+                    fast = sampler == "fast"
+                    p_run = policies[runtime]
 
                     def call():
                         if fast:
-                            pol.sample_actions(hist, n=n, generator=gen, num_inference_steps=steps)
+                            p_run.sample_actions(hist, n=n, generator=gen, num_inference_steps=steps)
                         else:  # the reference loop, with the same validation and normalisation
                             with torch.inference_mode():
                                 h = torch.from_numpy(hist[None])
                                 pol.model.sample(h, n=n, generator=gen, num_inference_steps=steps, fast=False).numpy()
 
-                    for _ in range(5):
+                    t_warm = time.perf_counter()
+                    for _ in range(5):  # (the onnx runtime exports the graph of a new shape here, or reads it)
                         call()
+                    t_warm = time.perf_counter() - t_warm
                     wall, cpu = _times(call, args.repeats)
                     cal = calibration_ms()
                     row = {"model": name, "source": source, "n_parameters": pol.n_parameters, "n": n,
-                           "inference_steps": steps, "sampler": "fast" if fast else "reference",
+                           "inference_steps": steps, "sampler": sampler, "runtime": runtime, "warmup_s": t_warm,
                            "median_ms": 1e3 * float(np.median(wall)), "p99_ms": 1e3 * float(np.percentile(wall, 99)),
                            "p10_ms": 1e3 * float(np.percentile(wall, 10)), "cpu_ms_median": 1e3 * float(np.median(cpu)),
                            "ratio_to_baseline": float(np.median(wall)) / base, "calibration_ms_after": cal,
                            "load_average_1min": os.getloadavg()[0], "repeats": args.repeats}
                     rows.append(row)
-                    print(f"{name:<22}{row['sampler']:<10}{steps:>6}{n:>4}{row['median_ms']:>11.2f}{row['p99_ms']:>9.2f}"
+                    print(f"{name:<22}{sampler + '/' + runtime:<15}{steps:>6}{n:>4}{row['median_ms']:>11.2f}{row['p99_ms']:>9.2f}"
                           f"{row['cpu_ms_median']:>8.2f}{row['median_ms'] / n:>10.2f}{cal:>9.1f}{row['load_average_1min']:>6.2f}")
     out = {"benchmark": "policy DDIM sampling, one history, n proposals in one call, normalisation included",
            "threads": args.threads, "cpus": os.cpu_count(), "load_average_1min": os.getloadavg()[0],

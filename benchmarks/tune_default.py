@@ -22,6 +22,10 @@ Session 8 (the stop planned one call ahead; docs/refinement.md → Session 8)::
 Session 9 (the mend's extension past the deadline; docs/refinement.md → Session 9; about 30 min)::
 
     python benchmarks/tune_default.py --grid session9 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
+
+Session 10 (the stop verified before the search where none is planned; docs/refinement.md → Session 10)::
+
+    python benchmarks/tune_default.py --grid session10 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
 """
 
 from __future__ import annotations
@@ -85,7 +89,18 @@ def session9_grid() -> dict:
                                                       "stop_reserve_s": 0.04}}}
 
 
-GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid}
+def session10_grid() -> dict:
+    """The stop verified before the search on calls with no stop planned for them (session 10) against
+    it switched off (session 9's default) and a shorter budget for it."""
+    base = {"model": "linear", "forecast": "auto", "kwargs": {}}
+    return {"default": base,
+            "session9-default": {**base, "kwargs": {"stop_first_s": None}},
+            "stop-first-25ms": {**base, "kwargs": {"stop_first_s": 0.025}},
+            "stop-first-extends": {**base, "kwargs": {"stop_first_extends": True}}}
+
+
+GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid,
+         "session10": session10_grid}
 VALIDATION_SETS = ("validation", "fresh_validation", "fresh_validation_rotate180")
 
 

@@ -114,6 +114,12 @@ PLANNED_STOP_RESERVE_S = 0.025
 #: verified stop). Tuned on the validation sets (docs/refinement.md → Session 9): colliding episodes of the
 #: fresh rotate_180 / fresh validation sets 4 / 1 -> 1 / 1 of 200, plan ms p99 unchanged, max 93 -> 134 ms.
 MEND_EXTENSION_S = 0.04
+#: On a call with no stop planned for it (a phase start; a call after an unsafe plan), the stop is
+#: verified *before* the search, and refined when braking (at rest: holding) is not clear of the
+#: forecast, within this many seconds (s), which by default extend the call's deadline
+#: (``stop_first_extends``). Tuned on the validation sets (docs/refinement.md → Session 10): on the 13
+#: validation episodes with an unsafe call, replayed 3 times, colliding 5 -> 1, unsafe calls 22 -> 14.
+STOP_FIRST_S = 0.04
 
 
 class _StageCosts(StepCosts):
@@ -598,6 +604,16 @@ class Planner:
         stop_reserve_s: on every call, this much of the deadline (s, 0..1, at most half the deadline)
             is kept back from the search for a stop when nothing safe was found (default None:
             :data:`STOP_RESERVE_S`, at most a quarter of the deadline).
+        stop_first_s: on a call under a deadline with no stop planned for it (a phase start, where the
+            arm is at rest; a call after an unsafe plan), verify the stop before the search: braking
+            (holding) when it is clear of the forecast (a check of a few ms), else refined clear within
+            this many seconds (0..1) of the budget; the search gets the rest, and a call whose search
+            finds nothing safe returns that stop. None: off (the stop is searched for after the search).
+            Default :data:`STOP_FIRST_S`.
+        stop_first_extends: the time the stop verified first took is added to the call's deadline, so the
+            search keeps its whole budget (default; a call with no stop planned for it may then take up to
+            ``deadline_s + stop_first_s``, and takes a few ms longer where braking is clear). False: the
+            stop comes out of the search's budget.
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
@@ -610,7 +626,8 @@ class Planner:
                  horizon_steps: int | None = DEFAULT_HORIZON_STEPS, torch_threads: int | None = 1,
                  blas_threads: int | None = 1, stop_extension_s: float = 0.0, contingency: bool = True,
                  planned_stop_reserve_s: float = PLANNED_STOP_RESERVE_S, stop_reserve_s: float | None = None,
-                 mend_extension_s: float = MEND_EXTENSION_S,
+                 mend_extension_s: float = MEND_EXTENSION_S, stop_first_s: float | None = STOP_FIRST_S,
+                 stop_first_extends: bool = True,
                  robot: RobotModel | None = None, spheres: SphereModel | None = None, select: str = "order",
                  top_k: int | None = None):
         t_init = time.perf_counter()
@@ -648,6 +665,11 @@ class Planner:
         self.mend_extension_s = check_seconds("mend_extension_s", mend_extension_s, 0.0, 1.0)
         self.stop_reserve_s = None if stop_reserve_s is None else check_seconds(
             "stop_reserve_s", stop_reserve_s, 0.0, 1.0, note=" or None (the default)")
+        self.stop_first_s = None if stop_first_s is None else check_seconds(
+            "stop_first_s", stop_first_s, 0.0, 1.0, note=" or None (off)")
+        if not isinstance(stop_first_extends, bool):
+            raise InputError("stop_first_extends", f"expected True or False, got {stop_first_extends!r}")
+        self.stop_first_extends = stop_first_extends
         self._contingency: Contingency | None = None  # the stop prepare_next() planned, for the next call
         #: what prepare_next() plans it from: (hist, plan q, t, target, obstacles)
         self._pending: tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray] | None = None
@@ -922,6 +944,7 @@ class Planner:
             # keep time to re-check (and mend) the planned stop
             now_min = min(call.soft, time.perf_counter() + MIN_REFINE_S)  # the refinement's minimum still holds
             call.soft = max(min(call.soft, call.hard - self.planned_stop_reserve_s), now_min)
+        first = self._stop_first(call) if planned is None else None
         best, out_of_time = self._search(call)
         if best is None:
             call.timings["total_s"] = time.perf_counter() - call.t_start
@@ -929,10 +952,14 @@ class Planner:
             return PlanResult(q, "proposal_failed", False, "the policy returned no finite proposal", None, None, None,
                               call.timings, call.obstacles, forecast=call.forecast_name)
         if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE:
-            best = self._planned_stop(call, best, planned)
-            if not best.certificate.safe and (call.hard is None
-                                              or time.perf_counter() < call.hard + self.stop_extension_s):
-                best = self._fallback_stop(call, best)  # (with no time left a stop could not be checked: none)
+            if first is not None and first[1].safe:
+                best = self._stop_candidate(best, first, "verified before the search")
+            else:
+                best = self._planned_stop(call, best, planned)
+                if not best.certificate.safe and (call.hard is None
+                                                  or time.perf_counter() < call.hard + self.stop_extension_s):
+                    # (with no time left a stop could not be checked: none); warm-started from the first try
+                    best = self._fallback_stop(call, best, None if first is None else first[0].q)
         self._keep_for_contingency(call, best)
         return self._result(call, best, out_of_time)
 
@@ -1043,16 +1070,38 @@ class Planner:
         call.timings["ik_s"] += time.perf_counter() - t0
         return ik.q
 
-    def _fallback_stop(self, call: "_Call", best: "_Candidate") -> "_Candidate":
-        """Nothing safe in time: brake along the current motion and hold, verified against the forecast;
-        the stop replaces ``best`` when it is safe, or when it ranks higher (honestly labelled)."""
+    def _stop_first(self, call: "_Call") -> "tuple[RefineResult, Certificate] | None":
+        """``stop_first_s``: on a call under a deadline with nothing planned for it, the stop verified (and,
+        when braking is not clear, refined) before the search, within ``stop_first_s`` of the budget."""
+        if (self.stop_first_s is None or not self.refine_enabled or call.hard is None or call.soft is None
+                or call.n_fixed >= STEPS_PER_PHASE):
+            return None
         t0 = time.perf_counter()
-        rr_s, cert_s = self._stop(call, None if call.hard is None else call.hard + self.stop_extension_s)
+        out = self._stop(call, min(call.soft, t0 + self.stop_first_s))
+        spent = time.perf_counter() - t0
+        call.timings["stop_s"] += spent
+        if self.stop_first_extends:  # the search keeps its budget: the call may end up to stop_first_s late
+            call.soft += spent
+            call.hard += spent
+        return out
+
+    def _stop_candidate(self, best: "_Candidate", stop: "tuple[RefineResult, Certificate]", how: str) -> "_Candidate":
+        """``best`` replaced by the verified stop ``stop`` (status ``fallback_stop``)."""
+        rr_s, cert_s = stop
+        h = rr_s.q.shape[0] - STEPS_PER_PHASE
+        return best._replace(q=rr_s.q[h:], refine_result=rr_s, certificate=cert_s, status="fallback_stop",
+                             message=f"no safe plan found ({best.status}: {best.message}); stopping: braking along "
+                                     f"the current motion within the limits, clear of the forecast ({how})")
+
+    def _fallback_stop(self, call: "_Call", best: "_Candidate", start: np.ndarray | None = None) -> "_Candidate":
+        """Nothing safe in time: brake along the current motion and hold, verified against the forecast
+        (refined from ``start`` ((h + 34, 7) rad) when given, else from braking); the stop replaces
+        ``best`` when it is safe, or when it ranks higher (honestly labelled)."""
+        t0 = time.perf_counter()
+        rr_s, cert_s = self._stop(call, None if call.hard is None else call.hard + self.stop_extension_s, start)
         call.timings["stop_s"] += time.perf_counter() - t0
         if cert_s.safe:
-            return best._replace(q=rr_s.q[call.h:], refine_result=rr_s, certificate=cert_s, status="fallback_stop",
-                                 message=f"no safe plan found ({best.status}: {best.message}); stopping: braking along "
-                                         f"the current motion within the limits, clear of the forecast")
+            return self._stop_candidate(best, (rr_s, cert_s), "after the search")
         if cert_s.rank() < best.certificate.rank():
             return best._replace(q=rr_s.q[call.h:], refine_result=rr_s, certificate=cert_s,
                                  status=_certificate_status(cert_s),

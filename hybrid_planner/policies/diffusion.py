@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from diffusers.schedulers.scheduling_ddpm import DDPMScheduler
     from torch import nn
 
+    from .onnx_runtime import OnnxSampler
     from .sampling import Known
 else:
     torch = require_torch()
@@ -139,7 +140,7 @@ class DiffusionModel(nn.Module):
     def sample_normalized(self, obs_n: torch.Tensor, t_idx: torch.Tensor, n: int = 1,
                           generator: torch.Generator | None = None, num_inference_steps: int | None = None,
                           scheduler: str = "ddim", fast: bool = True,
-                          known_n: torch.Tensor | None = None) -> torch.Tensor:
+                          known_n: torch.Tensor | None = None, runner: OnnxSampler | None = None) -> torch.Tensor:
         """(B, n, 34, 7) actions in [-1, 1] by reverse diffusion from seeded Gaussian noise.
 
         The initial noise is drawn from ``generator`` on its device (CPU by default), so the result
@@ -152,17 +153,24 @@ class DiffusionModel(nn.Module):
         ``known_n``: (B, 34, 7) normalised actions whose rows ``0..t_idx`` are known (the executed
         steps); the sample is drawn given them (inpainting, :class:`~hybrid_planner.policies.sampling.Known`;
         DDIM with eta = 0 only).
+
+        ``runner``: an :class:`~hybrid_planner.policies.onnx_runtime.OnnxSampler` that runs the fast
+        sampler as one exported graph (same samples; used where the fast sampler applies, on the CPU,
+        without ``known_n``; otherwise the torch path runs).
         """
         from . import sampling
 
         B = obs_n.shape[0]
         dev = obs_n.device
-        cond = self.net.encode(obs_n, t_idx)
         gdev = generator.device if generator is not None else torch.device("cpu")
         x = torch.randn((B * n, STEPS_PER_PHASE, N_JOINTS), generator=generator, device=gdev).to(dev)
         sched = self._scheduler(scheduler, num_inference_steps)
         known = None if known_n is None else self._known(known_n, t_idx, n, scheduler)
-        if fast and sampling.supports_fast(self, scheduler):
+        fast = fast and sampling.supports_fast(self, scheduler)
+        if fast and runner is not None and known is None and dev.type == "cpu":
+            return runner.sample_normalized(obs_n, t_idx, x, B, n, sched).view(B, n, STEPS_PER_PHASE, N_JOINTS)
+        cond = self.net.encode(obs_n, t_idx)
+        if fast:
             return sampling.fast_sample(self, cond, x, B, n, sched, known).view(B, n, STEPS_PER_PHASE, N_JOINTS)
         if n > 1:
             from .networks import repeat_cond
@@ -218,14 +226,15 @@ class DiffusionModel(nn.Module):
     @torch.no_grad()
     def sample(self, history: torch.Tensor, n: int = 1, generator: torch.Generator | None = None,
                num_inference_steps: int | None = None, t_idx: torch.Tensor | None = None,
-               fast: bool = True, known: torch.Tensor | None = None) -> torch.Tensor:
+               fast: bool = True, known: torch.Tensor | None = None,
+               runner: OnnxSampler | None = None) -> torch.Tensor:
         """Raw histories (B, 34, 509) -> raw actions (B, n, 34, 7) (normalisation both ways included).
 
         ``known``: (B, 34, 7) raw network actions (joints, or encoded poses) whose rows ``0..t`` are
-        the executed steps, to sample given them (see :meth:`sample_normalized`)."""
+        the executed steps, to sample given them; ``runner`` an ONNX Runtime sampler (see :meth:`sample_normalized`)."""
         if t_idx is None:
             t_idx = infer_step(history)
         obs_n = self.normalize_history(history, t_idx)
         known_n = None if known is None else self.normalize_action(known.to(self.act_mid.dtype))
         return self.unnormalize_action(self.sample_normalized(obs_n, t_idx, n, generator, num_inference_steps,
-                                                              fast=fast, known_n=known_n))
+                                                              fast=fast, known_n=known_n, runner=runner))

@@ -128,22 +128,36 @@ class DiffusionPolicy:
             those rows is replaced by what was executed (:class:`~hybrid_planner.policies.sampling.Known`),
             so the proposal starts where the arm is. False: the rows are sampled like the rest (and a
             planner replaces them afterwards).
+        runtime: what runs the reverse diffusion: ``"torch"`` (default) or ``"onnx"`` — the same fast
+            sampler exported as one graph and run by ONNX Runtime on ``onnx_threads`` threads
+            (:mod:`~hybrid_planner.policies.onnx_runtime`; the same samples to float32 round-off, several
+            times faster at batch 1 on a CPU; each new (histories, samples, steps) shape is exported once,
+            a few seconds, and cached on disk). Needs the ``onnx`` extra. Inpainting and non-CPU devices
+            sample with torch.
+        onnx_threads: ONNX Runtime's intra-op threads (``runtime="onnx"``; default 1).
     """
 
     #: :class:`~hybrid_planner.policy_api.Policy`: :meth:`sample` draws its noise from a ``torch.Generator``.
     uses_torch = True
 
     def __init__(self, model: DiffusionModel, meta: dict | None = None, device: str | torch.device = "cpu",
-                 ik_kwargs: dict | None = None, inpaint: bool = False):
+                 ik_kwargs: dict | None = None, inpaint: bool = False, runtime: str = "torch",
+                 onnx_threads: int = 1):
+        from .._validate import check_choice
         from ._deps import resolve_device
+        from .onnx_runtime import RUNTIMES, OnnxSampler
 
         if not isinstance(inpaint, bool):
             raise OutOfRangeError("inpaint", f"expected True or False, got {inpaint!r}")
         self.inpaint = inpaint
+        self.runtime = check_choice("runtime", runtime, RUNTIMES)
+        check_positive_int("onnx_threads", onnx_threads)
         self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
         self.meta = dict(meta or {})
         self.ik_kwargs = dict(ik_kwargs or {})
+        #: the ONNX Runtime sampler (``runtime="onnx"``), else None
+        self.onnx: OnnxSampler | None = OnnxSampler(self.model, onnx_threads) if runtime == "onnx" else None
 
     # ------------------------------------------------------------------ facts
     @property
@@ -165,7 +179,8 @@ class DiffusionPolicy:
         return n_parameters(self.model.net)
 
     def __repr__(self) -> str:
-        return f"DiffusionPolicy({self.name!r}, size={self.config.size!r}, parameters={self.n_parameters:,}, device={str(self.device)!r})"
+        return (f"DiffusionPolicy({self.name!r}, size={self.config.size!r}, parameters={self.n_parameters:,}, "
+                f"device={str(self.device)!r}, runtime={self.runtime!r})")
 
     # ------------------------------------------------------------------ I/O
     @classmethod
@@ -215,7 +230,8 @@ class DiffusionPolicy:
             if self.inpaint:
                 past = batch[:, :, _JOINTS] if self.space == "joint" else canonical_poses(batch[:, :, _EE_POSE])
                 known = torch.from_numpy(encode_actions(past, self.space, self.config.rotation)).to(self.device)
-            act = self.model.sample(h, n=n, generator=generator, num_inference_steps=num_inference_steps, known=known)
+            act = self.model.sample(h, n=n, generator=generator, num_inference_steps=num_inference_steps, known=known,
+                                    runner=self.onnx)
             coords = act.to("cpu", torch.float64).numpy()
         return decode_actions(coords, self.space, self.config.rotation)
 

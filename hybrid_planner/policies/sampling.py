@@ -266,10 +266,11 @@ def _unet_film(net, cond):
 def _conv1d(conv, x):
     """``conv(x)`` (stride 1, 'same' padding); where the input has >= 128 channels as one matrix product
     over the unfolded input (torch's batch-1 path for these shapes is its slow im2col convolution,
-    2.5x slower at 128 channels x 9 steps)."""
+    2.5x slower at 128 channels x 9 steps). Traced for an ONNX export (:mod:`.onnx_runtime`), the plain
+    convolution: ONNX Runtime's own is fast, and the exporter has no ``unfold`` for these shapes."""
     C = x.shape[1]
     k = conv.kernel_size[0]
-    if C < 128 or k == 1 or conv.stride[0] != 1 or conv.groups != 1 or conv.dilation[0] != 1:
+    if torch.jit.is_tracing() or C < 128 or k == 1 or conv.stride[0] != 1 or conv.groups != 1 or conv.dilation[0] != 1:
         return F.conv1d(x, conv.weight, conv.bias, conv.stride, conv.padding, conv.dilation, conv.groups)
     N, _, L = x.shape
     p = conv.padding[0]
