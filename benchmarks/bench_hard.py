@@ -21,6 +21,7 @@ calibration workload's ms beside them (``benchmarks/calibration.py``). Torch and
     python benchmarks/bench_hard.py                          # test split (24 problems), N = 8
     python benchmarks/bench_hard.py --split validation --n-best 4 8 16
     python benchmarks/bench_hard.py --deadline none          # what each start reaches without a deadline
+    python benchmarks/bench_hard.py --split validation --runtime onnx --steps 5 --n-best 4 8 16
 """
 
 from __future__ import annotations
@@ -43,18 +44,19 @@ from calibration import calibration_ms  # noqa: E402  (the shared workload)
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def _planners(method: str, model: str, n: int, deadline, horizon) -> dict:
-    """{has_bar: Planner} for one method."""
+def _planners(method: str, model: str, n: int, deadline, horizon, runtime: str = "torch", steps=None) -> dict:
+    """{has_bar: Planner} for one method (the diffusion policy sampled by ``runtime`` in ``steps`` DDIM steps)."""
     from hybrid_planner.evaluation.hard import bar_spheres
     from hybrid_planner.planner import Planner
+    from hybrid_planner.policies import load_policy
 
     kw = dict(forecast="committed", deadline_s=deadline, horizon_steps=horizon, reachable_steps=0)
     if method == "minjerk+refine":
         kw.update(policy="linear")
     elif method == "diffusion+refine":
-        kw.update(policy=model)
+        kw.update(policy=load_policy(model, runtime=runtime, num_inference_steps=steps))
     else:
-        kw.update(policy=model, n_samples=n, select="score")
+        kw.update(policy=load_policy(model, runtime=runtime, num_inference_steps=steps), n_samples=n, select="score")
     return {False: Planner(**kw), True: Planner(static_obstacles=np.asarray(bar_spheres()), **kw)}
 
 
@@ -98,6 +100,8 @@ def main(argv=None) -> int:
     ap.add_argument("--deadline", default="default", help="seconds, 'default' (Planner's) or 'none'")
     ap.add_argument("--horizon", default="none", help="collision horizon in steps, or 'none' (the whole phase)")
     ap.add_argument("--limit", type=int, default=None, help="only the first LIMIT problems")
+    ap.add_argument("--runtime", default="torch", choices=("torch", "onnx"), help="what samples the diffusion policy")
+    ap.add_argument("--steps", type=int, default=None, help="DDIM steps of the diffusion policy (default its 10)")
     ap.add_argument("--methods", nargs="+", default=["minjerk+refine", "diffusion+refine", "best-of-N+refine"])
     ap.add_argument("--out", default=str(RESULTS / "hard.json"))
     args = ap.parse_args(argv)
@@ -118,7 +122,8 @@ def main(argv=None) -> int:
     for method in args.methods:
         for n in (args.n_best if method == "best-of-N+refine" else [1]):
             name = method.replace("N", str(n)) if method == "best-of-N+refine" else method
-            r = run_method(name, _planners(method, args.model, n, deadline, horizon), problems, warm)
+            r = run_method(name, _planners(method, args.model, n, deadline, horizon, args.runtime, args.steps),
+                           problems, warm)
             r["n_samples"] = n
             results.append(r)
             cal.append(calibration_ms())
@@ -132,6 +137,7 @@ def main(argv=None) -> int:
             r["certified_points_vs_minjerk"] = 100 * (r["certified_rate"] - base["certified_rate"])
             r["median_ratio_vs_minjerk"] = r["time_ms"]["median"] / base["time_ms"]["median"]
     out = {"benchmark": "bench_hard", "split": args.split, "problems": len(problems), "model": args.model,
+           "runtime": args.runtime, "inference_steps": args.steps,
            "deadline_s": deadline, "horizon_steps": horizon, "forecast": "committed",
            "calibration_ms": cal, "calibration_median_ms": float(np.median(cal)),
            "load_avg": list(os.getloadavg()), "wall_s": time.perf_counter() - t_all, "results": results}

@@ -92,3 +92,20 @@ def test_the_runtime_options_are_checked():
         load_policy("joint-unet", runtime="tensorrt")
     with pytest.raises(InputError, match="onnx_threads"):
         load_policy("joint-unet", runtime="onnx", onnx_threads=0)
+
+
+def test_a_policy_default_number_of_ddim_steps_is_used_when_the_call_gives_none():
+    from hybrid_planner.errors import OutOfRangeError
+    from hybrid_planner.policies.data import synthetic_phases
+
+    hist = synthetic_phases(1, seed=3).history(0, 8)
+    pol = load_policy("joint-transformer")
+    five = load_policy("joint-transformer", num_inference_steps=5)
+    np.testing.assert_array_equal(five.sample_actions(hist, 2, five.make_generator(0)),
+                                  pol.sample_actions(hist, 2, pol.make_generator(0), num_inference_steps=5))
+    assert float(np.abs(five.sample_actions(hist, 2, five.make_generator(0))
+                        - pol.sample_actions(hist, 2, pol.make_generator(0))).max()) > 1e-3  # 5 steps are not 10
+    np.testing.assert_array_equal(five.sample_actions(hist, 1, five.make_generator(0), num_inference_steps=10),
+                                  pol.sample_actions(hist, 1, pol.make_generator(0)))  # the call's own wins
+    with pytest.raises(OutOfRangeError, match="num_inference_steps"):
+        load_policy("joint-transformer", num_inference_steps=1000)

@@ -135,6 +135,8 @@ class DiffusionPolicy:
             a few seconds, and cached on disk). Needs the ``onnx`` extra. Inpainting and non-CPU devices
             sample with torch.
         onnx_threads: ONNX Runtime's intra-op threads (``runtime="onnx"``; default 1).
+        num_inference_steps: DDIM steps of a sample when the call does not say (default None: the
+            checkpoint's, 10); fewer is faster and lossy (docs/policies.md → Fewer DDIM steps).
     """
 
     #: :class:`~hybrid_planner.policy_api.Policy`: :meth:`sample` draws its noise from a ``torch.Generator``.
@@ -142,7 +144,7 @@ class DiffusionPolicy:
 
     def __init__(self, model: DiffusionModel, meta: dict | None = None, device: str | torch.device = "cpu",
                  ik_kwargs: dict | None = None, inpaint: bool = False, runtime: str = "torch",
-                 onnx_threads: int = 1):
+                 onnx_threads: int = 1, num_inference_steps: int | None = None):
         from .._validate import check_choice
         from ._deps import resolve_device
         from .onnx_runtime import RUNTIMES, OnnxSampler
@@ -156,6 +158,7 @@ class DiffusionPolicy:
         self.model = model.to(self.device).eval()
         self.meta = dict(meta or {})
         self.ik_kwargs = dict(ik_kwargs or {})
+        self.num_inference_steps = None if num_inference_steps is None else self._check_steps(num_inference_steps)
         #: the ONNX Runtime sampler (``runtime="onnx"``), else None
         self.onnx: OnnxSampler | None = OnnxSampler(self.model, onnx_threads) if runtime == "onnx" else None
 
@@ -203,6 +206,12 @@ class DiffusionPolicy:
         check_int_in("seed", seed, 0, MAX_SEED)
         return torch.Generator().manual_seed(int(seed))
 
+    def _check_steps(self, steps: int) -> int:
+        check_positive_int("num_inference_steps", steps)
+        if steps > self.config.diffusion.num_train_timesteps:
+            raise OutOfRangeError("num_inference_steps", f"must be <= {self.config.diffusion.num_train_timesteps}")
+        return int(steps)
+
     def sample_actions(self, history: ArrayLike, n: int = 1, generator: torch.Generator | None = None,
                        num_inference_steps: int | None = None) -> np.ndarray:
         """Raw actions (n, 34, 7) — or (B, n, 34, 7) — straight from the model (Cartesian: canonical poses).
@@ -218,10 +227,10 @@ class DiffusionPolicy:
                 num_inference_steps: int | None) -> np.ndarray:
         check_positive_int("n", n)
         check_cap("n", n * batch.shape[0], "MAX_SAMPLES", MAX_SAMPLES, "trajectories (histories x n)")
-        if num_inference_steps is not None:
-            check_positive_int("num_inference_steps", num_inference_steps)
-            if num_inference_steps > self.config.diffusion.num_train_timesteps:
-                raise OutOfRangeError("num_inference_steps", f"must be <= {self.config.diffusion.num_train_timesteps}")
+        if num_inference_steps is None:
+            num_inference_steps = self.num_inference_steps
+        else:
+            self._check_steps(num_inference_steps)
         if generator is not None and not isinstance(generator, torch.Generator):
             raise OutOfRangeError("generator", f"expected a torch.Generator or None, got {type(generator).__name__}")
         with torch.inference_mode():
@@ -243,7 +252,7 @@ class DiffusionPolicy:
             history: (34, 509) or (B, 34, 509) masked histories (:func:`hybrid_planner.observation.make_history`).
             n: proposals per history.
             generator: a ``torch.Generator`` (CPU); the same generator state gives the same proposals.
-            num_inference_steps: DDIM steps (default: the config's, 10).
+            num_inference_steps: DDIM steps (default: the policy's ``num_inference_steps``, else the config's, 10).
             ik: Cartesian models only — solve IK for the joints (False: ``joints`` is NaN after ``t``).
 
         Returns:
