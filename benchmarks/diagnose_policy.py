@@ -36,6 +36,8 @@ Parts (``--parts``, all by default except ``data-scale``):
     python benchmarks/diagnose_policy.py --threads 1                         # ~10 min on a busy 2-core machine
     python benchmarks/diagnose_policy.py --models joint-transformer --max-phases 60 --n 2
     python benchmarks/diagnose_policy.py --parts data-scale --scale-episodes 100 200 400 --scale-steps 1600
+    python benchmarks/diagnose_policy.py --parts data-scale --scale-model joint-unet --scale-dataset-dir \
+        data/collision_avoidance_5000 --scale-episodes 100 200 400 1000 4899 --scale-steps 1600 --json benchmarks/results/data_scale.json
 """
 
 from __future__ import annotations
@@ -230,27 +232,31 @@ def part_collisions(models, phases, ts, n, checker, *, ablations=("zero", "shuff
     return out
 
 
-def part_data_scale(episodes, steps_budget, eval_phases, threads, out_root, log=print) -> dict:
-    """Train the joint transformer on the first E training episodes for the same optimiser steps each."""
+def part_data_scale(episodes, steps_budget, eval_phases, threads, out_root, log=print, model="joint-transformer",
+                    dataset_dir=None) -> dict:
+    """Train ``model`` on the first E training episodes (of the shipped dataset, or of the one in
+    ``dataset_dir``) for the same optimiser steps each; validation on the shipped eval split."""
     from hybrid_planner.datasets import load_dataset
     from hybrid_planner.policies import load_policy, preset
     from hybrid_planner.policies.data import PhaseSet
     from hybrid_planner.policies.train import train
 
     ds = load_dataset("collision_avoidance")
+    train_ds = ds if dataset_dir is None else load_dataset("collision_avoidance", dataset_dir)
     ev = PhaseSet.from_dataset(ds, "eval")
     ev_small = ev.subset(np.arange(min(len(ev), eval_phases)))
     rows = []
     for E in episodes:
-        tr = PhaseSet.from_dataset(ds, "train", max_episodes=E)
+        tr = PhaseSet.from_dataset(train_ds, "train", max_episodes=E)
         per_epoch = -(-len(tr) * 34 // 256)
         epochs = max(1, -(-steps_budget // per_epoch))
-        cfg = preset("joint-transformer", "cpu-small", epochs=epochs, num_threads=threads, max_minutes=0.0,
+        cfg = preset(model, "cpu-small", epochs=epochs, num_threads=threads, max_minutes=0.0,
                      eval_every=0, eval_phases=16)
-        out = Path(out_root) / f"jt-{E}ep-{steps_budget}steps"
+        tag = "".join(w[0] for w in model.split("-"))  # jt, ju, ...
+        out = Path(out_root) / f"{tag}-{E}ep-{steps_budget}steps"
         t0 = time.perf_counter()
         r = train(cfg, tr, ev, out, progress=False, log=log)
-        pol = load_policy("joint-transformer", path=out)
+        pol = load_policy(model, path=out)
         chk = Checker()
         res = part_collisions_for(pol, ev_small, (0, 16), 2, chk)
         rows.append({"episodes": E, "train_phases": len(tr), "epochs": epochs, "steps": r.steps,
@@ -258,7 +264,8 @@ def part_data_scale(episodes, steps_budget, eval_phases, threads, out_root, log=
                      "open_loop": res, "out_dir": str(out)})
         log(f"data scale {E} episodes: {r.steps} steps, train {r.train_loss:.4f}, eval {r.eval_loss:.4f}, "
             f"collision {res['collision_rate']:.3f}, final {res['final_pos_cm_median']:.2f} cm")
-    return {"model": "joint-transformer", "steps_budget": steps_budget, "threads": threads, "rows": rows}
+    return {"model": model, "steps_budget": steps_budget, "threads": threads, "rows": rows,
+            "train_dataset": "shipped (501 episodes)" if dataset_dir is None else str(dataset_dir)}
 
 
 def part_collisions_for(pol, phases, ts, n, checker) -> dict:
@@ -352,6 +359,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scale-episodes", type=int, nargs="*", default=[100, 200, 400])
     ap.add_argument("--scale-steps", type=int, default=1600, help="optimiser steps per data-scale run")
     ap.add_argument("--scale-out", default="runs/data_scale")
+    ap.add_argument("--scale-model", default="joint-transformer", help="the model the data-scale runs train")
+    ap.add_argument("--scale-dataset-dir", default=None,
+                    help="train on the first E episodes of this collision-avoidance folder (e.g. data/collision_avoidance_5000)")
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "policy_diagnosis.json"))
     ap.add_argument("--figure", default=str(ROOT / "docs" / "img" / "policy_diagnosis.png"))
     ap.add_argument("--figure-only", action="store_true", help="redraw the figure from --json, run nothing")
@@ -390,7 +400,8 @@ def main(argv=None) -> int:
         for k, v in result["collisions"]["references"].items():
             print(f"reference {k}: collision rate {v['collision_rate']:.3f}, final {v['final_pos_cm_median']:.2f} cm")
     if "data-scale" in args.parts:
-        result["data_scale"] = part_data_scale(args.scale_episodes, args.scale_steps, 60, args.threads, args.scale_out)
+        result["data_scale"] = part_data_scale(args.scale_episodes, args.scale_steps, 60, args.threads, args.scale_out,
+                                               model=args.scale_model, dataset_dir=args.scale_dataset_dir)
     result["wall_s"] = round(time.perf_counter() - t_start, 1)
     result["calibration_ms_end"] = calibration_ms()
     result["load_average_1min_end"] = os.getloadavg()[0]
