@@ -309,7 +309,10 @@ def test_kmeans2_gives_the_hand_written_centres(link, meshes):
 
 def test_fit_numbers_are_pinned(small_robot):
     """The fitter's numbers for one seed, as the code before the robot/ split (its own k-means loop,
-    the ctypes OpenBLAS switch) gave them bit for bit (rounded here to 1e-12 m)."""
+    the ctypes OpenBLAS switch) gave them (rounded here to 1e-12 m). They were bit for bit then; the
+    dependencies a fresh install takes today (numpy 2.4.6, scipy 1.17.1, ...; numpy 2.4.5 gives the same) end the fit up to
+    1.7 µm elsewhere, so they are pinned to 10 µm — a change of the fitter itself moves them by mm —
+    and the same seed must still give the same numbers bit for bit."""
     cfg = FitConfig(surface_samples=800, cover_samples=2000, restarts=2, volume_points=3000,
                     eval_samples=500, volume_samples=5000, max_iter=80)
     m = fit_spheres(small_robot, {"base": 2, "arm": 3, "tip": 1}, seed=3, config=cfg, report=False)
@@ -317,8 +320,11 @@ def test_fit_numbers_are_pinned(small_robot):
                [0.193738701761, 0.051209778561, -0.001648696933], [0.105320642916, 0.00290769887, 0.019125741311],
                [0.011104010566, -0.048557255214, 0.040557137161], [-3.602e-09, -3.722e-09, 0.029999991593]]
     radii = [0.065097560584, 0.064917202455, 0.070790791728, 0.075842999002, 0.074988531208, 0.030000009803]
-    np.testing.assert_allclose(m.centers_link, centres, rtol=0, atol=2e-12)
-    np.testing.assert_allclose(m.radii, radii, rtol=0, atol=2e-12)
+    np.testing.assert_allclose(m.centers_link, centres, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(m.radii, radii, rtol=0, atol=1e-5)
+    again = fit_spheres(small_robot, {"base": 2, "arm": 3, "tip": 1}, seed=3, config=cfg, report=False)
+    np.testing.assert_array_equal(again.centers_link, m.centers_link)
+    np.testing.assert_array_equal(again.radii, m.radii)
 
 
 def test_fit_runs_blas_on_one_thread(monkeypatch):
