@@ -96,7 +96,9 @@ def session10_grid() -> dict:
     return {"default": base,
             "session9-default": {**base, "kwargs": {"stop_first_s": None}},
             "stop-first-25ms": {**base, "kwargs": {"stop_first_s": 0.025}},
-            "stop-first-extends": {**base, "kwargs": {"stop_first_extends": True}}}
+            "stop-first-extends": {**base, "kwargs": {"stop_first_extends": True}},
+            "planned-stop-first": {**base, "kwargs": {"planned_stop_first": True}},
+            "planned-stop-after": {**base, "kwargs": {"planned_stop_first": False}}}
 
 
 GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid,

@@ -614,6 +614,11 @@ class Planner:
             search keeps its whole budget (default; a call with no stop planned for it may then take up to
             ``deadline_s + stop_first_s``, and takes a few ms longer where braking is clear). False: the
             stop comes out of the search's budget.
+        planned_stop_first: on a call with a stop planned for it, re-check (and mend) that stop before the
+            search as well, within ``stop_first_s`` (extending the deadline likewise), instead of keeping
+            ``planned_stop_reserve_s`` back from the search for it afterwards (default True; tuned on the
+            validation sets, docs/refinement.md → Session 10: half the fallback stops, mean final error
+            7.4–12.0 -> 4.8–5.8 mm, plan ms p99 67 -> 80). False: session 9's reserve and mend extension.
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
@@ -627,7 +632,7 @@ class Planner:
                  blas_threads: int | None = 1, stop_extension_s: float = 0.0, contingency: bool = True,
                  planned_stop_reserve_s: float = PLANNED_STOP_RESERVE_S, stop_reserve_s: float | None = None,
                  mend_extension_s: float = MEND_EXTENSION_S, stop_first_s: float | None = STOP_FIRST_S,
-                 stop_first_extends: bool = True,
+                 stop_first_extends: bool = True, planned_stop_first: bool = True,
                  robot: RobotModel | None = None, spheres: SphereModel | None = None, select: str = "order",
                  top_k: int | None = None):
         t_init = time.perf_counter()
@@ -670,6 +675,9 @@ class Planner:
         if not isinstance(stop_first_extends, bool):
             raise InputError("stop_first_extends", f"expected True or False, got {stop_first_extends!r}")
         self.stop_first_extends = stop_first_extends
+        if not isinstance(planned_stop_first, bool):
+            raise InputError("planned_stop_first", f"expected True or False, got {planned_stop_first!r}")
+        self.planned_stop_first = planned_stop_first
         self._contingency: Contingency | None = None  # the stop prepare_next() planned, for the next call
         #: what prepare_next() plans it from: (hist, plan q, t, target, obstacles)
         self._pending: tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray] | None = None
@@ -940,7 +948,13 @@ class Planner:
     def _plan(self, obs: Observation) -> PlanResult:
         call = self._prepare(obs, time.perf_counter())
         planned = self._applicable_contingency(obs)
-        if planned is not None and call.soft is not None and call.hard is not None:
+        early = None  # planned_stop_first: the planned stop verified (mended) before the search
+        if (planned is not None and self.planned_stop_first and self.stop_first_s is not None and self.refine_enabled
+                and call.soft is not None and call.hard is not None):
+            t0 = time.perf_counter()
+            early = self._verify_planned(call, planned, min(call.soft, t0 + self.stop_first_s))
+            self._extend(call, time.perf_counter() - t0)
+        elif planned is not None and call.soft is not None and call.hard is not None:
             # keep time to re-check (and mend) the planned stop
             now_min = min(call.soft, time.perf_counter() + MIN_REFINE_S)  # the refinement's minimum still holds
             call.soft = max(min(call.soft, call.hard - self.planned_stop_reserve_s), now_min)
@@ -954,6 +968,11 @@ class Planner:
         if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE:
             if first is not None and first[1].safe:
                 best = self._stop_candidate(best, first, "verified before the search")
+            elif early is not None and planned is not None:
+                best = self._planned_candidate(best, planned, early)
+                if (not best.certificate.safe and call.hard is not None
+                        and time.perf_counter() < call.hard + self.stop_extension_s):
+                    best = self._fallback_stop(call, best)
             else:
                 best = self._planned_stop(call, best, planned)
                 if not best.certificate.safe and (call.hard is None
@@ -1080,10 +1099,15 @@ class Planner:
         out = self._stop(call, min(call.soft, t0 + self.stop_first_s))
         spent = time.perf_counter() - t0
         call.timings["stop_s"] += spent
-        if self.stop_first_extends:  # the search keeps its budget: the call may end up to stop_first_s late
+        self._extend(call, spent)
+        return out
+
+    def _extend(self, call: "_Call", spent: float) -> None:
+        """``stop_first_extends``: the call's deadline moved by ``spent`` (s), the time a stop verified before the
+        search took, so that the search keeps its budget (the call may end up to ``stop_first_s`` late)."""
+        if self.stop_first_extends and call.soft is not None and call.hard is not None:
             call.soft += spent
             call.hard += spent
-        return out
 
     def _stop_candidate(self, best: "_Candidate", stop: "tuple[RefineResult, Certificate]", how: str) -> "_Candidate":
         """``best`` replaced by the verified stop ``stop`` (status ``fallback_stop``)."""
@@ -1124,14 +1148,19 @@ class Planner:
         usually close)."""
         if planned is None:
             return best
-        obs = call.obs
         # the re-check and the mend may run mend_extension_s past the deadline (at least stop_extension_s)
         end = None if call.hard is None else call.hard + max(self.stop_extension_s, self.mend_extension_s)
+        return self._planned_candidate(best, planned, self._verify_planned(call, planned, end))
+
+    def _verify_planned(self, call: "_Call", planned: Contingency,
+                        end: float | None) -> "tuple[np.ndarray, RefineResult | None, Certificate, str]":
+        """The planned stop re-certified against this call's forecast, and refined from it (mended) when it is
+        not safe and ``end`` allows: ``(q (34, 7), refine result or None, certificate, how)``."""
         t0 = time.perf_counter()
         q = planned.q.copy()
-        q[:call.n_fixed] = obs.joints
+        q[:call.n_fixed] = call.obs.joints
         qx = np.vstack([call.hist, q]) if call.h else q
-        cert = self.refiner.certify(qx, call.obst_x, n_fixed=call.h + call.n_fixed, target_pose=obs.target,
+        cert = self.refiner.certify(qx, call.obst_x, n_fixed=call.h + call.n_fixed, target_pose=call.obs.target,
                                     collision_horizon=call.until, deadline=end)
         rr: RefineResult | None = None
         how = "re-verified"
@@ -1139,6 +1168,13 @@ class Planner:
             rr, cert = self._stop(call, end, start=qx)  # mended: the same stop refinement, warm-started
             q, how = rr.q[call.h:], "refined"
         call.timings["stop_s"] += time.perf_counter() - t0
+        return q, rr, cert, how
+
+    @staticmethod
+    def _planned_candidate(best: "_Candidate", planned: Contingency,
+                           verified: "tuple[np.ndarray, RefineResult | None, Certificate, str]") -> "_Candidate":
+        """``best`` replaced by the verified planned stop when it is safe."""
+        q, rr, cert, how = verified
         if not cert.safe:
             return best
         return best._replace(q=q, refine_result=rr, certificate=cert, status="fallback_stop",

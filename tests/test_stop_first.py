@@ -117,3 +117,29 @@ def test_without_a_deadline_nothing_is_verified_first():
 def test_stop_first_s_is_checked(bad, error):
     with pytest.raises(error, match="stop_first_s"):
         Planner(forecast="static", stop_first_s=bad)
+
+
+def test_a_planned_stop_is_rechecked_before_the_search_and_returned_as_planned():
+    q = fast_turn()
+    obstacle = obstacle_on_the_way(q, 22)
+    target = ROBOT.ee_pose(q[-1])
+    for first in (True, False):
+        planner = planner_that_cannot_refine(planned_stop_first=first)
+        res0 = planner.plan(obs_at(q, 0, obstacle, target))
+        planner.prepare_next(None)
+        planned = planner.next_stop
+        order = []
+        verify, search = planner._verify_planned, planner._search
+        planner._verify_planned = lambda call, p, end: (order.append("verify"), verify(call, p, end))[1]
+        planner._search = lambda call: (order.append(("search", call.hard - call.t_start)), search(call))[1]
+        res = planner.plan(obs_at(res0.q, 8, obstacle, target))
+        assert res.status == "fallback_stop" and "as planned at step 0" in res.message
+        np.testing.assert_array_equal(res.q, planned.q)
+        d = signed_distances(sphere_positions(ROBOT, SPHERES, res.q[9:17]), obstacle)  # independent: clear
+        assert d.min() >= RefineConfig().margin_m - 1e-6
+        if first:  # verified first, its time added to the deadline
+            assert order[0] == "verify" and order[1][0] == "search" and order[1][1] > planner.deadline_s
+        else:  # verified after the search, which kept planned_stop_reserve_s back for it
+            assert order[0][0] == "search" and order[1] == "verify" and order[0][1] == planner.deadline_s
+    with pytest.raises(InputError, match="planned_stop_first"):
+        Planner(forecast="static", planned_stop_first="yes")
