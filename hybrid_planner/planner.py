@@ -595,7 +595,8 @@ class Planner:
         planned_stop_reserve_s: on a call with such a planned stop, this much of the deadline (s, 0..1)
             is kept back from the search to re-check the stop and, when this call's forecast has moved
             into it, to refine it (default :data:`PLANNED_STOP_RESERVE_S`; at least the stop reserve
-            is always kept).
+            is always kept). Only with ``planned_stop_first=False``: by default the stop is re-checked
+            before the search instead.
         mend_extension_s: seconds (0..1) past the deadline that re-checking the stop :meth:`prepare_next`
             planned and refining it clear may take, on the rare call where the search found nothing safe
             (the refinement runs only where this call's forecast moved into that stop) (the call's one way left to a verified stop; default
