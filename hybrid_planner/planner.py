@@ -608,8 +608,8 @@ class Planner:
         stop_first_s: on a call under a deadline with no stop planned for it (a phase start, where the
             arm is at rest; a call after an unsafe plan), verify the stop before the search: braking
             (holding) when it is clear of the forecast (a check of a few ms), else refined clear within
-            this many seconds (0..1) of the budget; the search gets the rest, and a call whose search
-            finds nothing safe returns that stop. None: off (the stop is searched for after the search).
+            this many seconds (0..1); a call whose search finds nothing safe returns that stop. None: off
+            (the stop is searched for after the search; ``planned_stop_first`` is then off too).
             Default :data:`STOP_FIRST_S`.
         stop_first_extends: the time the stop verified first took is added to the call's deadline, so the
             search keeps its whole budget (default; a call with no stop planned for it may then take up to
@@ -969,13 +969,9 @@ class Planner:
         if self.refine_enabled and not best.certificate.safe and call.n_fixed < STEPS_PER_PHASE:
             if first is not None and first[1].safe:
                 best = self._stop_candidate(best, first, "verified before the search")
-            elif early is not None and planned is not None:
-                best = self._planned_candidate(best, planned, early)
-                if (not best.certificate.safe and call.hard is not None
-                        and time.perf_counter() < call.hard + self.stop_extension_s):
-                    best = self._fallback_stop(call, best)
-            else:
-                best = self._planned_stop(call, best, planned)
+            else:  # the planned stop (verified before the search, or now), else a new stop
+                best = (self._planned_candidate(best, planned, early) if early is not None and planned is not None
+                        else self._planned_stop(call, best, planned))
                 if not best.certificate.safe and (call.hard is None
                                                   or time.perf_counter() < call.hard + self.stop_extension_s):
                     # (with no time left a stop could not be checked: none); warm-started from the first try
