@@ -54,6 +54,10 @@ CONFIGS = {
     "static-before": dict(model="joint-transformer", forecast="static", kwargs=BEFORE),
     "library-before": dict(model="joint-transformer", forecast="library", kwargs=BEFORE),
     "oracle-check": dict(model="linear", forecast="oracle", kwargs={}),
+    # the default planner in a loop that also checks the running plan at every step between replans
+    # (Planner.monitor) and replans at once when it is no longer clear (EvalConfig(monitor=True))
+    "default-monitor": dict(model="linear", forecast="auto", kwargs={}, eval={"monitor": True}),
+    "oracle-check-monitor": dict(model="linear", forecast="oracle", kwargs={}, eval={"monitor": True}),
 }
 BEGIN, END = "<!-- bench_closed_loop:begin -->", "<!-- bench_closed_loop:end -->"
 
@@ -87,26 +91,28 @@ def certified_violations(run, episodes, horizon: int | None, path_margin_m: floa
     steps = A["plan_steps"]
     n_cert = n_bad = 0
     worst = np.inf
-    for e, ep in enumerate(episodes):
-        for ph in range(3):
-            gq = np.asarray(ep.ghost_q[ph], dtype=np.float64)
-            for k, t in enumerate(steps):
-                if not bool(A["plan_certified"][e, ph, k]):
-                    continue
-                n_cert += 1
-                q = A["plans"][e, ph, k].astype(np.float64)
-                end = 33 if horizon is None or t + horizon >= 33 else t + horizon
-                a = np.repeat(np.arange(t, end), 9)
-                w = np.tile(np.arange(9) / 9.0, end - t)[:, None]
-                qs = np.vstack([(1 - w) * q[a] + w * q[a + 1], q[end:end + 1]])
-                gs = sphere_positions(robot, sm, np.vstack([(1 - w) * gq[a] + w * gq[a + 1], gq[end:end + 1]]),
-                                      check_limits=False)
-                gs[..., :3] = gs[..., :3] @ M[:3, :3].T + M[:3, 3]
-                own = sphere_positions(robot, sm, qs, check_limits=False)
-                d = (np.linalg.norm(own[:, :, None, :3] - gs[:, None, :, :3], axis=-1) - own[:, :, None, 3]
-                     - gs[:, None, :, 3]).min()
-                worst = min(worst, float(d))
-                n_bad += int(d < path_margin_m - 1e-6)
+    calls = [(e, ph, int(t), A["plans"][e, ph, k]) for e in range(len(episodes)) for ph in range(3)
+             for k, t in enumerate(steps) if bool(A["plan_certified"][e, ph, k] == 1)]
+    if "early_index" in A:  # early replans (EvalConfig.monitor)
+        calls += [(int(e), int(ph), int(t), A["early_plans"][i]) for i, (e, ph, t) in enumerate(A["early_index"])
+                  if A["early_certified"][i] == 1]
+    for e, ph, t, plan in calls:
+        ep = episodes[e]
+        gq = np.asarray(ep.ghost_q[ph], dtype=np.float64)
+        n_cert += 1
+        q = plan.astype(np.float64)
+        end = 33 if horizon is None or t + horizon >= 33 else t + horizon
+        a = np.repeat(np.arange(t, end), 9)
+        w = np.tile(np.arange(9) / 9.0, end - t)[:, None]
+        qs = np.vstack([(1 - w) * q[a] + w * q[a + 1], q[end:end + 1]])
+        gs = sphere_positions(robot, sm, np.vstack([(1 - w) * gq[a] + w * gq[a + 1], gq[end:end + 1]]),
+                              check_limits=False)
+        gs[..., :3] = gs[..., :3] @ M[:3, :3].T + M[:3, 3]
+        own = sphere_positions(robot, sm, qs, check_limits=False)
+        d = (np.linalg.norm(own[:, :, None, :3] - gs[:, None, :, :3], axis=-1) - own[:, :, None, 3]
+             - gs[:, None, :, 3]).min()
+        worst = min(worst, float(d))
+        n_bad += int(d < path_margin_m - 1e-6)
     return {"certified_plans": n_cert, "violations": n_bad, "min_true_clearance_m": worst}
 
 
@@ -121,8 +127,15 @@ def latency(run) -> dict:
         x = x[np.isfinite(x)]
         return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(x.max()), "calls": int(x.size)}
 
-    return {"all": st(ms[ok]), "t0": st(ms[t0]), "replans": st(ms[ok & ~t0]),
-            "stages": run.summary.get("plan_ms_parts", {})}
+    early = np.asarray(A["early_ms"], dtype=float) if "early_ms" in A else np.zeros(0)
+    out = {"all": st(np.concatenate([ms[ok], early])), "t0": st(ms[t0]), "replans": st(np.concatenate([ms[ok & ~t0], early])),
+           "stages": run.summary.get("plan_ms_parts", {})}
+    if early.size:
+        out["early_replans"] = st(early)
+    mon = np.asarray(A["monitor_ms"], dtype=float) if "monitor_ms" in A else np.zeros(0)
+    if mon.size:  # the checks between replans (EvalConfig.monitor): not plan calls, timed apart
+        out["monitor"] = st(mon)
+    return out
 
 
 def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool, config: dict | None = None) -> dict:
@@ -138,7 +151,7 @@ def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool, co
     set_torch_threads(1)
     c = CONFIGS[config_name] if config is None else config
     placement = FRESH_SETS[set_name].placement if set_name in FRESH_SETS else "mirror_x"
-    cfg = EvalConfig(ghost_placement=placement)
+    cfg = EvalConfig(ghost_placement=placement, **c.get("eval", {}))
     eps, desc = load_episode_set(set_name, n, cfg, progress=True)
     refine_config = RefineConfig(**c["refine"]) if c.get("refine") else None  # overrides of the refinement's defaults
     planner = make_planner(c["model"], refine=True, forecast=c["forecast"], planner_kwargs=c["kwargs"],
@@ -163,11 +176,16 @@ def evaluate(config_name: str, set_name: str, n, out_dir: Path, resume: bool, co
                            "median_free_targets": float(1e3 * np.median(pos[free])) if free.any() else None,
                            "mean_all": float(1e3 * pos.mean()), "phases_free": int(free.sum()), "phases": int(free.size)},
         "latency_ms": latency(run), "plan_statuses": s["plan_statuses"],
+        "min_sphere_distance_m": float(np.nanmin(run.arrays["sphere_min_dist"])),
         "fallback_stop_calls": s.get("plan_calls_fallback_stop"), "certified_fraction": s["certified_fraction"],
         "limit_violations": s["limit_violations"], "calibration_ms": [cal0, calibration_ms()],
         "wall_s": run.wall_s,
     }
-    if config_name == "oracle-check":
+    if "early_index" in run.arrays and len(run.arrays["early_index"]):
+        row["early_replans"] = int(len(run.arrays["early_index"]))
+    if "monitor_ms" in run.arrays and len(run.arrays["monitor_ms"]):
+        row["monitor_checks"] = int(len(run.arrays["monitor_ms"]))
+    if c["forecast"] == "oracle":
         row["certified_vs_truth"] = certified_violations(run, eps, DEFAULT_HORIZON_STEPS, RefineConfig().path_margin_m,
                                                         placement)
     return row

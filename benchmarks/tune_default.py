@@ -26,6 +26,10 @@ Session 9 (the mend's extension past the deadline; docs/refinement.md → Sessio
 Session 10 (the stop verified before the search where none is planned; docs/refinement.md → Session 10)::
 
     python benchmarks/tune_default.py --grid session10 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
+
+Session 11 (the running plan checked between replans; docs/refinement.md → Session 11)::
+
+    python benchmarks/tune_default.py --grid session11 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
 """
 
 from __future__ import annotations
@@ -101,8 +105,16 @@ def session10_grid() -> dict:
             "planned-stop-after": {**base, "kwargs": {"planned_stop_first": False}}}
 
 
+def session11_grid() -> dict:
+    """The default planner with the running plan checked at every step between replans
+    (``Planner.monitor``; an early replan when it is no longer clear: ``EvalConfig(monitor=True)``)
+    against the thesis's loop (plans only every 8 steps)."""
+    base = {"model": "linear", "forecast": "auto", "kwargs": {}}
+    return {"default": base, "default-monitor": {**base, "eval": {"monitor": True}}}
+
+
 GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid,
-         "session10": session10_grid}
+         "session10": session10_grid, "session11": session11_grid}
 VALIDATION_SETS = ("validation", "fresh_validation", "fresh_validation_rotate180")
 
 
@@ -138,7 +150,8 @@ def main(argv=None) -> int:
             print(f"{name:22s} {set_name:28s} spheres {pct(cf['substep']['spheres'])} meshes "
                   f"{pct(cf['substep']['meshes'])} (substeps) | final error {fe['mean_free_targets']:.1f} mm | ms "
                   f"{lat['median']:.0f} / {lat['p99']:.0f} / {lat['max']:.0f} | statuses {r['plan_statuses']} | "
-                  f"calibration {min(r['calibration_ms']):.1f} ms", flush=True)
+                  f"early replans {r.get('early_replans', 0)} | least sphere distance "
+                  f"{100 * r['min_sphere_distance_m']:.2f} cm | calibration {min(r['calibration_ms']):.1f} ms", flush=True)
             json_path.parent.mkdir(parents=True, exist_ok=True)
             json_path.write_text(json.dumps({"grid": args.grid, "sets": sets, "rows": out}, indent=1, default=str))
     return 0

@@ -29,7 +29,7 @@ _LAZY = {
     "build_refinement_qp": "refine", "certify": "refine", "refine": "refine",
     "make_forecast": "forecast",
     "LinearInterpolationPolicy": "planner", "Observation": "planner", "Planner": "planner", "PlanResult": "planner",
-    "PolicyNotAvailableError": "planner", "plan": "planner",
+    "PolicyNotAvailableError": "planner", "plan": "planner", "MonitorResult": "planner",
     "Policy": "policy_api", "Proposal": "policy_api",
 }
 
@@ -72,6 +72,6 @@ __all__ = [
     "EE_FRAME", "HOME_Q", "RobotModel", "load_panda",
     "refine", "build_refinement_qp", "certify", "RefineConfig", "RefineResult", "Certificate", "SafetyAssumption",
     "make_forecast",
-    "plan", "Planner", "Observation", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError",
+    "plan", "Planner", "Observation", "PlanResult", "MonitorResult", "LinearInterpolationPolicy", "PolicyNotAvailableError",
     "Policy", "Proposal",
 ]

@@ -53,6 +53,7 @@ from .forecast import (
     make_forecast,
     with_terminal_hold,
 )
+from .monitor import MonitorResult
 from .observation import Observation, split_history
 from .policy_api import POLICY_NAMES, Policy, Proposal, as_proposal, make_generator, policy_uses_torch, proposal_joints
 from .refinement.budget import StepCosts
@@ -69,7 +70,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError", "plan",
            "Policy", "Proposal", "DEFAULT_POLICY", "POLICY_NAMES", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS",
-           "PLAN_STATUSES"]
+           "PLAN_STATUSES", "MonitorResult"]
 
 #: The proposal :func:`plan` uses, chosen by measurement on the validation half (docs/refinement.md →
 #: The real-time default): ``"linear"`` (an IK goal + a minimum-jerk joint path) kept every
@@ -1225,6 +1226,51 @@ class Planner:
         self._contingency = plan_contingency(self.refiner, hist, q, t, self.horizon_steps, target, obst_x,
                                              None if budget is None else t0 + budget)
         return time.perf_counter() - t0
+
+    def monitor(self, obs: Observation, plan: PlanResult) -> MonitorResult:
+        """Is ``plan`` — made by this planner at an earlier step of the same phase and executed up to
+        ``obs.t`` — still clear of the other arm under a forecast made from ``obs``?
+
+        The rest of the steps that ``plan.certificate`` covers (``obs.t`` to its
+        ``assumption.last_step``, with the terminal hold where it reached the phase's end) are checked
+        against the obstacles this planner would plan against now, with the same margins; rows
+        ``0..obs.t`` of the plan are replaced by ``obs.joints`` (what was executed). One forecast and one
+        certificate, no search (:mod:`hybrid_planner.monitor`). A loop that replans every few steps calls
+        it at the steps between and replans at once when ``clear`` is False.
+
+        Raises:
+            InputError: ``obs`` is not an Observation, or ``plan`` is not a PlanResult with a certificate.
+            ShapeError: ``plan.q`` is not (34, 7).
+        """
+        if not isinstance(obs, Observation):
+            raise InputError("obs", f"expected an Observation, got {type(obs).__name__}")
+        if not isinstance(plan, PlanResult) or plan.certificate is None:
+            raise InputError("plan", "expected a PlanResult with a certificate (a plan of Planner.plan with refinement)"
+                             if isinstance(plan, PlanResult) else f"expected a PlanResult, got {type(plan).__name__}")
+        q = as_array("plan.q", plan.q, (STEPS_PER_PHASE, N_JOINTS)).copy()
+        a = plan.certificate.assumption
+        last = STEPS_PER_PHASE - 1 if a is None else int(a.last_step)
+        cfg = self.refiner.config
+        t0 = time.perf_counter()
+        if last <= obs.t:  # the certificate covered nothing beyond this step: nothing to re-check
+            return MonitorResult(True, obs.t, obs.t, last, float("inf"), "", cfg.margin_m, cfg.path_margin_m,
+                                 {"forecast_s": 0.0, "check_s": 0.0, "total_s": 0.0})
+        with _blas_threads(self.blas_threads):
+            self._check_panda_spheres(obs)
+            hist = self._history(obs)
+            h = hist.shape[0]
+            obstacles, _, fname = self._obstacles(obs)
+            t1 = time.perf_counter()
+            obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
+            q[:obs.t + 1] = obs.joints
+            qx = np.vstack([hist, q]) if h else q
+            whole = last >= STEPS_PER_PHASE - 1 and (a is None or a.hold_steps >= self.hold_steps)
+            cert = self.refiner.certify(qx, obst_x, n_fixed=h + obs.t + 1,
+                                        collision_horizon=None if whole else h + last)
+        t2 = time.perf_counter()
+        return MonitorResult(bool(cert.collision_free), obs.t, obs.t, last, float(cert.min_clearance_m), fname,
+                             cfg.margin_m, cfg.path_margin_m,
+                             {"forecast_s": t1 - t0, "check_s": t2 - t1, "total_s": t2 - t0})
 
     def _result(self, call: "_Call", best: "_Candidate", out_of_time: bool) -> PlanResult:
         """The :class:`PlanResult` of the chosen candidate, its certificate stating the call's assumption."""

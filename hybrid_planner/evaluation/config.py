@@ -41,6 +41,11 @@ class EvalConfig:
 
     Attributes:
         replan_every: steps executed between two plans (the thesis's action horizon, 8).
+        monitor: at every step between two replans, ask a planner that has ``monitor(obs, plan)``
+            (:meth:`hybrid_planner.planner.Planner.monitor`) whether the plan is still clear under a
+            forecast made from that step's observation, and replan at once when it is not (an *early*
+            replan, off the ``replan_every`` grid; the next replan stays on the grid). Default False
+            (the thesis's protocol: plans only on the grid).
         blend: blend the first steps after a replan between the old and the new plan (thesis 4.2.2);
             ``False`` is the ablation (switch straight to the new plan).
         blend_weights: weight of the *new* plan on the 1st, 2nd, ... step after a replan, each in
@@ -88,6 +93,7 @@ class EvalConfig:
     """
 
     replan_every: int = 8
+    monitor: bool = False
     blend: bool = True
     blend_weights: tuple[float, ...] = (1.0 / 3.0, 2.0 / 3.0)
     blend_smooth: bool = False
@@ -149,7 +155,7 @@ class EvalConfig:
         check_range("limit_snap_rad", self.limit_snap_rad, 0.0, 1e-3)
         check_int_in("ghost_before_steps", self.ghost_before_steps, 0, STEPS_PER_PHASE - 1)
         check_int_in("oracle_after_steps", self.oracle_after_steps, 0, STEPS_PER_PHASE)
-        for name in ("gui", "realtime", "mesh_check", "substep_check", "blend_smooth", "soft_limits"):
+        for name in ("gui", "realtime", "mesh_check", "substep_check", "blend_smooth", "soft_limits", "monitor"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OutOfRangeError(name, f"expected True or False, got {getattr(self, name)!r}")
         check_range("collision_margin", self.collision_margin, -0.1, 0.5)

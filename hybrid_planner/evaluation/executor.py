@@ -8,6 +8,10 @@ Per phase (34 steps, rows 0..33; row 0 is where the arm stands when the phase be
    ``substeps`` physics steps (:class:`~hybrid_planner.evaluation.sim.PandaSim`);
 3. at ``t = 8`` it re-observes (the measured joints, the ghost as it now stands) and replans;
    likewise at 16, 24 and 32 (that plan runs the last step, 33) — 5 plans per phase, exactly 34 rows.
+   With ``EvalConfig(monitor=True)`` it also asks the planner at each step between (``planner.monitor``,
+   :meth:`hybrid_planner.planner.Planner.monitor`) whether the running plan is still clear under a
+   forecast made from that step's observation, and replans there at once when it is not (an *early*
+   replan, ``PlanCall.early``; it runs up to the next step of the grid).
 
 **Handover.** Between two phases one step passes, as in the datasets (whose phases share the arm's
 configuration but not the ghost's row): the ghost moves to the next phase's row 0 while the arm is
@@ -63,7 +67,7 @@ from .episodes import EvalEpisode
 if TYPE_CHECKING:
     from .sim import PandaSim
 
-__all__ = ["ExecutorObservation", "PlanCall", "PhaseRecord", "EpisodeRecord", "Executor", "PlannerLike", "blend_command"]
+__all__ = ["ExecutorObservation", "PlanCall", "MonitorCall", "PhaseRecord", "EpisodeRecord", "Executor", "PlannerLike", "blend_command"]
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -128,6 +132,10 @@ class PlanCall:
         error: the planner raised a library error (``HybridPlannerError``); the message. The arm then
             keeps to the previous plan (or holds still at the phase start), and ``status`` is ``"error"``.
         snapped: joint entries of the observation put on a position limit (``EvalConfig.limit_snap_rad``).
+        early: an early replan, off the ``replan_every`` grid, because the monitor found the previous plan
+            no longer clear (``EvalConfig.monitor``).
+        result: the planner's result object as returned (what ``planner.monitor`` is given) while its phase
+            runs; None after an error and once the phase is done (records keep the arrays, not the results).
     """
 
     step: int
@@ -141,6 +149,28 @@ class PlanCall:
     blended: bool = False
     error: str = ""
     snapped: int = 0
+    early: bool = False
+    result: Any = field(default=None, repr=False)
+
+
+@dataclass(eq=False)
+class MonitorCall:
+    """One check of the running plan between two replans (``EvalConfig.monitor``).
+
+    Attributes:
+        step: phase step of the observation.
+        clear: the planner's verdict (``MonitorResult.clear``); False made the executor replan at this step.
+        wall_ms: wall time of the check (building the observation and ``planner.monitor``), ms.
+        min_clearance_m: least clearance under the forecast made at this step (m; NaN when the planner
+            gave none, +inf when nothing was left to check).
+        error: the planner raised a library error; its message (the plan then counts as not clear).
+    """
+
+    step: int
+    clear: bool
+    wall_ms: float
+    min_clearance_m: float = float("nan")
+    error: str = ""
 
 
 @dataclass(eq=False)
@@ -157,6 +187,8 @@ class PhaseRecord:
             of the step that ended at each row (``q_sub[r, -1] == q[r]``); row 0 of a later phase holds
             the handover step's substeps, row 0 of the first phase (no step: the start) ``q[0]``
             repeated. None for records made without it.
+        monitors: the checks of the running plan between replans (:class:`MonitorCall`; empty without
+            ``EvalConfig.monitor``).
     """
 
     q: np.ndarray
@@ -164,6 +196,7 @@ class PhaseRecord:
     q_cmd: np.ndarray
     plans: list = field(default_factory=list)
     q_sub: np.ndarray | None = None
+    monitors: list = field(default_factory=list)
 
 
 @dataclass(eq=False)
@@ -296,22 +329,32 @@ class Executor:
             ee[0] = self.robot.ee_pose(q[0], check_limits=False)
             panda[0] = sphere_positions(self.robot, sm, q[0], check_limits=False)
             plans: list[PlanCall] = []
+            monitors: list[MonitorCall] = []
             old: np.ndarray | None = None
-            t = 0
-            while t < T - 1:
+
+            def parts_at(t: int) -> tuple[dict, int]:
                 seen, snapped = self._snap(q[:t + 1])
                 # the Observation copies what it keeps (read-only), so the buffers here are passed as they are
-                parts = dict(t=t, phase=ph, episode_id=episode.episode_id, joints=seen, velocity=qd[t],
-                             ee_pose=ee[:t + 1], target=episode.targets[ph], ghost_spheres=ghost[:t + 1],
-                             panda_spheres=panda[:t + 1], ghost_future=truth, dt=cfg.dt, ghost_before=before,
-                             joints_before=joints_before)
+                return dict(t=t, phase=ph, episode_id=episode.episode_id, joints=seen, velocity=qd[t],
+                            ee_pose=ee[:t + 1], target=episode.targets[ph], ghost_spheres=ghost[:t + 1],
+                            panda_spheres=panda[:t + 1], ghost_future=truth, dt=cfg.dt, ghost_before=before,
+                            joints_before=joints_before), snapped
+
+            t = 0
+            while t < T - 1:
+                parts, snapped = parts_at(t)
                 call = self._plan(planner, parts, T, old)
                 call.snapped = snapped
+                call.early = t % cfg.replan_every != 0
                 blend = (cfg.blend and old is not None and len(cfg.blend_weights) > 0
                          and (cfg.blend_smooth or not call.within_limits))
                 call.blended = bool(blend)
                 plans.append(call)
-                n_exec = min(cfg.replan_every, T - 1 - t)
+                # up to the next step of the replan grid (an early replan keeps the grid)
+                n_exec = min(cfg.replan_every - t % cfg.replan_every, T - 1 - t)
+                watch = (cfg.monitor and callable(getattr(planner, "monitor", None))
+                         and getattr(call.result, "certificate", None) is not None)
+                s = t
                 for k in range(1, n_exec + 1):
                     s = t + k
                     cmd = blend_command(call.q[s], old[s] if blend and old is not None else None, k,
@@ -323,10 +366,17 @@ class Executor:
                     qd[s] = sim.joint_velocities()
                     ee[s] = self.robot.ee_pose(q[s], check_limits=False)
                     panda[s] = sphere_positions(self.robot, sm, q[s], check_limits=False)
+                    if watch and k < n_exec:
+                        mon = self._monitor(planner, parts_at(s)[0], call)
+                        monitors.append(mon)
+                        if not mon.clear:
+                            break  # the plan's certificate no longer holds: replan at this step
                 old = call.q
-                t += n_exec
+                t = s
+            for c in plans:  # what the monitor needed; a record keeps the arrays only
+                c.result = None
             q_now = q[T - 1]
-            phases.append(PhaseRecord(q=q, qd=qd, q_cmd=q_cmd, plans=plans, q_sub=q_sub))
+            phases.append(PhaseRecord(q=q, qd=qd, q_cmd=q_cmd, plans=plans, q_sub=q_sub, monitors=monitors))
             if progress is not None:
                 progress(ph)
         return EpisodeRecord(episode=episode, phases=phases, wall_s=time.perf_counter() - t_start)
@@ -379,4 +429,18 @@ class Executor:
         return PlanCall(step=obs.t, q=qp.copy(), proposal=None if prop is None else prop.copy(), wall_ms=wall,
                         timings_ms=timings_ms,
                         status=str(getattr(res, "status", "") or ""), certified=None if cert is None else bool(cert),
-                        within_limits=None if wl is None else bool(wl))
+                        within_limits=None if wl is None else bool(wl), result=res)
+
+    @staticmethod
+    def _monitor(planner: Any, parts: dict, call: PlanCall) -> MonitorCall:
+        """Ask ``planner.monitor`` whether ``call``'s plan is still clear at the observation built from
+        ``parts``. A library error counts as not clear (the executor then replans, which reports it)."""
+        t0 = time.perf_counter()
+        try:
+            mon = planner.monitor(ExecutorObservation(**parts), call.result)
+        except HybridPlannerError as exc:
+            return MonitorCall(step=parts["t"], clear=False, wall_ms=(time.perf_counter() - t0) * 1e3,
+                               error=f"{type(exc).__name__}: {exc}")
+        return MonitorCall(step=parts["t"], clear=bool(getattr(mon, "clear", False)),
+                           wall_ms=(time.perf_counter() - t0) * 1e3,
+                           min_clearance_m=float(getattr(mon, "min_clearance_m", float("nan"))))

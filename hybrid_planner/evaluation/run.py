@@ -152,9 +152,21 @@ def run_arrays(records: Sequence[EpisodeRecord], metrics: list[EpisodeMetrics], 
     certified = np.full((E, 3, K), -1, dtype=np.int8)
     blended = np.zeros((E, 3, K), dtype=bool)
     steps = np.array(config.plan_steps, dtype=np.int64)
+    early: list[tuple[int, int, int, float, str, int]] = []  # (episode, phase, step, ms, status, certified)
+    early_q: list[np.ndarray] = []
+    monitor_ms: list[float] = []
+    monitor_clear: list[bool] = []
     for e, rec in enumerate(records):
         for ph, prec in enumerate(rec.phases):
+            for mon in getattr(prec, "monitors", ()):
+                monitor_ms.append(mon.wall_ms)
+                monitor_clear.append(mon.clear)
             for call in prec.plans:
+                if getattr(call, "early", False):  # off the replan grid (EvalConfig.monitor): kept apart
+                    early.append((e, ph, call.step, call.wall_ms, call.status[:32],
+                                  -1 if call.certified is None else int(call.certified)))
+                    early_q.append(call.q)
+                    continue
                 k = int(np.searchsorted(steps, call.step))
                 plans[e, ph, k] = call.q
                 if call.proposal is not None:
@@ -192,6 +204,15 @@ def run_arrays(records: Sequence[EpisodeRecord], metrics: list[EpisodeMetrics], 
         "plan_status": status,
         "plan_certified": certified,
         "plan_blended": blended,
+        # early replans (EvalConfig.monitor): one row each, [episode index, phase, step]
+        "early_index": np.array([r[:3] for r in early], dtype=np.int64).reshape(-1, 3),
+        "early_plans": (np.stack(early_q).astype(np.float32) if early_q
+                        else np.zeros((0, T, N_JOINTS), dtype=np.float32)),
+        "early_ms": np.array([r[3] for r in early], dtype=float),
+        "early_status": np.array([r[4] for r in early], dtype="<U32"),
+        "early_certified": np.array([r[5] for r in early], dtype=np.int8),
+        "monitor_ms": np.array(monitor_ms, dtype=float),
+        "monitor_clear": np.array(monitor_clear, dtype=bool),
         "pos_err_m": np.stack([m.pos_err_m for m in metrics]),
         "ang_err_rad": np.stack([m.ang_err_rad for m in metrics]),
         "sphere_collides": np.array([[c.collides for c in m.sphere] for m in metrics]),
