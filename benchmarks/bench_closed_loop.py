@@ -14,7 +14,10 @@ freshly generated ghost recordings, ``mirror_x``) and ``fresh_rotate180`` (the s
 * ``library-before`` — the safe but slow configuration before: ``library``, no deadline, whole phase;
 * ``oracle-check`` — the default with the true future as its forecast: every plan it calls certified
   is checked against the other arm's true motion (the claim "safe if the forecast is right" with a
-  right forecast), independently of the certificate.
+  right forecast), independently of the certificate;
+* ``default-monitor``, ``oracle-check-monitor`` — the same two in a loop that also checks the running plan
+  at every step between replans (``Planner.monitor``) and replans at once when it is no longer clear
+  (``EvalConfig(monitor=True)``; early replans count as plan calls, the checks are timed apart).
 
 Reported per configuration and set: collision-free episodes under the sphere and the exact-mesh
 check, at the steps and at the substeps; the mean final position error over the phases whose
@@ -216,15 +219,20 @@ def markdown(rows: list[dict]) -> str:
             f"| {fe['mean_free_targets']:.1f} / {fe['median_free_targets']:.1f} mm ({fe['phases_free']} of {fe['phases']}) "
             f"| {lat['median']:.0f} / {lat['p99']:.0f} / {lat['max']:.0f} | {r['fallback_stop_calls']} "
             f"| {np.median(r['calibration_ms']):.1f} |")
-    heads = [r for r in rows if r["config"] == "default" and r["set"] in SETS]
-    if heads:
+    for which, loop in (("default", "the thesis's loop: a plan every 8 steps"),
+                        ("default-monitor", "the same planner, the running plan checked at every step between "
+                                            "replans (`Planner.monitor`, `EvalConfig(monitor=True)`)")):
+        heads = [r for r in rows if r["config"] == which and r["set"] in SETS]
+        if not heads:
+            continue
+
         def met(ok):
             return "**met**" if ok else "**not met**"
 
         cf = [(r["set"], min(r["collision_free"]["substep"]["spheres"], r["collision_free"]["substep"]["meshes"])) for r in heads]
         fe = [(r["set"], r["final_error_mm"]["mean_free_targets"]) for r in heads]
         lat = [(r["set"], r["latency_ms"]["all"]) for r in heads]
-        lines += ["", "**Targets (issue 13) for the default:**", "",
+        lines += ["", f"**Targets (issue 13) for `{which}`** ({loop}):", "",
                   "* collision-free ≥ 99.5 % under spheres and meshes at the substeps, on each set: "
                   + met(all(v >= 0.995 for _, v in cf)) + " — " + ", ".join(f"{s} {100 * v:.1f} %" for s, v in cf),
                   "* mean final error ≤ 5 mm over phases whose target is free: "
@@ -232,6 +240,13 @@ def markdown(rows: list[dict]) -> str:
                   "* plan calls median ≤ 40 ms, p99 ≤ 100 ms, max ≤ 150 ms: "
                   + met(all(x["median"] <= 40 and x["p99"] <= 100 and x["max"] <= 150 for _, x in lat)) + " — "
                   + ", ".join(f"{s} {x['median']:.0f} / {x['p99']:.0f} / {x['max']:.0f} ms" for s, x in lat)]
+        mons = [(r["set"], r["latency_ms"]["monitor"], r.get("early_replans", 0), r["latency_ms"]["all"]["calls"])
+                for r in heads if "monitor" in r["latency_ms"]]
+        if mons:
+            lines.append("* the checks between replans (not plan calls; one per 0.1 s step), median / p99 / max, and the "
+                         "early replans they caused: " + ", ".join(
+                             f"{s} {m['median']:.0f} / {m['p99']:.0f} / {m['max']:.0f} ms, {n} early of {c} calls"
+                             for s, m, n, c in mons))
     checks = [r for r in rows if "certified_vs_truth" in r]
     if checks:
         lines += ["", "**Certified plans against the true motion** (`oracle-check`: the default with the true future as "
@@ -265,7 +280,8 @@ def write_markdown(path: Path, block: str) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", default=",".join(SETS), help=f"comma-separated, of {SETS} (or validation)")
-    ap.add_argument("--configs", default="default,oracle-check,default-transformer,static-before,library-before",
+    ap.add_argument("--configs", default="default,default-monitor,oracle-check,oracle-check-monitor,default-transformer,"
+                                         "static-before,library-before",
                     help=f"comma-separated, of {sorted(CONFIGS)}")
     ap.add_argument("--n", type=int, default=None, help="first n episodes of every set (default all)")
     ap.add_argument("--before-sets", default="test", help="sets the comparison configurations (*-before, "

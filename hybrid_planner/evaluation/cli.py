@@ -57,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--blend-all", action="store_true",
                         help="blend after every replan, also plans certified within limits (the thesis)")
     parser.add_argument("--replan-every", type=positive_int, default=8, help="steps between replans (default 8)")
+    parser.add_argument("--monitor", action="store_true",
+                        help="check the running plan at every step between replans (Planner.monitor) and replan "
+                             "at once when it is no longer clear (meant for --refine: a raw plan that is not clear "
+                             "replans at every step)")
     parser.add_argument("--ghost-placement", default=None, choices=("mirror_x", "rotate_180"),
                         help="how the ghost's recording is placed (rotate_180 shows it as a second Panda); default "
                              "mirror_x, or the set's placement for a fresh set")
@@ -159,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     check_output(out, "dir", "--out")  # before any episode runs
     cfg = EvalConfig(blend=not args.no_blend, blend_smooth=args.blend_all, replan_every=args.replan_every, ghost_placement=placement,
                      mesh_check=not args.no_mesh, substep_check=not args.no_substeps, gui=args.gui, realtime=args.gui,
-                     seed=args.seed)
+                     seed=args.seed, monitor=bool(args.monitor))
     refine = bool(args.refine)
     forecast = args.forecast if refine else None
     if by_name:

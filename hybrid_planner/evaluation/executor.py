@@ -332,17 +332,13 @@ class Executor:
             monitors: list[MonitorCall] = []
             old: np.ndarray | None = None
 
-            def parts_at(t: int) -> tuple[dict, int]:
-                seen, snapped = self._snap(q[:t + 1])
-                # the Observation copies what it keeps (read-only), so the buffers here are passed as they are
-                return dict(t=t, phase=ph, episode_id=episode.episode_id, joints=seen, velocity=qd[t],
-                            ee_pose=ee[:t + 1], target=episode.targets[ph], ghost_spheres=ghost[:t + 1],
-                            panda_spheres=panda[:t + 1], ghost_future=truth, dt=cfg.dt, ghost_before=before,
-                            joints_before=joints_before), snapped
+            bufs = dict(phase=ph, episode_id=episode.episode_id, target=episode.targets[ph], ghost_future=truth,
+                        dt=cfg.dt, ghost_before=before, joints_before=joints_before)
+            rows = (q, qd, ee, ghost, panda)
 
             t = 0
             while t < T - 1:
-                parts, snapped = parts_at(t)
+                parts, snapped = self._parts(t, rows, bufs)
                 call = self._plan(planner, parts, T, old)
                 call.snapped = snapped
                 call.early = t % cfg.replan_every != 0
@@ -367,7 +363,7 @@ class Executor:
                     ee[s] = self.robot.ee_pose(q[s], check_limits=False)
                     panda[s] = sphere_positions(self.robot, sm, q[s], check_limits=False)
                     if watch and k < n_exec:
-                        mon = self._monitor(planner, parts_at(s)[0], call)
+                        mon = self._monitor(planner, self._parts(s, rows, bufs)[0], call)
                         monitors.append(mon)
                         if not mon.clear:
                             break  # the plan's certificate no longer holds: replan at this step
@@ -380,6 +376,16 @@ class Executor:
             if progress is not None:
                 progress(ph)
         return EpisodeRecord(episode=episode, phases=phases, wall_s=time.perf_counter() - t_start)
+
+    def _parts(self, t: int, rows: tuple, bufs: dict) -> tuple[dict, int]:
+        """The keyword arguments of the :class:`ExecutorObservation` at step ``t`` (rows ``0..t`` of the
+        phase's buffers ``rows = (q, qd, ee, ghost, panda)``, the phase's constants ``bufs``) and the
+        count of snapped joint entries."""
+        q, qd, ee, ghost, panda = rows
+        seen, snapped = self._snap(q[:t + 1])
+        # the Observation copies what it keeps (read-only), so the buffers here are passed as they are
+        return dict(bufs, t=t, joints=seen, velocity=qd[t], ee_pose=ee[:t + 1], ghost_spheres=ghost[:t + 1],
+                    panda_spheres=panda[:t + 1]), snapped
 
     def _snap(self, q_seen: np.ndarray) -> tuple[np.ndarray, int]:
         """The measured joints for the observation: entries at most ``limit_snap_rad`` past a position
