@@ -83,6 +83,7 @@ def test_bad_input_to_monitor_names_the_field():
 def test_the_evaluation_adapter_passes_monitor_on_only_where_the_planner_has_one():
     p = planner()
     assert PlannerAdapter(p, "x", True, "static").monitor == p.monitor
+    assert not hasattr(PlannerAdapter(p, "raw", False, None), "monitor")  # a raw proposal claims nothing
 
     class NoMonitor:
         def plan(self, obs):
@@ -174,6 +175,10 @@ def test_a_monitor_error_counts_as_not_clear(episode):
     assert (0, 5) in pl.planned
 
 
-def test_monitor_option_is_checked():
+def test_monitor_option_is_checked(capsys):
     with pytest.raises(OutOfRangeError, match="monitor"):
         EvalConfig(monitor="yes")
+    from hybrid_planner.cli import main
+
+    assert main(["eval", "--model", "linear", "--monitor", "--episodes", "1"]) == 2
+    assert "needs --refine" in capsys.readouterr().err

@@ -59,8 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--replan-every", type=positive_int, default=8, help="steps between replans (default 8)")
     parser.add_argument("--monitor", action="store_true",
                         help="check the running plan at every step between replans (Planner.monitor) and replan "
-                             "at once when it is no longer clear (meant for --refine: a raw plan that is not clear "
-                             "replans at every step)")
+                             "at once when it is no longer clear (needs --refine)")
     parser.add_argument("--ghost-placement", default=None, choices=("mirror_x", "rotate_180"),
                         help="how the ghost's recording is placed (rotate_180 shows it as a second Panda); default "
                              "mirror_x, or the set's placement for a fresh set")
@@ -158,6 +157,10 @@ def run(args: argparse.Namespace) -> int:
     cluster = ray_config_from_args(args)
     if cluster is not None and args.gui:
         print("hybrid-planner eval: --gui shows the episodes here; it does not go with --backend ray", file=sys.stderr)
+        return 2
+    if args.monitor and not args.refine:
+        print("hybrid-planner eval: --monitor checks the refined plan's certificate between replans; it needs --refine",
+              file=sys.stderr)
         return 2
     out = args.out if args.out is not None else ("runs/eval/" + args.episodes if by_name else "runs/eval")
     check_output(out, "dir", "--out")  # before any episode runs

@@ -115,7 +115,8 @@ class PlannerAdapter:
     Args:
         planner: the Planner, or anything with its ``plan(Observation)`` and ``reset()`` (called at
             the start of every phase); its ``monitor`` (:meth:`Planner.monitor
-            <hybrid_planner.planner.Planner.monitor>`), where it has one, is the adapter's too.
+            <hybrid_planner.planner.Planner.monitor>`), where it has one and ``refine`` is set, is the
+            adapter's too (a raw proposal's certificate is a verdict, not a claim to keep watching).
         name, refine, forecast: labels for the report.
 
     Raises:
@@ -129,8 +130,8 @@ class PlannerAdapter:
                                             f"hybrid_planner.planner.Planner (plan(Observation) and reset())")
         self.planner = planner
         self.name, self.refine, self.forecast = name, bool(refine), forecast
-        if callable(getattr(planner, "monitor", None)):  # the executor looks for it (EvalConfig.monitor)
-            self.monitor = planner.monitor
+        if self.refine and callable(getattr(planner, "monitor", None)):  # the executor looks for it
+            self.monitor = planner.monitor  # (EvalConfig.monitor); a raw proposal's certificate claims nothing
 
     def begin_phase(self, episode: EvalEpisode, phase: int) -> None:
         """The executor's phase start: :meth:`Planner.reset <hybrid_planner.planner.Planner.reset>`."""
