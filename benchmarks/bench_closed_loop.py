@@ -29,6 +29,7 @@ plan-call latency (median, p99, max; t = 0 calls and replans) with the stage spl
     python benchmarks/bench_closed_loop.py                        # everything (about 30 min on 2 cores)
     python benchmarks/bench_closed_loop.py --sets test --configs default --n 5
     python benchmarks/bench_closed_loop.py --markdown docs/results.md   # also rewrite the page's headline section
+    python benchmarks/bench_closed_loop.py --markdown docs/results.md --from-json   # only rewrite it from the JSON
 """
 
 from __future__ import annotations
@@ -221,7 +222,9 @@ def markdown(rows: list[dict]) -> str:
             f"| {np.median(r['calibration_ms']):.1f} |")
     for which, loop in (("default", "the thesis's loop: a plan every 8 steps"),
                         ("default-monitor", "the same planner, the running plan checked at every step between "
-                                            "replans (`Planner.monitor`, `EvalConfig(monitor=True)`)")):
+                                            "replans (`Planner.monitor`, `EvalConfig(monitor=True)`); the check has "
+                                            "no setting of its own: it replans when the plan's certificate fails "
+                                            "under a forecast made at that step")):
         heads = [r for r in rows if r["config"] == which and r["set"] in SETS]
         if not heads:
             continue
@@ -249,12 +252,12 @@ def markdown(rows: list[dict]) -> str:
                              for s, m, n, c in mons))
     checks = [r for r in rows if "certified_vs_truth" in r]
     if checks:
-        lines += ["", "**Certified plans against the true motion** (`oracle-check`: the default with the true future as "
-                  "its forecast; each certified plan checked against the other arm's true spheres at the steps and 8 "
+        lines += ["", "**Certified plans against the true motion** (`oracle-check`, `oracle-check-monitor`: the default "
+                  "with the true future as its forecast; each certified plan checked against the other arm's true spheres at the steps and 8 "
                   "samples between, over the steps its certificate covers):", ""]
         for r in checks:
             c = r["certified_vs_truth"]
-            lines.append(f"* {r['set']}: {c['violations']} of {c['certified_plans']} certified plans closer than the "
+            lines.append(f"* `{r['config']}`, {r['set']}: {c['violations']} of {c['certified_plans']} certified plans closer than the "
                          f"proven path margin; least true clearance {100 * c['min_true_clearance_m']:.2f} cm.")
     lines += ["", "Stage split of the default (median ms; p95 in brackets), all calls:", ""]
     for r in rows:
@@ -290,7 +293,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=str(RESULTS / "closed_loop.json"))
     ap.add_argument("--markdown", default=None, help="rewrite this page's generated section")
     ap.add_argument("--no-resume", action="store_true")
+    ap.add_argument("--from-json", action="store_true", help="run nothing: rewrite --markdown from the rows in --json")
     args = ap.parse_args(argv)
+    if args.from_json:
+        if not args.markdown:
+            ap.error("--from-json rewrites the page given by --markdown")
+        write_markdown(Path(args.markdown), markdown(json.loads(Path(args.json).read_text())["rows"]))
+        print(f"updated {args.markdown} from {args.json}")
+        return 0
     sets = [s for s in args.sets.split(",") if s]
     configs = [c for c in args.configs.split(",") if c]
     bad = [c for c in configs if c not in CONFIGS]
