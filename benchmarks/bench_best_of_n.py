@@ -26,6 +26,11 @@ Torch and BLAS on 1 thread.
     python benchmarks/bench_best_of_n.py --set validation --phases 30          # open loop, quick
     python benchmarks/bench_best_of_n.py --set test                           # open loop, all test phases
     python benchmarks/bench_best_of_n.py --set test --closed-loop --episodes 20
+
+Session 11: the raw closed loop against N, the policy sampled by ONNX Runtime with fewer DDIM steps
+(``--runtime onnx --steps 3``; accuracy cost of fewer steps: docs/policies.md), validation first::
+
+    python benchmarks/bench_best_of_n.py --set validation --closed-loop --no-open --modes raw --runtime onnx --steps 3 --n 1 16 64 128 --episodes 50
 """
 
 from __future__ import annotations
@@ -80,7 +85,14 @@ def stats_ms(x) -> dict:
     return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "mean": float(x.mean())}
 
 
-def open_loop(model: str, ns: list, modes: list, set_name: str, n_phases: int | None) -> list:
+def make_policy(model: str, runtime: str, steps: int | None):
+    """The shipped policy ``model`` sampled by ``runtime`` with ``steps`` DDIM steps (None: its own)."""
+    from hybrid_planner.policies import load_policy
+
+    return load_policy(model, runtime=runtime, num_inference_steps=steps)
+
+
+def open_loop(model: str, ns: list, modes: list, set_name: str, n_phases: int | None, policy=None) -> list:
     from hybrid_planner.config_check import ConfigurationChecker
     from hybrid_planner.evaluation.episodes import load_episode_set
     from hybrid_planner.observation import Observation
@@ -92,7 +104,7 @@ def open_loop(model: str, ns: list, modes: list, set_name: str, n_phases: int | 
     rows = []
     for mode in modes:
         for n in ns:
-            pl = Planner(policy=model, **planner_kwargs(mode, n))
+            pl = Planner(policy=model if policy is None else policy, **planner_kwargs(mode, n))
             ep0, ph0, q00 = starts[0]
             warm_obs = Observation.from_parts(q00, ep0.targets[ph0], ep0.ghost_spheres[ph0, 0])
             pl.warmup(warm_obs)
@@ -118,20 +130,26 @@ def open_loop(model: str, ns: list, modes: list, set_name: str, n_phases: int | 
     return rows
 
 
-def closed_loop(model: str, ns: list, modes: list, set_name: str, n_eps: int | None, out_dir: Path) -> list:
+def closed_loop(model: str, ns: list, modes: list, set_name: str, n_eps: int | None, out_dir: Path,
+                policy=None) -> list:
     from hybrid_planner.evaluation.config import EvalConfig
-    from hybrid_planner.evaluation.episodes import load_episode_set
-    from hybrid_planner.evaluation.planners import make_planner
+    from hybrid_planner.evaluation.episodes import FRESH_SETS, load_episode_set
+    from hybrid_planner.evaluation.planners import PlannerAdapter
     from hybrid_planner.evaluation.run import run_config
+    from hybrid_planner.planner import Planner
 
-    cfg = EvalConfig()
+    placement = FRESH_SETS[set_name].placement if set_name in FRESH_SETS else "mirror_x"
+    cfg = EvalConfig(ghost_placement=placement)
     eps, desc = load_episode_set(set_name, n_eps, cfg)
     rows = []
     for mode in modes:
         for n in ns:
-            planner = make_planner(model, refine=(mode == "refined"), forecast="auto",
-                                   planner_kwargs=planner_kwargs(mode, n), sphere_model=eps[0].sphere_model)
-            planner.planner.warmup()
+            kw = planner_kwargs(mode, n)
+            refine = kw.pop("refine", True)
+            pl = Planner(policy=model if policy is None else policy, refine=refine, forecast="auto",
+                         spheres=eps[0].sphere_model, **kw)
+            pl.warmup()
+            planner = PlannerAdapter(pl, name=model, refine=refine, forecast="auto" if refine else None)
             cal0 = calibration_ms()
             run = run_config(f"best-of-{n}-{mode}", planner, eps, cfg, out_dir=out_dir / set_name, resume=False,
                              progress=False, source=desc)
@@ -139,14 +157,18 @@ def closed_loop(model: str, ns: list, modes: list, set_name: str, n_eps: int | N
             ms = np.asarray(run.arrays["plan_ms"], dtype=float)
             ms = ms[np.isfinite(ms)]
             cf = s["collision_free"]["substep"]
-            row = {"mode": mode, "n": n, "episodes": len(eps), "collision_free_substep": cf,
+            pos = np.asarray(run.arrays["pos_err_m"])
+            row = {"mode": mode, "n": n, "set": set_name, "episodes": len(eps), "collision_free_substep": cf,
+                   "collision_free_per_step": s["collision_free"]["per_step"],
+                   "final_error_mm": {"mean": float(1e3 * pos.mean()), "median": float(1e3 * np.median(pos))},
                    "plan_ms": {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))},
                    "certified_fraction": s.get("certified_fraction"), "calibration_ms": [cal0, calibration_ms()],
                    "wall_s": run.wall_s}
             rows.append(row)
-            print(f"closed {mode:7s} N={n:2d}: collision-free (substeps) spheres {100 * cf['spheres']:.1f} % / meshes "
-                  f"{100 * cf['meshes']:.1f} %, plan ms median {row['plan_ms']['median']:.0f} / p99 "
-                  f"{row['plan_ms']['p99']:.0f}, calibration {np.median(row['calibration_ms']):.1f} ms", flush=True)
+            print(f"closed {mode:7s} N={n:3d} {set_name}: collision-free (substeps) spheres {100 * cf['spheres']:.1f} % / "
+                  f"meshes {100 * cf['meshes']:.1f} %, final error mean {row['final_error_mm']['mean']:.0f} mm, plan ms "
+                  f"median {row['plan_ms']['median']:.0f} / p99 {row['plan_ms']['p99']:.0f}, calibration "
+                  f"{np.median(row['calibration_ms']):.1f} ms", flush=True)
     return rows
 
 
@@ -159,6 +181,10 @@ def main(argv=None) -> int:
     ap.add_argument("--phases", type=int, default=None, help="open loop: only the first PHASES phases")
     ap.add_argument("--closed-loop", action="store_true", help="also the closed loop in PyBullet")
     ap.add_argument("--episodes", type=int, default=10, help="closed loop: episodes")
+    ap.add_argument("--no-open", action="store_true", help="skip the open-loop part")
+    ap.add_argument("--runtime", default="torch", choices=("torch", "onnx"), help="the policy's sampling runtime")
+    ap.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's, 10)")
+    ap.add_argument("--sets", default=None, help="closed loop: comma-separated sets (default --set)")
     ap.add_argument("--out", default=str(RESULTS / "best_of_n.json"))
     args = ap.parse_args(argv)
 
@@ -166,12 +192,19 @@ def main(argv=None) -> int:
 
     set_torch_threads(1)
     t0 = time.perf_counter()
+    policy = make_policy(args.model, args.runtime, args.steps)
     out = {"benchmark": "bench_best_of_n", "model": args.model, "set": args.set, "n": args.n,
+           "runtime": args.runtime, "steps": args.steps,
            "calibration_ms_start": calibration_ms(), "load_avg_start": list(os.getloadavg())}
-    out["open_loop"] = open_loop(args.model, args.n, args.modes, args.set, args.phases)
+    if not args.no_open:
+        out["open_loop"] = open_loop(args.model, args.n, args.modes, args.set, args.phases, policy)
     if args.closed_loop:
-        out["closed_loop"] = closed_loop(args.model, args.n, args.modes, args.set, args.episodes,
-                                         Path("runs") / "bench_best_of_n")
+        out["closed_loop"] = []
+        for set_name in (args.sets or args.set).split(","):
+            out["closed_loop"] += closed_loop(args.model, args.n, args.modes, set_name, args.episodes,
+                                              Path("runs") / "bench_best_of_n", policy)
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     out["load_avg_end"] = list(os.getloadavg())
     out["wall_s"] = time.perf_counter() - t0
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
