@@ -180,7 +180,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", default="validation", help="episode set (validation, test, fresh, ...)")
     ap.add_argument("--phases", type=int, default=None, help="open loop: only the first PHASES phases")
     ap.add_argument("--closed-loop", action="store_true", help="also the closed loop in PyBullet")
-    ap.add_argument("--episodes", type=int, default=10, help="closed loop: episodes")
+    ap.add_argument("--episodes", type=int, default=10, help="closed loop: the first EPISODES of each set (0: all)")
     ap.add_argument("--no-open", action="store_true", help="skip the open-loop part")
     ap.add_argument("--runtime", default="torch", choices=("torch", "onnx"), help="the policy's sampling runtime")
     ap.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's, 10)")
@@ -201,7 +201,7 @@ def main(argv=None) -> int:
     if args.closed_loop:
         out["closed_loop"] = []
         for set_name in (args.sets or args.set).split(","):
-            out["closed_loop"] += closed_loop(args.model, args.n, args.modes, set_name, args.episodes,
+            out["closed_loop"] += closed_loop(args.model, args.n, args.modes, set_name, args.episodes or None,
                                               Path("runs") / "bench_best_of_n", policy)
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.out).write_text(json.dumps(out, indent=1) + "\n")

@@ -6,18 +6,19 @@ substeps per step), on the episode sets of the protocol (``docs/evaluation.md`` 
 freshly generated ghost recordings, ``mirror_x``) and ``fresh_rotate180`` (the same, ``rotate_180``):
 
 * ``default`` — what ``plan(obs)`` does: the linear proposal (IK goal + minimum-jerk), QP
-  refinement, the ``auto`` forecast, the 80 ms deadline with the verified stop, the 8-step receding
-  horizon;
+  refinement, the ``auto`` forecast, the 90 ms deadline with the verified stop, the 8-step receding
+  horizon — in the default loop, which also checks the running plan at every step between two
+  replans (``Planner.monitor``) and replans at once when it is no longer clear (early replans count
+  as plan calls; the checks are timed apart);
+* ``default-no-monitor`` — the same in the thesis's loop (plans only every 8 steps);
 * ``default-transformer`` — the same with the shipped joint transformer proposing;
 * ``static-before`` — ``plan(obs)`` before this change: the joint transformer, the ``static``
   forecast, no deadline, whole phase;
 * ``library-before`` — the safe but slow configuration before: ``library``, no deadline, whole phase;
 * ``oracle-check`` — the default with the true future as its forecast: every plan it calls certified
   is checked against the other arm's true motion (the claim "safe if the forecast is right" with a
-  right forecast), independently of the certificate;
-* ``default-monitor``, ``oracle-check-monitor`` — the same two in a loop that also checks the running plan
-  at every step between replans (``Planner.monitor``) and replans at once when it is no longer clear
-  (``EvalConfig(monitor=True)``; early replans count as plan calls, the checks are timed apart).
+  right forecast), independently of the certificate; ``oracle-check-no-monitor`` the same in the
+  thesis's loop.
 
 Reported per configuration and set: collision-free episodes under the sphere and the exact-mesh
 check, at the steps and at the substeps; the mean final position error over the phases whose
@@ -52,16 +53,17 @@ from calibration import calibration_ms  # noqa: E402  (the shared workload)
 RESULTS = Path(__file__).resolve().parent / "results"
 SETS = ("test", "fresh", "fresh_rotate180")
 BEFORE = {"deadline_s": None, "horizon_steps": None, "reachable_steps": 0}
+NO_MONITOR = {"monitor": False}  # the thesis's loop: plans only every 8 steps
 CONFIGS = {
-    "default": dict(model="linear", forecast="auto", kwargs={}),  # = Planner() (DEFAULT_POLICY is "linear")
+    # = Planner() (DEFAULT_POLICY is "linear") in the default loop, which checks the running plan at every
+    # step between replans (Planner.monitor) and replans at once when it is no longer clear
+    "default": dict(model="linear", forecast="auto", kwargs={}),
+    "default-no-monitor": dict(model="linear", forecast="auto", kwargs={}, eval=NO_MONITOR),
     "default-transformer": dict(model="joint-transformer", forecast="auto", kwargs={}),
-    "static-before": dict(model="joint-transformer", forecast="static", kwargs=BEFORE),
-    "library-before": dict(model="joint-transformer", forecast="library", kwargs=BEFORE),
+    "static-before": dict(model="joint-transformer", forecast="static", kwargs=BEFORE, eval=NO_MONITOR),
+    "library-before": dict(model="joint-transformer", forecast="library", kwargs=BEFORE, eval=NO_MONITOR),
     "oracle-check": dict(model="linear", forecast="oracle", kwargs={}),
-    # the default planner in a loop that also checks the running plan at every step between replans
-    # (Planner.monitor) and replans at once when it is no longer clear (EvalConfig(monitor=True))
-    "default-monitor": dict(model="linear", forecast="auto", kwargs={}, eval={"monitor": True}),
-    "oracle-check-monitor": dict(model="linear", forecast="oracle", kwargs={}, eval={"monitor": True}),
+    "oracle-check-no-monitor": dict(model="linear", forecast="oracle", kwargs={}, eval=NO_MONITOR),
 }
 BEGIN, END = "<!-- bench_closed_loop:begin -->", "<!-- bench_closed_loop:end -->"
 
@@ -220,11 +222,11 @@ def markdown(rows: list[dict]) -> str:
             f"| {fe['mean_free_targets']:.1f} / {fe['median_free_targets']:.1f} mm ({fe['phases_free']} of {fe['phases']}) "
             f"| {lat['median']:.0f} / {lat['p99']:.0f} / {lat['max']:.0f} | {r['fallback_stop_calls']} "
             f"| {np.median(r['calibration_ms']):.1f} |")
-    for which, loop in (("default", "the thesis's loop: a plan every 8 steps"),
-                        ("default-monitor", "the same planner, the running plan checked at every step between "
-                                            "replans (`Planner.monitor`, `EvalConfig(monitor=True)`); the check has "
-                                            "no setting of its own: it replans when the plan's certificate fails "
-                                            "under a forecast made at that step")):
+    for which, loop in (("default", "the default loop: a plan every 8 steps, and the running plan checked at every "
+                                    "step between (`Planner.monitor`, `EvalConfig(monitor=True)`), replanned at once "
+                                    "when its certificate fails under a forecast made at that step; the check has no "
+                                    "setting of its own"),
+                        ("default-no-monitor", "the thesis's loop: a plan every 8 steps, nothing between")):
         heads = [r for r in rows if r["config"] == which and r["set"] in SETS]
         if not heads:
             continue
@@ -252,7 +254,7 @@ def markdown(rows: list[dict]) -> str:
                              for s, m, n, c in mons))
     checks = [r for r in rows if "certified_vs_truth" in r]
     if checks:
-        lines += ["", "**Certified plans against the true motion** (`oracle-check`, `oracle-check-monitor`: the default "
+        lines += ["", "**Certified plans against the true motion** (`oracle-check`, `oracle-check-no-monitor`: the default "
                   "with the true future as its forecast; each certified plan checked against the other arm's true spheres at the steps and 8 "
                   "samples between, over the steps its certificate covers):", ""]
         for r in checks:
@@ -283,8 +285,8 @@ def write_markdown(path: Path, block: str) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", default=",".join(SETS), help=f"comma-separated, of {SETS} (or validation)")
-    ap.add_argument("--configs", default="default,default-monitor,oracle-check,oracle-check-monitor,default-transformer,"
-                                         "static-before,library-before",
+    ap.add_argument("--configs", default="default,default-no-monitor,oracle-check,oracle-check-no-monitor,"
+                                         "default-transformer,static-before,library-before",
                     help=f"comma-separated, of {sorted(CONFIGS)}")
     ap.add_argument("--n", type=int, default=None, help="first n episodes of every set (default all)")
     ap.add_argument("--before-sets", default="test", help="sets the comparison configurations (*-before, "

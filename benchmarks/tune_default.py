@@ -107,10 +107,11 @@ def session10_grid() -> dict:
 
 def session11_grid() -> dict:
     """The default planner with the running plan checked at every step between replans
-    (``Planner.monitor``; an early replan when it is no longer clear: ``EvalConfig(monitor=True)``)
-    against the thesis's loop (plans only every 8 steps)."""
+    (``Planner.monitor``; an early replan when it is no longer clear: ``EvalConfig(monitor=True)``, the
+    evaluation's default since) against the thesis's loop (plans only every 8 steps; row ``default``, the
+    default loop of the session-10 code)."""
     base = {"model": "linear", "forecast": "auto", "kwargs": {}}
-    return {"default": base, "default-monitor": {**base, "eval": {"monitor": True}}}
+    return {"default": {**base, "eval": {"monitor": False}}, "default-monitor": {**base, "eval": {"monitor": True}}}
 
 
 GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid,
@@ -143,7 +144,9 @@ def main(argv=None) -> int:
         for set_name in sets:
             print(f"== {name} on {set_name}", file=sys.stderr, flush=True)
             n = args.n if set_name == "validation" else args.n_fresh
-            r = evaluate(name, set_name, n, Path(args.out), True, g[name])
+            # the grids before session 11 ran in the thesis's loop (no monitor: EvalConfig's default then)
+            row_cfg = g[name] if "eval" in g[name] else {**g[name], "eval": {"monitor": False}}
+            r = evaluate(name, set_name, n, Path(args.out), True, row_cfg)
             r["row"] = name
             out.append(r)
             lat, cf, fe = r["latency_ms"]["all"], r["collision_free"], r["final_error_mm"]

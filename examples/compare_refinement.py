@@ -2,8 +2,9 @@
 
 Every configuration runs the same evaluation episodes of the collision-avoidance dataset (pick,
 place, retract beside a moving second Panda) through the executor of
-:mod:`hybrid_planner.evaluation` (replan every 8 steps, blend after a replan, 20 physics substeps
-per step, metrics from the simulated joints). The default run compares
+:mod:`hybrid_planner.evaluation` (replan every 8 steps — a refined plan also checked at every step
+between and replanned at once when it is no longer clear, ``EvalConfig(monitor=True)`` — blend after a
+replan, 20 physics substeps per step, metrics from the simulated joints). The default run compares
 
 * ``linear+refine(auto)`` — the default planner, ``Planner()`` / ``plan(obs)``: the IK +
   minimum-jerk ("linear") proposal, the QP refinement, the ``auto`` forecast;
@@ -529,7 +530,7 @@ def markdown_page(rows, fig_paths, md_path: Path, *, source: str, command: str, 
         "",
         f"- episodes: {source}",
         f"- executor: replan every {cfg.replan_every} steps (plans at steps {', '.join(map(str, cfg.plan_steps))} of "
-        f"each 34-step phase), blending {tuple(round(w, 3) for w in cfg.blend_weights)} after a replan, "
+        f"each 34-step phase{'; refined plans checked at every step between, replanned early when no longer clear' if cfg.monitor else ''}), blending {tuple(round(w, 3) for w in cfg.blend_weights)} after a replan, "
         f"{cfg.substeps} PyBullet substeps of {1e3 * cfg.physics_dt:g} ms per step of {cfg.dt:g} s, position control "
         f"({cfg.command_mode} command interpolation, gains {cfg.resolved_position_gain:g}/{cfg.velocity_gain:g}, "
         f"torque caps 87/12 N m, velocity caps 2.175/2.61 rad/s)",

@@ -160,8 +160,9 @@ def test_a_plan_no_longer_clear_is_replanned_at_once_and_the_grid_kept(episode):
 
 
 def test_without_monitor_the_executor_never_asks(episode):
+    assert EvalConfig().monitor  # the default loop monitors; False is the thesis's protocol
     pl = ScriptedPlanner(unclear=range(34))
-    with Executor(EvalConfig(mesh_check=False)) as ex:
+    with Executor(EvalConfig(mesh_check=False, monitor=False)) as ex:
         rec = ex.run_episode(pl, episode)
     assert pl.asked == [] and all(not c.early for ph in rec.phases for c in ph.plans)
 
@@ -175,10 +176,6 @@ def test_a_monitor_error_counts_as_not_clear(episode):
     assert (0, 5) in pl.planned
 
 
-def test_monitor_option_is_checked(capsys):
+def test_monitor_option_is_checked():
     with pytest.raises(OutOfRangeError, match="monitor"):
         EvalConfig(monitor="yes")
-    from hybrid_planner.cli import main
-
-    assert main(["eval", "--model", "linear", "--monitor", "--episodes", "1"]) == 2
-    assert "needs --refine" in capsys.readouterr().err

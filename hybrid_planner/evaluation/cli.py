@@ -57,9 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--blend-all", action="store_true",
                         help="blend after every replan, also plans certified within limits (the thesis)")
     parser.add_argument("--replan-every", type=positive_int, default=8, help="steps between replans (default 8)")
-    parser.add_argument("--monitor", action="store_true",
-                        help="check the running plan at every step between replans (Planner.monitor) and replan "
-                             "at once when it is no longer clear (needs --refine)")
+    parser.add_argument("--no-monitor", action="store_true",
+                        help="the thesis's loop: plan only every --replan-every steps (default: a refined plan is "
+                             "also checked at every step between, Planner.monitor, and replanned at once when it "
+                             "is no longer clear)")
     parser.add_argument("--ghost-placement", default=None, choices=("mirror_x", "rotate_180"),
                         help="how the ghost's recording is placed (rotate_180 shows it as a second Panda); default "
                              "mirror_x, or the set's placement for a fresh set")
@@ -158,15 +159,11 @@ def run(args: argparse.Namespace) -> int:
     if cluster is not None and args.gui:
         print("hybrid-planner eval: --gui shows the episodes here; it does not go with --backend ray", file=sys.stderr)
         return 2
-    if args.monitor and not args.refine:
-        print("hybrid-planner eval: --monitor checks the refined plan's certificate between replans; it needs --refine",
-              file=sys.stderr)
-        return 2
     out = args.out if args.out is not None else ("runs/eval/" + args.episodes if by_name else "runs/eval")
     check_output(out, "dir", "--out")  # before any episode runs
     cfg = EvalConfig(blend=not args.no_blend, blend_smooth=args.blend_all, replan_every=args.replan_every, ghost_placement=placement,
                      mesh_check=not args.no_mesh, substep_check=not args.no_substeps, gui=args.gui, realtime=args.gui,
-                     seed=args.seed, monitor=bool(args.monitor))
+                     seed=args.seed, monitor=not args.no_monitor)
     refine = bool(args.refine)
     forecast = args.forecast if refine else None
     if by_name:

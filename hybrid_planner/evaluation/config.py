@@ -3,7 +3,9 @@
 Defaults reproduce the thesis's simulated evaluation (section 4.2): replan every 8 steps,
 blend the first two steps after a replan (1/3 new + 2/3 old, then 2/3 new + 1/3 old),
 20 PyBullet substeps per trajectory step of :data:`~hybrid_planner.robot.limits.DT`, position
-control, the ghost placed as in :data:`~hybrid_planner.scenes.COLLISION_AVOIDANCE_SCENE`.
+control, the ghost placed as in :data:`~hybrid_planner.scenes.COLLISION_AVOIDANCE_SCENE` — with one
+addition since session 11: a refined plan is checked at every step between two replans and replanned
+at once when it is no longer clear (``monitor=True``; ``monitor=False`` is the thesis's loop).
 """
 
 from __future__ import annotations
@@ -42,10 +44,12 @@ class EvalConfig:
     Attributes:
         replan_every: steps executed between two plans (the thesis's action horizon, 8).
         monitor: at every step between two replans, ask a planner that has ``monitor(obs, plan)``
-            (:meth:`hybrid_planner.planner.Planner.monitor`) whether the plan is still clear under a
-            forecast made from that step's observation, and replan at once when it is not (an *early*
-            replan, off the ``replan_every`` grid; the next replan stays on the grid). Default False
-            (the thesis's protocol: plans only on the grid).
+            (:meth:`hybrid_planner.planner.Planner.monitor`; the evaluation's adapter passes it on for
+            refined planners only) whether the plan is still clear under a forecast made from that
+            step's observation, and replan at once when it is not (an *early* replan, off the
+            ``replan_every`` grid; the next replan stays on the grid). Default True (session 11: the
+            default planner meets issue 13's targets in this loop); False is the thesis's protocol,
+            plans only on the grid.
         blend: blend the first steps after a replan between the old and the new plan (thesis 4.2.2);
             ``False`` is the ablation (switch straight to the new plan).
         blend_weights: weight of the *new* plan on the 1st, 2nd, ... step after a replan, each in
@@ -93,7 +97,7 @@ class EvalConfig:
     """
 
     replan_every: int = 8
-    monitor: bool = False
+    monitor: bool = True
     blend: bool = True
     blend_weights: tuple[float, ...] = (1.0 / 3.0, 2.0 / 3.0)
     blend_smooth: bool = False

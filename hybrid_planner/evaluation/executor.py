@@ -8,7 +8,7 @@ Per phase (34 steps, rows 0..33; row 0 is where the arm stands when the phase be
    ``substeps`` physics steps (:class:`~hybrid_planner.evaluation.sim.PandaSim`);
 3. at ``t = 8`` it re-observes (the measured joints, the ghost as it now stands) and replans;
    likewise at 16, 24 and 32 (that plan runs the last step, 33) — 5 plans per phase, exactly 34 rows.
-   With ``EvalConfig(monitor=True)`` it also asks the planner at each step between (``planner.monitor``,
+   With ``EvalConfig(monitor=True)`` (the default) it also asks the planner at each step between (``planner.monitor``,
    :meth:`hybrid_planner.planner.Planner.monitor`) whether the running plan is still clear under a
    forecast made from that step's observation, and replans there at once when it is not (an *early*
    replan, ``PlanCall.early``; it runs up to the next step of the grid).
