@@ -2,6 +2,8 @@
 early replan (``EvalConfig(monitor=True)``), checked with independent sphere distances and hand-built
 cases where the answer is known."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_contingency import ROBOT, SPHERES, FixedPolicy, obs_at, obstacle_on_the_way, turning
@@ -73,11 +75,8 @@ def test_bad_input_to_monitor_names_the_field():
         p.monitor(obs_at(res.q, 3, FAR), res.q)
     with pytest.raises(InputError, match="obs"):
         p.monitor(res, res)
-    raw = Planner(policy=FixedPolicy(turning()), refine=False, forecast="static", deadline_s=None)
-    unrefined = raw.plan(obs_at(turning(), 0, FAR))
-    if unrefined.certificate is None:
-        with pytest.raises(InputError, match="certificate"):
-            raw.monitor(obs_at(unrefined.q, 3, FAR), unrefined)
+    with pytest.raises(InputError, match="certificate"):  # nothing claimed, nothing to keep watching
+        p.monitor(obs_at(res.q, 3, FAR), dataclasses.replace(res, certificate=None))
 
 
 def test_the_evaluation_adapter_passes_monitor_on_only_where_the_planner_has_one():
