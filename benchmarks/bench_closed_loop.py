@@ -27,7 +27,7 @@ the last step by the margin: :func:`~hybrid_planner.refinement.certificate.targe
 plan-call latency (median, p99, max; t = 0 calls and replans) with the stage split; statuses and
 ``fallback_stop`` counts. Beside the times, the calibration workload's (``benchmarks/calibration.py``).
 
-    python benchmarks/bench_closed_loop.py                        # everything (about 30 min on 2 cores)
+    python benchmarks/bench_closed_loop.py                        # everything (13-20 min on 2 cores)
     python benchmarks/bench_closed_loop.py --sets test --configs default --n 5
     python benchmarks/bench_closed_loop.py --markdown docs/results.md   # also rewrite the page's headline section
     python benchmarks/bench_closed_loop.py --markdown docs/results.md --from-json   # only rewrite it from the JSON
