@@ -28,9 +28,10 @@ class MonitorResult:
         clear: the plan's remaining covered steps keep ``margin_m`` at the samples and ``path_margin_m``
             proven between them from every obstacle sphere of the new forecast (True also when no covered
             step is left to check).
-        step: the phase step of the observation (the plan's rows up to it are taken as executed).
-        first_step, last_step: the steps checked (the observation's step to the last step the plan's
-            certificate covered); ``last_step < first_step + 1`` when nothing was left.
+        step: the phase step of the observation (the plan's rows up to it are taken as executed): the
+            first step checked.
+        last_step: the last step checked (the last step the plan's certificate covered); ``last_step <=
+            step`` when nothing was left.
         min_clearance_m: least clearance at the samples under the new forecast (m; +inf when nothing was checked).
         forecast: the forecast the new obstacles came from (as ``PlanResult.forecast``).
         margin_m, path_margin_m: the margins checked (the refinement's, as in the plan's certificate).
@@ -39,7 +40,6 @@ class MonitorResult:
 
     clear: bool
     step: int
-    first_step: int
     last_step: int
     min_clearance_m: float
     forecast: str
@@ -48,9 +48,9 @@ class MonitorResult:
     timings: dict
 
     def __str__(self) -> str:
-        if self.last_step <= self.first_step:
+        if self.last_step <= self.step:
             return f"step {self.step}: nothing left to check (the plan's certificate ended at step {self.last_step})"
         verdict = "still clear" if self.clear else "NO LONGER CLEAR: replan"
-        return (f"step {self.step}: {verdict} over steps {self.first_step}..{self.last_step} under the "
+        return (f"step {self.step}: {verdict} over steps {self.step}..{self.last_step} under the "
                 f"{self.forecast!r} forecast made now (least clearance {self.min_clearance_m * 100:.2f} cm, "
                 f"margin {self.margin_m * 100:.2f} cm; {self.timings['total_s'] * 1e3:.1f} ms)")

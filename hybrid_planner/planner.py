@@ -858,6 +858,12 @@ class Planner:
             self._stage_costs.note("library", time.perf_counter() - t0)
         return ghost, f, name
 
+    @staticmethod
+    def _with_history_rows(obstacles: np.ndarray, h: int) -> np.ndarray:
+        """``obstacles`` (34, N, 4) with ``h`` rows in front for the history rows the refinement sees first
+        (fixed; their obstacle rows are never checked): the first row repeated."""
+        return np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
+
     def _until(self, t: int) -> int | None:
         """The last phase step whose clearance is enforced (None: the phase's last, with its hold)."""
         if self.horizon_steps is None or t + self.horizon_steps >= STEPS_PER_PHASE - 1:
@@ -1000,8 +1006,7 @@ class Planner:
         t0 = time.perf_counter()
         obstacles, f, fname = self._obstacles(obs, soft, notes)
         timings["forecast_s"] = time.perf_counter() - t0
-        # the refinement sees the history rows first (fixed; their obstacle rows are never checked)
-        obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
+        obst_x = self._with_history_rows(obstacles, h)
         until = self._until(obs.t)
         if soft is not None and hard is not None:  # (both set, or neither)
             soft = min(max(soft, time.perf_counter() + MIN_REFINE_S), hard)
@@ -1240,6 +1245,7 @@ class Planner:
 
         Raises:
             InputError: ``obs`` is not an Observation, or ``plan`` is not a PlanResult with a certificate.
+            OutOfRangeError: ``obs.t`` is before the step the plan was made at.
             ShapeError: ``plan.q`` is not (34, 7).
         """
         if not isinstance(obs, Observation):
@@ -1250,10 +1256,13 @@ class Planner:
         q = as_array("plan.q", plan.q, (STEPS_PER_PHASE, N_JOINTS)).copy()
         a = plan.certificate.assumption
         last = STEPS_PER_PHASE - 1 if a is None else int(a.last_step)
+        if a is not None and obs.t < a.first_step:
+            raise OutOfRangeError("obs.t", f"the plan was made at step {a.first_step}; its monitor needs an "
+                                           f"observation of that step or later, got step {obs.t}")
         cfg = self.refiner.config
         t0 = time.perf_counter()
         if last <= obs.t:  # the certificate covered nothing beyond this step: nothing to re-check
-            return MonitorResult(True, obs.t, obs.t, last, float("inf"), "", cfg.margin_m, cfg.path_margin_m,
+            return MonitorResult(True, obs.t, last, float("inf"), "", cfg.margin_m, cfg.path_margin_m,
                                  {"forecast_s": 0.0, "check_s": 0.0, "total_s": 0.0})
         with _blas_threads(self.blas_threads):
             self._check_panda_spheres(obs)
@@ -1261,14 +1270,14 @@ class Planner:
             h = hist.shape[0]
             obstacles, _, fname = self._obstacles(obs)
             t1 = time.perf_counter()
-            obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
+            obst_x = self._with_history_rows(obstacles, h)
             q[:obs.t + 1] = obs.joints
             qx = np.vstack([hist, q]) if h else q
             whole = last >= STEPS_PER_PHASE - 1 and (a is None or a.hold_steps >= self.hold_steps)
             cert = self.refiner.certify(qx, obst_x, n_fixed=h + obs.t + 1,
                                         collision_horizon=None if whole else h + last)
         t2 = time.perf_counter()
-        return MonitorResult(bool(cert.collision_free), obs.t, obs.t, last, float(cert.min_clearance_m), fname,
+        return MonitorResult(bool(cert.collision_free), obs.t, last, float(cert.min_clearance_m), fname,
                              cfg.margin_m, cfg.path_margin_m,
                              {"forecast_s": t1 - t0, "check_s": t2 - t1, "total_s": t2 - t0})
 

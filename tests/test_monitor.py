@@ -38,7 +38,7 @@ def test_a_plan_stays_clear_while_the_other_arm_keeps_away():
     assert res.certified and res.certificate.assumption.last_step == 8  # the default 8-step horizon
     mon = p.monitor(obs_at(res.q, 3, FAR), res)
     assert isinstance(mon, MonitorResult) and mon.clear
-    assert (mon.step, mon.first_step, mon.last_step, mon.forecast) == (3, 3, 8, "static")
+    assert (mon.step, mon.last_step, mon.forecast) == (3, 8, "static")
     # the least clearance it reports is a sample of what an independent check finds over those steps
     assert MARGIN <= mon.min_clearance_m <= least_distance(res.q[3:9], FAR) + 1e-9
     assert mon.timings["total_s"] >= mon.timings["check_s"] >= 0 and "still clear" in str(mon)
@@ -75,6 +75,9 @@ def test_bad_input_to_monitor_names_the_field():
         p.monitor(obs_at(res.q, 3, FAR), res.q)
     with pytest.raises(InputError, match="obs"):
         p.monitor(res, res)
+    later = p.plan(obs_at(res.q, 5, FAR))  # a plan made at step 5 cannot be checked at step 3
+    with pytest.raises(OutOfRangeError, match=r"obs\.t.*step 5.*step 3"):
+        p.monitor(obs_at(res.q, 3, FAR), later)
     with pytest.raises(InputError, match="certificate"):  # nothing claimed, nothing to keep watching
         p.monitor(obs_at(res.q, 3, FAR), dataclasses.replace(res, certificate=None))
 
@@ -124,7 +127,7 @@ class ScriptedPlanner:
             raise InputError("obs", "scripted failure")
         clear = obs.t not in self.unclear or obs.t in self.done
         self.done.add(obs.t)
-        return MonitorResult(clear, obs.t, obs.t, 8, 0.05, "scripted", MARGIN, MARGIN, {"total_s": 0.0})
+        return MonitorResult(clear, obs.t, 8, 0.05, "scripted", MARGIN, MARGIN, {"total_s": 0.0})
 
 
 class _Result(SimplePlan):

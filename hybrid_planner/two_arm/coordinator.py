@@ -468,7 +468,7 @@ class TwoArmPlanner:
         hist = planner._history(obs)
         h = hist.shape[0]
         obstacles, f, fname = planner._obstacles(obs)
-        obst_x = np.concatenate([np.repeat(obstacles[:1], h, axis=0), obstacles]) if h else obstacles
+        obst_x = planner._with_history_rows(obstacles, h)
         q = np.vstack([obs.joints, np.asarray(rows, float).reshape(-1, N_JOINTS)])
         q_x = np.vstack([hist, q]) if h else q
         until = planner._until(obs.t)
