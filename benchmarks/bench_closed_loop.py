@@ -8,8 +8,11 @@ freshly generated ghost recordings, ``mirror_x``) and ``fresh_rotate180`` (the s
 * ``default`` — what ``plan(obs)`` does: the linear proposal (IK goal + minimum-jerk), QP
   refinement, the ``auto`` forecast, the 90 ms deadline with the verified stop, the 8-step receding
   horizon — in the default loop, which also checks the running plan at every step between two
-  replans (``Planner.monitor``) and replans at once when it is no longer clear (early replans count
-  as plan calls; the checks are timed apart);
+  replans (``Planner.monitor``) and replans at once when it is no longer clear, and while the running
+  plan is safe but not certified (a stop, a path short of the target) tries at each of those steps to
+  take the phase on to its target (``Planner.resume``; early replans and every resume try count as plan
+  calls; the checks are timed apart);
+* ``default-no-resume`` — the session-11 loop: monitored, not resumed;
 * ``default-no-monitor`` — the same in the thesis's loop (plans only every 8 steps);
 * ``default-transformer`` — the same with the shipped joint transformer proposing;
 * ``static-before`` — ``plan(obs)`` before this change: the joint transformer, the ``static``
@@ -27,7 +30,7 @@ the last step by the margin: :func:`~hybrid_planner.refinement.certificate.targe
 plan-call latency (median, p99, max; t = 0 calls and replans) with the stage split; statuses and
 ``fallback_stop`` counts. Beside the times, the calibration workload's (``benchmarks/calibration.py``).
 
-    python benchmarks/bench_closed_loop.py                        # everything (13-20 min on 2 cores)
+    python benchmarks/bench_closed_loop.py                        # everything (18-25 min on 2 cores)
     python benchmarks/bench_closed_loop.py --sets test --configs default --n 5
     python benchmarks/bench_closed_loop.py --markdown docs/results.md   # also rewrite the page's headline section
     python benchmarks/bench_closed_loop.py --markdown docs/results.md --from-json   # only rewrite it from the JSON
@@ -56,8 +59,10 @@ BEFORE = {"deadline_s": None, "horizon_steps": None, "reachable_steps": 0}
 NO_MONITOR = {"monitor": False}  # the thesis's loop: plans only every 8 steps
 CONFIGS = {
     # = Planner() (DEFAULT_POLICY is "linear") in the default loop, which checks the running plan at every
-    # step between replans (Planner.monitor) and replans at once when it is no longer clear
+    # step between replans (Planner.monitor) and replans at once when it is no longer clear, and resumes a
+    # phase that a safe but uncertified plan (a stop) left short (Planner.resume)
     "default": dict(model="linear", forecast="auto", kwargs={}),
+    "default-no-resume": dict(model="linear", forecast="auto", kwargs={}, eval={"resume": False}),
     "default-no-monitor": dict(model="linear", forecast="auto", kwargs={}, eval=NO_MONITOR),
     "default-transformer": dict(model="joint-transformer", forecast="auto", kwargs={}),
     "static-before": dict(model="joint-transformer", forecast="static", kwargs=BEFORE, eval=NO_MONITOR),
@@ -134,10 +139,17 @@ def latency(run) -> dict:
         return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(x.max()), "calls": int(x.size)}
 
     early = np.asarray(A["early_ms"], dtype=float) if "early_ms" in A else np.zeros(0)
-    out = {"all": st(np.concatenate([ms[ok], early])), "t0": st(ms[t0]), "replans": st(np.concatenate([ms[ok & ~t0], early])),
-           "stages": run.summary.get("plan_ms_parts", {})}
+    if "early_resumed" in A:  # a resumed plan's time is its resume try's, counted with every try below
+        early = early[~np.asarray(A["early_resumed"], dtype=bool)]
+    tries = np.asarray(A["resume_ms"], dtype=float) if "resume_ms" in A else np.zeros(0)
+    between = np.concatenate([early, tries])  # plan calls off the grid: early replans and resume tries
+    out = {"all": st(np.concatenate([ms[ok], between])), "t0": st(ms[t0]),
+           "replans": st(np.concatenate([ms[ok & ~t0], between])), "stages": run.summary.get("plan_ms_parts", {})}
     if early.size:
         out["early_replans"] = st(early)
+    if tries.size:  # planner.resume (EvalConfig.resume): every try, found or not
+        out["resume_tries"] = st(tries)
+        out["resume_found"] = int(np.asarray(A["resume_found"]).sum())
     mon = np.asarray(A["monitor_ms"], dtype=float) if "monitor_ms" in A else np.zeros(0)
     if mon.size:  # the checks between replans (EvalConfig.monitor): not plan calls, timed apart
         out["monitor"] = st(mon)
@@ -224,8 +236,10 @@ def markdown(rows: list[dict]) -> str:
             f"| {np.median(r['calibration_ms']):.1f} |")
     for which, loop in (("default", "the default loop: a plan every 8 steps, and the running plan checked at every "
                                     "step between (`Planner.monitor`, `EvalConfig(monitor=True)`), replanned at once "
-                                    "when its certificate fails under a forecast made at that step; the check has no "
-                                    "setting of its own"),
+                                    "when its certificate fails under a forecast made at that step; while it is safe "
+                                    "but not certified (a stop, a path short of the target), a try at each of those "
+                                    "steps to take the phase on to its target (`Planner.resume`, `EvalConfig(resume=True)`)"),
+                        ("default-no-resume", "the session-11 loop: monitored, not resumed"),
                         ("default-no-monitor", "the thesis's loop: a plan every 8 steps, nothing between")):
         heads = [r for r in rows if r["config"] == which and r["set"] in SETS]
         if not heads:
@@ -252,6 +266,12 @@ def markdown(rows: list[dict]) -> str:
                          "early replans they caused: " + ", ".join(
                              f"{s} {m['median']:.0f} / {m['p99']:.0f} / {m['max']:.0f} ms, {n} early of {c} calls"
                              for s, m, n, c in mons))
+        tries = [(r["set"], r["latency_ms"]["resume_tries"], r["latency_ms"]["resume_found"]) for r in heads
+                 if "resume_tries" in r["latency_ms"]]
+        if tries:
+            lines.append("* the resume tries (plan calls, in the figures above), median / p99 / max, and how many found a "
+                         "plan: " + ", ".join(f"{s} {m['median']:.0f} / {m['p99']:.0f} / {m['max']:.0f} ms, {f} of "
+                                              f"{m['calls']}" for s, m, f in tries))
     checks = [r for r in rows if "certified_vs_truth" in r]
     if checks:
         lines += ["", "**Certified plans against the true motion** (`oracle-check`, `oracle-check-no-monitor`: the default "
@@ -285,7 +305,7 @@ def write_markdown(path: Path, block: str) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", default=",".join(SETS), help=f"comma-separated, of {SETS} (or validation)")
-    ap.add_argument("--configs", default="default,default-no-monitor,oracle-check,oracle-check-no-monitor,"
+    ap.add_argument("--configs", default="default,default-no-resume,default-no-monitor,oracle-check,oracle-check-no-monitor,"
                                          "default-transformer,static-before,library-before",
                     help=f"comma-separated, of {sorted(CONFIGS)}")
     ap.add_argument("--n", type=int, default=None, help="first n episodes of every set (default all)")

@@ -30,6 +30,10 @@ Session 10 (the stop verified before the search where none is planned; docs/refi
 Session 11 (the running plan checked between replans; docs/refinement.md → Session 11)::
 
     python benchmarks/tune_default.py --grid session11 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 200
+
+Session 12 (stopped phases resumed between replans; docs/refinement.md → Session 12)::
+
+    python benchmarks/tune_default.py --grid session12 --rows resume-60ms,resume-75ms,resume-90ms --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 100
 """
 
 from __future__ import annotations
@@ -111,11 +115,24 @@ def session11_grid() -> dict:
     evaluation's default since) against the thesis's loop (plans only every 8 steps; row ``default``, the
     default loop of the session-10 code)."""
     base = {"model": "linear", "forecast": "auto", "kwargs": {}}
-    return {"default": {**base, "eval": {"monitor": False}}, "default-monitor": {**base, "eval": {"monitor": True}}}
+    return {"default": {**base, "eval": {"monitor": False}},
+            "default-monitor": {**base, "eval": {"monitor": True, "resume": False}}}
+
+
+def session12_grid() -> dict:
+    """Phases that a stop (or a path short of an occupied target) left short, resumed between replans
+    (``Planner.resume`` at every step while the running plan is safe but not certified:
+    ``EvalConfig(resume=True)``, the evaluation's default since) with two budgets, against the session-11
+    loop (monitored, not resumed)."""
+    base = {"model": "linear", "forecast": "auto", "kwargs": {}}
+    return {"monitor": {**base, "eval": {"monitor": True, "resume": False}},
+            "resume-60ms": {**base, "kwargs": {"resume_s": 0.06}, "eval": {"monitor": True, "resume": True}},
+            "resume-75ms": {**base, "kwargs": {"resume_s": 0.075}, "eval": {"monitor": True, "resume": True}},
+            "resume-90ms": {**base, "kwargs": {"resume_s": 0.09}, "eval": {"monitor": True, "resume": True}}}
 
 
 GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid,
-         "session10": session10_grid, "session11": session11_grid}
+         "session10": session10_grid, "session11": session11_grid, "session12": session12_grid}
 VALIDATION_SETS = ("validation", "fresh_validation", "fresh_validation_rotate180")
 
 

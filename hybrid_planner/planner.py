@@ -70,7 +70,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Observation", "Planner", "PlanResult", "LinearInterpolationPolicy", "PolicyNotAvailableError", "plan",
            "Policy", "Proposal", "DEFAULT_POLICY", "POLICY_NAMES", "DEFAULT_DEADLINE_S", "DEFAULT_HORIZON_STEPS",
-           "PLAN_STATUSES", "MonitorResult"]
+           "PLAN_STATUSES", "MonitorResult", "DEFAULT_RESUME_S"]
 
 #: The proposal :func:`plan` uses, chosen by measurement on the validation half (docs/refinement.md →
 #: The real-time default): ``"linear"`` (an IK goal + a minimum-jerk joint path) kept every
@@ -110,6 +110,14 @@ DEFAULT_AHEAD_S = 0.25
 #: back from the search to re-check that stop and mend it when the forecast moved (s; tuned on the
 #: validation sets, docs/refinement.md).
 PLANNED_STOP_RESERVE_S = 0.025
+#: :meth:`Planner.resume`'s default budget (s): one try, between two replans, for a plan that
+#: takes a stopped (or short) phase on to its target. Shorter than the deadline: the running plan stays
+#: safe while the try fails, so the try may be cut short (tuned on the validation sets, docs/refinement.md
+#: → Session 12).
+DEFAULT_RESUME_S = 0.075
+#: A :meth:`Planner.resume` try that finds a safe plan that does not reach the target either returns it
+#: only when its end is at least this much closer to the target position (m) than the running plan's.
+RESUME_GAIN_M = 0.01
 #: How far past the deadline (s) refining the planned stop clear may run, on the rare call where the search
 #: found nothing safe and the call's forecast moved into the stop planned for it (its one way left to a
 #: verified stop). Tuned on the validation sets (docs/refinement.md → Session 9): colliding episodes of the
@@ -621,6 +629,7 @@ class Planner:
             ``planned_stop_reserve_s`` back from the search for it afterwards (default True; tuned on the
             validation sets, docs/refinement.md → Session 10: half the fallback stops, mean final error
             7.4–12.0 -> 4.8–5.8 mm, plan ms p99 67 -> 80). False: session 9's reserve and mend extension.
+        resume_s: :meth:`resume`'s budget (s, in (0, 1]; default :data:`DEFAULT_RESUME_S`).
         robot, spheres: the robot and its sphere model (default the Panda's).
     """
 
@@ -636,7 +645,7 @@ class Planner:
                  mend_extension_s: float = MEND_EXTENSION_S, stop_first_s: float | None = STOP_FIRST_S,
                  stop_first_extends: bool = True, planned_stop_first: bool = True,
                  robot: RobotModel | None = None, spheres: SphereModel | None = None, select: str = "order",
-                 top_k: int | None = None):
+                 top_k: int | None = None, resume_s: float = DEFAULT_RESUME_S):
         t_init = time.perf_counter()
         self.policy = _check_policy(load_default_policy() if policy is None
                                     else load_named_policy(policy) if isinstance(policy, str) else policy)
@@ -680,6 +689,7 @@ class Planner:
         if not isinstance(planned_stop_first, bool):
             raise InputError("planned_stop_first", f"expected True or False, got {planned_stop_first!r}")
         self.planned_stop_first = planned_stop_first
+        self.resume_s = check_seconds("resume_s", resume_s, 0.0, 1.0, lo_open=True)
         self._contingency: Contingency | None = None  # the stop prepare_next() planned, for the next call
         #: what prepare_next() plans it from: (hist, plan q, t, target, obstacles)
         self._pending: tuple[np.ndarray, np.ndarray, int, np.ndarray, np.ndarray] | None = None
@@ -986,16 +996,21 @@ class Planner:
         self._keep_for_contingency(call, best)
         return self._result(call, best, out_of_time)
 
-    def _prepare(self, obs: Observation, t_start: float) -> "_Call":
-        """Everything a call needs before its proposals are refined: budget, history, proposals, obstacles."""
+    def _prepare(self, obs: Observation, t_start: float, deadline_s: float | None = None,
+                 reserve: bool = True) -> "_Call":
+        """Everything a call needs before its proposals are refined: budget, history, proposals, obstacles.
+
+        ``deadline_s`` replaces the planner's own for this call (None: ``self.deadline_s``); ``reserve``
+        keeps back the stopping trajectory's share of it (a :meth:`resume` try plans no stop)."""
         self._check_panda_spheres(obs)
         hard: float | None = None
         soft: float | None = None
-        if self.deadline_s is not None:
-            hard = t_start + self.deadline_s
-            reserve = (min(STOP_RESERVE_S, 0.25 * self.deadline_s) if self.stop_reserve_s is None
-                       else min(self.stop_reserve_s, 0.5 * self.deadline_s))
-            soft = hard - reserve
+        deadline = self.deadline_s if deadline_s is None else deadline_s
+        if deadline is not None:
+            hard = t_start + deadline
+            keep = (min(STOP_RESERVE_S, 0.25 * deadline) if self.stop_reserve_s is None
+                    else min(self.stop_reserve_s, 0.5 * deadline))
+            soft = hard - keep if reserve else hard
         timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
                    "total_s": 0.0}
         hist = self._history(obs)
@@ -1280,6 +1295,54 @@ class Planner:
         return MonitorResult(bool(cert.collision_free), obs.t, last, float(cert.min_clearance_m), fname,
                              cfg.margin_m, cfg.path_margin_m,
                              {"forecast_s": t1 - t0, "check_s": t2 - t1, "total_s": t2 - t0})
+
+    def resume(self, obs: Observation, plan: PlanResult, budget_s: float | None = None) -> PlanResult | None:
+        """Between two replans, one try to take a phase that ``plan`` does not finish on to its target.
+
+        A plan that is safe but not certified — a verified stop (``fallback_stop``) or a path that stops
+        short of an occupied target (``uncertified_target``) — keeps the arm clear, and the loop keeps
+        executing it while :meth:`monitor` finds it clear; but it never reaches the target, and the next
+        replan on the executor's grid may come too late to get there before the phase ends. A loop calls
+        this at the steps between: the same search as :meth:`plan` from ``obs``, within ``budget_s``,
+        without the stopping fallbacks (the running plan is the fallback). A certified plan is returned;
+        so is a safe one that still stops short, when its end is at least :data:`RESUME_GAIN_M` closer to
+        the target position than the running plan's (a stop that creeps on as the other arm clears the way).
+
+        Args:
+            obs: the observation of this step (the running plan executed up to ``obs.t``).
+            plan: the running plan (a :class:`PlanResult` of this planner, not certified).
+            budget_s: seconds the try may take, in (0, 1] (a call may overrun it by about
+                :data:`MIN_REFINE_S`); None: the planner's ``resume_s``.
+
+        Returns:
+            the new plan when it is certified, or safe and closer as above (execute it instead; its
+            certificate states its assumption as after :meth:`plan`, and the planner remembers it as the
+            last plan), else None: keep executing ``plan`` — the planner's state is left as it was.
+
+        Raises:
+            InputError: ``obs`` is not an Observation, or ``plan`` is not a PlanResult.
+            OutOfRangeError: ``budget_s`` outside (0, 1].
+        """
+        if not isinstance(obs, Observation):
+            raise InputError("obs", f"expected an Observation, got {type(obs).__name__}")
+        if not isinstance(plan, PlanResult):
+            raise InputError("plan", f"expected a PlanResult, got {type(plan).__name__}")
+        budget = check_seconds("budget_s", self.resume_s if budget_s is None else budget_s, 0.0, 1.0, lo_open=True)
+        if plan.certified or not self.refine_enabled or obs.t >= STEPS_PER_PHASE - 1:
+            return None  # nothing to resume (a certified plan reaches its target), or nothing left to plan
+        with _blas_threads(self.blas_threads):
+            call = self._prepare(obs, time.perf_counter(), deadline_s=budget, reserve=False)
+            best, out_of_time = self._search(call)
+            if best is None or not best.certificate.safe:
+                return None
+            if not best.certificate.certified:  # safe and short: worth switching to only when it gets closer
+                robot, target = self.refiner.robot, obs.target[:3]
+                now = float(np.linalg.norm(robot.ee_pose(np.asarray(plan.q)[-1], check_limits=False)[:3] - target))
+                new = float(np.linalg.norm(robot.ee_pose(best.q[-1], check_limits=False)[:3] - target))
+                if not new <= now - RESUME_GAIN_M:
+                    return None
+            self._keep_for_contingency(call, best)
+            return self._result(call, best, out_of_time)
 
     def _result(self, call: "_Call", best: "_Candidate", out_of_time: bool) -> PlanResult:
         """The :class:`PlanResult` of the chosen candidate, its certificate stating the call's assumption."""

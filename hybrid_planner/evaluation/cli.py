@@ -61,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the thesis's loop: plan only every --replan-every steps (default: a refined plan is "
                              "also checked at every step between, Planner.monitor, and replanned at once when it "
                              "is no longer clear)")
+    parser.add_argument("--no-phase-resume", action="store_true",
+                        help="monitor only (the session-11 loop): do not try, between replans, to take a phase that a "
+                             "stop left short on to its target (Planner.resume)")
     parser.add_argument("--ghost-placement", default=None, choices=("mirror_x", "rotate_180"),
                         help="how the ghost's recording is placed (rotate_180 shows it as a second Panda); default "
                              "mirror_x, or the set's placement for a fresh set")
@@ -163,7 +166,8 @@ def run(args: argparse.Namespace) -> int:
     check_output(out, "dir", "--out")  # before any episode runs
     cfg = EvalConfig(blend=not args.no_blend, blend_smooth=args.blend_all, replan_every=args.replan_every, ghost_placement=placement,
                      mesh_check=not args.no_mesh, substep_check=not args.no_substeps, gui=args.gui, realtime=args.gui,
-                     seed=args.seed, monitor=not args.no_monitor)
+                     seed=args.seed, monitor=not args.no_monitor,
+                     resume=not args.no_phase_resume)
     refine = bool(args.refine)
     forecast = args.forecast if refine else None
     if by_name:

@@ -50,6 +50,12 @@ class EvalConfig:
             ``replan_every`` grid; the next replan stays on the grid). Default True (session 11: the
             default planner meets issue 13's targets in this loop); False is the thesis's protocol,
             plans only on the grid.
+        resume: with ``monitor``, at the steps between where the running plan is safe but not certified
+            (a verified stop, a path short of an occupied target) and still clear, ask a planner that has
+            ``resume(obs, plan)`` (:meth:`hybrid_planner.planner.Planner.resume`) for a better plan — certified,
+            or safe and ending closer to the target — and switch to it when there is one (an early replan,
+            ``PlanCall.resumed``). Default True (session 12: phases stopped mid-way no longer wait for the
+            grid); False checks only.
         blend: blend the first steps after a replan between the old and the new plan (thesis 4.2.2);
             ``False`` is the ablation (switch straight to the new plan).
         blend_weights: weight of the *new* plan on the 1st, 2nd, ... step after a replan, each in
@@ -98,6 +104,7 @@ class EvalConfig:
 
     replan_every: int = 8
     monitor: bool = True
+    resume: bool = True
     blend: bool = True
     blend_weights: tuple[float, ...] = (1.0 / 3.0, 2.0 / 3.0)
     blend_smooth: bool = False
@@ -159,7 +166,7 @@ class EvalConfig:
         check_range("limit_snap_rad", self.limit_snap_rad, 0.0, 1e-3)
         check_int_in("ghost_before_steps", self.ghost_before_steps, 0, STEPS_PER_PHASE - 1)
         check_int_in("oracle_after_steps", self.oracle_after_steps, 0, STEPS_PER_PHASE)
-        for name in ("gui", "realtime", "mesh_check", "substep_check", "blend_smooth", "soft_limits", "monitor"):
+        for name in ("gui", "realtime", "mesh_check", "substep_check", "blend_smooth", "soft_limits", "monitor", "resume"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OutOfRangeError(name, f"expected True or False, got {getattr(self, name)!r}")
         check_range("collision_margin", self.collision_margin, -0.1, 0.5)

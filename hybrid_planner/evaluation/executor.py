@@ -11,7 +11,11 @@ Per phase (34 steps, rows 0..33; row 0 is where the arm stands when the phase be
    With ``EvalConfig(monitor=True)`` (the default) it also asks the planner at each step between (``planner.monitor``,
    :meth:`hybrid_planner.planner.Planner.monitor`) whether the running plan is still clear under a
    forecast made from that step's observation, and replans there at once when it is not (an *early*
-   replan, ``PlanCall.early``; it runs up to the next step of the grid).
+   replan, ``PlanCall.early``; it runs up to the next step of the grid). While the running plan is
+   safe but not certified (a verified stop, a path short of its target) it also asks ``planner.resume``
+   (:meth:`hybrid_planner.planner.Planner.resume`, ``EvalConfig.resume``) for a better plan at each of
+   those steps (certified, or safe and ending closer to the target), and switches to one when it comes
+   (``PlanCall.resumed``).
 
 **Handover.** Between two phases one step passes, as in the datasets (whose phases share the arm's
 configuration but not the ghost's row): the ghost moves to the next phase's row 0 while the arm is
@@ -133,7 +137,9 @@ class PlanCall:
             keeps to the previous plan (or holds still at the phase start), and ``status`` is ``"error"``.
         snapped: joint entries of the observation put on a position limit (``EvalConfig.limit_snap_rad``).
         early: an early replan, off the ``replan_every`` grid, because the monitor found the previous plan
-            no longer clear (``EvalConfig.monitor``).
+            no longer clear (``EvalConfig.monitor``), or a resumed phase (``resumed``).
+        resumed: an early replan that ``planner.resume`` found while the previous plan was safe but not
+            certified (``EvalConfig.resume``); ``wall_ms`` is that try's.
         result: the planner's result object as returned (what ``planner.monitor`` is given) while its phase
             runs; None after an error and once the phase is done (records keep the arrays, not the results).
     """
@@ -150,6 +156,7 @@ class PlanCall:
     error: str = ""
     snapped: int = 0
     early: bool = False
+    resumed: bool = False
     result: Any = field(default=None, repr=False)
 
 
@@ -164,6 +171,9 @@ class MonitorCall:
         min_clearance_m: least clearance under the forecast made at this step (m; NaN when the planner
             gave none, +inf when nothing was left to check).
         error: the planner raised a library error; its message (the plan then counts as not clear).
+        resume_ms: wall time of the ``planner.resume`` try made after this check (ms; NaN: none was made,
+            ``EvalConfig.resume``).
+        resumed: that try found a certified plan (the executor switched to it at this step).
     """
 
     step: int
@@ -171,6 +181,8 @@ class MonitorCall:
     wall_ms: float
     min_clearance_m: float = float("nan")
     error: str = ""
+    resume_ms: float = float("nan")
+    resumed: bool = False
 
 
 @dataclass(eq=False)
@@ -337,10 +349,14 @@ class Executor:
             rows = (q, qd, ee, ghost, panda)
 
             t = 0
+            resumed: PlanCall | None = None  # a plan planner.resume found at step t (EvalConfig.resume)
             while t < T - 1:
-                parts, snapped = self._parts(t, rows, bufs)
-                call = self._plan(planner, parts, T, old)
-                call.snapped = snapped
+                if resumed is not None:
+                    call, resumed = resumed, None
+                else:
+                    parts, snapped = self._parts(t, rows, bufs)
+                    call = self._plan(planner, parts, T, old)
+                    call.snapped = snapped
                 call.early = t % cfg.replan_every != 0
                 blend = (cfg.blend and old is not None and len(cfg.blend_weights) > 0
                          and (cfg.blend_smooth or not call.within_limits))
@@ -350,6 +366,7 @@ class Executor:
                 n_exec = min(cfg.replan_every - t % cfg.replan_every, T - 1 - t)
                 watch = (cfg.monitor and callable(getattr(planner, "monitor", None))
                          and getattr(call.result, "certificate", None) is not None)
+                retry = watch and cfg.resume and not call.certified and callable(getattr(planner, "resume", None))
                 s = t
                 for k in range(1, n_exec + 1):
                     s = t + k
@@ -363,10 +380,16 @@ class Executor:
                     ee[s] = self.robot.ee_pose(q[s], check_limits=False)
                     panda[s] = sphere_positions(self.robot, sm, q[s], check_limits=False)
                     if watch and k < n_exec:
-                        mon = self._monitor(planner, self._parts(s, rows, bufs)[0], call)
+                        parts, snapped = self._parts(s, rows, bufs)
+                        mon = self._monitor(planner, parts, call)
                         monitors.append(mon)
                         if not mon.clear:
                             break  # the plan's certificate no longer holds: replan at this step
+                        if retry:  # safe but short of the target: try to take the phase on to it
+                            resumed = self._resume(planner, parts, call, T, mon)
+                            if resumed is not None:
+                                resumed.snapped = snapped
+                                break
                 old = call.q
                 t = s
             for c in plans:  # what the monitor needed; a record keeps the arrays only
@@ -416,7 +439,11 @@ class Executor:
             keep[: t + 1] = seen
             return PlanCall(step=t, q=keep, proposal=None, wall_ms=wall, timings_ms={}, status="error",
                             certified=False, within_limits=None, error=f"{type(exc).__name__}: {exc}")
-        wall = (time.perf_counter() - t0) * 1e3
+        return self._record(planner, res, obs.t, T, (time.perf_counter() - t0) * 1e3)
+
+    def _record(self, planner: PlannerLike, res: Any, t: int, T: int, wall: float) -> PlanCall:
+        """The :class:`PlanCall` of the planner's result ``res`` for the observation of step ``t``, made in
+        ``wall`` ms; then the planner's ``prepare_next`` (its work for the next call, not in ``wall``)."""
         qp = getattr(res, "q", None)
         if qp is None:
             raise InputError("plan", f"the planner's result has no 'q' (got {type(res).__name__})")
@@ -432,10 +459,30 @@ class Executor:
         ahead = getattr(planner, "prepare_next", None)
         if callable(ahead):  # work for the next call, done while the arm runs this plan: not in wall_ms
             timings_ms["ahead_ms"] = 1e3 * float(ahead())
-        return PlanCall(step=obs.t, q=qp.copy(), proposal=None if prop is None else prop.copy(), wall_ms=wall,
+        return PlanCall(step=t, q=qp.copy(), proposal=None if prop is None else prop.copy(), wall_ms=wall,
                         timings_ms=timings_ms,
                         status=str(getattr(res, "status", "") or ""), certified=None if cert is None else bool(cert),
                         within_limits=None if wl is None else bool(wl), result=res)
+
+    def _resume(self, planner: Any, parts: dict, call: PlanCall, T: int, mon: MonitorCall) -> PlanCall | None:
+        """Ask ``planner.resume`` for a better plan from the observation built from ``parts``, while
+        ``call``'s plan is safe but not certified; the try's time and outcome go to ``mon``. The new
+        :class:`PlanCall` (``resumed``), or None: keep executing ``call`` (also after a library error,
+        which the next replan on the grid then reports)."""
+        t0 = time.perf_counter()
+        try:
+            res = planner.resume(ExecutorObservation(**parts), call.result)
+        except HybridPlannerError as exc:
+            mon.resume_ms = (time.perf_counter() - t0) * 1e3
+            mon.error = f"resume: {type(exc).__name__}: {exc}"
+            return None
+        mon.resume_ms = wall = (time.perf_counter() - t0) * 1e3
+        if res is None:
+            return None
+        mon.resumed = True
+        new = self._record(planner, res, parts["t"], T, wall)
+        new.resumed = True
+        return new
 
     @staticmethod
     def _monitor(planner: Any, parts: dict, call: PlanCall) -> MonitorCall:

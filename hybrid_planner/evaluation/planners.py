@@ -115,7 +115,8 @@ class PlannerAdapter:
     Args:
         planner: the Planner, or anything with its ``plan(Observation)`` and ``reset()`` (called at
             the start of every phase); its ``monitor`` (:meth:`Planner.monitor
-            <hybrid_planner.planner.Planner.monitor>`), where it has one and ``refine`` is set, is the
+            <hybrid_planner.planner.Planner.monitor>`) and ``resume`` (:meth:`Planner.resume
+            <hybrid_planner.planner.Planner.resume>`), where it has them and ``refine`` is set, are the
             adapter's too (a raw proposal's certificate is a verdict, not a claim to keep watching).
         name, refine, forecast: labels for the report.
 
@@ -132,6 +133,8 @@ class PlannerAdapter:
         self.name, self.refine, self.forecast = name, bool(refine), forecast
         if self.refine and callable(getattr(planner, "monitor", None)):  # the executor looks for it
             self.monitor = planner.monitor  # (EvalConfig.monitor); a raw proposal's certificate claims nothing
+        if self.refine and callable(getattr(planner, "resume", None)):
+            self.resume = planner.resume  # (EvalConfig.resume)
 
     def begin_phase(self, episode: EvalEpisode, phase: int) -> None:
         """The executor's phase start: :meth:`Planner.reset <hybrid_planner.planner.Planner.reset>`."""

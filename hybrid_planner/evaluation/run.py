@@ -152,19 +152,25 @@ def run_arrays(records: Sequence[EpisodeRecord], metrics: list[EpisodeMetrics], 
     certified = np.full((E, 3, K), -1, dtype=np.int8)
     blended = np.zeros((E, 3, K), dtype=bool)
     steps = np.array(config.plan_steps, dtype=np.int64)
-    early: list[tuple[int, int, int, float, str, int]] = []  # (episode, phase, step, ms, status, certified)
+    early: list[tuple[int, int, int, float, str, int, bool]] = []  # (episode, phase, step, ms, status, certified, resumed)
     early_q: list[np.ndarray] = []
     monitor_ms: list[float] = []
     monitor_clear: list[bool] = []
+    resume_ms: list[float] = []
+    resume_found: list[bool] = []
     for e, rec in enumerate(records):
         for ph, prec in enumerate(rec.phases):
             for mon in getattr(prec, "monitors", ()):
                 monitor_ms.append(mon.wall_ms)
                 monitor_clear.append(mon.clear)
+                if np.isfinite(getattr(mon, "resume_ms", float("nan"))):
+                    resume_ms.append(mon.resume_ms)
+                    resume_found.append(bool(mon.resumed))
             for call in prec.plans:
                 if getattr(call, "early", False):  # off the replan grid (EvalConfig.monitor): kept apart
                     early.append((e, ph, call.step, call.wall_ms, call.status[:32],
-                                  -1 if call.certified is None else int(call.certified)))
+                                  -1 if call.certified is None else int(call.certified),
+                                  bool(getattr(call, "resumed", False))))
                     early_q.append(call.q)
                     continue
                 k = int(np.searchsorted(steps, call.step))
@@ -211,6 +217,10 @@ def run_arrays(records: Sequence[EpisodeRecord], metrics: list[EpisodeMetrics], 
         "early_ms": np.array([r[3] for r in early], dtype=float),
         "early_status": np.array([r[4] for r in early], dtype="<U32"),
         "early_certified": np.array([r[5] for r in early], dtype=np.int8),
+        "early_resumed": np.array([r[6] for r in early], dtype=bool),
+        # every planner.resume try (EvalConfig.resume), found or not: its wall ms, and whether it found a plan
+        "resume_ms": np.array(resume_ms, dtype=float),
+        "resume_found": np.array(resume_found, dtype=bool),
         "monitor_ms": np.array(monitor_ms, dtype=float),
         "monitor_clear": np.array(monitor_clear, dtype=bool),
         "pos_err_m": np.stack([m.pos_err_m for m in metrics]),
