@@ -96,6 +96,8 @@ def certified_violations(run, episodes, horizon: int | None, path_margin_m: floa
     from hybrid_planner.robot.spheres import load_sphere_model
     from hybrid_planner.robot.sphere_kinematics import sphere_positions
 
+    from hybrid_planner.planner import covered_until
+
     robot, sm = load_panda(), load_sphere_model("panda")
     M = placement_matrix(placement)
     A = run.arrays
@@ -112,7 +114,8 @@ def certified_violations(run, episodes, horizon: int | None, path_margin_m: floa
         gq = np.asarray(ep.ghost_q[ph], dtype=np.float64)
         n_cert += 1
         q = plan.astype(np.float64)
-        end = 33 if horizon is None or t + horizon >= 33 else t + horizon
+        until = covered_until(t, horizon)  # the steps the plan's certificate covers
+        end = 33 if until is None else until
         a = np.repeat(np.arange(t, end), 9)
         w = np.tile(np.arange(9) / 9.0, end - t)[:, None]
         qs = np.vstack([(1 - w) * q[a] + w * q[a + 1], q[end:end + 1]])

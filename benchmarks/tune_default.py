@@ -128,7 +128,10 @@ def session12_grid() -> dict:
     return {"monitor": {**base, "eval": {"monitor": True, "resume": False}},
             "resume-60ms": {**base, "kwargs": {"resume_s": 0.06}, "eval": {"monitor": True, "resume": True}},
             "resume-75ms": {**base, "kwargs": {"resume_s": 0.075}, "eval": {"monitor": True, "resume": True}},
-            "resume-90ms": {**base, "kwargs": {"resume_s": 0.09}, "eval": {"monitor": True, "resume": True}}}
+            "resume-90ms": {**base, "kwargs": {"resume_s": 0.09}, "eval": {"monitor": True, "resume": True}},
+            # the same as resume-75ms, run at the code that checks a plan to the phase's end once its horizon
+            # would leave only the last step unchecked (planner.END_TAIL_STEPS; the rows above ran before it)
+            "end-checked": {**base, "eval": {"monitor": True, "resume": True}}}
 
 
 GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid,

@@ -97,6 +97,9 @@ DEFAULT_DEADLINE_S = 0.09
 #: next 0.8 s — what the executor runs before its next replan (every 8 steps); it must not be shorter
 #: than the replan period. Chosen on the validation half (8, 10, 12, 16 steps measured).
 DEFAULT_HORIZON_STEPS = 8
+#: A receding horizon that would leave this many steps of the phase or fewer unchecked reaches the
+#: phase's end instead (:func:`covered_until`).
+END_TAIL_STEPS = 1
 #: Of the budget, this much is kept for the stopping trajectory (s).
 STOP_RESERVE_S = 0.012
 #: The refinement always gets at least this long (s), even when sampling and forecasting already used
@@ -876,9 +879,7 @@ class Planner:
 
     def _until(self, t: int) -> int | None:
         """The last phase step whose clearance is enforced (None: the phase's last, with its hold)."""
-        if self.horizon_steps is None or t + self.horizon_steps >= STEPS_PER_PHASE - 1:
-            return None
-        return t + self.horizon_steps
+        return covered_until(t, self.horizon_steps)
 
     def _assumption(self, f, name: str, t: int) -> SafetyAssumption:
         cfg = self.refiner.config
@@ -1382,6 +1383,20 @@ class Planner:
         jb = obs.joints_before
         h = 0 if jb is None else max(0, min(self.history_steps, 3 - obs.t, jb.shape[0]))
         return jb[jb.shape[0] - h:] if jb is not None and h else np.zeros((0, N_JOINTS))
+
+
+def covered_until(t: int, horizon_steps: int | None) -> int | None:
+    """The last phase step a plan made at step ``t`` certifies with a receding horizon of ``horizon_steps``
+    (None: the phase's last step and the terminal hold).
+
+    ``t + horizon_steps``, except where that would leave at most :data:`END_TAIL_STEPS` steps of the
+    phase unchecked: a later call could move the arm by that few steps only, too little to mend a last
+    configuration that runs into the other arm, so the plan is checked to the phase's end (session 12:
+    a plan made at step 24 certified 24–32 and jumped, in its unchecked last step, into a configuration
+    the forecast already occupied; docs/refinement.md)."""
+    if horizon_steps is None or t + horizon_steps >= STEPS_PER_PHASE - 1 - END_TAIL_STEPS:
+        return None
+    return t + horizon_steps
 
 
 def _pad_rows(arr: np.ndarray, need: int) -> np.ndarray:

@@ -72,6 +72,22 @@ def test_assumption_states_the_receding_horizon():
     assert b.certificate.assumption.last_step == 33 and b.certificate.assumption.hold_steps == 1
 
 
+def test_a_horizon_that_would_leave_only_the_last_step_unchecked_reaches_the_phase_end():
+    from hybrid_planner.planner import END_TAIL_STEPS, covered_until
+
+    # the call after could move the arm by one step only: too little to mend the last configuration
+    assert END_TAIL_STEPS == 1
+    assert covered_until(23, 8) == 31 and covered_until(24, 8) is None and covered_until(25, 8) is None
+    assert covered_until(0, 8) == 8 and covered_until(24, None) is None and covered_until(30, 1) == 31
+    assert covered_until(31, 1) is None and covered_until(32, 1) is None
+    q = np.repeat(HOME_Q[None], 25, axis=0)
+    g = np.repeat(ghost_at(HOME_Q)[None], 25, axis=0)
+    obs = Observation.from_parts(joints=q, target=home_target(), ghost_spheres=g)
+    a = Planner(policy=LinearInterpolationPolicy(), forecast="static", deadline_s=None).plan(obs)  # t = 24, 8 steps
+    assert (a.certificate.assumption.first_step, a.certificate.assumption.last_step) == (24, 33)
+    assert a.certificate.assumption.hold_steps == 1
+
+
 # ---------------------------------------------------------------------------- the strict flag
 def test_reachable_flag_is_false_beside_the_other_arm_although_certified_against_the_forecast():
     # both arms at home, 1 m apart at the base: clear of a ghost that stands still, but the other arm
