@@ -57,7 +57,7 @@ from .monitor import MonitorResult
 from .observation import Observation, split_history
 from .policy_api import POLICY_NAMES, Policy, Proposal, as_proposal, make_generator, policy_uses_torch, proposal_joints
 from .refinement.budget import StepCosts
-from .refinement.certificate import Certificate, SafetyAssumption
+from .refinement.certificate import Certificate, SafetyAssumption, _target_error
 from .refinement.config import RefineConfig, RefineResult
 from .refinement.scp import Refiner, get_refiner
 from .robot import HOME_Q, RobotModel
@@ -189,6 +189,7 @@ class _Call:
     until: int | None
     assumption: SafetyAssumption
     forecast_name: str
+    deadline_s: float | None  # this call's budget (the planner's deadline, or a resume try's)
 
     @property
     def h(self) -> int:
@@ -1027,7 +1028,7 @@ class Planner:
         if soft is not None and hard is not None:  # (both set, or neither)
             soft = min(max(soft, time.perf_counter() + MIN_REFINE_S), hard)
         return _Call(obs, t_start, hard, soft, timings, notes, hist, executed, props, obstacles, obst_x,
-                     None if until is None else h + until, self._assumption(f, fname, obs.t), fname)
+                     None if until is None else h + until, self._assumption(f, fname, obs.t), fname, deadline)
 
     def _search(self, call: "_Call") -> tuple["_Candidate | None", bool]:
         """The proposals refined (or certified) in order until one is certified or the budget ends:
@@ -1322,13 +1323,17 @@ class Planner:
 
         Raises:
             InputError: ``obs`` is not an Observation, or ``plan`` is not a PlanResult.
-            OutOfRangeError: ``budget_s`` outside (0, 1].
+            OutOfRangeError: ``budget_s`` outside (0, 1]; ``obs.t`` before the step the plan was made at.
         """
         if not isinstance(obs, Observation):
             raise InputError("obs", f"expected an Observation, got {type(obs).__name__}")
         if not isinstance(plan, PlanResult):
             raise InputError("plan", f"expected a PlanResult, got {type(plan).__name__}")
         budget = check_seconds("budget_s", self.resume_s if budget_s is None else budget_s, 0.0, 1.0, lo_open=True)
+        a = None if plan.certificate is None else plan.certificate.assumption
+        if a is not None and obs.t < a.first_step:
+            raise OutOfRangeError("obs.t", f"the plan was made at step {a.first_step}; resuming it needs an "
+                                           f"observation of that step or later, got step {obs.t}")
         if plan.certified or not self.refine_enabled or obs.t >= STEPS_PER_PHASE - 1:
             return None  # nothing to resume (a certified plan reaches its target), or nothing left to plan
         with _blas_threads(self.blas_threads):
@@ -1337,9 +1342,9 @@ class Planner:
             if best is None or not best.certificate.safe:
                 return None
             if not best.certificate.certified:  # safe and short: worth switching to only when it gets closer
-                robot, target = self.refiner.robot, obs.target[:3]
-                now = float(np.linalg.norm(robot.ee_pose(np.asarray(plan.q)[-1], check_limits=False)[:3] - target))
-                new = float(np.linalg.norm(robot.ee_pose(best.q[-1], check_limits=False)[:3] - target))
+                robot = self.refiner.robot
+                now, _ = _target_error(robot, np.asarray(plan.q)[-1], obs.target)
+                new, _ = _target_error(robot, best.q[-1], obs.target)
                 if not new <= now - RESUME_GAIN_M:
                     return None
             self._keep_for_contingency(call, best)
@@ -1354,8 +1359,8 @@ class Planner:
         call.timings["total_s"] = time.perf_counter() - call.t_start
         message = best.message
         if out_of_time:
-            message += (" (RefineConfig.max_time_s reached)" if self.deadline_s is None
-                        else f" (deadline {self.deadline_s * 1e3:g} ms reached)")
+            message += (" (RefineConfig.max_time_s reached)" if call.deadline_s is None
+                        else f" (deadline {call.deadline_s * 1e3:g} ms reached)")
         if call.notes:
             out_of_time = True
             message += "; " + "; ".join(call.notes)

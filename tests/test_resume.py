@@ -78,6 +78,9 @@ def test_bad_input_to_resume_names_the_field():
     for bad in (0.0, -1.0, 2.0, float("nan"), True):
         with pytest.raises(OutOfRangeError, match="budget_s"):
             p.resume(obs_at(res.q, 3, FAR), res, budget_s=bad)
+    later = p.plan(obs_at(res.q, 5, on_target()))  # a plan made at step 5 cannot be resumed at step 3
+    with pytest.raises(OutOfRangeError, match=r"obs\.t.*step 5.*step 3"):
+        p.resume(obs_at(res.q, 3, FAR), later)
     with pytest.raises(OutOfRangeError, match="resume_s"):
         planner(resume_s=0.0)
     assert planner().resume_s == DEFAULT_RESUME_S

@@ -173,7 +173,7 @@ class MonitorCall:
         error: the planner raised a library error; its message (the plan then counts as not clear).
         resume_ms: wall time of the ``planner.resume`` try made after this check (ms; NaN: none was made,
             ``EvalConfig.resume``).
-        resumed: that try found a certified plan (the executor switched to it at this step).
+        resumed: that try found a better plan (the executor switched to it at this step).
     """
 
     step: int
