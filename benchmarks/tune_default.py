@@ -34,6 +34,11 @@ Session 11 (the running plan checked between replans; docs/refinement.md → Ses
 Session 12 (stopped phases resumed between replans; docs/refinement.md → Session 12)::
 
     python benchmarks/tune_default.py --grid session12 --rows resume-60ms,resume-75ms,resume-90ms --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 100
+
+Session 13 (a provably occupied target stops the refinement at its first safe plan; docs/refinement.md →
+Session 13)::
+
+    python benchmarks/tune_default.py --grid session13 --sets validation,fresh_validation,fresh_validation_rotate180 --n-fresh 100
 """
 
 from __future__ import annotations
@@ -134,8 +139,21 @@ def session12_grid() -> dict:
             "end-checked": {**base, "eval": {"monitor": True, "resume": True}}}
 
 
+def session13_grid() -> dict:
+    """Calls whose target the forecast provably occupies (``target_blocked``: no plan that reaches it can be
+    certified) stopped at their first safe plan (``RefineConfig(stop_when_blocked_safe=True)``), against
+    refining their approach on to the deadline (the session-12 default)."""
+    base = {"model": "linear", "forecast": "auto", "kwargs": {}, "eval": {"monitor": True, "resume": True}}
+    return {"refine-to-deadline": {**base, "refine": {"stop_when_blocked_safe": False}},
+            "blocked-safe": {**base, "refine": {"stop_when_blocked_safe": True}},
+            # the plan calls stop at the first safe plan, the resume tries refine their approach to their
+            # budget (Planner.resume never settles: getting closer is what a try is for)
+            "blocked-safe-plan": {**base, "refine": {"stop_when_blocked_safe": True}}}
+
+
 GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid,
-         "session10": session10_grid, "session11": session11_grid, "session12": session12_grid}
+         "session10": session10_grid, "session11": session11_grid, "session12": session12_grid,
+         "session13": session13_grid}
 VALIDATION_SETS = ("validation", "fresh_validation", "fresh_validation_rotate180")
 
 

@@ -190,6 +190,9 @@ class _Call:
     assumption: SafetyAssumption
     forecast_name: str
     deadline_s: float | None  # this call's budget (the planner's deadline, or a resume try's)
+    #: a provably occupied target ends the refinement at its first safe plan (None: the RefineConfig's;
+    #: a resume try refines its approach to its budget: getting closer is what it is for)
+    settle_blocked: bool | None = None
 
     @property
     def h(self) -> int:
@@ -1089,7 +1092,8 @@ class Planner:
         goal_q = self._ik_goal(call, prop) if self.target_mode == "ik" else None
         t0 = time.perf_counter()
         rr = self.refiner.refine(prop_x, call.obst_x, q_executed=call.executed, target_pose=obs.target, goal_q=goal_q,
-                                 deadline=call.soft, collision_horizon=call.until)
+                                 deadline=call.soft, collision_horizon=call.until,
+                                 stop_when_blocked_safe=call.settle_blocked)
         call.timings["refine_s"] += time.perf_counter() - t0
         rr_cert = rr.certificate
         assert rr_cert is not None  # a refinement's result always carries its certificate
@@ -1338,6 +1342,7 @@ class Planner:
             return None  # nothing to resume (a certified plan reaches its target), or nothing left to plan
         with _blas_threads(self.blas_threads):
             call = self._prepare(obs, time.perf_counter(), deadline_s=budget, reserve=False)
+            call.settle_blocked = False  # the try's point is to get closer than the running plan
             best, out_of_time = self._search(call)
             if best is None or not best.certificate.safe:
                 return None

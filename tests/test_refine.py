@@ -342,12 +342,37 @@ def test_occupied_target_is_reported_blocked(problems):
     assert not res.certified and res.target_blocked is True
     assert "occupied" in res.message
     assert "pushed to the target" not in res.message  # an occupied target is not pushed towards
-    # the IK search agrees with the proof, and says so
-    assert res.target_ik_clear is False and "collision-aware IK (two searches of 20 restarts) found no configuration" in res.message
+    # the proof makes the collision-aware IK search pointless: it is not run (no verdict, no message) ...
+    assert res.target_ik_clear is None and "collision-aware IK" not in res.message
+    # ... and when run it agrees with the proof: both searches complete and find nothing clear
+    from hybrid_planner.refinement.strategies import terminal_goal
+
+    goal, complete = terminal_goal(get_refiner(), prob.proposal[-1], target, ball[-1])
+    assert goal is None and complete
     clear = refine(prob.proposal, prob.obstacles, target_pose=target)
     assert clear.target_blocked is False
     assert clear.certified and clear.target_ik_clear in (None, True)
     assert refine(prob.proposal, prob.obstacles).target_blocked is None  # no target
+
+
+def test_blocked_target_stops_at_the_first_safe_plan(problems):
+    # stop_when_blocked_safe: no plan that reaches an occupied target can be certified, so the first safe
+    # iterate is returned; the flag changes nothing where the target is free
+    prob = problems[0]
+    target = prob.target_pose
+    ball = np.broadcast_to(np.r_[target[:3], 0.05], (34, 1, 4))
+    on, off = RefineConfig(stop_when_blocked_safe=True), RefineConfig(stop_when_blocked_safe=False)
+    fast = refine(prob.proposal, ball, target_pose=target, config=on)
+    slow = refine(prob.proposal, ball, target_pose=target, config=off)
+    assert fast.target_blocked is True and fast.status == "uncertified_target" and fast.certificate.safe
+    assert fast.iterations < slow.iterations
+    # safe, checked from the trajectory alone: clearance at every step and densely, within the limits
+    dense, steps = dense_clearance(fast.q, ball, 0)
+    assert steps >= on.margin_m - 1e-9 and dense >= on.path_margin_m - 1e-9
+    assert check_limits(fast.q, on.limits, DT, rest_start=True, rest_end=True).within
+    free = [refine(prob.proposal, prob.obstacles, target_pose=target, config=c) for c in (on, off)]
+    np.testing.assert_array_equal(free[0].q, free[1].q)
+    assert free[0].certified and free[0].target_blocked is False
 
 
 def _short_proposal(prob):

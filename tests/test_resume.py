@@ -13,7 +13,7 @@ from hybrid_planner.evaluation import EvalConfig, Executor, synthetic_episodes
 from hybrid_planner.evaluation.metrics import episode_metrics
 from hybrid_planner.evaluation.planners import PlannerAdapter, SimplePlan
 from hybrid_planner.evaluation.run import run_arrays
-from hybrid_planner.planner import DEFAULT_RESUME_S
+from hybrid_planner.planner import DEFAULT_RESUME_S, RESUME_GAIN_M
 from hybrid_planner.refine import RefineConfig
 
 TARGET = ROBOT.ee_pose(turning()[-1])
@@ -55,10 +55,12 @@ def test_a_phase_stopped_short_resumes_once_the_target_is_free():
 
 
 def test_a_try_that_finds_nothing_better_returns_none_and_leaves_the_planner_as_it_was():
-    p = planner()
+    # plan() refines its approach to convergence here, so a try from the same forecast gets no closer
+    p = planner(refine=RefineConfig(stop_when_blocked_safe=False))
     res = blocked_plan(p)
     state = (p._pending, p._contingency)
-    assert p.resume(obs_at(res.q, 3, on_target()), res) is None  # still occupied: keep the running plan
+    # still occupied: keep the running plan (a budget the try does not need, so the outcome is not timing's)
+    assert p.resume(obs_at(res.q, 3, on_target()), res, budget_s=1.0) is None
     assert (p._pending, p._contingency) == state
 
 
@@ -156,3 +158,40 @@ def test_resume_option_is_checked():
     assert EvalConfig().resume  # the default loop resumes stopped phases
     with pytest.raises(OutOfRangeError, match="resume"):
         EvalConfig(resume=1)
+
+
+def test_plan_calls_settle_on_an_occupied_target_and_resume_tries_do_not():
+    # RefineConfig(stop_when_blocked_safe=True), the default: plan() stops at its first safe plan towards a
+    # target the forecast provably occupies; a resume try refines its approach on (getting closer is what it is for)
+    assert RefineConfig().stop_when_blocked_safe
+    p = planner()
+    seen = []
+    orig = p.refiner.refine
+
+    def spy(*a, **kw):
+        r = orig(*a, **kw)
+        seen.append((kw.get("stop_when_blocked_safe"), r.target_blocked, r.iterations))
+        return r
+
+    p.refiner.refine = spy
+    res = blocked_plan(p)
+    assert seen[0][:2] == (None, True)  # the config's setting, on a blocked target
+    settled_iterations = seen[0][2]
+    seen.clear()
+    new = p.resume(obs_at(res.q, 3, on_target()), res, budget_s=1.0)
+    assert seen and all(s is False for s, _, _ in seen)
+    # the try refines on from where plan() settled: safe, and ending at least RESUME_GAIN_M closer
+    assert new is not None and new.certificate.safe and not new.certified
+    assert end_error_m(new.q) <= end_error_m(res.q) - RESUME_GAIN_M
+    assert least_distance(new.q[3:], on_target()) >= MARGIN
+    # independent of the spy: the same plan() without the setting refines on for more QP solves
+    full = blocked_plan(planner(refine=RefineConfig(stop_when_blocked_safe=False)))
+    assert full.refine_result.target_blocked is True and full.refine_result.iterations > settled_iterations
+
+
+def test_refine_rejects_a_bad_stop_when_blocked_safe():
+    p = planner()
+    with pytest.raises(InputError, match="stop_when_blocked_safe"):
+        p.refiner.refine(turning(), np.zeros((34, 0, 4)), stop_when_blocked_safe="yes")
+    with pytest.raises(OutOfRangeError, match="stop_when_blocked_safe"):
+        RefineConfig(stop_when_blocked_safe=1)

@@ -123,6 +123,13 @@ class RefineConfig:
             proposal's end (same cost: still near the proposal), and keep the better result.
         stop_when_certified: stop at the first certified iterate (the refinement is a safety
             filter; set False to keep optimising the cost until the SCP converges).
+        stop_when_blocked_safe: when the target is provably occupied at the last step
+            (``RefineResult.target_blocked``: no plan that reaches it can be certified), stop at the first
+            safe iterate (collision-free with margin, within the limits) and skip the cold-start fallback
+            once a safe plan is known, instead of refining the approach on to the deadline. ``refine(...,
+            stop_when_blocked_safe=...)`` overrides it per call; :meth:`Planner.resume
+            <hybrid_planner.planner.Planner.resume>` always refines on (its tries, between two replans, are
+            where the approach gets closer).
         step_tol_rad: the SCP has converged when no joint moves more than this.
         geometry_backend: the path evaluation's narrowphase, one of
             :data:`~hybrid_planner.refinement.geometry.GEOMETRY_BACKENDS`: ``"auto"`` (numba when it
@@ -166,6 +173,7 @@ class RefineConfig:
     polish: bool = True
     reset_rho: bool = True
     stop_when_certified: bool = True
+    stop_when_blocked_safe: bool = True
     terminal_ik: bool = True
     target_push: float = 10.0
     fallback_cold_start: bool = True
@@ -210,8 +218,8 @@ class RefineConfig:
             raise OutOfRangeError("limits.q_min/q_max", f"must lie within outer_limits ({O.name})")
         check_range("limit_safety", self.limit_safety, 0.0, 0.5)
         check_range("dt", self.dt, 0.0, 10.0, lo_open=True)
-        for f in ("rest_start", "rest_end", "polish", "reset_rho", "stop_when_certified", "fallback_cold_start",
-                  "terminal_ik"):
+        for f in ("rest_start", "rest_end", "polish", "reset_rho", "stop_when_certified", "stop_when_blocked_safe",
+                  "fallback_cold_start", "terminal_ik"):
             _bool(f, getattr(self, f))
         check_range("target_push", self.target_push, 1.0, 1e4)
         check_range("target_tol_pos_m", self.target_tol_pos_m, 0.0, 1.0, lo_open=True)
@@ -314,8 +322,9 @@ class RefineResult:
             restarts) found a configuration at the target clear of the obstacles at the last step by
             the QP margin.
             Searched when the proposal's end is blocked at the last step (``terminal_ik``) or when the
-            result misses the target; None when not searched. False is evidence, not proof, that the
-            target is occupied (``target_blocked`` is the proof).
+            result misses the target, unless ``target_blocked`` already proves that no such configuration
+            exists; None when not searched. False is evidence, not proof, that the target is occupied
+            (``target_blocked`` is the proof).
         out_of_time: the time budget (``max_time_s`` or the call's ``deadline``) ended the search
             before it finished: the result is the best iterate found by then.
     """

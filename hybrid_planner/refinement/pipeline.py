@@ -40,10 +40,12 @@ __all__ = ["refine_problem", "run_fallbacks", "finish"]
 
 def refine_problem(refiner: Refiner, proposal: ArrayLike, obstacles: ArrayLike, q_executed: ArrayLike | None,
                    target_pose: ArrayLike | None, goal_q: ArrayLike | None, t_start: float,
-                   t_end: float = np.inf, horizon: int | None = None) -> RefineResult:
+                   t_end: float = np.inf, horizon: int | None = None, settle_blocked: bool | None = None) -> RefineResult:
     """Refine one problem within ``t_end`` (``time.perf_counter()`` s; inf: no budget); see :func:`refine`.
-    ``t_start`` is when the call's budget began (a nested re-plan shares its caller's)."""
-    problem = make_problem(refiner, proposal, obstacles, q_executed, target_pose, goal_q, t_start, t_end, horizon)
+    ``t_start`` is when the call's budget began (a nested re-plan shares its caller's); ``settle_blocked``
+    overrides ``RefineConfig.stop_when_blocked_safe`` (None: the config's)."""
+    problem = make_problem(refiner, proposal, obstacles, q_executed, target_pose, goal_q, t_start, t_end, horizon,
+                           settle_blocked)
     checked = _check_proposal(refiner, problem)
     if isinstance(checked, RefineResult):
         return checked

@@ -150,6 +150,8 @@ class Problem:
         bound: the occupied-target bound (m; None when not computed).  blocked: ``bound < margin_m``
             (None when not computed).
         conflict: the message tail when ``goal_q`` and ``target_pose`` disagree, else None.
+        settle_blocked: a provably occupied target (``blocked``) ends the search at its first safe plan
+            (``RefineConfig.stop_when_blocked_safe``, or the call's override).
         x0: (T, 7) rad, the proposal with the executed prefix.
     """
 
@@ -166,6 +168,7 @@ class Problem:
     bound: float | None
     blocked: bool | None
     conflict: str | None
+    settle_blocked: bool
     x0: np.ndarray
 
     @property
@@ -224,8 +227,9 @@ def _goal_conflict(robot: RobotModel, cfg: RefineConfig, tp: np.ndarray | None,
 
 def make_problem(refiner: Refiner, proposal: ArrayLike, obstacles: ArrayLike, q_executed: ArrayLike | None,
                  target_pose: ArrayLike | None, goal_q: ArrayLike | None, t_start: float, t_end: float,
-                 horizon: int | None) -> Problem:
+                 horizon: int | None, settle_blocked: bool | None = None) -> Problem:
     """Validate the arguments of a refinement and compute what is known before any QP (see :class:`Problem`).
+    ``settle_blocked`` None: ``RefineConfig.stop_when_blocked_safe``.
 
     Raises:
         InputError: as :func:`~hybrid_planner.refine.refine` documents.
@@ -240,4 +244,5 @@ def make_problem(refiner: Refiner, proposal: ArrayLike, obstacles: ArrayLike, q_
     return Problem(proposal=prop, q_executed=qe, obstacles=obs, target_pose=tp, goal_q=gq, target_pose_cert=tp_cert,
                    mode=target_mode(tp, gq), until=until, t_start=t_start, t_end=t_end, bound=bound,
                    blocked=None if bound is None else bool(bound < cfg.margin_m),
-                   conflict=_goal_conflict(refiner.robot, cfg, tp, gq), x0=x0)
+                   conflict=_goal_conflict(refiner.robot, cfg, tp, gq),
+                   settle_blocked=cfg.stop_when_blocked_safe if settle_blocked is None else bool(settle_blocked), x0=x0)

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._validate import as_array, check_int_in
-from ..errors import OutOfRangeError, ShapeError
+from ..errors import InputError, OutOfRangeError, ShapeError
 from ..robot import RobotModel, load_panda
 from ..robot.limits import N_JOINTS
 from ..robot.pose import validate_pose
@@ -221,22 +221,28 @@ class Refiner:
     def refine(self, proposal: ArrayLike, obstacles: ArrayLike, *, q_executed: ArrayLike | None = None,
                target_pose: ArrayLike | None = None, goal_q: ArrayLike | None = None,
                deadline: float | None = None, collision_horizon: int | None = None,
-               _t_start: float | None = None) -> RefineResult:
-        """Refine ``proposal (T, 7)`` against ``obstacles (T, N, 4)`` (see :func:`refine`)."""
+               stop_when_blocked_safe: bool | None = None, _t_start: float | None = None) -> RefineResult:
+        """Refine ``proposal (T, 7)`` against ``obstacles (T, N, 4)`` (see :func:`refine`);
+        ``stop_when_blocked_safe`` overrides the config's for this call (None: the config's)."""
         t_start = time.perf_counter() if _t_start is None else _t_start  # max_time_s counts from here
         if deadline is not None:
             check_deadline(deadline)
         t_end = np.inf if deadline is None else float(deadline)
         if self.config.max_time_s is not None:
             t_end = min(t_end, t_start + self.config.max_time_s)
-        return self._refine(proposal, obstacles, q_executed, target_pose, goal_q, t_start, t_end, collision_horizon)
+        if stop_when_blocked_safe is not None and not isinstance(stop_when_blocked_safe, (bool, np.bool_)):
+            raise InputError("stop_when_blocked_safe", f"expected True, False or None, got {stop_when_blocked_safe!r}")
+        return self._refine(proposal, obstacles, q_executed, target_pose, goal_q, t_start, t_end, collision_horizon,
+                            stop_when_blocked_safe)
 
     def _refine(self, proposal: ArrayLike, obstacles: ArrayLike, q_executed: ArrayLike | None,
                 target_pose: ArrayLike | None, goal_q: ArrayLike | None, t_start: float,
-                t_end: float = np.inf, horizon: int | None = None) -> RefineResult:
+                t_end: float = np.inf, horizon: int | None = None,
+                settle_blocked: bool | None = None) -> RefineResult:
         """:meth:`refine` with the call's start time and end of budget (a nested re-plan shares its
         caller's budget): the pipeline of :mod:`hybrid_planner.refinement.pipeline`."""
-        return refine_problem(self, proposal, obstacles, q_executed, target_pose, goal_q, t_start, t_end, horizon)
+        return refine_problem(self, proposal, obstacles, q_executed, target_pose, goal_q, t_start, t_end, horizon,
+                              settle_blocked)
 
 
 # ---------------------------------------------------------------------------- module functions

@@ -9,6 +9,7 @@ Loop (one QP solve per iteration), :func:`run_scp`::
             accept if ratio >= accept_ratio (or the candidate is certified and no worse)   (_accepts)
             Δ *= shrink if ratio < 0.25, Δ *= grow if ratio > 0.75                         (_update_trust)
     until certified (stop_when_certified), converged, Δ < Δ_min or max_iterations         (_stops)
+    or, on a provably occupied target, safe (stop_when_blocked_safe)                      (settled_when_blocked)
 
 Merit (:func:`merit`): smooth cost + w_collision_slack Σ max(0, m - d) over the worst pair of every row
 candidate (robot link or sphere) in every interval — the units the QP's rows are made of — +
@@ -33,9 +34,10 @@ from .qp import Linearization, QPStructure, candidate_key, linearize, target_res
 from .state import Candidate, ScpContext, ScpOutcome, Start, Trace, better
 
 if TYPE_CHECKING:
+    from .problem import Problem
     from .scp import Refiner
 
-__all__ = ["run_scp", "merit", "model_merit", "ScpState", "Trial"]
+__all__ = ["run_scp", "merit", "model_merit", "ScpState", "Trial", "settled_when_blocked"]
 
 
 # ---------------------------------------------------------------------------- merit
@@ -144,7 +146,7 @@ def run_scp(refiner: Refiner, ctx: ScpContext, start: Start) -> ScpOutcome:
     cfg, p = refiner.config, ctx.problem
     state = _initial_state(refiner, ctx, start)
     goal_ok = p.goal_q is None or np.max(np.abs(start.q[-1] - p.goal_q)) <= 1e-9
-    if start.certificate.certified and cfg.stop_when_certified and goal_ok:
+    if (start.certificate.certified and cfg.stop_when_certified and goal_ok) or settled_when_blocked(p, state.best):
         return ScpOutcome(state.best, state.trace, state.failure)
     t_loop = time.perf_counter()
     for it in range(cfg.max_iterations):
@@ -204,7 +206,7 @@ def _iterate(refiner: Refiner, ctx: ScpContext, state: ScpState, it: int) -> boo
         state.trace.out_of_time = True
         return False
     trial = _judge(refiner, ctx, state, lin, sol.x, x_new, ev_new)
-    return _advance(refiner, state, trial, entry)
+    return _advance(refiner, state, trial, entry) and not settled_when_blocked(p, state.best)
 
 
 def _linearise(refiner: Refiner, ctx: ScpContext, state: ScpState, box: float) -> tuple[Linearization, QPBackend]:
@@ -311,6 +313,13 @@ def _advance(refiner: Refiner, state: ScpState, trial: Trial, entry: dict) -> bo
     else:
         state.ev_rejected = trial.evaluation
     return not _stops(refiner, state, trial, accept, restore_step)
+
+
+def settled_when_blocked(problem: Problem, best: Candidate) -> bool:
+    """``stop_when_blocked_safe`` (``problem.settle_blocked``): the target is provably occupied (no
+    certificate is possible) and ``best`` is already safe, so refining the approach further is left to a
+    later call."""
+    return bool(problem.settle_blocked and problem.blocked and best.certificate.safe)
 
 
 def _stops(refiner: Refiner, state: ScpState, trial: Trial, accept: bool, restore_step: bool) -> bool:

@@ -33,7 +33,7 @@ from ..robot.limits import N_JOINTS, JointLimits
 from ..smoothness import min_jerk
 from .certificate import certify_trajectory
 from .config import RefineConfig, RefineResult
-from .scp_run import run_scp
+from .scp_run import run_scp, settled_when_blocked
 from .state import Candidate, Progress, ScpContext, Start, Trace, better, ranks_higher, without_goal
 
 if TYPE_CHECKING:
@@ -140,6 +140,8 @@ class TerminalIkBend:
         p = ctx.problem
         if not (p.target_pose is not None and p.goal_q is None and config.terminal_ik and p.end_checked):
             return False
+        if p.blocked:  # proven: no configuration within the target tolerance clears the margin, so no goal exists
+            return False
         ev0 = progress.proposal.evaluation
         end_clear = ev0.sample_lb[ev0.time >= p.T - 1 - 1e-9]
         return bool(end_clear.size and end_clear.min() < config.margin_m + config.plan_margin_extra_m)
@@ -205,7 +207,8 @@ class ColdStart(Fallback):
     def applies(self, config: RefineConfig, ctx: ScpContext, progress: Progress) -> bool:
         p = ctx.problem
         return bool(config.fallback_cold_start and not progress.best.certificate.certified
-                    and progress.failure is None and p.n_fixed < p.T - 1)
+                    and progress.failure is None and p.n_fixed < p.T - 1
+                    and not settled_when_blocked(p, progress.best))
 
     def attempt(self, refiner: Refiner, ctx: ScpContext, progress: Progress) -> tuple[Candidate, ...]:
         p = ctx.problem
