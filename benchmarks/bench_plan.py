@@ -9,7 +9,7 @@ drift hits both alike. Torch runs on 1 thread (batch-1 sampling). Closed-loop ca
 the results runs (``scripts/make_results.sh``); this covers the t = 0 calls.
 
 * ``default`` — ``Planner()``: the linear proposal (IK goal + minimum-jerk), ``"auto"`` forecast,
-  80 ms deadline, 8-step receding horizon, reachable-set flag.
+  90 ms deadline, 8-step receding horizon, reachable-set flag.
 * ``default-transformer`` — the same with the shipped joint transformer proposing.
 * ``library-before`` — the safe configuration before (session 4): ``Planner(policy="joint-transformer",
   forecast="library", deadline_s=None, horizon_steps=None, reachable_steps=0)``.
