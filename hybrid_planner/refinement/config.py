@@ -126,8 +126,8 @@ class RefineConfig:
         stop_when_blocked_safe: when the target is provably occupied at the last step
             (``RefineResult.target_blocked``: no plan that reaches it can be certified), stop at the first
             safe iterate (collision-free with margin, within the limits) and skip the cold-start fallback
-            once a safe plan is known, instead of refining the approach on to the deadline. ``refine(...,
-            stop_when_blocked_safe=...)`` overrides it per call; :meth:`Planner.resume
+            once a safe plan is known, instead of refining the approach on to the deadline.
+            ``Refiner.refine(..., stop_when_blocked_safe=...)`` overrides it per call; :meth:`Planner.resume
             <hybrid_planner.planner.Planner.resume>` always refines on (its tries, between two replans, are
             where the approach gets closer).
         step_tol_rad: the SCP has converged when no joint moves more than this.
