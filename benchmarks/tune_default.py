@@ -148,7 +148,9 @@ def session13_grid() -> dict:
             "blocked-safe": {**base, "refine": {"stop_when_blocked_safe": True}},
             # the plan calls stop at the first safe plan, the resume tries refine their approach to their
             # budget (Planner.resume never settles: getting closer is what a try is for)
-            "blocked-safe-plan": {**base, "refine": {"stop_when_blocked_safe": True}}}
+            "blocked-safe-plan": {**base, "refine": {"stop_when_blocked_safe": True}},
+            # a call that found nothing safe (not even its stop) may take 20 ms more for a verified stop
+            "stop-extension-20ms": {**base, "kwargs": {"stop_extension_s": 0.02}}}
 
 
 GRIDS = {"session5": grid, "session7": session7_grid, "session8": session8_grid, "session9": session9_grid,
