@@ -191,7 +191,7 @@ class _Call:
     forecast_name: str
     deadline_s: float | None  # this call's budget (the planner's deadline, or a resume try's)
     #: a provably occupied target ends the refinement at its first safe plan (None: the RefineConfig's;
-    #: a resume try refines its approach to its budget: getting closer is what it is for)
+    #: False for a resume try, which refines its approach to its budget)
     settle_blocked: bool | None = None
 
     @property
@@ -1002,11 +1002,12 @@ class Planner:
         return self._result(call, best, out_of_time)
 
     def _prepare(self, obs: Observation, t_start: float, deadline_s: float | None = None,
-                 reserve: bool = True) -> "_Call":
+                 resume_try: bool = False) -> "_Call":
         """Everything a call needs before its proposals are refined: budget, history, proposals, obstacles.
 
-        ``deadline_s`` replaces the planner's own for this call (None: ``self.deadline_s``); ``reserve``
-        keeps back the stopping trajectory's share of it (a :meth:`resume` try plans no stop)."""
+        ``deadline_s`` replaces the planner's own for this call (None: ``self.deadline_s``). A
+        :meth:`resume` try (``resume_try``) keeps none of it back for a stopping trajectory (it plans no
+        stop) and never settles on a provably occupied target (getting closer is what it is for)."""
         self._check_panda_spheres(obs)
         hard: float | None = None
         soft: float | None = None
@@ -1015,7 +1016,7 @@ class Planner:
             hard = t_start + deadline
             keep = (min(STOP_RESERVE_S, 0.25 * deadline) if self.stop_reserve_s is None
                     else min(self.stop_reserve_s, 0.5 * deadline))
-            soft = hard - keep if reserve else hard
+            soft = hard if resume_try else hard - keep
         timings = {"diffusion_s": 0.0, "ik_s": 0.0, "forecast_s": 0.0, "refine_s": 0.0, "stop_s": 0.0,
                    "total_s": 0.0}
         hist = self._history(obs)
@@ -1031,7 +1032,8 @@ class Planner:
         if soft is not None and hard is not None:  # (both set, or neither)
             soft = min(max(soft, time.perf_counter() + MIN_REFINE_S), hard)
         return _Call(obs, t_start, hard, soft, timings, notes, hist, executed, props, obstacles, obst_x,
-                     None if until is None else h + until, self._assumption(f, fname, obs.t), fname, deadline)
+                     None if until is None else h + until, self._assumption(f, fname, obs.t), fname, deadline,
+                     False if resume_try else None)
 
     def _search(self, call: "_Call") -> tuple["_Candidate | None", bool]:
         """The proposals refined (or certified) in order until one is certified or the budget ends:
@@ -1341,8 +1343,7 @@ class Planner:
         if plan.certified or not self.refine_enabled or obs.t >= STEPS_PER_PHASE - 1:
             return None  # nothing to resume (a certified plan reaches its target), or nothing left to plan
         with _blas_threads(self.blas_threads):
-            call = self._prepare(obs, time.perf_counter(), deadline_s=budget, reserve=False)
-            call.settle_blocked = False  # the try's point is to get closer than the running plan
+            call = self._prepare(obs, time.perf_counter(), deadline_s=budget, resume_try=True)
             best, out_of_time = self._search(call)
             if best is None or not best.certificate.safe:
                 return None

@@ -160,7 +160,7 @@ def test_resume_option_is_checked():
         EvalConfig(resume=1)
 
 
-def test_plan_calls_settle_on_an_occupied_target_and_resume_tries_do_not():
+def test_plan_calls_settle_on_an_occupied_target_and_resume_tries_do_not(monkeypatch):
     # RefineConfig(stop_when_blocked_safe=True), the default: plan() stops at its first safe plan towards a
     # target the forecast provably occupies; a resume try refines its approach on (getting closer is what it is for)
     assert RefineConfig().stop_when_blocked_safe
@@ -173,7 +173,7 @@ def test_plan_calls_settle_on_an_occupied_target_and_resume_tries_do_not():
         seen.append((kw.get("stop_when_blocked_safe"), r.target_blocked, r.iterations))
         return r
 
-    p.refiner.refine = spy
+    monkeypatch.setattr(p.refiner, "refine", spy)  # the refiner is shared (get_refiner's cache): restored after
     res = blocked_plan(p)
     assert seen[0][:2] == (None, True)  # the config's setting, on a blocked target
     settled_iterations = seen[0][2]
